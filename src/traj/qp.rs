@@ -1,0 +1,1 @@
+//! Constrained minimum snap (placeholder being written).
