@@ -62,6 +62,19 @@ fn eval_1d(c: &[f64; NCOEF], tau: f64, deriv: usize) -> f64 {
     acc
 }
 
+/// The linear map from power coefficients (degree `n`) to Bernstein coefficients on `[t0, t1]`:
+/// `m[j][k]` is the weight of coefficient k in control point j.
+pub fn power_to_bernstein(n: usize, t0: f64, t1: f64) -> Vec<Vec<f64>> {
+    let columns: Vec<Vec<f64>> = (0..=n)
+        .map(|k| {
+            let mut unit = vec![0.0; n + 1];
+            unit[k] = 1.0;
+            bernstein_1d(&unit, t0, t1)
+        })
+        .collect();
+    (0..=n).map(|j| (0..=n).map(|k| columns[k][j]).collect()).collect()
+}
+
 /// Bernstein coefficients of the polynomial `Σ a_k τ^k` restricted to `τ ∈ [t0, t1]`.
 fn bernstein_1d(a: &[f64], t0: f64, t1: f64) -> Vec<f64> {
     let n = a.len() - 1;
