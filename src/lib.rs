@@ -15,7 +15,10 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod bench;
+pub mod dataset;
 pub mod fence;
 pub mod kineme;
+pub mod plan;
 pub mod plot;
 pub mod traj;

@@ -15,7 +15,7 @@ use std::path::Path;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::poly::{Piece, PiecewisePoly};
+use super::poly::{bernstein_1d, derivative_coeffs, poly_mul, Piece, PiecewisePoly};
 
 /// Standard gravity [m/s²].
 pub const G: f64 = 9.80665;
@@ -313,11 +313,30 @@ impl Quantity for BodyRate {
         (j - z * j.dot(&z)).norm() / f.norm()
     }
     fn upper_bound(&self, piece: &Piece, t0: f64, t1: f64) -> f64 {
+        // |ω_xy| = |j × f| / |f|²; j × f is a polynomial (degree 5 + 6), bounded by its Bernstein
+        // control points, so the bound tightens to the true value as intervals shrink.
         let f_lo = thrust_lower_bound(piece, t0, t1, self.g);
         if f_lo <= 0.0 {
             return f64::INFINITY;
         }
-        max_norm(&piece.bernstein(3, t0, t1), Vector3::zeros()) / f_lo
+        let j: Vec<Vec<f64>> = (0..3).map(|ax| derivative_coeffs(&piece.coeffs[ax], 3)).collect();
+        let f: Vec<Vec<f64>> = (0..3)
+            .map(|ax| {
+                let mut a = derivative_coeffs(&piece.coeffs[ax], 2);
+                a[0] -= self.g[ax];
+                a
+            })
+            .collect();
+        let cross_axis = |u: usize, v: usize| -> Vec<f64> {
+            let (p, q) = (poly_mul(&j[u], &f[v]), poly_mul(&j[v], &f[u]));
+            let diff: Vec<f64> = p.iter().zip(&q).map(|(x, y)| x - y).collect();
+            bernstein_1d(&diff, t0, t1)
+        };
+        let (cx, cy, cz) = (cross_axis(1, 2), cross_axis(2, 0), cross_axis(0, 1));
+        let cross_max = (0..cx.len())
+            .map(|i| Vector3::new(cx[i], cy[i], cz[i]).norm())
+            .fold(0.0, f64::max);
+        cross_max / (f_lo * f_lo)
     }
 }
 

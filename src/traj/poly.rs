@@ -75,8 +75,8 @@ pub fn power_to_bernstein(n: usize, t0: f64, t1: f64) -> Vec<Vec<f64>> {
     (0..=n).map(|j| (0..=n).map(|k| columns[k][j]).collect()).collect()
 }
 
-/// Bernstein coefficients of the polynomial `Σ a_k τ^k` restricted to `τ ∈ [t0, t1]`.
-fn bernstein_1d(a: &[f64], t0: f64, t1: f64) -> Vec<f64> {
+/// Bernstein coefficients of the polynomial `Σ a_k τ^k` (any degree) restricted to `τ ∈ [t0, t1]`.
+pub fn bernstein_1d(a: &[f64], t0: f64, t1: f64) -> Vec<f64> {
     let n = a.len() - 1;
     let h = t1 - t0;
     // Re-expand around t0 and scale to s ∈ [0, 1]: q(s) = p(t0 + h s) = Σ b_k s^k.
@@ -99,6 +99,17 @@ fn bernstein_1d(a: &[f64], t0: f64, t1: f64) -> Vec<f64> {
                 .sum()
         })
         .collect()
+}
+
+/// Coefficients of the product of two polynomials in the power basis.
+pub fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; a.len() + b.len() - 1];
+    for (i, x) in a.iter().enumerate() {
+        for (j, y) in b.iter().enumerate() {
+            out[i + j] += x * y;
+        }
+    }
+    out
 }
 
 fn binomial(n: usize, k: usize) -> f64 {
