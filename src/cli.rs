@@ -51,13 +51,13 @@ pub struct PlanArgs {
     #[arg(long)]
     pub shape: Option<String>,
     /// Size [m]: the largest distance between two points of the path.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub size: Option<f64>,
     /// Plane normal as x,y,z in LOCAL_NED (need not be unit), e.g. 0,1,0 for a plane facing east.
     #[arg(long, allow_hyphen_values = true)]
     pub normal: Option<String>,
     /// Duration T_exec [s].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub duration: Option<f64>,
     /// In-plane rotation [deg].
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]

@@ -117,8 +117,10 @@ impl PlanReport {
         let t: Vec<f64> = data.iter().map(|d| d.0).collect();
         let speed: Vec<f64> = data.iter().map(|d| d.1[1].norm()).collect();
         let (thrust, rate): (Vec<f64>, Vec<f64>) = data.iter().map(|d| thrust_and_rate(&d.1)).unzip();
-        let points: Vec<_> = data.iter().map(|d| nalgebra::Point3::from(d.1[0])).collect();
-        let waypoints = self.spec.waypoints();
+        // The view draws +z up the page: show north, east, up.
+        let nea = |p: &Vector3<f64>| nalgebra::Point3::new(p.x, p.y, -p.z);
+        let points: Vec<_> = data.iter().map(|d| nea(&d.1[0])).collect();
+        let waypoints: Vec<_> = self.spec.waypoints().iter().map(|w| nea(&w.coords)).collect();
         let mut svg = Svg::new(900.0, 640.0);
         let verdict = if self.accepted() { "accepted" } else { "REFUSED" };
         svg.view3d(
@@ -136,7 +138,7 @@ impl PlanReport {
                     width: 0.7,
                 },
             ],
-            ["N", "E", "D"],
+            ["N", "E", "up"],
         );
         let panels = [
             ("speed [m/s]", &speed, limits.speed_max_m_s, None),

@@ -130,11 +130,12 @@ impl Svg {
     /// labelled by `axis_names` (e.g. north, east, down).
     pub fn view3d(&mut self, rect: (f64, f64, f64, f64), title: &str, paths: &[Path3], axis_names: [&str; 3]) {
         let (x0, y0, w, h) = rect;
-        // Isometric projection: x to the lower left, y to the lower right, z up the page.
+        // Isometric projection: x to the lower left, y to the lower right, z up the page (SVG's
+        // y axis points down, hence the signs).
         let project = |p: &Point3<f64>| -> (f64, f64) {
             let c = 30f64.to_radians().cos();
             let s = 30f64.to_radians().sin();
-            ((p.y - p.x) * c, -(p.z) + (p.x + p.y) * s)
+            ((p.y - p.x) * c, -p.z + (p.x + p.y) * s)
         };
         let projected: Vec<Vec<(f64, f64)>> = paths.iter().map(|p| p.points.iter().map(project).collect()).collect();
         let (umin, umax) = extent(projected.iter().flatten().map(|q| q.0));
