@@ -9,7 +9,9 @@ fn solve_per_shape(c: &mut Criterion) {
     for case in minsnap_cases() {
         let w: Vec<Point3<f64>> = case.waypoints.iter().map(|p| Point3::from(*p)).collect();
         let t = case.segment_times.clone();
-        group.bench_function(&case.shape, |b| b.iter(|| minsnap::solve(std::hint::black_box(&w), &t).unwrap()));
+        group.bench_function(&case.shape, |b| {
+            b.iter(|| minsnap::solve(std::hint::black_box(&w), &t).unwrap())
+        });
     }
     group.finish();
 }

@@ -14,9 +14,9 @@ use crate::traj::minsnap;
 pub struct MinSnapCase {
     /// Shape name.
     pub shape: String,
-    /// Waypoints [m].
+    /// Waypoints (m).
     pub waypoints: Vec<[f64; 3]>,
-    /// Segment times [s].
+    /// Segment times (s).
     pub segment_times: Vec<f64>,
 }
 
@@ -26,8 +26,15 @@ pub fn minsnap_cases() -> Vec<MinSnapCase> {
     Shape::ALL
         .into_iter()
         .map(|shape| {
-            let spec = KinemeSpec::new(shape, 0.6, Vector3::y(), 0.0, 8.0, Point3::new(0.0, 0.0, -1.25))
-                .expect("valid benchmark spec");
+            let spec = KinemeSpec::new(
+                shape,
+                0.6,
+                Vector3::y(),
+                0.0,
+                8.0,
+                Point3::new(0.0, 0.0, -1.25),
+            )
+            .expect("valid benchmark spec");
             let w = spec.waypoints();
             MinSnapCase {
                 shape: shape.name().to_string(),
@@ -44,7 +51,7 @@ pub struct MinSnapTiming {
     /// The problem.
     #[serde(flatten)]
     pub case: MinSnapCase,
-    /// Median wall time of one solve [s].
+    /// Median wall time of one solve (s).
     pub rust_solve_s: f64,
     /// Snap cost of the solution.
     pub rust_snap_cost: f64,
@@ -61,12 +68,15 @@ pub fn time_minsnap(repeats: usize) -> Vec<MinSnapTiming> {
             let traj = minsnap::solve(&w, t).expect("benchmark case solves");
             let probe = Instant::now();
             std::hint::black_box(minsnap::solve(&w, t).expect("solves"));
-            let batch = ((2e-3 / probe.elapsed().as_secs_f64().max(1e-9)) as usize).clamp(1, 100_000);
+            let batch =
+                ((2e-3 / probe.elapsed().as_secs_f64().max(1e-9)) as usize).clamp(1, 100_000);
             let mut per_solve: Vec<f64> = (0..repeats.max(1))
                 .map(|_| {
                     let start = Instant::now();
                     for _ in 0..batch {
-                        std::hint::black_box(minsnap::solve(std::hint::black_box(&w), t).expect("solves"));
+                        std::hint::black_box(
+                            minsnap::solve(std::hint::black_box(&w), t).expect("solves"),
+                        );
                     }
                     start.elapsed().as_secs_f64() / batch as f64
                 })

@@ -34,7 +34,7 @@ pub enum Command {
     /// Plan one kineme: exact minimum snap, feasibility and geofence gate, CSV and SVG.
     ///
     /// Exit status: 0 accepted, 2 refused (the reasons are printed), 1 bad input.
-    Plan(PlanArgs),
+    Plan(Box<PlanArgs>),
     /// Time the exact min-snap solve per shape and write the cases as JSON (used by
     /// tools/bench/minsnap_compare.py, which solves the same cases with the Python package).
     BenchMinsnap(BenchMinsnapArgs),
@@ -115,17 +115,33 @@ impl PlanArgs {
     /// The spec from the TOML file or from the flags.
     fn spec(&self) -> Result<KinemeSpec> {
         if let Some(path) = &self.spec {
-            let spec: KinemeSpec =
-                toml::from_str(&read(path)?).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
-            return spec.validated().with_context(|| format!("{}", path.display()));
+            let spec: KinemeSpec = toml::from_str(&read(path)?)
+                .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+            return spec
+                .validated()
+                .with_context(|| format!("{}", path.display()));
         }
         let missing = |flag: &str| anyhow::anyhow!("missing --{flag} (or give --spec FILE)");
-        let shape: Shape = self.shape.as_deref().ok_or_else(|| missing("shape"))?.parse()?;
+        let shape: Shape = self
+            .shape
+            .as_deref()
+            .ok_or_else(|| missing("shape"))?
+            .parse()?;
         let size = self.size.ok_or_else(|| missing("size"))?;
-        let normal = parse_vec3(self.normal.as_deref().ok_or_else(|| missing("normal"))?, "normal")?;
+        let normal = parse_vec3(
+            self.normal.as_deref().ok_or_else(|| missing("normal"))?,
+            "normal",
+        )?;
         let duration = self.duration.ok_or_else(|| missing("duration"))?;
         let centre = Point3::from(parse_vec3(&self.centre, "centre")?);
-        Ok(KinemeSpec::new(shape, size, normal, self.angle_deg.to_radians(), duration, centre)?)
+        Ok(KinemeSpec::new(
+            shape,
+            size,
+            normal,
+            self.angle_deg.to_radians(),
+            duration,
+            centre,
+        )?)
     }
 
     /// Converts the flags into a plan request.

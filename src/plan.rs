@@ -16,6 +16,10 @@ use crate::traj::minsnap::MinSnapError;
 use crate::traj::qp::{self, Constraints, QpOutcome};
 use crate::traj::PiecewisePoly;
 
+/// Extra margin given to the QP's halfspaces (m), so that the solver's tolerance on an active
+/// constraint cannot turn into a tiny breach in the rigorous fence check afterwards.
+const QP_EXTRA_MARGIN_M: f64 = 0.01;
+
 /// Everything a plan needs.
 pub struct PlanRequest {
     /// The kineme, in LOCAL_NED.
@@ -60,7 +64,7 @@ pub struct PlanReport {
     pub feasibility: FeasibilityReport,
     /// Geofence containment of `trajectory`.
     pub fence: FenceVerdict,
-    /// The fence margin used [m].
+    /// The fence margin used (m).
     pub fence_margin_m: f64,
     /// What the constrained re-solve did.
     pub rescue: Rescue,
@@ -88,7 +92,9 @@ impl PlanReport {
             )),
         }
         if let Some(t) = self.feasible_duration_s {
-            out.push(format!("the same kineme is dynamically feasible with a duration of {t:.2} s or more"));
+            out.push(format!(
+                "the same kineme is dynamically feasible with a duration of {t:.2} s or more"
+            ));
         }
         out
     }
@@ -116,16 +122,29 @@ impl PlanReport {
         let data: Vec<(f64, [Vector3<f64>; 4])> = samples(&self.trajectory, 100.0).collect();
         let t: Vec<f64> = data.iter().map(|d| d.0).collect();
         let speed: Vec<f64> = data.iter().map(|d| d.1[1].norm()).collect();
-        let (thrust, rate): (Vec<f64>, Vec<f64>) = data.iter().map(|d| thrust_and_rate(&d.1)).unzip();
+        let (thrust, rate): (Vec<f64>, Vec<f64>) =
+            data.iter().map(|d| thrust_and_rate(&d.1)).unzip();
         // The view draws +z up the page: show north, east, up.
         let nea = |p: &Vector3<f64>| nalgebra::Point3::new(p.x, p.y, -p.z);
         let points: Vec<_> = data.iter().map(|d| nea(&d.1[0])).collect();
-        let waypoints: Vec<_> = self.spec.waypoints().iter().map(|w| nea(&w.coords)).collect();
+        let waypoints: Vec<_> = self
+            .spec
+            .waypoints()
+            .iter()
+            .map(|w| nea(&w.coords))
+            .collect();
         let mut svg = Svg::new(900.0, 640.0);
-        let verdict = if self.accepted() { "accepted" } else { "REFUSED" };
+        let verdict = if self.accepted() {
+            "accepted"
+        } else {
+            "REFUSED"
+        };
         svg.view3d(
             (0.0, 0.0, 420.0, 640.0),
-            &format!("{} {:.2} m, {:.1} s: {verdict}", self.spec.shape, self.spec.size_m, self.spec.duration_s),
+            &format!(
+                "{} {:.2} m, {:.1} s: {verdict}",
+                self.spec.shape, self.spec.size_m, self.spec.duration_s
+            ),
             &[
                 Path3 {
                     points: &points,
@@ -141,9 +160,14 @@ impl PlanReport {
             ["N", "E", "up"],
         );
         let panels = [
-            ("speed [m/s]", &speed, limits.speed_max_m_s, None),
-            ("thrust [g]", &thrust, limits.thrust_max_g, Some(limits.thrust_min_g)),
-            ("body rate [deg/s]", &rate, limits.body_rate_max_deg_s, None),
+            ("speed (m/s)", &speed, limits.speed_max_m_s, None),
+            (
+                "thrust [g]",
+                &thrust,
+                limits.thrust_max_g,
+                Some(limits.thrust_min_g),
+            ),
+            ("body rate (deg/s)", &rate, limits.body_rate_max_deg_s, None),
         ];
         for (i, (title, y, hi, lo)) in panels.into_iter().enumerate() {
             let mut lims = vec![(hi, format!("limit {hi}"))];
@@ -168,7 +192,10 @@ impl PlanReport {
     }
 }
 
-fn samples(traj: &PiecewisePoly, rate_hz: f64) -> impl Iterator<Item = (f64, [Vector3<f64>; 4])> + '_ {
+fn samples(
+    traj: &PiecewisePoly,
+    rate_hz: f64,
+) -> impl Iterator<Item = (f64, [Vector3<f64>; 4])> + '_ {
     let n = (traj.duration() * rate_hz).ceil() as usize;
     (0..=n).map(move |i| {
         let t = (i as f64 / rate_hz).min(traj.duration());
@@ -176,12 +203,15 @@ fn samples(traj: &PiecewisePoly, rate_hz: f64) -> impl Iterator<Item = (f64, [Ve
     })
 }
 
-/// Mass-normalised thrust [g] and body rate [deg/s] of a flat state in NED.
+/// Mass-normalised thrust [g] and body rate (deg/s) of a flat state in NED.
 fn thrust_and_rate(s: &[Vector3<f64>; 4]) -> (f64, f64) {
     let f = s[2] - feasibility::gravity_ned();
     let z = f.normalize();
     let j_perp = s[3] - z * s[3].dot(&z);
-    (f.norm() / feasibility::G, (j_perp.norm() / f.norm()).to_degrees())
+    (
+        f.norm() / feasibility::G,
+        (j_perp.norm() / f.norm()).to_degrees(),
+    )
 }
 
 /// Plans a kineme: solve, check, rescue with the constrained QP when the fence or the speed limit
@@ -191,7 +221,13 @@ pub fn plan(req: &PlanRequest) -> Result<PlanReport, MinSnapError> {
     let margin = req.fence.margin_m();
     let waypoints = req.spec.waypoints();
     let start = Instant::now();
-    let unconstrained = solve_allocated(&waypoints, req.spec.duration_s, req.allocation, &req.limits, gravity)?;
+    let unconstrained = solve_allocated(
+        &waypoints,
+        req.spec.duration_s,
+        req.allocation,
+        &req.limits,
+        gravity,
+    )?;
     let solve_time = start.elapsed();
     let mut trajectory = unconstrained.clone();
     let mut feas = feasibility::check(&trajectory, &req.limits, gravity);
@@ -200,7 +236,7 @@ pub fn plan(req: &PlanRequest) -> Result<PlanReport, MinSnapError> {
     let needs_rescue = !fence.is_inside() || !feas.get(Limit::Speed).ok;
     let rescue = if !needs_rescue {
         Rescue::NotNeeded
-    } else if let Some(halfspaces) = req.fence.halfspaces(margin) {
+    } else if let Some(halfspaces) = req.fence.halfspaces(margin + QP_EXTRA_MARGIN_M) {
         let times: Vec<f64> = unconstrained.pieces().iter().map(|p| p.duration).collect();
         let constraints = Constraints {
             halfspaces,
@@ -209,7 +245,11 @@ pub fn plan(req: &PlanRequest) -> Result<PlanReport, MinSnapError> {
         };
         let t0 = Instant::now();
         match qp::solve_constrained(&waypoints, &times, &constraints) {
-            Ok(QpOutcome::Solved { trajectory: constrained, snap_cost, .. }) => {
+            Ok(QpOutcome::Solved {
+                trajectory: constrained,
+                snap_cost,
+                ..
+            }) => {
                 let time = t0.elapsed();
                 trajectory = constrained;
                 feas = feasibility::check(&trajectory, &req.limits, gravity);
@@ -271,9 +311,18 @@ impl fmt::Display for PlanReport {
         )?;
         match &self.rescue {
             Rescue::NotNeeded => {}
-            Rescue::NotExpressible => writeln!(f, "rescue   not tried: the fence is not a single convex region")?,
-            Rescue::Failed(why) => writeln!(f, "rescue   constrained QP found no trajectory ({why})")?,
-            Rescue::Solved { unconstrained_cost, constrained_cost, time } => writeln!(
+            Rescue::NotExpressible => writeln!(
+                f,
+                "rescue   not tried: the fence is not a single convex region"
+            )?,
+            Rescue::Failed(why) => {
+                writeln!(f, "rescue   constrained QP found no trajectory ({why})")?
+            }
+            Rescue::Solved {
+                unconstrained_cost,
+                constrained_cost,
+                time,
+            } => writeln!(
                 f,
                 "rescue   constrained QP in {:.1} ms: snap cost {:.4e} (unconstrained {:.4e})",
                 time.as_secs_f64() * 1e3,
@@ -282,7 +331,11 @@ impl fmt::Display for PlanReport {
             )?,
         }
         writeln!(f)?;
-        writeln!(f, "  {:<16} {:>10} {:>12} {:>10} {:>8}  {}", "check", "peak", "certified", "limit", "at [s]", "ok")?;
+        writeln!(
+            f,
+            "  {:<16} {:>10} {:>12} {:>10} {:>8}  ok",
+            "check", "peak", "certified", "limit", "at (s)"
+        )?;
         for c in &self.feasibility.checks {
             let (name, unit) = c.limit.label();
             writeln!(
@@ -297,16 +350,28 @@ impl fmt::Display for PlanReport {
             )?;
         }
         match &self.fence {
-            FenceVerdict::Inside { min_clearance_m, at_s, certified_min_m } => writeln!(
+            FenceVerdict::Inside {
+                min_clearance_m,
+                at_s,
+                certified_min_m,
+            } => writeln!(
                 f,
                 "  {:<16} {:>10.3} {:>12.3} {:>10.3} {:>8.2}  yes   m",
                 "fence clearance", min_clearance_m, certified_min_m, self.fence_margin_m, at_s
             )?,
-            _ => writeln!(f, "  {:<16} {:>10} {:>12} {:>10.3} {:>8}  NO    m", "fence clearance", "-", "-", self.fence_margin_m, "-")?,
+            _ => writeln!(
+                f,
+                "  {:<16} {:>10} {:>12} {:>10.3} {:>8}  NO    m",
+                "fence clearance", "-", "-", self.fence_margin_m, "-"
+            )?,
         }
         writeln!(f)?;
         if self.accepted() {
-            writeln!(f, "verdict  ACCEPTED: feasible and inside the fence over the whole {:.2} s", self.trajectory.duration())
+            writeln!(
+                f,
+                "verdict  ACCEPTED: feasible and inside the fence over the whole {:.2} s",
+                self.trajectory.duration()
+            )
         } else {
             writeln!(f, "verdict  REFUSED:")?;
             for r in self.reasons() {

@@ -7,7 +7,8 @@ use nalgebra::Point3;
 
 /// Colours for successive series (colour-blind-safe palette).
 pub const PALETTE: [&str; 10] = [
-    "#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442", "#000000", "#999999", "#882255",
+    "#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442", "#000000",
+    "#999999", "#882255",
 ];
 
 /// One line of a time plot.
@@ -73,7 +74,11 @@ impl Svg {
         for (x, y) in pts {
             let _ = write!(d, "{x:.2},{y:.2} ");
         }
-        let dash = if dash { r#" stroke-dasharray="6,4""# } else { "" };
+        let dash = if dash {
+            r#" stroke-dasharray="6,4""#
+        } else {
+            ""
+        };
         let _ = writeln!(
             self.body,
             r#"<polyline points="{d}" fill="none" stroke="{colour}" stroke-width="{width}"{dash}/>"#
@@ -106,8 +111,20 @@ impl Svg {
         for (v, anchor, x) in [(ymin, "end", x0 + 46.0), (ymax, "end", x0 + 46.0)] {
             self.text(x, sy(v) + 4.0, 10.0, anchor, &format!("{v:.3}"));
         }
-        self.text(sx(xmin), y0 + h - 10.0, 10.0, "start", &format!("{xmin:.2}"));
-        self.text(sx(xmax), y0 + h - 10.0, 10.0, "end", &format!("{xmax:.2} s"));
+        self.text(
+            sx(xmin),
+            y0 + h - 10.0,
+            10.0,
+            "start",
+            &format!("{xmin:.2}"),
+        );
+        self.text(
+            sx(xmax),
+            y0 + h - 10.0,
+            10.0,
+            "end",
+            &format!("{xmax:.2} s"),
+        );
         for (v, label) in &panel.limits {
             self.polyline(&[(sx(xmin), sy(*v)), (sx(xmax), sy(*v))], "#d00", 1.0, true);
             self.text(sx(xmax) - 4.0, sy(*v) - 4.0, 10.0, "end", label);
@@ -115,7 +132,13 @@ impl Svg {
         for (i, s) in panel.series.iter().enumerate() {
             let pts: Vec<(f64, f64)> = s.x.iter().zip(s.y).map(|(&x, &y)| (sx(x), sy(y))).collect();
             self.polyline(&pts, s.colour, 1.5, false);
-            self.text(x0 + w - 12.0, y0 + 34.0 + 13.0 * i as f64, 10.0, "end", s.label);
+            self.text(
+                x0 + w - 12.0,
+                y0 + 34.0 + 13.0 * i as f64,
+                10.0,
+                "end",
+                s.label,
+            );
             let _ = writeln!(
                 self.body,
                 r#"<rect x="{:.1}" y="{:.1}" width="8" height="3" fill="{}"/>"#,
@@ -128,7 +151,13 @@ impl Svg {
 
     /// Draws 3-D paths in an isometric view inside the rectangle (x0, y0, w, h), with axis arrows
     /// labelled by `axis_names` (e.g. north, east, down).
-    pub fn view3d(&mut self, rect: (f64, f64, f64, f64), title: &str, paths: &[Path3], axis_names: [&str; 3]) {
+    pub fn view3d(
+        &mut self,
+        rect: (f64, f64, f64, f64),
+        title: &str,
+        paths: &[Path3],
+        axis_names: [&str; 3],
+    ) {
         let (x0, y0, w, h) = rect;
         // Isometric projection: x to the lower left, y to the lower right, z up the page (SVG's
         // y axis points down, hence the signs).
@@ -137,10 +166,14 @@ impl Svg {
             let s = 30f64.to_radians().sin();
             ((p.y - p.x) * c, -p.z + (p.x + p.y) * s)
         };
-        let projected: Vec<Vec<(f64, f64)>> = paths.iter().map(|p| p.points.iter().map(project).collect()).collect();
+        let projected: Vec<Vec<(f64, f64)>> = paths
+            .iter()
+            .map(|p| p.points.iter().map(project).collect())
+            .collect();
         let (umin, umax) = extent(projected.iter().flatten().map(|q| q.0));
         let (vmin, vmax) = extent(projected.iter().flatten().map(|q| q.1));
-        let scale = ((w - 40.0) / (umax - umin).max(1e-9)).min((h - 60.0) / (vmax - vmin).max(1e-9));
+        let scale =
+            ((w - 40.0) / (umax - umin).max(1e-9)).min((h - 60.0) / (vmax - vmin).max(1e-9));
         let map = |(u, v): (f64, f64)| {
             (
                 x0 + w / 2.0 + (u - 0.5 * (umin + umax)) * scale,
@@ -189,7 +222,9 @@ impl Svg {
 fn extent(values: impl Iterator<Item = f64>) -> (f64, f64) {
     values
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        })
 }
 
 fn pad(lo: f64, hi: f64) -> (f64, f64) {
@@ -201,7 +236,9 @@ fn pad(lo: f64, hi: f64) -> (f64, f64) {
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 #[cfg(test)]
@@ -226,7 +263,11 @@ mod tests {
                 limits: vec![(2.5, "limit".into())],
             },
         );
-        let pts = [Point3::origin(), Point3::new(1.0, 0.0, 0.0), Point3::new(1.0, 1.0, 0.0)];
+        let pts = [
+            Point3::origin(),
+            Point3::new(1.0, 0.0, 0.0),
+            Point3::new(1.0, 1.0, 0.0),
+        ];
         svg.view3d(
             (0.0, 200.0, 400.0, 200.0),
             "path",
@@ -241,7 +282,11 @@ mod tests {
         assert!(doc.starts_with("<svg"));
         assert!(doc.contains("speed &lt;m/s&gt;"));
         assert!(doc.contains("stroke-dasharray"));
-        assert_eq!(doc.matches(PALETTE[2]).count(), 1, "one run per colour change");
+        assert_eq!(
+            doc.matches(PALETTE[2]).count(),
+            1,
+            "one run per colour change"
+        );
         assert!(doc.trim_end().ends_with("</svg>"));
     }
 }

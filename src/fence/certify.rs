@@ -1,7 +1,8 @@
 //! Whole-trajectory containment: a proof for every instant, not only for the samples.
 //!
 //! On a time interval a piece's path lies in the convex hull of its Bernstein control points
-//! ([`Piece::bernstein`](crate::traj::poly::Piece::bernstein)). Two lower bounds on a region's clearance over that hull follow:
+//! ([`crate::traj::poly::Piece::bernstein`]). Two lower bounds on a region's clearance over that
+//! hull follow:
 //! - convex inclusion zone: its signed distance is concave (the signed distance of a convex set is
 //!   convex with the opposite sign), so its minimum over the hull is reached at a control point;
 //! - any zone: signed distances are 1-Lipschitz, so over a ball (centre `c`, radius `r`) holding
@@ -20,13 +21,13 @@ use nalgebra::{Point3, Vector3};
 use super::{FenceVerdict, Geofence};
 use crate::traj::poly::{PiecewisePoly, NCOEF};
 
-/// Shortest interval that is still halved [s].
+/// Shortest interval that is still halved (s).
 pub const LEAF_S: f64 = 1e-3;
-/// Spacing of the samples that report the smallest clearance and the worst breach [s].
+/// Spacing of the samples that report the smallest clearance and the worst breach (s).
 pub const SAMPLE_DT_S: f64 = 0.01;
 
-/// Bernstein control points of one piece on one interval (positions, held as `Vector3` the way
-/// [`Piece::bernstein`](crate::traj::poly::Piece::bernstein) returns them, so that de Casteljau can average them).
+/// Bernstein control points of one piece on one interval: positions, held as `Vector3` the way
+/// `Piece::bernstein` returns them, so that de Casteljau can average them.
 type Hull = [Vector3<f64>; NCOEF];
 
 pub(super) fn check(fence: &Geofence, traj: &PiecewisePoly, margin_m: f64) -> FenceVerdict {
@@ -66,9 +67,9 @@ pub(super) fn check(fence: &Geofence, traj: &PiecewisePoly, margin_m: f64) -> Fe
 struct Search<'a> {
     fence: &'a Geofence,
     margin_m: f64,
-    /// Smallest lower bound over the proved intervals [m].
+    /// Smallest lower bound over the proved intervals (m).
     certified_min_m: f64,
-    /// First leaf that could not be settled: (start time [s], lower bound [m]).
+    /// First leaf that could not be settled: its start time (s) and lower bound (m).
     unproven: Option<(f64, f64)>,
 }
 
@@ -150,7 +151,7 @@ fn split(hull: &Hull) -> (Hull, Hull) {
     (left, right)
 }
 
-/// `(clearance [m], time [s])` every [`SAMPLE_DT_S`] from the start to the end, both included.
+/// `(clearance, time)`, in m and s, every [`SAMPLE_DT_S`] from the start to the end, both included.
 fn samples<'a>(
     fence: &'a Geofence,
     traj: &'a PiecewisePoly,

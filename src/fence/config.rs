@@ -25,7 +25,7 @@ use super::{Geofence, DEFAULT_MARGIN_M};
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FenceFile {
-    /// Distance [m] kept from every boundary by default; 0.3 when absent.
+    /// Distance (m) kept from every boundary by default; 0.3 when absent.
     #[serde(default = "default_margin")]
     margin_m: f64,
     /// Zones the vehicle must stay inside, all of them (each needs a finite altitude band).
@@ -44,18 +44,18 @@ fn default_margin() -> f64 {
 #[derive(Debug, Deserialize)]
 #[serde(tag = "type", rename_all = "lowercase", deny_unknown_fields)]
 enum ZoneSpec {
-    /// Axis-aligned box between two `LOCAL_NED` corners [m].
+    /// Axis-aligned box between two `LOCAL_NED` corners (m).
     Box {
         min_ned_m: [f64; 3],
         max_ned_m: [f64; 3],
     },
-    /// Polygon (north, east) [m] with an altitude band [m].
+    /// Polygon with (north, east) vertices and an altitude band, in metres.
     Polygon {
         vertices_ne_m: Vec<[f64; 2]>,
         min_alt_m: Option<f64>,
         max_alt_m: Option<f64>,
     },
-    /// Circle (north, east) [m] with an altitude band [m].
+    /// Circle with (north, east) centre, radius and altitude band, in metres.
     Circle {
         centre_ne_m: [f64; 2],
         radius_m: f64,

@@ -25,7 +25,7 @@ pub enum Problem {
         /// Its upper end.
         max: f64,
     },
-    /// A circle radius that is not a positive finite number [m].
+    /// A circle radius that is not a positive finite number (m).
     #[error("radius_m = {0} must be positive and finite")]
     BadRadius(f64),
     /// A coordinate is NaN or infinite.
@@ -34,7 +34,7 @@ pub enum Problem {
     /// An inclusion zone with an open altitude band (index in the inclusion list).
     #[error("inclusion zone {0} needs a finite altitude band (min_alt_m and max_alt_m)")]
     UnboundedInclusion(usize),
-    /// A margin that is negative or not finite [m].
+    /// A margin that is negative or not finite (m).
     #[error("margin_m = {0} must be finite and >= 0")]
     BadMargin(f64),
     /// No inclusion zone, so nothing bounds the flight.

@@ -8,7 +8,7 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 use super::error::Problem;
 
-/// An altitude interval [m]; altitude is `-z` (up from the `LOCAL_NED` origin).
+/// An altitude interval (m); altitude is `-z` (up from the `LOCAL_NED` origin).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AltBand {
     min_alt_m: f64,
@@ -22,7 +22,7 @@ impl AltBand {
         max_alt_m: f64::INFINITY,
     };
 
-    /// The band `min_alt_m..max_alt_m` [m]; either end may be infinite, and `min < max`.
+    /// The band `min_alt_m..max_alt_m` (m); either end may be infinite, and `min < max`.
     pub fn new(min_alt_m: f64, max_alt_m: f64) -> Result<Self, Problem> {
         if min_alt_m.is_nan() || max_alt_m.is_nan() || min_alt_m >= max_alt_m {
             return Err(Problem::EmptyInterval {
@@ -37,12 +37,12 @@ impl AltBand {
         })
     }
 
-    /// Lowest allowed altitude [m].
+    /// Lowest allowed altitude (m).
     pub fn min_alt_m(&self) -> f64 {
         self.min_alt_m
     }
 
-    /// Highest allowed altitude [m].
+    /// Highest allowed altitude (m).
     pub fn max_alt_m(&self) -> f64 {
         self.max_alt_m
     }
@@ -52,7 +52,7 @@ impl AltBand {
         self.min_alt_m.is_finite() && self.max_alt_m.is_finite()
     }
 
-    /// Signed distance [m] of altitude `alt_m` to the band's ends, positive inside.
+    /// Signed distance (m) of altitude `alt_m` to the band's ends, positive inside.
     fn signed_distance(&self, alt_m: f64) -> f64 {
         (alt_m - self.min_alt_m).min(self.max_alt_m - alt_m)
     }
@@ -61,7 +61,7 @@ impl AltBand {
 /// The geometry of a [`Region`], as validated by its constructor.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
-    /// Axis-aligned box between two `LOCAL_NED` corners [m].
+    /// Axis-aligned box between two `LOCAL_NED` corners (m).
     Box {
         /// Corner with the smallest north, east and down.
         min_ned_m: Point3<f64>,
@@ -70,17 +70,17 @@ pub enum Shape {
     },
     /// Vertical prism over a simple polygon.
     Polygon {
-        /// Vertices (north, east) [m], without a closing repeat, ordered so that the shoelace area
-        /// in (north, east) is positive (clockwise seen from above).
+        /// Vertices (north, east) in metres, without a closing repeat, ordered so that the
+        /// shoelace area in (north, east) is positive (clockwise seen from above).
         vertices_ne_m: Vec<Point2<f64>>,
         /// Altitude band of the prism.
         band: AltBand,
     },
     /// Vertical cylinder.
     Circle {
-        /// Centre (north, east) [m].
+        /// Centre (north, east) in metres.
         centre_ne_m: Point2<f64>,
-        /// Radius [m], > 0.
+        /// Radius (m), > 0.
         radius_m: f64,
         /// Altitude band of the cylinder.
         band: AltBand,
@@ -119,7 +119,7 @@ impl Region {
     }
 
     /// Vertical prism over a simple polygon (convex or not) given by its (north, east) vertices
-    /// [m] in either order. A closing vertex equal to the first is dropped.
+    /// in metres, in either order. A closing vertex equal to the first is dropped.
     pub fn polygon(vertices_ne_m: &[Point2<f64>], band: AltBand) -> Result<Self, Problem> {
         let vertices = simple_polygon(vertices_ne_m)?;
         let convex = is_convex(&vertices);
@@ -132,7 +132,7 @@ impl Region {
         })
     }
 
-    /// Vertical cylinder of `radius_m` > 0 around `centre_ne_m` (north, east) [m].
+    /// Vertical cylinder of `radius_m` > 0 around `centre_ne_m` (north, east), in metres.
     pub fn circle(centre_ne_m: Point2<f64>, radius_m: f64, band: AltBand) -> Result<Self, Problem> {
         if !(centre_ne_m.x.is_finite() && centre_ne_m.y.is_finite()) {
             return Err(Problem::NotFinite);
@@ -168,7 +168,7 @@ impl Region {
         }
     }
 
-    /// Exact signed Euclidean distance [m] from `p` (`LOCAL_NED`) to the region's boundary,
+    /// Exact signed Euclidean distance (m) from `p` (`LOCAL_NED`) to the region's boundary,
     /// positive inside.
     pub fn signed_distance(&self, p: &Point3<f64>) -> f64 {
         let ne = Point2::new(p.x, p.y);
@@ -374,7 +374,8 @@ fn prism_halfspaces(v: &[Point2<f64>], band: &AltBand, margin_m: f64) -> Vec<(Ve
             (n, n.x * a.x + n.y * a.y - margin_m)
         })
         .collect();
-    // altitude <= max - margin  <=>  -z <= max - margin; altitude >= min + margin <=> z <= -(min + margin).
+    // altitude <= max - margin  <=>  -z <= max - margin;
+    // altitude >= min + margin  <=>   z <= -(min + margin).
     out.push((-Vector3::z(), band.max_alt_m - margin_m));
     out.push((Vector3::z(), -(band.min_alt_m + margin_m)));
     out

@@ -3,8 +3,8 @@
 //! A [`Geofence`] is a list of inclusion zones, a list of exclusion zones and a margin. The allowed
 //! set is the intersection of the inclusion zones minus every exclusion zone. Intersection, not
 //! union, because it is the stricter of the two autopilot rules: ArduPilot intersects inclusion
-//! zones by default (`FENCE_OPTIONS` bit `INCLUSION_UNION` off) while PX4 requires only one of them,
-//! so a trajectory inside the intersection passes both.
+//! zones by default (its `FENCE_OPTIONS` flag `INCLUSION_UNION` off) while PX4 requires only one
+//! of them, so a trajectory inside the intersection passes both.
 //!
 //! [`Geofence::clearance`] is the signed distance to the allowed set's boundary, positive inside,
 //! and [`Geofence::check_trajectory`] proves a whole [`PiecewisePoly`] inside, for every instant.
@@ -45,7 +45,7 @@ pub use error::{FenceError, Problem};
 pub use geometry::{AltBand, Region, Shape};
 pub use qgc::{from_qgc_plan, GeoOrigin};
 
-/// Margin [m] when a fence file names none.
+/// Margin (m) when a fence file names none.
 pub const DEFAULT_MARGIN_M: f64 = 0.3;
 
 /// Inclusion and exclusion zones plus a margin; see the module docs for the semantics.
@@ -62,30 +62,30 @@ pub struct Geofence {
 pub enum FenceVerdict {
     /// Proved: at every instant the clearance is at least the margin.
     Inside {
-        /// Smallest clearance at the samples every [`SAMPLE_DT_S`] [m]: the true minimum lies
+        /// Smallest clearance at the samples every [`SAMPLE_DT_S`] (m): the true minimum lies
         /// between `certified_min_m` and this.
         min_clearance_m: f64,
-        /// Time of that sample [s].
+        /// Time of that sample (s).
         at_s: f64,
-        /// Certified lower bound on the clearance over the whole duration [m], >= the margin.
+        /// Certified lower bound on the clearance over the whole duration (m), >= the margin.
         certified_min_m: f64,
     },
     /// A sampled point closer than the margin to the fence (or outside it).
     Breach {
-        /// The first such time found [s], within [`LEAF_S`] of the first crossing.
+        /// The first such time found (s), within [`LEAF_S`] of the first crossing.
         at_s: f64,
-        /// Position there (`LOCAL_NED`) [m].
+        /// Position there, `LOCAL_NED` (m).
         point: Point3<f64>,
-        /// How far the point is past the fence shrunk by the margin [m], > 0.
+        /// How far the point is past the fence shrunk by the margin (m), > 0.
         by_m: f64,
-        /// The largest such overshoot over the samples every [`SAMPLE_DT_S`] [m].
+        /// The largest such overshoot over the samples every [`SAMPLE_DT_S`] (m).
         worst_by_m: f64,
     },
     /// Bisection reached [`LEAF_S`] without proof either way (the path grazes the margin).
     Unproven {
-        /// Start of the first unsettled interval [s].
+        /// Start of the first unsettled interval (s).
         at_s: f64,
-        /// Lower bound on the clearance over that interval [m], below the margin.
+        /// Lower bound on the clearance over that interval (m), below the margin.
         lower_bound_m: f64,
     },
 }
@@ -99,7 +99,7 @@ impl FenceVerdict {
 
 impl Geofence {
     /// A fence from validated zones. Needs at least one inclusion zone, each bounded (a finite
-    /// altitude band), and a finite margin >= 0 [m].
+    /// altitude band), and a finite margin >= 0 (m).
     pub fn new(
         inclusion: Vec<Region>,
         exclusion: Vec<Region>,
@@ -137,12 +137,12 @@ impl Geofence {
         &self.exclusion
     }
 
-    /// The fence's own margin [m], for callers without a better one.
+    /// The fence's own margin (m), for callers without a better one.
     pub fn margin_m(&self) -> f64 {
         self.margin_m
     }
 
-    /// Signed distance [m] from `p` (`LOCAL_NED`) to the boundary of the allowed set, positive
+    /// Signed distance (m) from `p` (`LOCAL_NED`) to the boundary of the allowed set, positive
     /// inside. Exact inside; outside, minus the largest single-zone violation, so its magnitude
     /// never exceeds the distance back into the allowed set.
     pub fn clearance(&self, p: &Point3<f64>) -> f64 {
@@ -151,12 +151,12 @@ impl Geofence {
         inside.chain(outside).fold(f64::INFINITY, f64::min)
     }
 
-    /// Whether `p` (`LOCAL_NED`) is inside with at least `margin_m` [m] to spare.
+    /// Whether `p` (`LOCAL_NED`) is inside with at least `margin_m` (m) to spare.
     pub fn contains(&self, p: &Point3<f64>, margin_m: f64) -> bool {
         self.clearance(p) >= margin_m
     }
 
-    /// Proves, or refutes, that `traj` keeps at least `margin_m` [m] clearance over its whole
+    /// Proves, or refutes, that `traj` keeps at least `margin_m` (m) clearance over its whole
     /// duration, not only at samples. Each piece's path lies in the convex hull of its Bernstein
     /// control points; an interval is proved when a lower bound on the clearance over that hull
     /// reaches the margin, and halved (down to [`LEAF_S`]) when not, sampling as it goes to find

@@ -1,5 +1,5 @@
 //! Import of the `geoFence` section of a QGroundControl `.plan` file (JSON, `geoFence.version`
-//! 2: `polygons` of `[lat, lon]` vertices and `circles` with `center` and `radius` [m], each
+//! 2: `polygons` of `[lat, lon]` vertices and `circles` with `center` and `radius` (m), each
 //! with an `inclusion` flag).
 //!
 //! Coordinates are projected onto the local tangent plane at the origin, equirectangular with
@@ -16,7 +16,7 @@ use super::error::{FenceError, Problem};
 use super::geometry::{AltBand, Region};
 use super::{Geofence, DEFAULT_MARGIN_M};
 
-/// WGS-84 semi-major axis [m].
+/// WGS-84 semi-major axis (m).
 const WGS84_A_M: f64 = 6_378_137.0;
 /// WGS-84 first eccentricity squared.
 const WGS84_E2: f64 = 6.694_379_990_141_316e-3;
@@ -24,23 +24,23 @@ const WGS84_E2: f64 = 6.694_379_990_141_316e-3;
 /// The geodetic position of the `LOCAL_NED` origin (usually the home position).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GeoOrigin {
-    /// Latitude [deg], WGS-84.
+    /// Latitude (deg), WGS-84.
     pub lat_deg: f64,
-    /// Longitude [deg], WGS-84.
+    /// Longitude (deg), WGS-84.
     pub lon_deg: f64,
-    /// Altitude above mean sea level [m].
+    /// Altitude above mean sea level (m).
     pub alt_m: f64,
 }
 
 impl GeoOrigin {
-    /// `LOCAL_NED` position [m] of the point at `lat_deg`, `lon_deg` and `alt_m` above mean sea
+    /// `LOCAL_NED` position (m) of the point at `lat_deg`, `lon_deg` and `alt_m` above mean sea
     /// level (tangent-plane projection, see the module docs).
     pub fn to_ned(&self, lat_deg: f64, lon_deg: f64, alt_m: f64) -> Point3<f64> {
         let ne = self.ne_of(lat_deg, lon_deg);
         Point3::new(ne.x, ne.y, self.alt_m - alt_m)
     }
 
-    /// (north, east) [m] of a latitude and longitude [deg].
+    /// (north, east) in metres of a latitude and longitude in degrees.
     fn ne_of(&self, lat_deg: f64, lon_deg: f64) -> Point2<f64> {
         let phi0 = self.lat_deg.to_radians();
         let w = 1.0 - WGS84_E2 * phi0.sin().powi(2);
@@ -91,7 +91,7 @@ struct PlanCircle {
 struct PlanCircleGeometry {
     /// `[lat_deg, lon_deg]`.
     center: [f64; 2],
-    /// Radius [m].
+    /// Radius (m).
     radius: f64,
 }
 

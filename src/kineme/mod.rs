@@ -35,16 +35,16 @@ pub enum KinemeError {
 pub struct KinemeSpec {
     /// The shape.
     pub shape: Shape,
-    /// Largest distance between two points of the path [m].
+    /// Largest distance between two points of the path (m).
     pub size_m: f64,
     /// Unit normal of the kineme's plane (right-hand rule of the traversal).
     pub normal: [f64; 3],
-    /// Rotation about the normal after alignment [rad].
+    /// Rotation about the normal after alignment (rad).
     #[serde(default)]
     pub angle_rad: f64,
-    /// Execution time T_exec [s].
+    /// Execution time T_exec (s).
     pub duration_s: f64,
-    /// Centre of the shape's bounding box [m].
+    /// Centre of the shape's bounding box (m).
     pub centre_m: [f64; 3],
 }
 
@@ -107,8 +107,9 @@ impl KinemeSpec {
     pub fn rotation(&self) -> Rotation3<f64> {
         let n = self.normal();
         // Shortest arc from +z; when the normal is -z that arc is not unique: turn about x.
-        let align = Rotation3::rotation_between(&Vector3::z(), &n)
-            .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let align = Rotation3::rotation_between(&Vector3::z(), &n).unwrap_or_else(|| {
+            Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        });
         Rotation3::from_axis_angle(&n, self.angle_rad) * align
     }
 
@@ -193,25 +194,44 @@ mod tests {
 
     #[test]
     fn exact_size_after_placement() {
-        let spec = KinemeSpec::new(Shape::Square, 0.8, Vector3::y(), 0.3, 6.0, Point3::origin()).unwrap();
+        let spec =
+            KinemeSpec::new(Shape::Square, 0.8, Vector3::y(), 0.3, 6.0, Point3::origin()).unwrap();
         let corners = spec.waypoints();
         assert!((diameter3(&corners) - 0.8).abs() < 1e-12);
     }
 
     #[test]
     fn antiparallel_normal_is_handled() {
-        let spec = KinemeSpec::new(Shape::Circle, 1.0, -Vector3::z(), 0.0, 6.0, Point3::origin()).unwrap();
+        let spec = KinemeSpec::new(
+            Shape::Circle,
+            1.0,
+            -Vector3::z(),
+            0.0,
+            6.0,
+            Point3::origin(),
+        )
+        .unwrap();
         let tn = traversal_normal(&spec.path());
         assert!(tn.normalize().dot(&-Vector3::z()) > 0.999);
     }
 
     #[test]
     fn bad_specs_are_refused() {
-        let ok = |s, d, n: Vector3<f64>| KinemeSpec::new(Shape::Star, s, n, 0.0, d, Point3::origin());
+        let ok =
+            |s, d, n: Vector3<f64>| KinemeSpec::new(Shape::Star, s, n, 0.0, d, Point3::origin());
         assert_eq!(ok(-1.0, 5.0, Vector3::z()), Err(KinemeError::BadSize(-1.0)));
-        assert_eq!(ok(1.0, 0.0, Vector3::z()), Err(KinemeError::BadDuration(0.0)));
-        assert!(matches!(ok(1.0, 5.0, Vector3::zeros()), Err(KinemeError::BadNormal(_))));
-        assert!(matches!(ok(f64::NAN, 5.0, Vector3::z()), Err(KinemeError::BadSize(_))));
+        assert_eq!(
+            ok(1.0, 0.0, Vector3::z()),
+            Err(KinemeError::BadDuration(0.0))
+        );
+        assert!(matches!(
+            ok(1.0, 5.0, Vector3::zeros()),
+            Err(KinemeError::BadNormal(_))
+        ));
+        assert!(matches!(
+            ok(f64::NAN, 5.0, Vector3::z()),
+            Err(KinemeError::BadSize(_))
+        ));
     }
 
     #[test]

@@ -146,7 +146,10 @@ impl Shape {
             Shape::Heart => {
                 // Classic heart curve, traversed counter-clockwise (hence the minus on x).
                 let x = 16.0 * t.sin().powi(3);
-                let y = 13.0 * t.cos() - 5.0 * (2.0 * t).cos() - 2.0 * (3.0 * t).cos() - (4.0 * t).cos();
+                let y = 13.0 * t.cos()
+                    - 5.0 * (2.0 * t).cos()
+                    - 2.0 * (3.0 * t).cos()
+                    - (4.0 * t).cos();
                 Point2::new(-x, y)
             }
             Shape::Lemniscate => {
@@ -241,7 +244,10 @@ pub fn diameter(points: &[Point2<f64>]) -> f64 {
 /// bounding box is centred on the origin.
 fn normalise(points: Vec<Point2<f64>>, reference: &[Point2<f64>]) -> Vec<Point2<f64>> {
     let (lo, hi) = reference.iter().fold(
-        (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY)),
+        (
+            Point2::new(f64::INFINITY, f64::INFINITY),
+            Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+        ),
         |(lo, hi), p| (lo.inf(p), hi.sup(p)),
     );
     let centre = nalgebra::center(&lo, &hi);

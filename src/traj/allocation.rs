@@ -79,7 +79,8 @@ mod tests {
 
     #[test]
     fn alpha_one_is_proportional() {
-        let spec = KinemeSpec::new(Shape::Heart, 0.6, Vector3::y(), 0.0, 6.0, Point3::origin()).unwrap();
+        let spec =
+            KinemeSpec::new(Shape::Heart, 0.6, Vector3::y(), 0.0, 6.0, Point3::origin()).unwrap();
         let w = spec.waypoints();
         let a = power_times(&w, 6.0, 1.0);
         let b = minsnap::proportional_times(&w, 6.0);
@@ -92,7 +93,8 @@ mod tests {
     fn better_allocation_never_raises_peak_body_rate_and_keeps_duration() {
         let limits = VehicleLimits::default_quad();
         for shape in [Shape::Circle, Shape::Star, Shape::Heart] {
-            let spec = KinemeSpec::new(shape, 0.8, Vector3::y(), 0.0, 6.0, Point3::origin()).unwrap();
+            let spec =
+                KinemeSpec::new(shape, 0.8, Vector3::y(), 0.0, 6.0, Point3::origin()).unwrap();
             let w = spec.waypoints();
             let g = gravity_ned();
             let base = solve_allocated(&w, 6.0, Allocation::Proportional, &limits, g).unwrap();

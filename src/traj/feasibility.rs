@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::poly::{bernstein_1d, derivative_coeffs, poly_mul, Piece, PiecewisePoly};
 
-/// Standard gravity [m/s²].
+/// Standard gravity (m/s²).
 pub const G: f64 = 9.80665;
 
 /// Gravity vector in LOCAL_NED (z down).
@@ -35,15 +35,15 @@ pub struct VehicleLimits {
     pub thrust_min_g: f64,
     /// Highest mass-normalised thrust, in units of g.
     pub thrust_max_g: f64,
-    /// Highest roll/pitch body rate [deg/s].
+    /// Highest roll/pitch body rate (deg/s).
     pub body_rate_max_deg_s: f64,
-    /// Highest speed [m/s].
+    /// Highest speed (m/s).
     pub speed_max_m_s: f64,
-    /// Highest tilt of the thrust axis from vertical [deg].
+    /// Highest tilt of the thrust axis from vertical (deg).
     pub tilt_max_deg: f64,
-    /// Highest yaw rate [deg/s]. Kinemes hold yaw constant, so this binds only yaw manoeuvres.
+    /// Highest yaw rate (deg/s). Kinemes hold yaw constant, so this binds only yaw manoeuvres.
     pub yaw_rate_max_deg_s: f64,
-    /// Deceleration the vehicle can count on when braking [m/s²] (stopping-distance monitor).
+    /// Deceleration the vehicle can count on when braking (m/s²) (stopping-distance monitor).
     pub braking_acc_m_s2: f64,
 }
 
@@ -128,13 +128,25 @@ impl VehicleLimits {
             }
         }
         if !(self.thrust_min_g >= 0.0 && self.thrust_min_g < 1.0) {
-            return bad("thrust_min_g", format!("must be in [0, 1) (hover needs 1 g), got {}", self.thrust_min_g));
+            return bad(
+                "thrust_min_g",
+                format!(
+                    "must be in [0, 1) (hover needs 1 g), got {}",
+                    self.thrust_min_g
+                ),
+            );
         }
         if self.thrust_max_g <= 1.0 {
-            return bad("thrust_max_g", format!("must exceed 1 (hover needs 1 g), got {}", self.thrust_max_g));
+            return bad(
+                "thrust_max_g",
+                format!("must exceed 1 (hover needs 1 g), got {}", self.thrust_max_g),
+            );
         }
         if !(self.tilt_max_deg > 0.0 && self.tilt_max_deg < 90.0) {
-            return bad("tilt_max_deg", format!("must be in (0, 90), got {}", self.tilt_max_deg));
+            return bad(
+                "tilt_max_deg",
+                format!("must be in (0, 90), got {}", self.tilt_max_deg),
+            );
         }
         Ok(())
     }
@@ -158,7 +170,13 @@ pub enum Limit {
 
 impl Limit {
     /// Every limit, in report order.
-    pub const ALL: [Limit; 5] = [Limit::ThrustMax, Limit::ThrustMin, Limit::BodyRate, Limit::Speed, Limit::Tilt];
+    pub const ALL: [Limit; 5] = [
+        Limit::ThrustMax,
+        Limit::ThrustMin,
+        Limit::BodyRate,
+        Limit::Speed,
+        Limit::Tilt,
+    ];
 
     /// Name and unit for humans.
     pub fn label(self) -> (&'static str, &'static str) {
@@ -179,7 +197,7 @@ pub struct LimitCheck {
     pub limit: Limit,
     /// Extreme value found (a real value of the trajectory).
     pub peak: f64,
-    /// When it occurs [s].
+    /// When it occurs (s).
     pub at_s: f64,
     /// The limit's value.
     pub bound: f64,
@@ -215,7 +233,10 @@ impl FeasibilityReport {
 
     /// The check for one limit.
     pub fn get(&self, limit: Limit) -> &LimitCheck {
-        self.checks.iter().find(|c| c.limit == limit).expect("every limit is checked")
+        self.checks
+            .iter()
+            .find(|c| c.limit == limit)
+            .expect("every limit is checked")
     }
 
     /// The violated limits, worst relative excess first.
@@ -272,7 +293,10 @@ struct Tilt {
 }
 
 fn max_norm(points: &[Vector3<f64>], offset: Vector3<f64>) -> f64 {
-    points.iter().map(|p| (p - offset).norm()).fold(0.0, f64::max)
+    points
+        .iter()
+        .map(|p| (p - offset).norm())
+        .fold(0.0, f64::max)
 }
 
 /// Lower bound of |f| over the convex hull of the specific-force control points: the smallest
@@ -319,7 +343,9 @@ impl Quantity for BodyRate {
         if f_lo <= 0.0 {
             return f64::INFINITY;
         }
-        let j: Vec<Vec<f64>> = (0..3).map(|ax| derivative_coeffs(&piece.coeffs[ax], 3)).collect();
+        let j: Vec<Vec<f64>> = (0..3)
+            .map(|ax| derivative_coeffs(&piece.coeffs[ax], 3))
+            .collect();
         let f: Vec<Vec<f64>> = (0..3)
             .map(|ax| {
                 let mut a = derivative_coeffs(&piece.coeffs[ax], 2);
@@ -359,7 +385,10 @@ impl Quantity for Tilt {
         // tan(tilt) ≤ max |f_⊥| / min f·u over the hull (both attained at control points).
         let up = -self.g.normalize();
         let cps = piece.bernstein(2, t0, t1);
-        let f_up = cps.iter().map(|a| (a - self.g).dot(&up)).fold(f64::INFINITY, f64::min);
+        let f_up = cps
+            .iter()
+            .map(|a| (a - self.g).dot(&up))
+            .fold(f64::INFINITY, f64::min);
         if f_up <= 0.0 {
             return std::f64::consts::PI;
         }
@@ -416,7 +445,13 @@ enum Goal {
 
 /// Branch and bound for the maximum of `q` over the trajectory: always pops the interval with the
 /// highest bound, so that bound is a certified upper bound on the whole trajectory.
-fn maximise(q: &dyn Quantity, traj: &PiecewisePoly, limit: f64, goal: Goal, max_splits: usize) -> Maximum {
+fn maximise(
+    q: &dyn Quantity,
+    traj: &PiecewisePoly,
+    limit: f64,
+    goal: Goal,
+    max_splits: usize,
+) -> Maximum {
     let knots = traj.knots();
     let mut best = Maximum {
         value: f64::NEG_INFINITY,
@@ -447,7 +482,9 @@ fn maximise(q: &dyn Quantity, traj: &PiecewisePoly, limit: f64, goal: Goal, max_
         let decided = top.bound <= limit || best.value > limit;
         let done = match goal {
             Goal::Verdict => decided,
-            Goal::Peak(rel_tol) => decided && top.bound - best.value <= rel_tol * best.value.abs().max(1e-9),
+            Goal::Peak(rel_tol) => {
+                decided && top.bound - best.value <= rel_tol * best.value.abs().max(1e-9)
+            }
         };
         if done {
             heap.push(top);
@@ -465,7 +502,9 @@ fn maximise(q: &dyn Quantity, traj: &PiecewisePoly, limit: f64, goal: Goal, max_
             });
         }
     }
-    best.upper = heap.peek().map_or(best.value, |top| top.bound.max(best.value));
+    best.upper = heap
+        .peek()
+        .map_or(best.value, |top| top.bound.max(best.value));
     best
 }
 
@@ -476,7 +515,11 @@ const MAX_SPLITS: usize = 20_000;
 
 /// Checks every limit over the whole duration. `gravity` is the gravity vector in the
 /// trajectory's frame ([`gravity_ned`] for flight).
-pub fn check(traj: &PiecewisePoly, limits: &VehicleLimits, gravity: Vector3<f64>) -> FeasibilityReport {
+pub fn check(
+    traj: &PiecewisePoly,
+    limits: &VehicleLimits,
+    gravity: Vector3<f64>,
+) -> FeasibilityReport {
     let checks = Limit::ALL
         .into_iter()
         .map(|limit| check_one(traj, limits, gravity, limit))
@@ -485,22 +528,49 @@ pub fn check(traj: &PiecewisePoly, limits: &VehicleLimits, gravity: Vector3<f64>
 }
 
 /// The quantity behind a limit, the limit in SI units, and the factor from SI to report units.
-fn quantity(limit: Limit, limits: &VehicleLimits, g: Vector3<f64>) -> (Box<dyn Quantity>, f64, f64) {
+fn quantity(
+    limit: Limit,
+    limits: &VehicleLimits,
+    g: Vector3<f64>,
+) -> (Box<dyn Quantity>, f64, f64) {
     let g_units = g.norm();
     let deg = 180.0 / std::f64::consts::PI;
     match limit {
-        Limit::ThrustMax => (Box::new(Thrust { g }), limits.thrust_max_g * g_units, 1.0 / g_units),
-        Limit::ThrustMin => (Box::new(NegThrust { g }), -limits.thrust_min_g * g_units, -1.0 / g_units),
-        Limit::BodyRate => (Box::new(BodyRate { g }), limits.body_rate_max_deg_s / deg, deg),
+        Limit::ThrustMax => (
+            Box::new(Thrust { g }),
+            limits.thrust_max_g * g_units,
+            1.0 / g_units,
+        ),
+        Limit::ThrustMin => (
+            Box::new(NegThrust { g }),
+            -limits.thrust_min_g * g_units,
+            -1.0 / g_units,
+        ),
+        Limit::BodyRate => (
+            Box::new(BodyRate { g }),
+            limits.body_rate_max_deg_s / deg,
+            deg,
+        ),
         Limit::Speed => (Box::new(Speed), limits.speed_max_m_s, 1.0),
         Limit::Tilt => (Box::new(Tilt { g }), limits.tilt_max_deg / deg, deg),
     }
 }
 
 /// Checks one limit over the whole duration, with its peak to 0.2 %.
-pub fn check_one(traj: &PiecewisePoly, limits: &VehicleLimits, gravity: Vector3<f64>, limit: Limit) -> LimitCheck {
+pub fn check_one(
+    traj: &PiecewisePoly,
+    limits: &VehicleLimits,
+    gravity: Vector3<f64>,
+    limit: Limit,
+) -> LimitCheck {
     let (q, bound_si, scale) = quantity(limit, limits, gravity);
-    let m = maximise(q.as_ref(), traj, bound_si, Goal::Peak(PEAK_REL_TOL), MAX_SPLITS);
+    let m = maximise(
+        q.as_ref(),
+        traj,
+        bound_si,
+        Goal::Peak(PEAK_REL_TOL),
+        MAX_SPLITS,
+    );
     LimitCheck {
         limit,
         peak: m.value * scale,
@@ -515,13 +585,19 @@ pub fn check_one(traj: &PiecewisePoly, limits: &VehicleLimits, gravity: Vector3<
 /// is under the limit). For generators that only need the verdict.
 pub fn is_feasible(traj: &PiecewisePoly, limits: &VehicleLimits, gravity: Vector3<f64>) -> bool {
     // Cheapest and most often binding first.
-    [Limit::Speed, Limit::ThrustMax, Limit::ThrustMin, Limit::Tilt, Limit::BodyRate]
-        .into_iter()
-        .all(|limit| {
-            let (q, bound, _) = quantity(limit, limits, gravity);
-            let m = maximise(q.as_ref(), traj, bound, Goal::Verdict, MAX_SPLITS);
-            m.value <= bound && m.upper <= bound
-        })
+    [
+        Limit::Speed,
+        Limit::ThrustMax,
+        Limit::ThrustMin,
+        Limit::Tilt,
+        Limit::BodyRate,
+    ]
+    .into_iter()
+    .all(|limit| {
+        let (q, bound, _) = quantity(limit, limits, gravity);
+        let m = maximise(q.as_ref(), traj, bound, Goal::Verdict, MAX_SPLITS);
+        m.value <= bound && m.upper <= bound
+    })
 }
 
 /// Result of time stretching.
@@ -589,7 +665,10 @@ mod tests {
     fn cubic(c: f64, t: f64) -> PiecewisePoly {
         let mut coeffs = [[0.0; NCOEF]; 3];
         coeffs[0][3] = c;
-        PiecewisePoly::new(vec![Piece { duration: t, coeffs }])
+        PiecewisePoly::new(vec![Piece {
+            duration: t,
+            coeffs,
+        }])
     }
 
     #[test]
@@ -610,7 +689,10 @@ mod tests {
         // Jerk along x is perpendicular to thrust at t = 0 (f = -g): rate = 6c / g there; as the
         // thrust tilts, the perpendicular part shrinks: the maximum is at t = 0.
         let rate = r.get(Limit::BodyRate);
-        assert!((rate.peak - (6.0 * c / G).to_degrees()).abs() < 1e-6, "{rate:?}");
+        assert!(
+            (rate.peak - (6.0 * c / G).to_degrees()).abs() < 1e-6,
+            "{rate:?}"
+        );
         assert!(r.feasible());
     }
 
@@ -623,14 +705,18 @@ mod tests {
         let v = r.get(Limit::Speed);
         assert!(!v.ok && (v.excess() - 0.6).abs() < 1e-9 && (v.at_s - 2.0).abs() < 1e-9);
         let text = r.describe_violations().join("\n");
-        assert!(text.contains("peak speed 3.600 m/s exceeds 3.000 m/s by 0.600"), "{text}");
+        assert!(
+            text.contains("peak speed 3.600 m/s exceeds 3.000 m/s by 0.600"),
+            "{text}"
+        );
     }
 
     #[test]
     fn stretching_finds_the_smallest_feasible_duration() {
         // Speed 3c T²/k must drop to 3: k = 1.2 exactly; other limits are slack here.
         let traj = cubic(0.3, 2.0);
-        let s = stretch_to_feasible(&traj, &VehicleLimits::default_quad(), gravity_ned(), 16.0).unwrap();
+        let s = stretch_to_feasible(&traj, &VehicleLimits::default_quad(), gravity_ned(), 16.0)
+            .unwrap();
         assert!((s.factor - 1.2).abs() < 2e-3, "{}", s.factor);
         assert!(s.factor >= 1.2 - 1e-12);
         assert!(check(&s.trajectory, &VehicleLimits::default_quad(), gravity_ned()).feasible());
@@ -639,10 +725,14 @@ mod tests {
     #[test]
     fn limits_reject_bad_values_and_unknown_keys() {
         let bad = DEFAULT_VEHICLE_TOML.replace("speed_max_m_s = 3.0", "speed_max_m_s = -1.0");
-        let e = VehicleLimits::from_toml_str(&bad, "v.toml").unwrap_err().to_string();
+        let e = VehicleLimits::from_toml_str(&bad, "v.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("speed_max_m_s") && e.contains("v.toml"), "{e}");
         let extra = format!("{DEFAULT_VEHICLE_TOML}\nwarp_drive = true\n");
-        let e = VehicleLimits::from_toml_str(&extra, "v.toml").unwrap_err().to_string();
+        let e = VehicleLimits::from_toml_str(&extra, "v.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("warp_drive"), "{e}");
     }
 }

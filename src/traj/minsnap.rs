@@ -14,6 +14,8 @@
 //! (block Thomas) for x, y and z together. Everything is exact up to rounding: no least-norm fill of
 //! spare coefficients, no sampling.
 
+#![allow(clippy::needless_range_loop)] // Index loops mirror the matrix equations.
+
 use std::sync::OnceLock;
 
 use nalgebra::{Matrix3, Point3, SMatrix, SVector};
@@ -77,7 +79,9 @@ fn unit_piece() -> &'static UnitPiece {
             }
         }
         m[(8, 8)] = 1.0;
-        let basis = m.try_inverse().expect("endpoint map of a degree-8 piece is invertible");
+        let basis = m
+            .try_inverse()
+            .expect("endpoint map of a degree-8 piece is invertible");
         // Snap Hessian on s ∈ [0, 1]: Q_kl = k!/(k-4)! l!/(l-4)! / (k + l - 7).
         let mut q = M9::zeros();
         for k in 4..NCOEF {
@@ -121,10 +125,17 @@ pub fn validate(waypoints: &[Point3<f64>], times: &[f64]) -> Result<(), MinSnapE
             times: times.len(),
         });
     }
-    if let Some((index, &value)) = times.iter().enumerate().find(|(_, t)| !(t.is_finite() && **t > 0.0)) {
+    if let Some((index, &value)) = times
+        .iter()
+        .enumerate()
+        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+    {
         return Err(MinSnapError::BadTime { index, value });
     }
-    if let Some(i) = waypoints.iter().position(|w| !w.coords.iter().all(|c| c.is_finite())) {
+    if let Some(i) = waypoints
+        .iter()
+        .position(|w| !w.coords.iter().all(|c| c.is_finite()))
+    {
         return Err(MinSnapError::BadWaypoint(i));
     }
     Ok(())
@@ -165,7 +176,8 @@ fn solve_free_derivatives(
 ) -> Result<Vec<Matrix3<f64>>, MinSnapError> {
     let m = costs.len();
     let n = m - 1;
-    let block = |g: &M8, r: usize, c: usize| -> Matrix3<f64> { g.fixed_view::<3, 3>(r + 1, c + 1).into() };
+    let block =
+        |g: &M8, r: usize, c: usize| -> Matrix3<f64> { g.fixed_view::<3, 3>(r + 1, c + 1).into() };
     // Gradient of the cost w.r.t. knot j's free derivatives from the fixed positions: -rhs.
     let pos = |j: usize| derivs[j].row(0).into_owned();
     let mut diag = Vec::with_capacity(n);
@@ -179,7 +191,9 @@ fn solve_free_derivatives(
         }
         // Fixed positions coupled to knot j: w_{j-1} and w_j through the left piece, w_j and
         // w_{j+1} through the right piece.
-        let col = |g: &M8, r: usize, c: usize| -> SVector<f64, 3> { g.fixed_view::<3, 1>(r + 1, c).into() };
+        let col = |g: &M8, r: usize, c: usize| -> SVector<f64, 3> {
+            g.fixed_view::<3, 1>(r + 1, c).into()
+        };
         let b = col(left, 4, 0) * pos(j - 1)
             + col(left, 4, 4) * pos(j)
             + col(right, 0, 0) * pos(j)
@@ -218,7 +232,11 @@ fn piece_from_endpoints(t: f64, left: &SMatrix<f64, 4, 3>, right: &SMatrix<f64, 
     let mut coeffs = [[0.0; NCOEF]; 3];
     for (axis, out) in coeffs.iter_mut().enumerate() {
         let e = V8::from_fn(|i, _| {
-            let raw = if i < 4 { left[(i, axis)] } else { right[(i - 4, axis)] };
+            let raw = if i < 4 {
+                left[(i, axis)]
+            } else {
+                right[(i - 4, axis)]
+            };
             raw * s[i]
         });
         let spare = (unit.spare_gain * e)[0];
@@ -233,7 +251,10 @@ fn piece_from_endpoints(t: f64, left: &SMatrix<f64, 4, 3>, right: &SMatrix<f64, 
             tk *= t;
         }
     }
-    Piece { duration: t, coeffs }
+    Piece {
+        duration: t,
+        coeffs,
+    }
 }
 
 /// Segment times proportional to the distance between consecutive waypoints, summing to `total`
@@ -271,14 +292,20 @@ mod tests {
                     for l in 4..NCOEF {
                         let e = (k + l - 7) as i32;
                         q[(i * NCOEF + k, i * NCOEF + l)] =
-                            falling_factorial(k, 4) * falling_factorial(l, 4) * t.powi(e) / e as f64;
+                            falling_factorial(k, 4) * falling_factorial(l, 4) * t.powi(e)
+                                / e as f64;
                     }
                 }
             }
             let mut rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
             let deriv_row = |seg: usize, tau: f64, r: usize, sign: f64| -> Vec<(usize, f64)> {
                 (r..NCOEF)
-                    .map(|k| (seg * NCOEF + k, sign * falling_factorial(k, r) * tau.powi((k - r) as i32)))
+                    .map(|k| {
+                        (
+                            seg * NCOEF + k,
+                            sign * falling_factorial(k, r) * tau.powi((k - r) as i32),
+                        )
+                    })
                     .collect()
             };
             for i in 0..m {
@@ -324,7 +351,9 @@ mod tests {
                 Point3::new(f * 0.4, (f * 1.3).sin(), 0.2 * (f * 0.7).cos())
             })
             .collect();
-        let t = (0..n - 1).map(|i| 0.3 + 0.17 * ((i * 5) % 7) as f64).collect();
+        let t = (0..n - 1)
+            .map(|i| 0.3 + 0.17 * ((i * 5) % 7) as f64)
+            .collect();
         (w, t)
     }
 
@@ -340,7 +369,10 @@ mod tests {
                 let tt = fast.duration() * k as f64 / 200.0;
                 for d in 0..4 {
                     let (a, b) = (fast.eval(tt, d), reference.eval(tt, d));
-                    assert!((a - b).norm() <= 1e-6 * (1.0 + b.norm()), "n={n} t={tt} d={d}");
+                    assert!(
+                        (a - b).norm() <= 1e-6 * (1.0 + b.norm()),
+                        "n={n} t={tt} d={d}"
+                    );
                 }
             }
         }
@@ -358,7 +390,10 @@ mod tests {
             let (a, b) = (&traj.pieces()[j - 1], &traj.pieces()[j]);
             for d in 0..4 {
                 let (l, r) = (a.eval(a.duration, d), b.eval(0.0, d));
-                assert!((l - r).norm() < 1e-8 * (1.0 + l.norm()), "knot {j} deriv {d}");
+                assert!(
+                    (l - r).norm() < 1e-8 * (1.0 + l.norm()),
+                    "knot {j} deriv {d}"
+                );
             }
         }
         for d in 1..4 {
@@ -397,8 +432,14 @@ mod tests {
     fn bad_inputs_are_refused() {
         let w = vec![Point3::origin(), Point3::new(1.0, 0.0, 0.0)];
         assert_eq!(solve(&w[..1], &[]), Err(MinSnapError::TooFewWaypoints(1)));
-        assert!(matches!(solve(&w, &[1.0, 2.0]), Err(MinSnapError::TimeCount { .. })));
-        assert!(matches!(solve(&w, &[-1.0]), Err(MinSnapError::BadTime { index: 0, .. })));
+        assert!(matches!(
+            solve(&w, &[1.0, 2.0]),
+            Err(MinSnapError::TimeCount { .. })
+        ));
+        assert!(matches!(
+            solve(&w, &[-1.0]),
+            Err(MinSnapError::BadTime { index: 0, .. })
+        ));
         let nan = vec![Point3::origin(), Point3::new(f64::NAN, 0.0, 0.0)];
         assert_eq!(solve(&nan, &[1.0]), Err(MinSnapError::BadWaypoint(1)));
     }

@@ -14,7 +14,7 @@ pub const NCOEF: usize = DEGREE + 1;
 /// One polynomial piece: `p(τ) = Σ_k coeffs[axis][k] τ^k` for `τ ∈ [0, duration]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Piece {
-    /// Duration of the piece [s], > 0.
+    /// Duration of the piece (s), > 0.
     pub duration: f64,
     /// Power-basis coefficients, per axis (x, y, z).
     pub coeffs: [[f64; NCOEF]; 3],
@@ -72,7 +72,9 @@ pub fn power_to_bernstein(n: usize, t0: f64, t1: f64) -> Vec<Vec<f64>> {
             bernstein_1d(&unit, t0, t1)
         })
         .collect();
-    (0..=n).map(|j| (0..=n).map(|k| columns[k][j]).collect()).collect()
+    (0..=n)
+        .map(|j| (0..=n).map(|k| columns[k][j]).collect())
+        .collect()
 }
 
 /// Bernstein coefficients of the polynomial `Σ a_k τ^k` (any degree) restricted to `τ ∈ [t0, t1]`.
@@ -149,7 +151,7 @@ impl PiecewisePoly {
         &self.knots
     }
 
-    /// Total duration [s].
+    /// Total duration (s).
     pub fn duration(&self) -> f64 {
         *self.knots.last().expect("non-empty")
     }
@@ -172,7 +174,12 @@ impl PiecewisePoly {
     pub fn state(&self, t: f64) -> [Vector3<f64>; 4] {
         let (i, tau) = self.locate(t);
         let p = &self.pieces[i];
-        [p.eval(tau, 0), p.eval(tau, 1), p.eval(tau, 2), p.eval(tau, 3)]
+        [
+            p.eval(tau, 0),
+            p.eval(tau, 1),
+            p.eval(tau, 2),
+            p.eval(tau, 3),
+        ]
     }
 
     /// The same path flown `k` times slower: `p_k(t) = p(t / k)`, so velocity, acceleration and
@@ -266,7 +273,10 @@ mod tests {
         for d in 0..4 {
             let fd = (p.eval(0.7 + h, d) - p.eval(0.7 - h, d)) / (2.0 * h);
             let exact = p.eval(0.7, d + 1);
-            assert!((fd - exact).norm() < 1e-4 * (1.0 + exact.norm()), "deriv {d}");
+            assert!(
+                (fd - exact).norm() < 1e-4 * (1.0 + exact.norm()),
+                "deriv {d}"
+            );
         }
     }
 

@@ -9,6 +9,7 @@
 //! Variables are the coefficients of each piece in unit time, `q_i(s) = p_i(s T_i)`, s ∈ [0, 1],
 //! which keeps the problem well scaled whatever the segment times.
 #![allow(non_snake_case)] // P, A, b as in Clarabel's problem statement.
+#![allow(clippy::needless_range_loop)] // Index loops mirror the constraint equations.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -25,7 +26,7 @@ pub struct Constraints {
     /// Halfspaces `a · p ≤ b` that every position must satisfy (a convex fence shrunk by its
     /// margin).
     pub halfspaces: Vec<(Vector3<f64>, f64)>,
-    /// Speed bound [m/s].
+    /// Speed bound (m/s).
     pub speed_max: Option<f64>,
     /// Sub-intervals per piece on which control points are constrained (0 means 4). More is
     /// less conservative: the hull of a shorter interval hugs the path closer.
@@ -128,9 +129,17 @@ pub fn solve_constrained(
             for i in 0..m - 1 {
                 let row = b.len();
                 for k in r..NCOEF {
-                    a.push(row, var(i, axis, k), falling_factorial(k, r) / times[i].powi(r as i32));
+                    a.push(
+                        row,
+                        var(i, axis, k),
+                        falling_factorial(k, r) / times[i].powi(r as i32),
+                    );
                 }
-                a.push(row, var(i + 1, axis, r), -falling_factorial(r, r) / times[i + 1].powi(r as i32));
+                a.push(
+                    row,
+                    var(i + 1, axis, r),
+                    -falling_factorial(r, r) / times[i + 1].powi(r as i32),
+                );
                 b.push(0.0);
             }
             a.push(b.len(), var(0, axis, r), 1.0);
@@ -144,12 +153,22 @@ pub fn solve_constrained(
     }
     let n_eq = b.len();
     let mut cones = vec![SupportedConeT::ZeroConeT(n_eq)];
-    let splits = if constraints.subdivisions == 0 { 4 } else { constraints.subdivisions };
+    let splits = if constraints.subdivisions == 0 {
+        4
+    } else {
+        constraints.subdivisions
+    };
     let intervals: Vec<(f64, f64)> = (0..splits)
         .map(|k| (k as f64 / splits as f64, (k + 1) as f64 / splits as f64))
         .collect();
-    let pos_maps: Vec<Vec<Vec<f64>>> = intervals.iter().map(|&(a, b)| power_to_bernstein(DEGREE, a, b)).collect();
-    let vel_maps: Vec<Vec<Vec<f64>>> = intervals.iter().map(|&(a, b)| power_to_bernstein(DEGREE - 1, a, b)).collect();
+    let pos_maps: Vec<Vec<Vec<f64>>> = intervals
+        .iter()
+        .map(|&(a, b)| power_to_bernstein(DEGREE, a, b))
+        .collect();
+    let vel_maps: Vec<Vec<Vec<f64>>> = intervals
+        .iter()
+        .map(|&(a, b)| power_to_bernstein(DEGREE - 1, a, b))
+        .collect();
 
     // Halfspaces on the position control points: a·β ≤ b, i.e. A x + s = b with s ≥ 0.
     for (normal, offset) in &constraints.halfspaces {
@@ -195,8 +214,15 @@ pub fn solve_constrained(
         .verbose(false)
         .build()
         .map_err(|e| QpError::Solver(e.to_string()))?;
-    let mut solver = DefaultSolver::new(&p.build(n, n), &vec![0.0; n], &a.build(rows, n), &b, &cones, settings)
-        .map_err(|e| QpError::Solver(e.to_string()))?;
+    let mut solver = DefaultSolver::new(
+        &p.build(n, n),
+        &vec![0.0; n],
+        &a.build(rows, n),
+        &b,
+        &cones,
+        settings,
+    )
+    .map_err(|e| QpError::Solver(e.to_string()))?;
     solver.solve();
     let sol = &solver.solution;
     match sol.status {
@@ -225,7 +251,10 @@ pub fn solve_constrained(
 /// waypoints' scale.
 fn equality_residual(traj: &PiecewisePoly, waypoints: &[Point3<f64>]) -> f64 {
     let pieces = traj.pieces();
-    let scale = waypoints.iter().map(|w| w.coords.norm()).fold(1.0, f64::max);
+    let scale = waypoints
+        .iter()
+        .map(|w| w.coords.norm())
+        .fold(1.0, f64::max);
     let mut worst: f64 = 0.0;
     for (i, piece) in pieces.iter().enumerate() {
         worst = worst.max((piece.eval(0.0, 0) - waypoints[i].coords).norm());
@@ -252,7 +281,10 @@ fn pieces_from_unit_coeffs(x: &[f64], times: &[f64]) -> PiecewisePoly {
                     tk *= t;
                 }
             }
-            Piece { duration: t, coeffs }
+            Piece {
+                duration: t,
+                coeffs,
+            }
         })
         .collect();
     PiecewisePoly::new(pieces)
@@ -278,7 +310,11 @@ mod tests {
     fn unconstrained_qp_matches_exact_solver() {
         let (w, t) = square();
         let exact = minsnap::solve(&w, &t).unwrap();
-        let QpOutcome::Solved { trajectory, snap_cost, .. } = solve_constrained(&w, &t, &Constraints::default()).unwrap()
+        let QpOutcome::Solved {
+            trajectory,
+            snap_cost,
+            ..
+        } = solve_constrained(&w, &t, &Constraints::default()).unwrap()
         else {
             panic!("solvable")
         };
@@ -294,16 +330,25 @@ mod tests {
         let (w, t) = square();
         let exact = minsnap::solve(&w, &t).unwrap();
         // The unconstrained square overshoots x = 1 between corners; forbid it.
-        let overshoot = (0..=400).map(|k| exact.eval(k as f64 * 0.01, 0).x).fold(f64::MIN, f64::max);
+        let overshoot = (0..=400)
+            .map(|k| exact.eval(k as f64 * 0.01, 0).x)
+            .fold(f64::MIN, f64::max);
         assert!(overshoot > 1.0 + 1e-3, "test premise: {overshoot}");
-        let peak_speed = (0..=400).map(|k| exact.eval(k as f64 * 0.01, 1).norm()).fold(0.0, f64::max);
+        let peak_speed = (0..=400)
+            .map(|k| exact.eval(k as f64 * 0.01, 1).norm())
+            .fold(0.0, f64::max);
         let c = Constraints {
             halfspaces: vec![(Vector3::x(), 1.0), (-Vector3::x(), 0.0)],
             speed_max: Some(0.95 * peak_speed),
             subdivisions: 4,
         };
         let outcome = solve_constrained(&w, &t, &c).unwrap();
-        let QpOutcome::Solved { trajectory, snap_cost, .. } = outcome else {
+        let QpOutcome::Solved {
+            trajectory,
+            snap_cost,
+            ..
+        } = outcome
+        else {
             panic!("feasible: {outcome:?}")
         };
         assert!(snap_cost >= exact.snap_cost());
