@@ -104,7 +104,7 @@ impl Shape {
             Shape::Square => polygon(4, PI / 4.0),
             Shape::Triangle => polygon(3, PI / 2.0),
             Shape::Star => star_outline(),
-            _ => sample_closed_or_open(self, self.waypoint_count()),
+            _ => resample_by_arc_length(&sample_closed_or_open(self, 2001), self.waypoint_count()),
         }
     }
 
@@ -214,6 +214,31 @@ fn star_outline() -> Vec<Point2<f64>> {
 fn sample_closed_or_open(shape: Shape, n: usize) -> Vec<Point2<f64>> {
     (0..n)
         .map(|i| shape.curve(i as f64 / (n - 1) as f64))
+        .collect()
+}
+
+/// `n` points of a dense polyline, equally spaced along its length, keeping both ends. Equal
+/// spacing gives the proportional time allocation equal segment times, which keeps the min-snap
+/// path from ringing between unevenly spaced waypoints.
+fn resample_by_arc_length(dense: &[Point2<f64>], n: usize) -> Vec<Point2<f64>> {
+    let mut cumulative = Vec::with_capacity(dense.len());
+    let mut total = 0.0;
+    cumulative.push(0.0);
+    for w in dense.windows(2) {
+        total += (w[1] - w[0]).norm();
+        cumulative.push(total);
+    }
+    let mut j = 0;
+    (0..n)
+        .map(|i| {
+            let target = total * i as f64 / (n - 1) as f64;
+            while j + 2 < cumulative.len() && cumulative[j + 1] < target {
+                j += 1;
+            }
+            let span = (cumulative[j + 1] - cumulative[j]).max(1e-15);
+            let f = ((target - cumulative[j]) / span).clamp(0.0, 1.0);
+            dense[j] + (dense[j + 1] - dense[j]) * f
+        })
         .collect()
 }
 
