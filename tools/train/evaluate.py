@@ -1,0 +1,158 @@
+"""The paper's metrics of a model (ONNX file or train.py checkpoint) on a dataset folder.
+
+    cd tools/train
+    ../../.venv/bin/python evaluate.py --model ../../models/trajdecoder.onnx --data ../../data/test \
+        --json ../../out/eval_test.json --md ../../out/eval_test.md
+
+Reports (metrics.py for the definitions): the Transformer column of the paper's results table
+(F1_classif, F1_seg, size MAE / MSE, mean / median E_G, accuracy < 10 and < 30 deg) beside the
+paper's values, per-class F1 (classification and segmentation) beside the paper's per-class table,
+the same metrics on slices of the communicative windows (completeness, size, and the paper's
+"operating domain" Phi_r >= 0.6 and size >= 0.4 m), and inference throughput.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import metrics  # noqa: E402
+from swarmsign_data import CLASS_NAMES  # noqa: E402
+
+MAIN_KEYS = ("f1_classif", "f1_seg", "size_mae_m", "size_mse_m2", "eg_mean_deg", "eg_median_deg",
+             "acc_10deg", "acc_30deg")
+LABELS = {
+    "f1_classif": "F1 classif (%) ↑", "f1_seg": "F1 seg (%) ↑", "size_mae_m": "Size MAE (m) ↓",
+    "size_mse_m2": "Size MSE (m²) ↓", "eg_mean_deg": "Mean E_G (°) ↓", "eg_median_deg": "Median E_G (°) ↓",
+    "acc_10deg": "Accuracy < 10° (%) ↑", "acc_30deg": "Accuracy < 30° (%) ↑", "score": "Score ↑",
+}
+
+
+def predict_onnx(path: str, poses: np.ndarray, batch_size: int = 256) -> dict:
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    parts: dict[str, list] = {"class_logits": [], "seg_pred": [], "size": [], "normal": []}
+    for i in range(0, len(poses), batch_size):
+        cl, seg, size, normal = sess.run(["class_logits", "seg_logits", "size", "normal"],
+                                         {"poses": np.ascontiguousarray(poses[i:i + batch_size], dtype=np.float32)})
+        parts["class_logits"].append(cl)
+        parts["seg_pred"].append(np.argmax(seg, axis=-1).astype(np.uint8))
+        parts["size"].append(size)
+        parts["normal"].append(normal)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def predict_checkpoint(path: str, poses: np.ndarray, batch_size: int = 256) -> dict:
+    import torch
+
+    from export import load_checkpoint
+    from train import predict
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    model, _ = load_checkpoint(path, device)
+    return predict(model, poses, batch_size, device)
+
+
+def slice_metrics(ds, pred: dict, mask: np.ndarray) -> dict:
+    return metrics.compute(ds.cls[mask], pred["class_logits"][mask].argmax(-1), ds.seg[mask], pred["seg_pred"][mask],
+                           ds.size[mask], pred["size"][mask], ds.normal[mask], pred["normal"][mask])
+
+
+def slices(ds) -> dict[str, np.ndarray]:
+    """Named masks of communicative windows by completeness and size."""
+    c, phi, size = ds.communicative, ds.completeness, ds.size
+    return {
+        "communicative, Φ_r < 0.6": c & (phi < 0.6),
+        "communicative, Φ_r ≥ 0.6": c & (phi >= 0.6),
+        "communicative, size < 0.4 m": c & (size < 0.4),
+        "communicative, size ≥ 0.4 m": c & (size >= 0.4),
+        "operating domain (Φ_r ≥ 0.6, size ≥ 0.4 m)": c & (phi >= 0.6) & (size >= 0.4),
+    }
+
+
+def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int = 0) -> dict:
+    from train import load_split
+
+    ds = load_split(data_dir, "", limit)
+    t0 = time.time()
+    predict_fn = predict_onnx if str(model_path).endswith(".onnx") else predict_checkpoint
+    pred = predict_fn(model_path, ds.poses, batch_size)
+    elapsed = time.time() - t0
+    report = {
+        "model": str(model_path),
+        "data": str(data_dir),
+        "dataset": {"name": ds.metadata["manifest"].get("name"), "seed": ds.metadata["manifest"].get("seed"),
+                    "samples": len(ds), "generator_version": ds.metadata["manifest"].get("generator_version")},
+        "metrics": metrics.compute(ds.cls, pred["class_logits"].argmax(-1), ds.seg, pred["seg_pred"],
+                                   ds.size, pred["size"], ds.normal, pred["normal"]),
+        "slices": {name: {"n": int(m.sum()), **({k: v for k, v in slice_metrics(ds, pred, m).items()
+                                                 if k in MAIN_KEYS} if m.any() else {})}
+                   for name, m in slices(ds).items()},
+        "paper": {"transformer": metrics.PAPER_TRANSFORMER, "per_class_f1": metrics.PAPER_PER_CLASS_F1},
+        "inference_samples_per_s": len(ds) / max(elapsed, 1e-9),
+    }
+    report["gaps"] = metrics.gaps(report["metrics"])
+    return report
+
+
+def fmt(v, key: str = "") -> str:
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "–"
+    if key.startswith("size_m"):
+        return f"{v:.4f}"
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def markdown(report: dict) -> str:
+    m, paper = report["metrics"], report["paper"]["transformer"]
+    lines = [f"Model `{report['model']}` on `{report['data']}` ({report['dataset']['samples']} windows, "
+             f"{m['n_communicative']} communicative; dataset {report['dataset']['name']}, seed {report['dataset']['seed']}).",
+             "", "| metric | ours | paper (Transformer) | target | met |", "| --- | ---: | ---: | ---: | :---: |"]
+    for k in MAIN_KEYS:
+        g = report["gaps"].get(k)
+        target = fmt(g["target"], k) if g else "–"
+        met = ("yes" if g["met"] else f"no (short by {fmt(g['shortfall'], k)})") if g else "–"
+        lines.append(f"| {LABELS[k]} | {fmt(m[k], k)} | {fmt(paper[k], k)} | {target} | {met} |")
+    lines.append(f"| {LABELS['score']} | {m['score']:.4f} | – | – | – |")
+    lines += ["", "Per class (F1, %):", "", "| id | class | classif, ours | classif, paper | seg, ours |",
+              "| ---: | --- | ---: | ---: | ---: |"]
+    for i, name in enumerate(CLASS_NAMES):
+        lines.append(f"| {i} | {name} | {fmt(m['f1_per_class'][i])} | {report['paper']['per_class_f1'][i]} | "
+                     f"{fmt(m['f1_seg_per_class'][i])} |")
+    lines += ["", "Slices of the communicative windows:", "",
+              "| slice | n | " + " | ".join(LABELS[k] for k in MAIN_KEYS) + " |",
+              "| --- | ---: | " + " | ".join("---:" for _ in MAIN_KEYS) + " |"]
+    for name, s in report["slices"].items():
+        lines.append(f"| {name} | {s['n']} | " + " | ".join(fmt(s.get(k), k) for k in MAIN_KEYS) + " |")
+    lines += ["", f"Inference: {report['inference_samples_per_s']:.0f} windows/s (ONNX Runtime or PyTorch, this machine)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", required=True, help=".onnx file or train.py checkpoint (.pt)")
+    ap.add_argument("--data", required=True, help="dataset folder (manifest.json + shards)")
+    ap.add_argument("--json", help="write the report here")
+    ap.add_argument("--md", help="write the markdown tables here")
+    ap.add_argument("--batch-size", type=int, default=256)
+    ap.add_argument("--limit", type=int, default=0, help="first N samples only (0 = all)")
+    args = ap.parse_args(argv)
+    report = evaluate(args.model, args.data, args.batch_size, args.limit)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    text = markdown(report)
+    if args.md:
+        Path(args.md).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,142 @@
+"""Writes the model card (models/trajdecoder.md) from evaluate.py's JSON and the training run's files.
+
+    cd tools/train
+    ../../.venv/bin/python model_card.py --eval ../../out/default_cpu/eval_test.json \
+        --run ../../out/default_cpu --onnx ../../models/trajdecoder.onnx \
+        --train-config ../../configs/dataset/train.toml --test-config ../../configs/dataset/test.toml \
+        --command "bash tools/train/train_default.sh" --out ../../models/trajdecoder.md
+
+Everything in the card is read from those files (nothing is typed in by hand): the data configs and
+seeds, the training config, wall time and hardware, the test metrics beside the paper's Transformer
+column and per-class table, and, for each missed target, the shortfall and the measured evidence
+on what would close it (the validation curve's last epochs, the slices by completeness and size).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from evaluate import LABELS, fmt, markdown  # noqa: E402
+
+PAPER_OPERATING_DOMAIN = {"f1_classif": 85.7, "eg_mean_deg": 11.5, "f1_seg": 95.0}  # "over 85.7 %", "below 11.5°", "over 95 %"
+
+
+def read_curve(run: Path) -> list[dict]:
+    path = run / "metrics.csv"
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [{k: (float(v) if k not in ("best",) else v == "True") for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def curve_evidence(curve: list[dict], key: str) -> str:
+    """How the validation metric moved over the last epochs (still moving means more epochs help)."""
+    if len(curve) < 2:
+        return "no validation curve recorded"
+    last = curve[-1]
+    back = curve[max(0, len(curve) - 4)]
+    span = int(last["epoch"] - back["epoch"])
+    delta = last[key] - back[key]
+    return (f"validation {LABELS.get(key, key)} went {fmt(back[key], key)} → {fmt(last[key], key)} over the last "
+            f"{span} epochs (Δ {delta:+.4f}); lr at the end {last['lr']:.2e}")
+
+
+def gap_section(report: dict, curve: list[dict]) -> list[str]:
+    missed = {k: g for k, g in report["gaps"].items() if not g["met"]}
+    if not missed:
+        return ["All of the issue's targets are met on the test set."]
+    lines = ["| target | ours | target | short by | measured evidence |", "| --- | ---: | ---: | ---: | --- |"]
+    for k, g in missed.items():
+        lines.append(f"| {LABELS[k]} | {fmt(g['value'], k)} | {fmt(g['target'], k)} | {fmt(g['shortfall'], k)} | "
+                     f"{curve_evidence(curve, k)} |")
+    dom = report["slices"].get("operating domain (Φ_r ≥ 0.6, size ≥ 0.4 m)", {})
+    lines += ["", "Where the errors are (test set, communicative windows; full table below): "]
+    for name in ("communicative, Φ_r < 0.6", "communicative, Φ_r ≥ 0.6"):
+        s = report["slices"].get(name, {})
+        if s.get("n"):
+            lines.append(f"- {name}: n = {s['n']}, F1 classif {fmt(s.get('f1_classif'))}, F1 seg {fmt(s.get('f1_seg'))}, "
+                         f"MAE {fmt(s.get('size_mae_m'), 'size_mae_m')} m, mean E_G {fmt(s.get('eg_mean_deg'))}°")
+    if dom.get("n"):
+        lines.append(f"- the paper's operating domain (Φ_r ≥ 0.6, size ≥ 0.4 m; the paper reports F1 classif > "
+                     f"{PAPER_OPERATING_DOMAIN['f1_classif']} %, mean E_G < {PAPER_OPERATING_DOMAIN['eg_mean_deg']}°, "
+                     f"F1 seg > {PAPER_OPERATING_DOMAIN['f1_seg']} % there): ours F1 classif {fmt(dom.get('f1_classif'))}, "
+                     f"mean E_G {fmt(dom.get('eg_mean_deg'))}°, F1 seg {fmt(dom.get('f1_seg'))}")
+    lines += ["", "What would close the gaps is read off these measurements only: a validation curve still "
+              "improving at the last epoch says more epochs (or the full-size config/full_gpu.py run on the "
+              "whole train set) would help; a gap concentrated in the Φ_r < 0.6 slice is the partial-kineme "
+              "regime the paper also finds hard. Runs that test a remedy belong in this card with their numbers."]
+    return lines
+
+
+def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str) -> str:
+    info = json.loads((run / "train_info.json").read_text()) if (run / "train_info.json").exists() else {}
+    cfg = info.get("config", {})
+    state = info.get("state", {})
+    curve = read_curve(run)
+    meta = json.loads(onnx.with_suffix(".json").read_text()) if onnx.with_suffix(".json").exists() else {}
+    dcfg = meta.get("dataset_config") or {}
+    margs = meta.get("model_args", {})
+    wall = state.get("wall_s", float("nan"))
+    lines = [
+        "# trajdecoder: the default 3DTrajDecoder", "",
+        f"`{onnx.name}`: the paper's multi-task Transformer (3DTrajDecoder) trained by `tools/train` on the "
+        "procedural dataset. Input `poses` f32 [batch, 360, 9] (position in the observer frame, m, then R6D); "
+        "outputs `class_logits` [b, 10], `seg_logits` [b, 360, 10], `size` [b] (m), `normal` [b, 3] (unit). "
+        "Feature building is inside the graph; the ONNX metadata carries the class names, rate, window and the "
+        "training and dataset configs.", "",
+        "Normal sign: for lemniscate and lissajous the traversal fixes no sign (src/kineme/shapes.rs); their label "
+        "is flipped into the camera's half-space (normal · centre ≤ 0, src/dataset/labels.rs), so the decoder learns "
+        "that convention, and E_G is measured against it.", "",
+        "## Reproduce", "", f"    {command}", "",
+        "## Data", "",
+        f"- train: `{train_config}` (name {dcfg.get('dataset', {}).get('name')}, seed {dcfg.get('dataset', {}).get('seed')}), "
+        f"shards {cfg.get('train_shards') or 'all'}: {info.get('train_samples')} samples",
+        f"- validation (early stopping): shards {cfg.get('val_shards') or '(tail of train)'} of `{cfg.get('val_dir') or cfg.get('train_dir')}`: "
+        f"{info.get('val_samples')} samples",
+        f"- test: `{test_config}` (name {report['dataset']['name']}, seed {report['dataset']['seed']}): "
+        f"{report['dataset']['samples']} samples, generator version {report['dataset']['generator_version']}", "",
+        "## Training", "",
+        f"- config files: {', '.join(cfg.get('config_files', [])) or '–'}; model: d_model {margs.get('d_model')}, "
+        f"{margs.get('n_layer')} layers, {margs.get('n_head')} heads, d_ff {margs.get('d_ff')}, features "
+        f"{margs.get('features')}, k = {margs.get('k')}; {info.get('parameters', 0):,} parameters",
+        f"- optimiser: Adam, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, ReduceLROnPlateau "
+        f"(factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')}) and early stopping (patience "
+        f"{cfg.get('early_stop_patience')}) on the validation score; seed {cfg.get('seed')}",
+        f"- ran {state.get('epoch')} epochs, best at epoch {state.get('best_epoch')} (validation score "
+        f"{state.get('best_score', float('nan')):.4f})",
+        f"- wall time {wall / 60:.1f} min on {info.get('hardware')}, torch {info.get('torch')}; training "
+        f"throughput {state.get('train_samples_per_s', float('nan')):.0f} samples/s (last epoch)", "",
+        "## Test metrics beside the paper", "", markdown(report), "",
+        "## Targets missed", "", *gap_section(report, curve), "",
+        "## Validation curve", "", "| epoch | lr | train loss | " + " | ".join(LABELS[k] for k in ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")) + " |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in curve:
+        lines.append(f"| {int(r['epoch'])} | {r['lr']:.1e} | {r['loss_total']:.4f} | " + " | ".join(
+            fmt(r[k], k) if k != "score" else f"{r[k]:.4f}" for k in ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--eval", required=True)
+    ap.add_argument("--run", required=True, help="train.py out_dir")
+    ap.add_argument("--onnx", required=True)
+    ap.add_argument("--train-config", required=True)
+    ap.add_argument("--test-config", required=True)
+    ap.add_argument("--command", required=True, help="the one command that reproduces the model")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    text = card(json.loads(Path(a.eval).read_text()), Path(a.run), Path(a.onnx), Path(a.train_config),
+                Path(a.test_config), a.command)
+    Path(a.out).write_text(text)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

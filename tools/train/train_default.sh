@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# The whole default-model pipeline, from the committed code and configs:
+#   build the release binary -> generate the train/validation shards (configs/dataset/train.toml)
+#   and the test set (configs/dataset/test.toml) -> train -> export models/trajdecoder.onnx ->
+#   evaluate on the test set -> write the model card models/trajdecoder.md.
+#
+#   bash tools/train/train_default.sh                               # default: config/default_cpu.py
+#   CONFIG=config/full_gpu.py bash tools/train/train_default.sh     # paper size, where a GPU is present
+#
+# CONFIG is relative to tools/train. Shards that already exist are not generated again, and a
+# finished training is not repeated unless FORCE_TRAIN=1 (a stopped one: RESUME=1 goes on from its
+# last checkpoint). MODEL (default models/trajdecoder.onnx) names the exported file; the card goes
+# next to it with the .md suffix. For checking the pipeline itself without building or generating:
+#   SKIP_BUILD=1 SKIP_DATA=1 TEST_DATA=target/test-shards/tiny CONFIG=config/smoke.py \
+#   MODEL=out/smoke/trajdecoder.onnx bash tools/train/train_default.sh
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+cd "$ROOT"
+CONFIG="${CONFIG:-config/default_cpu.py}"
+MODEL="${MODEL:-models/trajdecoder.onnx}"
+PY="$ROOT/.venv/bin/python"
+TRAIN_TOML=configs/dataset/train.toml
+TEST_TOML=configs/dataset/test.toml
+TEST_DATA="${TEST_DATA:-data/test}"
+
+echo "== environment"
+bash tools/setup.sh
+
+BIN="$ROOT/target/release/swarmsign"
+if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
+    echo "== release binary"
+    cargo build --release --locked
+fi
+
+# Reads keys of the training config (config file over train.py's DEFAULTS), paths made absolute.
+config_value() {
+    (cd tools/train && "$PY" -c "
+import sys, os; sys.argv = ['x']
+from train import DEFAULTS; from configurator import configure
+c = dict(DEFAULTS); configure(c, ['$CONFIG'])
+v = c['$1']
+print(os.path.abspath(v) if '$1'.endswith('_dir') and v else v)")
+}
+TRAIN_DIR="$(config_value train_dir)"
+VAL_DIR="$(config_value val_dir)"
+OUT_DIR="$(config_value out_dir)"
+SHARDS="$(config_value train_shards),$(config_value val_shards)"
+
+# generate DIR TOML [shard indices, comma separated; empty = all]
+generate() {
+    local dir="$1" toml="$2" wanted="$3"
+    local count
+    count="$("$PY" -c "import tomllib, math; d = tomllib.load(open('$toml', 'rb'))['dataset']; print(math.ceil(d['samples'] / d['shard_size']))")"
+    if [[ -z "${wanted//,/}" ]] || ! "$BIN" dataset --help | grep -q -- "--shard"; then
+        wanted="$(seq -s, 0 $((count - 1)))"
+        local missing=0
+        for j in ${wanted//,/ }; do [[ -f "$dir/$(printf 'shard-%05d-of-%05d.safetensors' "$j" "$count")" ]] || missing=1; done
+        if [[ $missing == 1 ]]; then "$BIN" dataset --config "$toml" --out "$dir"; else echo "$dir: complete"; fi
+        return
+    fi
+    for j in $(echo "${wanted//,/ }" | tr ' ' '\n' | sort -nu); do
+        local file="$dir/$(printf 'shard-%05d-of-%05d.safetensors' "$j" "$count")"
+        if [[ -f "$file" ]]; then echo "$file: present"; continue; fi
+        "$BIN" dataset --config "$toml" --out "$dir" --shard "$j/$count"
+    done
+}
+
+echo "== data"
+if [[ "${SKIP_DATA:-0}" == 1 ]]; then
+    echo "SKIP_DATA=1: using the folders as they are"
+elif [[ -n "$VAL_DIR" && "$VAL_DIR" != "$TRAIN_DIR" ]]; then
+    generate "$TRAIN_DIR" "$TRAIN_TOML" "$(config_value train_shards)"
+    generate "$VAL_DIR" "$TRAIN_TOML" "$(config_value val_shards)"
+else
+    generate "$TRAIN_DIR" "$TRAIN_TOML" "$SHARDS"
+fi
+[[ "${SKIP_DATA:-0}" == 1 ]] || generate "$TEST_DATA" "$TEST_TOML" ""
+
+echo "== train ($CONFIG -> $OUT_DIR)"
+cd tools/train
+if [[ "${RESUME:-0}" == 1 ]]; then
+    "$PY" train.py "$CONFIG" --init_from=resume
+elif [[ "${FORCE_TRAIN:-0}" == 1 || ! -f "$OUT_DIR/train_info.json" ]]; then
+    rm -f "$OUT_DIR/metrics.csv"
+    "$PY" train.py "$CONFIG"
+else
+    echo "$OUT_DIR/train_info.json exists: training done (FORCE_TRAIN=1 repeats it)"
+fi
+
+echo "== export, evaluate, model card"
+"$PY" export.py --ckpt "$OUT_DIR/best.pt" --out "$ROOT/$MODEL"
+"$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/$TEST_DATA" --json "$OUT_DIR/eval_test.json" --md "$OUT_DIR/eval_test.md"
+"$PY" model_card.py --eval "$OUT_DIR/eval_test.json" --run "$OUT_DIR" --onnx "$ROOT/$MODEL" \
+    --train-config "$TRAIN_TOML" --test-config "$TEST_TOML" \
+    --command "$( [[ "$CONFIG" == config/default_cpu.py ]] && echo "bash tools/train/train_default.sh" || echo "CONFIG=$CONFIG bash tools/train/train_default.sh")" \
+    --out "$ROOT/${MODEL%.onnx}.md"
+echo "== done: $MODEL, ${MODEL%.onnx}.md"
