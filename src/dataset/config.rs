@@ -79,6 +79,9 @@ pub struct SamplingSection {
     pub min_completeness: f64,
     /// Share of kineme windows centred on the kineme (default 0.2); the rest have a uniform offset.
     pub centred_share: f64,
+    /// Smallest depth z of a true window position [m] (default 0.2): a window that goes closer
+    /// to the camera plane, or behind it (a 1 m kineme centred at 0.5 m can), is regenerated.
+    pub min_depth_m: f64,
 }
 
 impl Default for SamplingSection {
@@ -88,6 +91,7 @@ impl Default for SamplingSection {
             window_s: 12.0,
             min_completeness: 0.0,
             centred_share: 0.2,
+            min_depth_m: 0.2,
         }
     }
 }
@@ -165,6 +169,10 @@ pub struct WalkSection {
     pub step_m: Range,
     /// Mean speed over one step [m/s], uniform (default [0.2, 1.2]); sets the segment time.
     pub speed_m_s: Range,
+    /// Acceleration budget [m/s²] (default 2): a step of length L takes at least
+    /// `sqrt(7.5 L / acc)`, the time at which a rest-to-rest minimum-snap move peaks at `acc`, so
+    /// that short fast steps do not make nearly every walk infeasible.
+    pub acc_m_s2: f64,
 }
 
 impl Default for WalkSection {
@@ -175,6 +183,7 @@ impl Default for WalkSection {
             bounds_z_m: [0.3, 7.0],
             step_m: [0.2, 1.5],
             speed_m_s: [0.2, 1.2],
+            acc_m_s2: 2.0,
         }
     }
 }
@@ -294,10 +303,16 @@ impl DatasetConfig {
         }
         let s = &self.sampling;
         if !(s.rate_hz.is_finite() && s.rate_hz > 0.0) {
-            return bad("sampling.rate_hz", format!("must be positive, got {}", s.rate_hz));
+            return bad(
+                "sampling.rate_hz",
+                format!("must be positive, got {}", s.rate_hz),
+            );
         }
         if !(s.window_s.is_finite() && s.window_s > 0.0) {
-            return bad("sampling.window_s", format!("must be positive, got {}", s.window_s));
+            return bad(
+                "sampling.window_s",
+                format!("must be positive, got {}", s.window_s),
+            );
         }
         let l = s.rate_hz * s.window_s;
         if (l - l.round()).abs() > 1e-6 || l.round() < 2.0 {
@@ -307,29 +322,65 @@ impl DatasetConfig {
             );
         }
         if !(0.0..=1.0).contains(&s.min_completeness) {
-            return bad("sampling.min_completeness", format!("must be in [0, 1], got {}", s.min_completeness));
+            return bad(
+                "sampling.min_completeness",
+                format!("must be in [0, 1], got {}", s.min_completeness),
+            );
         }
         if !(0.0..=1.0).contains(&s.centred_share) {
-            return bad("sampling.centred_share", format!("must be in [0, 1], got {}", s.centred_share));
+            return bad(
+                "sampling.centred_share",
+                format!("must be in [0, 1], got {}", s.centred_share),
+            );
+        }
+        if !(s.min_depth_m.is_finite()
+            && s.min_depth_m >= 0.0
+            && s.min_depth_m < self.kineme.centre_z_m[1])
+        {
+            return bad(
+                "sampling.min_depth_m",
+                format!(
+                    "must be in [0, kineme.centre_z_m upper bound), got {}",
+                    s.min_depth_m
+                ),
+            );
         }
         let w = &self.classes.weights;
         if w.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
-            return bad("classes.weights", "every weight must be a non-negative number".into());
+            return bad(
+                "classes.weights",
+                "every weight must be a non-negative number".into(),
+            );
         }
         if w.iter().sum::<f64>() <= 0.0 {
-            return bad("classes.weights", "at least one weight must be positive".into());
+            return bad(
+                "classes.weights",
+                "at least one weight must be positive".into(),
+            );
         }
         let k = &self.kineme;
         let range = |key: &str, r: Range, min_lo: f64, open: bool| -> Result<(), DatasetError> {
             if !(r[0].is_finite() && r[1].is_finite()) {
-                return bad(key, format!("bounds must be finite, got [{}, {}]", r[0], r[1]));
+                return bad(
+                    key,
+                    format!("bounds must be finite, got [{}, {}]", r[0], r[1]),
+                );
             }
             if r[0] > r[1] {
-                return bad(key, format!("empty range [{}, {}]: the lower bound exceeds the upper", r[0], r[1]));
+                return bad(
+                    key,
+                    format!(
+                        "empty range [{}, {}]: the lower bound exceeds the upper",
+                        r[0], r[1]
+                    ),
+                );
             }
             if (open && r[0] <= min_lo) || (!open && r[0] < min_lo) {
                 let rel = if open { ">" } else { "≥" };
-                return bad(key, format!("lower bound must be {rel} {min_lo}, got {}", r[0]));
+                return bad(
+                    key,
+                    format!("lower bound must be {rel} {min_lo}, got {}", r[0]),
+                );
             }
             Ok(())
         };
@@ -340,7 +391,10 @@ impl DatasetConfig {
         range("kineme.centre_y_m", k.centre_y_m, any, false)?;
         range("kineme.centre_z_m", k.centre_z_m, 0.0, true)?;
         if k.t_exec_s[0] * s.rate_hz < 2.0 {
-            return bad("kineme.t_exec_s", "the shortest kineme must span at least 2 samples".into());
+            return bad(
+                "kineme.t_exec_s",
+                "the shortest kineme must span at least 2 samples".into(),
+            );
         }
         if k.t_exec_s[1] > s.window_s + 1e-9 {
             return bad(
@@ -368,6 +422,12 @@ impl DatasetConfig {
         range("walk.bounds_z_m", wk.bounds_z_m, 0.0, true)?;
         range("walk.step_m", wk.step_m, 0.0, true)?;
         range("walk.speed_m_s", wk.speed_m_s, 0.0, true)?;
+        if !(wk.acc_m_s2.is_finite() && wk.acc_m_s2 > 0.0) {
+            return bad(
+                "walk.acc_m_s2",
+                format!("must be positive, got {}", wk.acc_m_s2),
+            );
+        }
         // Walks start at the kineme's ends, so the kineme centres must lie inside the walk bounds.
         for (key, c, b) in [
             ("walk.bounds_x_m", k.centre_x_m, wk.bounds_x_m),
@@ -377,7 +437,10 @@ impl DatasetConfig {
             if c[0] < b[0] || c[1] > b[1] {
                 return bad(
                     key,
-                    format!("must contain the kineme centre range [{}, {}], got [{}, {}]", c[0], c[1], b[0], b[1]),
+                    format!(
+                        "must contain the kineme centre range [{}, {}], got [{}, {}]",
+                        c[0], c[1], b[0], b[1]
+                    ),
                 );
             }
         }
@@ -408,7 +471,10 @@ impl DatasetConfig {
                 return bad(key, format!("must be ≥ 0, got {v}"));
             }
         }
-        for (key, v) in [("noise.dropout_prob", n.dropout_prob), ("noise.outlier_prob", n.outlier_prob)] {
+        for (key, v) in [
+            ("noise.dropout_prob", n.dropout_prob),
+            ("noise.outlier_prob", n.outlier_prob),
+        ] {
             if !(0.0..1.0).contains(&v) {
                 return bad(key, format!("must be in [0, 1), got {v}"));
             }
@@ -421,7 +487,10 @@ impl DatasetConfig {
         if n.snr_min > 1.0 {
             return bad(
                 "noise.snr_min",
-                format!("no sample can reach it: SNR = true size / observed size is at most 1, got {}", n.snr_min),
+                format!(
+                    "no sample can reach it: SNR = true size / observed size is at most 1, got {}",
+                    n.snr_min
+                ),
             );
         }
         // Round-trip the vehicle limits through their own validation.
@@ -430,10 +499,12 @@ impl DatasetConfig {
             key: "vehicle".into(),
             problem: e.to_string(),
         })?;
-        VehicleLimits::from_toml_str(&text, &format!("{origin} [vehicle]")).map_err(|e| DatasetError::Invalid {
-            path: origin.to_string(),
-            key: "vehicle".into(),
-            problem: e.to_string(),
+        VehicleLimits::from_toml_str(&text, &format!("{origin} [vehicle]")).map_err(|e| {
+            DatasetError::Invalid {
+                path: origin.to_string(),
+                key: "vehicle".into(),
+                problem: e.to_string(),
+            }
         })?;
         Ok(())
     }
@@ -469,19 +540,45 @@ mod tests {
 
     #[test]
     fn unknown_keys_are_rejected_with_their_name() {
-        let err = DatasetConfig::from_toml_str(&format!("{MINIMAL}[noise]\nsnr_minimum = 0.2\n"), "t.toml")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("snr_minimum") && err.contains("t.toml"), "{err}");
+        let err = DatasetConfig::from_toml_str(
+            &format!("{MINIMAL}[noise]\nsnr_minimum = 0.2\n"),
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("snr_minimum") && err.contains("t.toml"),
+            "{err}"
+        );
     }
 
     #[test]
     fn impossible_configs_name_the_key() {
-        assert_eq!(invalid_key(&format!("{MINIMAL}[kineme]\nsize_m = [1.0, 0.5]\n")), "kineme.size_m");
-        assert_eq!(invalid_key(&format!("{MINIMAL}[noise]\nsnr_min = 1.5\n")), "noise.snr_min");
-        assert_eq!(invalid_key(&format!("{MINIMAL}[sampling]\nwindow_s = 10.0\n")), "kineme.t_exec_s");
-        assert_eq!(invalid_key(&format!("{MINIMAL}[kineme]\ncentre_z_m = [-1.0, 2.0]\n")), "kineme.centre_z_m");
-        assert_eq!(invalid_key(&format!("{MINIMAL}[classes]\nweights = [0,0,0,0,0,0,0,0,0,0]\n")), "classes.weights");
-        assert_eq!(invalid_key(&MINIMAL.replace("samples = 10", "samples = 0")), "dataset.samples");
+        assert_eq!(
+            invalid_key(&format!("{MINIMAL}[kineme]\nsize_m = [1.0, 0.5]\n")),
+            "kineme.size_m"
+        );
+        assert_eq!(
+            invalid_key(&format!("{MINIMAL}[noise]\nsnr_min = 1.5\n")),
+            "noise.snr_min"
+        );
+        assert_eq!(
+            invalid_key(&format!("{MINIMAL}[sampling]\nwindow_s = 10.0\n")),
+            "kineme.t_exec_s"
+        );
+        assert_eq!(
+            invalid_key(&format!("{MINIMAL}[kineme]\ncentre_z_m = [-1.0, 2.0]\n")),
+            "kineme.centre_z_m"
+        );
+        assert_eq!(
+            invalid_key(&format!(
+                "{MINIMAL}[classes]\nweights = [0,0,0,0,0,0,0,0,0,0]\n"
+            )),
+            "classes.weights"
+        );
+        assert_eq!(
+            invalid_key(&MINIMAL.replace("samples = 10", "samples = 0")),
+            "dataset.samples"
+        );
     }
 }

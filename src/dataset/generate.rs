@@ -43,12 +43,18 @@ pub struct ClassCounts {
     pub snr_low: u64,
     /// Attempts where the min-snap solve failed (degenerate waypoints).
     pub solver_error: u64,
+    /// Attempts whose window came closer to the camera plane than `sampling.min_depth_m`.
+    pub too_close: u64,
 }
 
 impl ClassCounts {
     /// Rejected attempts, all reasons.
     pub fn rejected(&self) -> u64 {
-        self.kineme_infeasible + self.walk_infeasible + self.snr_low + self.solver_error
+        self.kineme_infeasible
+            + self.walk_infeasible
+            + self.snr_low
+            + self.solver_error
+            + self.too_close
     }
 
     /// Share of attempts rejected (0 when there were none).
@@ -68,6 +74,7 @@ impl ClassCounts {
         self.walk_infeasible += o.walk_infeasible;
         self.snr_low += o.snr_low;
         self.solver_error += o.solver_error;
+        self.too_close += o.too_close;
     }
 }
 
@@ -124,12 +131,69 @@ pub struct Sample {
     pub attempts: ClassCounts,
 }
 
+/// Samples per piece for the pre-screen.
+const SCREEN_SAMPLES: usize = 12;
+
+/// Cheap necessary condition for `traj::feasibility::is_feasible`: at a few sampled instants per
+/// piece, each limit's quantity as the core bounds it when its intervals shrink to that instant
+/// (speed |v|, thrust |a − g|, thrust floor and tilt through f·u, body rate |j × f| / (f·u)²).
+/// Where one exceeds its limit, the core cannot certify that instant, so rejecting on it gives
+/// the same verdict as [`is_feasible`], which then only runs (and proves the limits between
+/// samples) on trajectories that pass. Profiling showed that without it nearly all the generator's time
+/// went into proving trajectories infeasible.
+fn sampled_violation(
+    traj: &crate::traj::PiecewisePoly,
+    limits: &crate::traj::feasibility::VehicleLimits,
+) -> bool {
+    let g = gravity_observer();
+    let up = -g.normalize();
+    let g_n = g.norm();
+    let (f_lo, f_hi) = (limits.thrust_min_g * g_n, limits.thrust_max_g * g_n);
+    let cos_tilt = limits.tilt_max_deg.to_radians().cos();
+    let rate = limits.body_rate_max_deg_s.to_radians();
+    let v_max = limits.speed_max_m_s;
+    for piece in traj.pieces() {
+        for k in 0..=SCREEN_SAMPLES {
+            let tau = piece.duration * k as f64 / SCREEN_SAMPLES as f64;
+            let v = piece.eval(tau, 1);
+            let f = piece.eval(tau, 2) - g;
+            let j = piece.eval(tau, 3);
+            let fn_ = f.norm();
+            // The core bounds |f| from below by its projection on the up axis, f·u, so a sample
+            // with f·u < thrust_min can never be certified (it would bisect to its split budget
+            // and say infeasible): reject it here, for the same verdict at a fraction of the cost.
+            let f_up = f.dot(&up);
+            if v.norm() > v_max || fn_ > f_hi || f_up < f_lo || f_up < cos_tilt * fn_ {
+                return true;
+            }
+            // Body rate |j⊥| / |f| = |j × f| / |f|². The core bounds it by |j × f| / (f·u)², whose
+            // pointwise limit exceeds the true rate by 1/cos²(tilt): where that limit is over the
+            // bound, the core can never certify the instant and would spend its whole split
+            // budget (~0.3 s) before saying infeasible. Rejecting on the limit (which implies the
+            // true-rate test) gives the same verdict at once.
+            if j.cross(&f).norm() > rate * f_up * f_up {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+/// The feasibility gate: the pre-screen, then the trajectory core's proof.
+fn feasible(
+    traj: &crate::traj::PiecewisePoly,
+    limits: &crate::traj::feasibility::VehicleLimits,
+) -> bool {
+    !sampled_violation(traj, limits) && is_feasible(traj, limits, gravity_observer())
+}
+
 /// Why an attempt was thrown away.
 enum Reject {
     KinemeInfeasible,
     WalkInfeasible,
     SnrLow,
     Solver,
+    TooClose,
 }
 
 impl From<minsnap::MinSnapError> for Reject {
@@ -187,7 +251,12 @@ impl Generator {
         let u: f64 = rng.random();
         let class = self.cdf.iter().position(|&c| u < c).unwrap_or_else(|| {
             // u < 1 = cdf[9] up to rounding; take the last class with positive weight.
-            self.cfg.classes.weights.iter().rposition(|&w| w > 0.0).unwrap_or(0)
+            self.cfg
+                .classes
+                .weights
+                .iter()
+                .rposition(|&w| w > 0.0)
+                .unwrap_or(0)
         }) as u8;
         let mut counts = ClassCounts::default();
         for _ in 0..self.cfg.dataset.max_attempts {
@@ -201,6 +270,7 @@ impl Generator {
                 Err(Reject::WalkInfeasible) => counts.walk_infeasible += 1,
                 Err(Reject::SnrLow) => counts.snr_low += 1,
                 Err(Reject::Solver) => counts.solver_error += 1,
+                Err(Reject::TooClose) => counts.too_close += 1,
             }
         }
         Err(DatasetError::Exhausted {
@@ -217,57 +287,66 @@ impl Generator {
         let n = self.window as i64;
         let h = cfg.kineme.hover_s;
         let limits = &cfg.vehicle;
-        let g = gravity_observer();
         let yaw = match cfg.orientation.yaw {
             YawPolicy::RandomConstant => rng.random_range(-PI..PI),
             YawPolicy::Fixed => cfg.orientation.yaw_deg.to_radians(),
         };
         let k = &cfg.kineme;
-        let centre = Point3::new(uniform(rng, k.centre_x_m), uniform(rng, k.centre_y_m), uniform(rng, k.centre_z_m));
+        let centre = Point3::new(
+            uniform(rng, k.centre_x_m),
+            uniform(rng, k.centre_y_m),
+            uniform(rng, k.centre_z_m),
+        );
 
         // The kineme (paper steps 1-3) and the window offset s (in samples, relative to its start).
-        let (kineme, spec, kineme_samples, offset) = if let Some(shape) = Shape::from_class_id(class) {
-            let size = uniform(rng, k.size_m);
-            let kineme_samples = ((uniform(rng, k.t_exec_s) * f).round() as i64).max(2);
-            let t_exec = kineme_samples as f64 / f;
-            let normal: [f64; 3] = UnitSphere.sample(rng);
-            let normal = labels::canonical_normal(shape, Vector3::from(normal), centre.coords);
-            let angle = rng.random_range(0.0..TAU);
-            let spec = KinemeSpec::new(shape, size, normal, angle, t_exec, centre).map_err(|_| Reject::Solver)?;
-            let mut waypoints = spec.place(&self.canonical[class as usize - 1]);
-            let sigma = k.controller_sigma_m + k.controller_sigma_rel * size;
-            if sigma > 0.0 {
-                let noise = Normal::new(0.0, sigma).expect("σ is finite and positive");
-                for w in waypoints.iter_mut() {
-                    for c in 0..3 {
-                        w[c] += noise.sample(rng);
+        let (kineme, spec, kineme_samples, offset) =
+            if let Some(shape) = Shape::from_class_id(class) {
+                let size = uniform(rng, k.size_m);
+                let kineme_samples = ((uniform(rng, k.t_exec_s) * f).round() as i64).max(2);
+                let t_exec = kineme_samples as f64 / f;
+                let normal: [f64; 3] = UnitSphere.sample(rng);
+                let normal = labels::canonical_normal(shape, Vector3::from(normal), centre.coords);
+                let angle = rng.random_range(0.0..TAU);
+                let spec = KinemeSpec::new(shape, size, normal, angle, t_exec, centre)
+                    .map_err(|_| Reject::Solver)?;
+                let mut waypoints = spec.place(&self.canonical[class as usize - 1]);
+                let sigma = k.controller_sigma_m + k.controller_sigma_rel * size;
+                if sigma > 0.0 {
+                    let noise = Normal::new(0.0, sigma).expect("σ is finite and positive");
+                    for w in waypoints.iter_mut() {
+                        for c in 0..3 {
+                            w[c] += noise.sample(rng);
+                        }
                     }
                 }
-            }
-            let times = minsnap::proportional_times(&waypoints, t_exec);
-            let traj = minsnap::solve(&waypoints, &times)?;
-            if !is_feasible(&traj, limits, g) {
-                return Err(Reject::KinemeInfeasible);
-            }
-            let n_min = ((cfg.sampling.min_completeness * kineme_samples as f64 - 1e-9).ceil() as i64)
-                .max(2)
-                .min(kineme_samples);
-            let offset = if rng.random::<f64>() < cfg.sampling.centred_share {
-                (kineme_samples - n).div_euclid(2)
+                let times = minsnap::proportional_times(&waypoints, t_exec);
+                let traj = minsnap::solve(&waypoints, &times)?;
+                if !feasible(&traj, limits) {
+                    return Err(Reject::KinemeInfeasible);
+                }
+                let n_min = ((cfg.sampling.min_completeness * kineme_samples as f64 - 1e-9).ceil()
+                    as i64)
+                    .max(2)
+                    .min(kineme_samples);
+                let offset = if rng.random::<f64>() < cfg.sampling.centred_share {
+                    (kineme_samples - n).div_euclid(2)
+                } else {
+                    rng.random_range((n_min - n)..=(kineme_samples - n_min))
+                };
+                (Some(traj), Some(spec), kineme_samples, offset)
             } else {
-                rng.random_range((n_min - n)..=(kineme_samples - n_min))
+                // Class 0: the window overlaps the double hover by at least one sample.
+                let hs = (h * f).round() as i64;
+                let lo = 1 - n - hs;
+                let hi = (hs - 1).max(lo);
+                (None, None, 0, rng.random_range(lo..=hi))
             };
-            (Some(traj), Some(spec), kineme_samples, offset)
-        } else {
-            // Class 0: the window overlaps the double hover by at least one sample.
-            let hs = (h * f).round() as i64;
-            let lo = 1 - n - hs;
-            let hi = (hs - 1).max(lo);
-            (None, None, 0, rng.random_range(lo..=hi))
-        };
         let t_exec = kineme_samples as f64 / f;
         let (start, end) = match &kineme {
-            Some(traj) => (Point3::from(traj.eval(0.0, 0)), Point3::from(traj.eval(t_exec, 0))),
+            Some(traj) => (
+                Point3::from(traj.eval(0.0, 0)),
+                Point3::from(traj.eval(t_exec, 0)),
+            ),
             None => (centre, centre),
         };
 
@@ -277,7 +356,7 @@ impl Generator {
         let need_before = -h - t_first + 1.0 / f;
         let walk_before = if need_before > 0.0 {
             let w = random_walk(rng, start, need_before, &cfg.walk, true)?;
-            if !is_feasible(&w, limits, g) {
+            if !feasible(&w, limits) {
                 return Err(Reject::WalkInfeasible);
             }
             Some(w)
@@ -287,7 +366,7 @@ impl Generator {
         let need_after = t_last - (t_exec + h) + 1.0 / f;
         let walk_after = if need_after > 0.0 {
             let w = random_walk(rng, end, need_after, &cfg.walk, false)?;
-            if !is_feasible(&w, limits, g) {
+            if !feasible(&w, limits) {
                 return Err(Reject::WalkInfeasible);
             }
             Some(w)
@@ -310,11 +389,18 @@ impl Generator {
         for i in 0..n {
             let j = offset + i;
             let st = stream.state(j as f64 / f);
+            if st.pos.z < cfg.sampling.min_depth_m {
+                return Err(Reject::TooClose);
+            }
             truth.push(Observed {
                 pos: st.pos,
                 rot: attitude(&st.acc, yaw),
             });
-            seg.push(if (0..kineme_samples).contains(&j) { class } else { 0 });
+            seg.push(if (0..kineme_samples).contains(&j) {
+                class
+            } else {
+                0
+            });
         }
         let mut observed = Vec::with_capacity(self.window);
         observe(rng, &cfg.noise, &truth, &mut observed);
@@ -464,7 +550,11 @@ pub fn generate(
             stats.per_class[s.class as usize].add(&s.attempts);
         }
         let path = out_dir.join(&entry.file);
-        shard::write_shard(&path, &data, &shard::shard_metadata(cfg, &manifest, j, &stats))?;
+        shard::write_shard(
+            &path,
+            &data,
+            &shard::shard_metadata(cfg, &manifest, j, &stats),
+        )?;
         summary.rejections.add(&stats);
         summary.samples += samples.len();
         summary.shards.push(path);

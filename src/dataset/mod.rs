@@ -66,9 +66,10 @@ pub enum DatasetError {
     /// A sample hit the attempt cap.
     #[error(
         "sample {index} (class {class}) was rejected {attempts} times (dataset.max_attempts): \
-         {} kineme infeasible, {} walk infeasible, {} under noise.snr_min, {} solver errors; \
-         widen the ranges, lower noise.snr_min or relax the vehicle limits",
-        counts.kineme_infeasible, counts.walk_infeasible, counts.snr_low, counts.solver_error
+         {} kineme infeasible, {} walk infeasible, {} under noise.snr_min, {} closer than \
+         sampling.min_depth_m, {} solver errors; widen the ranges, lower noise.snr_min or relax \
+         the vehicle limits",
+        counts.kineme_infeasible, counts.walk_infeasible, counts.snr_low, counts.too_close, counts.solver_error
     )]
     Exhausted {
         /// Sample index.

@@ -66,7 +66,11 @@ pub(crate) fn random_walk<R: Rng>(
             reflect(raw.y, cfg.bounds_y_m[0], cfg.bounds_y_m[1]),
             reflect(raw.z, cfg.bounds_z_m[0], cfg.bounds_z_m[1]),
         );
-        let t = ((next - cur).norm() / speed).max(MIN_SEGMENT_S);
+        let len = (next - cur).norm();
+        // Rest-to-rest minimum snap over L in T peaks at 7.5 L / T² (s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷).
+        let t = (len / speed)
+            .max((7.5 * len / cfg.acc_m_s2).sqrt())
+            .max(MIN_SEGMENT_S);
         waypoints.push(next);
         times.push(t);
         total += t;
@@ -166,12 +170,18 @@ mod tests {
             let t_anchor = if reverse { w.duration() } else { 0.0 };
             assert!((w.eval(t_anchor, 0) - anchor.coords).norm() < 1e-9);
             for d in 1..=2 {
-                assert!(w.eval(t_anchor, d).norm() < 1e-9, "derivative {d} not zero at the anchor");
+                assert!(
+                    w.eval(t_anchor, d).norm() < 1e-9,
+                    "derivative {d} not zero at the anchor"
+                );
             }
             for k in 0..=200 {
                 let p = w.eval(w.duration() * k as f64 / 200.0, 0);
                 // Waypoints are inside; the smooth path may overshoot them a little.
-                assert!(p.x > -6.5 && p.x < 6.5 && p.y > -6.5 && p.y < 6.5 && p.z > 0.0 && p.z < 7.5, "{p}");
+                assert!(
+                    p.x > -6.5 && p.x < 6.5 && p.y > -6.5 && p.y < 6.5 && p.z > 0.0 && p.z < 7.5,
+                    "{p}"
+                );
             }
         }
     }

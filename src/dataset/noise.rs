@@ -27,16 +27,28 @@ pub(crate) struct Observed {
 }
 
 fn normal3<R: Rng>(rng: &mut R) -> Vector3<f64> {
-    Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal))
+    Vector3::new(
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+        rng.sample(StandardNormal),
+    )
 }
 
 /// Position σ (along, across) the line of sight at distance `d` [m].
 pub fn position_sigmas(cfg: &NoiseSection, d: f64) -> (f64, f64) {
-    (cfg.depth_sigma_m + cfg.depth_sigma_per_m * d, cfg.lateral_sigma_m + cfg.lateral_sigma_per_m * d)
+    (
+        cfg.depth_sigma_m + cfg.depth_sigma_per_m * d,
+        cfg.lateral_sigma_m + cfg.lateral_sigma_per_m * d,
+    )
 }
 
 /// Observes a true pose sequence, in place of `out` (same length as `truth`).
-pub(crate) fn observe<R: Rng>(rng: &mut R, cfg: &NoiseSection, truth: &[Observed], out: &mut Vec<Observed>) {
+pub(crate) fn observe<R: Rng>(
+    rng: &mut R,
+    cfg: &NoiseSection,
+    truth: &[Observed],
+    out: &mut Vec<Observed>,
+) {
     out.clear();
     let deg = std::f64::consts::PI / 180.0;
     for (i, t) in truth.iter().enumerate() {
@@ -54,7 +66,11 @@ pub(crate) fn observe<R: Rng>(rng: &mut R, cfg: &NoiseSection, truth: &[Observed
         let d = t.pos.norm();
         let (s_dep, s_lat) = position_sigmas(cfg, d);
         let los = if d > 1e-9 { t.pos / d } else { Vector3::z() };
-        let helper = if los.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let helper = if los.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let e1 = los.cross(&helper).normalize();
         let e2 = los.cross(&e1);
         let mut pos = t.pos + los * (s_dep * n.x) + e1 * (s_lat * n.y) + e2 * (s_lat * n.z);

@@ -24,11 +24,19 @@ pub fn attitude(acc: &Vector3<f64>, yaw_rad: f64) -> Rotation3<f64> {
     let f = acc - gravity_observer();
     // Free fall (f = 0) cannot happen on a feasible trajectory (thrust ≥ thrust_min_g > 0 or the
     // check rejects); fall back to level for robustness.
-    let z_b = if f.norm() > 1e-9 { f.normalize() } else { -Vector3::y() };
+    let z_b = if f.norm() > 1e-9 {
+        f.normalize()
+    } else {
+        -Vector3::y()
+    };
     let x_c = Vector3::new(yaw_rad.sin(), 0.0, -yaw_rad.cos());
     let y = z_b.cross(&x_c);
     // A thrust axis horizontal and along the heading is beyond any tilt limit; guard anyway.
-    let y_b = if y.norm() > 1e-9 { y.normalize() } else { z_b.cross(&Vector3::y()).normalize() };
+    let y_b = if y.norm() > 1e-9 {
+        y.normalize()
+    } else {
+        z_b.cross(&Vector3::y()).normalize()
+    };
     let x_b = y_b.cross(&z_b);
     Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x_b, y_b, z_b]))
 }
@@ -36,7 +44,14 @@ pub fn attitude(acc: &Vector3<f64>, yaw_rad: f64) -> Rotation3<f64> {
 /// R6D: first two columns of the rotation matrix, column-major.
 pub fn r6d(r: &Rotation3<f64>) -> [f64; 6] {
     let m = r.matrix();
-    [m[(0, 0)], m[(1, 0)], m[(2, 0)], m[(0, 1)], m[(1, 1)], m[(2, 1)]]
+    [
+        m[(0, 0)],
+        m[(1, 0)],
+        m[(2, 0)],
+        m[(0, 1)],
+        m[(1, 1)],
+        m[(2, 1)],
+    ]
 }
 
 /// The rotation back from R6D (Gram-Schmidt on the two columns, third = cross product).
@@ -54,8 +69,14 @@ mod tests {
     #[test]
     fn hover_is_level_and_faces_the_camera_at_zero_yaw() {
         let r = attitude(&Vector3::zeros(), 0.0);
-        assert!((r * Vector3::z() - (-Vector3::y())).norm() < 1e-12, "thrust axis up (−y)");
-        assert!((r * Vector3::x() - (-Vector3::z())).norm() < 1e-12, "body x toward the camera");
+        assert!(
+            (r * Vector3::z() - (-Vector3::y())).norm() < 1e-12,
+            "thrust axis up (−y)"
+        );
+        assert!(
+            (r * Vector3::x() - (-Vector3::z())).norm() < 1e-12,
+            "body x toward the camera"
+        );
         assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
     }
 

@@ -90,7 +90,11 @@ enum Column<'a> {
 }
 
 /// Writes a shard; identical inputs give identical bytes. Writes to a temporary name, then renames.
-pub fn write_shard(path: &Path, data: &ShardData, metadata: &BTreeMap<String, String>) -> Result<(), DatasetError> {
+pub fn write_shard(
+    path: &Path,
+    data: &ShardData,
+    metadata: &BTreeMap<String, String>,
+) -> Result<(), DatasetError> {
     let (n, l) = (data.n, data.window);
     // f32 first, then u8 (alignment); each group in name order.
     let columns: [(&str, Vec<usize>, Column); 8] = [
@@ -110,16 +114,26 @@ pub fn write_shard(path: &Path, data: &ShardData, metadata: &BTreeMap<String, St
             Column::F32(v) => ("F32", 4 * v.len(), v.len()),
             Column::U8(v) => ("U8", v.len(), v.len()),
         };
-        assert_eq!(len, shape.iter().product::<usize>(), "column {name} has the wrong length");
+        assert_eq!(
+            len,
+            shape.iter().product::<usize>(),
+            "column {name} has the wrong length"
+        );
         let info = TensorInfo {
             dtype,
             shape: shape.clone(),
             data_offsets: [offset, offset + bytes],
         };
-        header.insert(name.to_string(), serde_json::to_value(info).expect("serialisable"));
+        header.insert(
+            name.to_string(),
+            serde_json::to_value(info).expect("serialisable"),
+        );
         offset += bytes;
     }
-    header.insert("__metadata__".into(), serde_json::to_value(metadata).expect("serialisable"));
+    header.insert(
+        "__metadata__".into(),
+        serde_json::to_value(metadata).expect("serialisable"),
+    );
     let mut json = serde_json::to_string(&header).expect("serialisable");
     while json.len() % 8 != 0 {
         json.push(' ');
@@ -131,7 +145,8 @@ pub fn write_shard(path: &Path, data: &ShardData, metadata: &BTreeMap<String, St
     let tmp = path.with_extension("safetensors.partial");
     let file = std::fs::File::create(&tmp).map_err(io_err)?;
     let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-    w.write_all(&(json.len() as u64).to_le_bytes()).map_err(io_err)?;
+    w.write_all(&(json.len() as u64).to_le_bytes())
+        .map_err(io_err)?;
     w.write_all(json.as_bytes()).map_err(io_err)?;
     let mut buf = Vec::with_capacity(1 << 16);
     for (_, _, col) in &columns {
@@ -163,15 +178,25 @@ pub fn read_shard(path: &Path) -> Result<(ShardData, BTreeMap<String, String>), 
         path: path.display().to_string(),
         source,
     })?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-    let metadata: BTreeMap<String, String> = meta.metadata().clone().unwrap_or_default().into_iter().collect();
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let metadata: BTreeMap<String, String> = meta
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
     let f32s = |name: &str| -> Result<(Vec<f32>, Vec<usize>), DatasetError> {
         let t = st.tensor(name).map_err(|e| bad(format!("{name}: {e}")))?;
         if t.dtype() != safetensors::Dtype::F32 {
             return Err(bad(format!("{name}: expected F32, got {:?}", t.dtype())));
         }
-        let v = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let v = t
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         Ok((v, t.shape().to_vec()))
     };
     let u8s = |name: &str| -> Result<(Vec<u8>, Vec<usize>), DatasetError> {
@@ -183,7 +208,9 @@ pub fn read_shard(path: &Path) -> Result<(ShardData, BTreeMap<String, String>), 
     };
     let (poses, shape) = f32s("poses")?;
     if shape.len() != 3 || shape[2] != POSE_DIM {
-        return Err(bad(format!("poses: expected [n, L, {POSE_DIM}], got {shape:?}")));
+        return Err(bad(format!(
+            "poses: expected [n, L, {POSE_DIM}], got {shape:?}"
+        )));
     }
     let (n, window) = (shape[0], shape[1]);
     let data = ShardData {
@@ -272,7 +299,10 @@ impl Manifest {
             rate_hz: cfg.sampling.rate_hz,
             window: cfg.sampling.window_samples(),
             poses_layout: POSES_LAYOUT.into(),
-            class_names: crate::kineme::CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
+            class_names: crate::kineme::CLASS_NAMES
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
             config: cfg.clone(),
             shards,
         }
@@ -313,7 +343,10 @@ pub fn shard_metadata(
     m.insert("format".into(), FORMAT.into());
     m.insert("generator_version".into(), GENERATOR_VERSION.into());
     m.insert("crate_version".into(), env!("CARGO_PKG_VERSION").into());
-    m.insert("config".into(), serde_json::to_string(cfg).expect("serialisable"));
+    m.insert(
+        "config".into(),
+        serde_json::to_string(cfg).expect("serialisable"),
+    );
     m.insert("seed".into(), cfg.dataset.seed.to_string());
     m.insert("shard".into(), j.to_string());
     m.insert("shard_count".into(), manifest.shards.len().to_string());
@@ -322,6 +355,9 @@ pub fn shard_metadata(
     m.insert("rate_hz".into(), cfg.sampling.rate_hz.to_string());
     m.insert("window".into(), manifest.window.to_string());
     m.insert("poses_layout".into(), POSES_LAYOUT.into());
-    m.insert("rejections".into(), serde_json::to_string(stats).expect("serialisable"));
+    m.insert(
+        "rejections".into(),
+        serde_json::to_string(stats).expect("serialisable"),
+    );
     m
 }
