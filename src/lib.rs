@@ -17,6 +17,8 @@
 
 pub mod bench;
 pub mod dataset;
+pub mod decoder;
+pub mod eval;
 pub mod fence;
 pub mod kineme;
 pub mod plan;

@@ -43,6 +43,26 @@ pub struct Path3<'a> {
     pub width: f64,
 }
 
+/// A heatmap: a value and a sample count per cell (`None`: no sample).
+pub struct Heatmap {
+    /// Title above it (with unit).
+    pub title: String,
+    /// Labels of the rows (bottom to top).
+    pub row_labels: Vec<String>,
+    /// Labels of the columns (left to right).
+    pub col_labels: Vec<String>,
+    /// What the rows are.
+    pub row_title: String,
+    /// What the columns are.
+    pub col_title: String,
+    /// `cells[row][col]` = (value, samples).
+    pub cells: Vec<Vec<Option<(f64, usize)>>>,
+    /// Values mapped to the ends of the colour ramp.
+    pub range: (f64, f64),
+    /// Whether larger values are better (green) or worse.
+    pub higher_is_better: bool,
+}
+
 /// An SVG document being built, with a fixed canvas size.
 pub struct Svg {
     body: String,
@@ -205,6 +225,77 @@ impl Svg {
         }
     }
 
+    /// Draws a heatmap in the rectangle (x0, y0, w, h): one coloured cell per (row, column), the
+    /// value and the sample count written in it; rows are drawn bottom-up (row 0 at the bottom).
+    pub fn heatmap(&mut self, rect: (f64, f64, f64, f64), map: &Heatmap) {
+        let (x0, y0, w, h) = rect;
+        let (left, top, bottom) = (70.0, 22.0, 36.0);
+        let rows = map.row_labels.len().max(1);
+        let cols = map.col_labels.len().max(1);
+        let cw = (w - left - 10.0) / cols as f64;
+        let ch = (h - top - bottom) / rows as f64;
+        let (lo, hi) = map.range;
+        self.text(x0 + left, y0 + 14.0, 13.0, "start", &map.title);
+        for r in 0..rows {
+            for c in 0..cols {
+                let x = x0 + left + c as f64 * cw;
+                let y = y0 + top + (rows - 1 - r) as f64 * ch;
+                let cell = map
+                    .cells
+                    .get(r)
+                    .and_then(|row| row.get(c))
+                    .copied()
+                    .flatten();
+                let fill = match cell {
+                    Some((v, _)) if v.is_finite() => {
+                        let mut t = ((v - lo) / (hi - lo).max(1e-12)).clamp(0.0, 1.0);
+                        if !map.higher_is_better {
+                            t = 1.0 - t;
+                        }
+                        ramp(t)
+                    }
+                    _ => "#eeeeee".to_string(),
+                };
+                let _ = writeln!(
+                    self.body,
+                    r##"<rect x="{x:.1}" y="{y:.1}" width="{cw:.1}" height="{ch:.1}" fill="{fill}" stroke="#fff"/>"##
+                );
+                if let Some((v, n)) = cell {
+                    self.text(
+                        x + cw / 2.0,
+                        y + ch / 2.0 - 1.0,
+                        10.0,
+                        "middle",
+                        &format!("{v:.3}"),
+                    );
+                    self.text(
+                        x + cw / 2.0,
+                        y + ch / 2.0 + 11.0,
+                        8.0,
+                        "middle",
+                        &format!("n={n}"),
+                    );
+                }
+            }
+        }
+        for (r, label) in map.row_labels.iter().enumerate() {
+            let y = y0 + top + (rows - 1 - r) as f64 * ch + ch / 2.0 + 4.0;
+            self.text(x0 + left - 4.0, y, 9.0, "end", label);
+        }
+        for (c, label) in map.col_labels.iter().enumerate() {
+            let x = x0 + left + c as f64 * cw + cw / 2.0;
+            self.text(x, y0 + h - bottom + 14.0, 9.0, "middle", label);
+        }
+        self.text(
+            x0 + left + (w - left) / 2.0,
+            y0 + h - 6.0,
+            10.0,
+            "middle",
+            &map.col_title,
+        );
+        self.text(x0 + 4.0, y0 + top - 4.0, 10.0, "start", &map.row_title);
+    }
+
     /// The finished document.
     pub fn finish(self) -> String {
         format!(
@@ -217,6 +308,17 @@ impl Svg {
             body = self.body
         )
     }
+}
+
+/// Red (t = 0, bad) to yellow to green (t = 1, good).
+fn ramp(t: f64) -> String {
+    let (r, g) = if t < 0.5 {
+        (1.0, 2.0 * t)
+    } else {
+        (2.0 * (1.0 - t), 1.0)
+    };
+    let f = |v: f64| (60.0 + 180.0 * v).round() as u8;
+    format!("#{:02x}{:02x}{:02x}", f(r), f(g), 90)
 }
 
 fn extent(values: impl Iterator<Item = f64>) -> (f64, f64) {

@@ -5,6 +5,7 @@
 //! step 2: scale by the size, rotate the canonical +z onto the normal, rotate in the plane by the
 //! in-plane angle, translate to the centre.
 
+pub mod codebook;
 mod shapes;
 
 pub use shapes::{diameter, Shape, UnknownShape, CLASS_NAMES};

@@ -1,0 +1,244 @@
+//! From per-window model outputs to messages, each kineme reported once.
+//!
+//! Per decoded window:
+//! 1. the class is the arg-max of `softmax(class_logits)`; class 0 (non-communicative) or a
+//!    probability under `min_probability` (default 0.5) gives nothing;
+//! 2. the per-pose segmentation is the arg-max of `seg_logits`; runs of the predicted class
+//!    separated by holes of at most `merge_gap_s` (default 0.2 s) are merged, and the longest run is
+//!    the kineme's segment; it must last at least `min_segment_s` (default 2 s; the shortest kineme
+//!    is 3 s);
+//! 3. the segment is *complete* when it starts at least `edge_margin_s` (default 0.1 s) after the
+//!    window's first pose and ends as long before its last: non-kineme poses are seen on both sides.
+//!    Only a complete segment is reported, with the window's class, probability, size and normal;
+//!    start and end are the times of the segment's first and last poses;
+//! 4. overlapping windows see the same kineme many times: a segment that overlaps an already
+//!    reported one by more than `overlap_fraction` (default 0.5) of the shorter of the two is the
+//!    same kineme and is not reported again, whatever its class (one motion carries one message).
+//!    The first complete sighting wins: the lowest latency.
+//!
+//! A kineme longer than the window minus both margins can never be complete, and is not reported.
+
+use serde::Serialize;
+
+use super::model::NUM_CLASSES;
+use super::Outputs;
+use crate::kineme::CLASS_NAMES;
+
+/// Message extraction settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MessageConfig {
+    /// Smallest class probability reported. Default 0.5.
+    pub min_probability: f32,
+    /// Shortest segment reported (s). Default 2.0.
+    pub min_segment_s: f64,
+    /// Holes in the segmentation bridged when finding the segment (s). Default 0.2.
+    pub merge_gap_s: f64,
+    /// Non-kineme time required at both ends of the window for a complete segment (s). Default 0.1.
+    pub edge_margin_s: f64,
+    /// Overlap (fraction of the shorter segment) above which two sightings are one kineme. Default 0.5.
+    pub overlap_fraction: f64,
+}
+
+impl Default for MessageConfig {
+    fn default() -> Self {
+        Self {
+            min_probability: 0.5,
+            min_segment_s: 2.0,
+            merge_gap_s: 0.2,
+            edge_margin_s: 0.1,
+            overlap_fraction: 0.5,
+        }
+    }
+}
+
+/// A decoded kineme.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Message {
+    /// Class id (1..=9).
+    pub class_id: u8,
+    /// Class name.
+    pub class_name: String,
+    /// Class probability (softmax of the class logits).
+    pub probability: f32,
+    /// Size (largest distance between two points of the path; m).
+    pub size_m: f32,
+    /// Unit plane normal, observer frame.
+    pub normal: [f32; 3],
+    /// Time of the segment's first pose (s, stream clock).
+    pub start_s: f64,
+    /// Time of the segment's last pose (s).
+    pub end_s: f64,
+    /// Start of the window that reported it (s).
+    pub window_start_s: f64,
+}
+
+impl Message {
+    /// One JSON object on one line.
+    pub fn to_json_line(&self) -> String {
+        serde_json::to_string(self).expect("serialisable")
+    }
+}
+
+/// A table for people, one message a line.
+pub fn format_table(messages: &[Message]) -> String {
+    let mut s = format!(
+        "{:>9} {:>9}  {:<11} {:>5} {:>7}  {:<24}\n",
+        "start_s", "end_s", "class", "prob", "size_m", "normal"
+    );
+    for m in messages {
+        s.push_str(&format!(
+            "{:>9.2} {:>9.2}  {:<11} {:>5.2} {:>7.3}  [{:+.2}, {:+.2}, {:+.2}]\n",
+            m.start_s,
+            m.end_s,
+            m.class_name,
+            m.probability,
+            m.size_m,
+            m.normal[0],
+            m.normal[1],
+            m.normal[2]
+        ));
+    }
+    s
+}
+
+/// Numerically stable softmax.
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = logits.iter().map(|x| (x - m).exp()).collect();
+    let z: f32 = e.iter().sum();
+    e.into_iter().map(|x| x / z).collect()
+}
+
+/// Index of the largest value (first on ties).
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, x) in v.iter().enumerate() {
+        if *x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// The longest run of `class` in `labels` after bridging holes of at most `merge_gap` samples,
+/// as inclusive `(first, last)` indices.
+pub fn longest_run(labels: &[u8], class: u8, merge_gap: usize) -> Option<(usize, usize)> {
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for (i, &l) in labels.iter().enumerate() {
+        if l != class {
+            continue;
+        }
+        match runs.last_mut() {
+            Some(r) if i - r.1 <= merge_gap + 1 => r.1 = i,
+            _ => runs.push((i, i)),
+        }
+    }
+    runs.into_iter()
+        .max_by_key(|r| (r.1 - r.0, usize::MAX - r.0))
+}
+
+/// Turns window outputs, pushed in time order, into messages (online: call [`push`] as windows
+/// are decoded, and [`take_new`] to collect what became complete).
+///
+/// [`push`]: MessageTracker::push
+/// [`take_new`]: MessageTracker::take_new
+#[derive(Debug, Clone)]
+pub struct MessageTracker {
+    cfg: MessageConfig,
+    rate_hz: f64,
+    reported: Vec<Message>,
+    new_from: usize,
+}
+
+impl MessageTracker {
+    /// A tracker for windows sampled at `rate_hz`.
+    pub fn new(cfg: MessageConfig, rate_hz: f64) -> Self {
+        Self {
+            cfg,
+            rate_hz,
+            reported: Vec::new(),
+            new_from: 0,
+        }
+    }
+
+    /// What window `i` of `out`, starting at `window_start_s`, shows: a complete, new kineme, or
+    /// nothing. Returns the message if one was reported.
+    pub fn push(&mut self, window_start_s: f64, out: &Outputs, i: usize) -> Option<Message> {
+        let m = self.candidate(window_start_s, out, i)?;
+        let dup = self.reported.iter().any(|r| {
+            let overlap = r.end_s.min(m.end_s) - r.start_s.max(m.start_s);
+            let shorter = (r.end_s - r.start_s).min(m.end_s - m.start_s);
+            overlap > self.cfg.overlap_fraction * shorter
+        });
+        if dup {
+            return None;
+        }
+        self.reported.push(m.clone());
+        Some(m)
+    }
+
+    fn candidate(&self, window_start_s: f64, out: &Outputs, i: usize) -> Option<Message> {
+        let probs = softmax(out.class_logits(i));
+        let c = argmax(&probs);
+        if c == 0 || probs[c] < self.cfg.min_probability {
+            return None;
+        }
+        let labels: Vec<u8> = out
+            .seg_logits(i)
+            .chunks_exact(NUM_CLASSES)
+            .map(|row| argmax(row) as u8)
+            .collect();
+        let samples = |s: f64| (s * self.rate_hz).round() as usize;
+        let (a, b) = longest_run(&labels, c as u8, samples(self.cfg.merge_gap_s))?;
+        if b - a + 1 < samples(self.cfg.min_segment_s).max(1) {
+            return None;
+        }
+        let margin = samples(self.cfg.edge_margin_s).max(1);
+        if a < margin || b + margin >= labels.len() {
+            return None;
+        }
+        Some(Message {
+            class_id: c as u8,
+            class_name: CLASS_NAMES[c].to_string(),
+            probability: probs[c],
+            size_m: out.size[i],
+            normal: out.normal(i),
+            start_s: window_start_s + a as f64 / self.rate_hz,
+            end_s: window_start_s + b as f64 / self.rate_hz,
+            window_start_s,
+        })
+    }
+
+    /// Messages reported since the last call.
+    pub fn take_new(&mut self) -> Vec<Message> {
+        let v = self.reported[self.new_from..].to_vec();
+        self.new_from = self.reported.len();
+        v
+    }
+
+    /// All messages reported, in order of end time.
+    pub fn into_messages(mut self) -> Vec<Message> {
+        self.reported.sort_by(|a, b| a.end_s.total_cmp(&b.end_s));
+        self.reported
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_merge_small_holes() {
+        let l = [0, 3, 3, 0, 3, 3, 3, 0, 0, 0, 3];
+        assert_eq!(longest_run(&l, 3, 1), Some((1, 6)));
+        assert_eq!(longest_run(&l, 3, 0), Some((4, 6)));
+        assert_eq!(longest_run(&l, 5, 0), None);
+    }
+
+    #[test]
+    fn softmax_sums_to_one() {
+        let p = softmax(&[1000.0, 0.0, 1000.0]);
+        assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert_eq!(argmax(&p), 0);
+    }
+}
