@@ -1,0 +1,201 @@
+//! MAVLink link layer: links, identity and heartbeats, telemetry, commands, parameters, tlogs,
+//! signing, and one adapter per autopilot flavour.
+//!
+//! # Pieces
+//! - [`link`]: address forms (`udpin:`, `udpout:`, `tcpout:`, `tcpin:`, `serial:`), the transport
+//!   tasks, [`link::Link`] (async send of [`MavMessage`], [`link::Link::subscribe`] for receive with
+//!   timeouts), counters of everything skipped ([`link::LinkStats`]).
+//! - [`frame`]: MAVLink 1/2 framing; [`signing`]: MAVLink 2 signatures; [`tlog`]: `.tlog` files.
+//! - [`vehicle`]: [`vehicle::Vehicle::connect`] waits for the autopilot's HEARTBEAT, detects the
+//!   flavour, takes the autopilot's system id with component 191, starts the 1 Hz companion
+//!   heartbeat and the telemetry task, and requests the telemetry rates. It then offers
+//!   `arm`, `takeoff`, `set_mode_offboard`, `hold`, `land`, `send_setpoint`, `command_long` and the
+//!   parameter client.
+//! - [`telemetry`]: the typed, timestamped [`telemetry::VehicleState`] published on a
+//!   `tokio::sync::watch` channel (`Vehicle::state()`), with `link_lost` after 3 s without an
+//!   autopilot heartbeat.
+//! - [`command`]: COMMAND_LONG with retries and COMMAND_ACK matching; [`command::CommandError`].
+//! - [`params`]: PARAM_REQUEST_READ / PARAM_SET / PARAM_VALUE and the QGC / Mission Planner files.
+//! - [`Autopilot`]: what differs between PX4 ([`px4::Px4`]) and ArduPilot
+//!   ([`ardupilot::ArduPilot`]): mode encoding, takeoff sequence, setpoint type mask, parameter value
+//!   encoding. The simulator uses the same adapters to encode its heartbeats, so both ends agree by
+//!   construction, and the unit tests pin each encoding to the firmware's documented numbers.
+//!
+//! # Example
+//! ```no_run
+//! # async fn demo() -> Result<(), Box<dyn std::error::Error>> {
+//! use swarmsign::mav::{link::LinkConfig, vehicle::{Vehicle, VehicleConfig}};
+//! let cfg = VehicleConfig::new(LinkConfig::new("udpin:0.0.0.0:14540".parse()?));
+//! let v = Vehicle::connect(cfg).await?;
+//! v.arm().await?;
+//! v.takeoff(2.0).await?;
+//! let state = v.state().borrow().clone();
+//! println!("{:?} {:?}", state.mode, state.position);
+//! # Ok(()) }
+//! ```
+
+pub mod ardupilot;
+pub mod command;
+pub mod frame;
+pub mod link;
+pub mod params;
+pub mod px4;
+pub mod signing;
+pub mod telemetry;
+pub mod tlog;
+pub mod vehicle;
+
+/// Every message of the dialect.
+pub use dialect::MavMessage;
+/// The dialect in use: ArduPilotMega, which includes common.
+pub use mavlink::dialects::ardupilotmega as dialect;
+
+use dialect::{MavCmd, MavModeFlag};
+
+/// MAV_COMP_ID_ONBOARD_COMPUTER: our component id.
+pub const COMPANION_COMPONENT_ID: u8 = 191;
+/// MAV_COMP_ID_AUTOPILOT1: the autopilot's usual component id.
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+
+/// Which firmware family the autopilot runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Flavour {
+    /// PX4 (MAV_AUTOPILOT_PX4).
+    Px4,
+    /// ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA), Copter.
+    ArduPilot,
+}
+
+impl std::str::FromStr for Flavour {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "px4" => Ok(Self::Px4),
+            "ardupilot" | "apm" | "arducopter" => Ok(Self::ArduPilot),
+            _ => Err(format!("unknown flavour {s:?}: expected px4 or ardupilot")),
+        }
+    }
+}
+
+/// A flight mode, named across flavours. Each adapter maps these to and from its custom_mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FlightMode {
+    /// Manual / ArduCopter STABILIZE.
+    Manual,
+    /// Altitude hold (PX4 ALTCTL, ArduCopter ALT_HOLD).
+    Altitude,
+    /// Pilot position control (PX4 POSCTL, ArduCopter POSHOLD).
+    Position,
+    /// Companion control: PX4 OFFBOARD or ArduCopter GUIDED.
+    Offboard,
+    /// Hold position automatically (PX4 AUTO.LOITER, ArduCopter LOITER).
+    Hold,
+    /// Automatic takeoff (PX4 AUTO.TAKEOFF; ArduCopter takes off inside GUIDED).
+    Takeoff,
+    /// Automatic landing (PX4 AUTO.LAND, ArduCopter LAND).
+    Land,
+    /// Return to launch (PX4 AUTO.RTL, ArduCopter RTL).
+    ReturnToLaunch,
+    /// Mission (PX4 AUTO.MISSION, ArduCopter AUTO).
+    Mission,
+    /// Any other mode, with its raw custom_mode.
+    Other(u32),
+}
+
+impl FlightMode {
+    /// True in the mode where the companion's setpoints fly the vehicle (OFFBOARD / GUIDED).
+    pub fn is_companion_control(self) -> bool {
+        self == FlightMode::Offboard
+    }
+}
+
+/// A COMMAND_LONG to send: command id and its seven parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandSpec {
+    /// The command.
+    pub command: MavCmd,
+    /// param1 .. param7.
+    pub params: [f32; 7],
+}
+
+impl CommandSpec {
+    /// A command with all parameters zero except those given.
+    pub fn new(command: MavCmd, params: [f32; 7]) -> Self {
+        Self { command, params }
+    }
+}
+
+/// One step of a multi-step action (such as takeoff).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Step {
+    /// Set and verify a parameter.
+    SetParam(String, f32),
+    /// Send a command and require it accepted.
+    Command(CommandSpec),
+}
+
+/// How a firmware packs integer parameters into PARAM_VALUE's float field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamEncoding {
+    /// The integer's bytes are reinterpreted as the float's (PX4, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+    Bytewise,
+    /// The integer is converted to float (ArduPilot, PARAM_ENCODE_C_CAST).
+    CCast,
+}
+
+/// What differs between autopilot firmwares, as pure encodings (no I/O): the [`vehicle::Vehicle`]
+/// executes them, the simulator uses them to speak like the firmware.
+pub trait Autopilot: Send + Sync + std::fmt::Debug {
+    /// The flavour.
+    fn flavour(&self) -> Flavour;
+    /// Decode HEARTBEAT.custom_mode (valid when base_mode has CUSTOM_MODE_ENABLED).
+    fn decode_mode(&self, custom_mode: u32) -> FlightMode;
+    /// Encode a mode as HEARTBEAT.custom_mode; `None` if this firmware has no such mode.
+    fn encode_mode(&self, mode: FlightMode) -> Option<u32>;
+    /// The MAV_CMD_DO_SET_MODE that selects `mode`.
+    fn set_mode_command(&self, mode: FlightMode) -> Option<CommandSpec>;
+    /// The steps that take off to `alt_m` metres above the ground, starting armed on the ground.
+    fn takeoff_steps(&self, alt_m: f32) -> Vec<Step>;
+    /// SET_POSITION_TARGET_LOCAL_NED type_mask for position + velocity + acceleration (+ yaw where
+    /// the firmware accepts it).
+    fn setpoint_type_mask(&self) -> u16;
+    /// How integer parameters travel.
+    fn param_encoding(&self) -> ParamEncoding;
+    /// The mode the vehicle should be in before arming for a companion flight.
+    fn arming_mode(&self) -> FlightMode;
+}
+
+/// The adapter for a flavour.
+pub fn adapter(flavour: Flavour) -> std::sync::Arc<dyn Autopilot> {
+    match flavour {
+        Flavour::Px4 => std::sync::Arc::new(px4::Px4),
+        Flavour::ArduPilot => std::sync::Arc::new(ardupilot::ArduPilot),
+    }
+}
+
+/// MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm; param2 21196 forces).
+pub fn arm_command(arm: bool, force: bool) -> CommandSpec {
+    let p1 = if arm { 1.0 } else { 0.0 };
+    let p2 = if force { 21196.0 } else { 0.0 };
+    CommandSpec::new(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )
+}
+
+/// MAV_CMD_DO_SET_MODE with a custom mode: param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1),
+/// param2 = custom main mode, param3 = custom sub mode.
+pub fn do_set_mode(main: f32, sub: f32) -> CommandSpec {
+    CommandSpec::new(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+            main,
+            sub,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+    )
+}

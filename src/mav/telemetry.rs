@@ -1,0 +1,240 @@
+//! The vehicle state other tasks read: decoded from the autopilot's messages by one task and
+//! published on a `tokio::sync::watch` channel. Values not yet received are `None`.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use tokio::sync::watch;
+use tokio::time::Instant;
+
+use super::dialect::{MavLandedState, MavModeFlag, MavState, MavType};
+use super::link::Subscription;
+use super::{Autopilot, Flavour, FlightMode, MavMessage};
+
+/// A value and when it arrived.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped<T> {
+    /// The value.
+    pub value: T,
+    /// Arrival time (link reader).
+    pub at: Instant,
+    /// The autopilot's time_boot_ms, where the message has one.
+    pub time_boot_ms: Option<u32>,
+}
+
+/// LOCAL_POSITION_NED: position and velocity in the autopilot's local NED frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionNed {
+    /// Position, LOCAL_NED, metres. On the ground z is near but not exactly 0.
+    pub position_m: Point3<f64>,
+    /// Velocity, LOCAL_NED, m/s.
+    pub velocity_m_s: Vector3<f64>,
+}
+
+/// ATTITUDE_QUATERNION: body to NED rotation and body rates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Attitude {
+    /// Rotation from body (FRD) to local NED.
+    pub q: UnitQuaternion<f64>,
+    /// Body rates (roll, pitch, yaw), rad/s.
+    pub rates_rad_s: Vector3<f64>,
+}
+
+/// SYS_STATUS battery fields.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Battery {
+    /// Voltage, V (`None` when the autopilot sends UINT16_MAX).
+    pub voltage_v: Option<f64>,
+    /// Current, A (`None` when -1).
+    pub current_a: Option<f64>,
+    /// Remaining charge, percent (`None` when -1).
+    pub remaining_pct: Option<f64>,
+}
+
+/// LANDED state (EXTENDED_SYS_STATE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Landed {
+    /// Unknown.
+    Undefined,
+    /// On the ground.
+    OnGround,
+    /// Flying.
+    InAir,
+    /// Taking off.
+    Takeoff,
+    /// Landing.
+    Landing,
+}
+
+/// Who the autopilot is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AutopilotInfo {
+    /// Firmware family.
+    pub flavour: Flavour,
+    /// Vehicle type from its heartbeat.
+    pub vehicle_type: MavType,
+    /// Its system id.
+    pub system_id: u8,
+    /// Its component id.
+    pub component_id: u8,
+}
+
+/// Everything known about the vehicle, as last reported.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleState {
+    /// The autopilot.
+    pub autopilot: AutopilotInfo,
+    /// Armed (HEARTBEAT base_mode SAFETY_ARMED).
+    pub armed: Option<bool>,
+    /// Flight mode decoded per flavour.
+    pub mode: Option<FlightMode>,
+    /// Raw HEARTBEAT.custom_mode.
+    pub custom_mode: Option<u32>,
+    /// HEARTBEAT.system_status.
+    pub system_status: Option<MavState>,
+    /// Last LOCAL_POSITION_NED.
+    pub position: Option<Stamped<PositionNed>>,
+    /// Last ATTITUDE_QUATERNION.
+    pub attitude: Option<Stamped<Attitude>>,
+    /// Last landed state.
+    pub landed: Option<Landed>,
+    /// Last battery report.
+    pub battery: Option<Stamped<Battery>>,
+    /// Last autopilot HEARTBEAT.
+    pub last_heartbeat: Option<Instant>,
+    /// No autopilot heartbeat for longer than the link-lost timeout (3 s by default).
+    pub link_lost: bool,
+    /// Last STATUSTEXT from the autopilot (e.g. "PreArm: ...").
+    pub last_status_text: Option<String>,
+}
+
+impl VehicleState {
+    /// A state knowing only the autopilot.
+    pub fn new(autopilot: AutopilotInfo) -> Self {
+        Self {
+            autopilot,
+            armed: None,
+            mode: None,
+            custom_mode: None,
+            system_status: None,
+            position: None,
+            attitude: None,
+            landed: None,
+            battery: None,
+            last_heartbeat: None,
+            link_lost: false,
+            last_status_text: None,
+        }
+    }
+
+    /// True in OFFBOARD (PX4) or GUIDED (ArduPilot).
+    pub fn is_companion_control(&self) -> bool {
+        self.mode.is_some_and(FlightMode::is_companion_control)
+    }
+}
+
+/// Apply one autopilot message to the state. Returns true if anything changed.
+pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Instant) -> bool {
+    match msg {
+        MavMessage::HEARTBEAT(h) => {
+            s.armed = Some(
+                h.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+            );
+            if h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+            {
+                s.mode = Some(ap.decode_mode(h.custom_mode));
+            }
+            s.custom_mode = Some(h.custom_mode);
+            s.system_status = Some(h.system_status);
+            s.last_heartbeat = Some(at);
+            s.link_lost = false;
+        }
+        MavMessage::LOCAL_POSITION_NED(p) => {
+            s.position = Some(Stamped {
+                value: PositionNed {
+                    position_m: Point3::new(p.x as f64, p.y as f64, p.z as f64),
+                    velocity_m_s: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
+                },
+                at,
+                time_boot_ms: Some(p.time_boot_ms),
+            })
+        }
+        MavMessage::ATTITUDE_QUATERNION(a) => {
+            let q = nalgebra::Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
+            s.attitude = Some(Stamped {
+                value: Attitude {
+                    q: UnitQuaternion::from_quaternion(q),
+                    rates_rad_s: Vector3::new(
+                        a.rollspeed as f64,
+                        a.pitchspeed as f64,
+                        a.yawspeed as f64,
+                    ),
+                },
+                at,
+                time_boot_ms: Some(a.time_boot_ms),
+            })
+        }
+        MavMessage::EXTENDED_SYS_STATE(e) => {
+            s.landed = Some(match e.landed_state {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND => Landed::OnGround,
+                MavLandedState::MAV_LANDED_STATE_IN_AIR => Landed::InAir,
+                MavLandedState::MAV_LANDED_STATE_TAKEOFF => Landed::Takeoff,
+                MavLandedState::MAV_LANDED_STATE_LANDING => Landed::Landing,
+                _ => Landed::Undefined,
+            })
+        }
+        MavMessage::SYS_STATUS(b) => {
+            s.battery = Some(Stamped {
+                value: Battery {
+                    voltage_v: (b.voltage_battery != u16::MAX)
+                        .then(|| b.voltage_battery as f64 / 1000.0),
+                    current_a: (b.current_battery >= 0).then(|| b.current_battery as f64 / 100.0),
+                    remaining_pct: (b.battery_remaining >= 0).then(|| b.battery_remaining as f64),
+                },
+                at,
+                time_boot_ms: None,
+            })
+        }
+        MavMessage::STATUSTEXT(t) => {
+            s.last_status_text = Some(super::params::id_to_string(&t.text[..]));
+        }
+        _ => return false,
+    }
+    true
+}
+
+/// The telemetry task: follow the autopilot's messages and the link-lost timer.
+pub(crate) async fn run(
+    mut sub: Subscription,
+    ap: Arc<dyn Autopilot>,
+    tx: watch::Sender<VehicleState>,
+    link_lost_after: Duration,
+) {
+    let (sys, comp) = {
+        let s = tx.borrow();
+        (s.autopilot.system_id as u32, s.autopilot.component_id)
+    };
+    loop {
+        match sub.recv(Duration::from_millis(100)).await {
+            Ok(r) => {
+                if r.frame.header.system_id != sys || r.frame.header.component_id != comp {
+                    continue;
+                }
+                tx.send_if_modified(|s| apply(s, ap.as_ref(), &r.frame.msg, r.at));
+            }
+            Err(super::link::LinkError::Timeout(_)) => {}
+            Err(_) => return,
+        }
+        tx.send_if_modified(|s| {
+            let lost = s
+                .last_heartbeat
+                .is_none_or(|t| t.elapsed() > link_lost_after);
+            let changed = lost != s.link_lost;
+            s.link_lost = lost;
+            changed
+        });
+    }
+}
