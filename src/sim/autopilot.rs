@@ -1,0 +1,1019 @@
+//! The simulated autopilot's state machine: modes, arming and pre-arm checks, takeoff, land,
+//! hold, offboard / guided setpoints with their loss failsafes, geofence, parameters, message
+//! intervals, and the telemetry it streams. Pure logic over sim time in seconds: the I/O loop in
+//! `sim::mod` feeds it frames and ticks and sends what it returns.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::{Point3, Vector3};
+
+use super::dynamics::{Quad, Target, VehicleModel};
+use super::params::ParamTable;
+use super::{Faults, SimConfig, SimTruth};
+use crate::mav::dialect::{
+    self, MavAutopilot, MavCmd, MavLandedState, MavModeFlag, MavParamType, MavResult, MavSeverity,
+    MavState, MavSysStatusSensor, MavType, MavVtolState,
+};
+use crate::mav::params::{decode_value, encode_value};
+use crate::mav::telemetry::Landed;
+use crate::mav::{adapter, Autopilot, Flavour, FlightMode, MavMessage};
+
+/// Message ids the sim can stream, with their default rates (Hz).
+pub const STREAMS: [(u32, f64); 5] = [
+    (1, 1.0),   // SYS_STATUS
+    (245, 1.0), // EXTENDED_SYS_STATE
+    (32, 30.0), // LOCAL_POSITION_NED
+    (31, 30.0), // ATTITUDE_QUATERNION
+    (30, 10.0), // ATTITUDE
+];
+/// Setpoints must keep coming at least this often to count as a stream (PX4: > 2 Hz).
+const STREAM_GAP_S: f64 = 0.5;
+/// PX4 accepts OFFBOARD after setpoints have streamed this long.
+const OFFBOARD_PROOF_S: f64 = 1.0;
+
+/// A deterministic Gaussian source (Box-Muller over fastrand).
+#[derive(Debug, Clone)]
+pub struct Noise {
+    rng: fastrand::Rng,
+}
+
+impl Noise {
+    /// Seeded.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            rng: fastrand::Rng::with_seed(seed),
+        }
+    }
+    /// N(0, sigma^2).
+    pub fn gauss(&mut self, sigma: f64) -> f64 {
+        let u1 = self.rng.f64().max(1e-12);
+        let u2 = self.rng.f64();
+        sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+    fn vec3(&mut self, sigma: f64) -> Vector3<f64> {
+        Vector3::new(self.gauss(sigma), self.gauss(sigma), self.gauss(sigma))
+    }
+}
+
+/// What the companion last commanded through SET_POSITION_TARGET_LOCAL_NED.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetpointIn {
+    /// Target built from the fields the type mask enables.
+    pub target: Target,
+    /// Raw type mask.
+    pub type_mask: u16,
+    /// Sim time of arrival, s.
+    pub at: f64,
+}
+
+/// The simulated autopilot.
+#[derive(Debug)]
+pub struct SimAutopilot {
+    /// Flavour adapter (the same encodings the companion uses).
+    pub ap: Arc<dyn Autopilot>,
+    /// Our ids.
+    pub system_id: u8,
+    /// Parameters.
+    pub params: ParamTable,
+    /// Vehicle model.
+    pub model: VehicleModel,
+    /// True vehicle state.
+    pub quad: Quad,
+    /// Current mode.
+    pub mode: FlightMode,
+    /// Armed.
+    pub armed: bool,
+    /// Faults in force.
+    pub faults: Faults,
+    /// Sim time now, s.
+    pub now: f64,
+    /// EKF origin set (ArduPilot GUIDED needs it).
+    pub origin_set: bool,
+    /// Battery remaining, percent.
+    pub battery_pct: f64,
+    /// Extra acceleration (gust) and until when.
+    pub external: (Vector3<f64>, f64),
+    home: Point3<f64>,
+    hold_point: Point3<f64>,
+    takeoff_z: Option<f64>,
+    setpoint: Option<SetpointIn>,
+    stream_start: Option<f64>,
+    setpoints_received: u64,
+    guided_timed_out: bool,
+    landed_since: Option<f64>,
+    armed_at: Option<f64>,
+    took_off: bool,
+    fence_breached: bool,
+    intervals: HashMap<u32, f64>,
+    next_due: HashMap<u32, f64>,
+    next_heartbeat: f64,
+    noise: Noise,
+    events: Arc<Vec<String>>,
+    boot_ms_offset: f64,
+}
+
+fn statustext(sev: MavSeverity, text: &str) -> MavMessage {
+    let mut t = [0u8; 50];
+    let b = text.as_bytes();
+    let n = b.len().min(50);
+    t[..n].copy_from_slice(&b[..n]);
+    MavMessage::STATUSTEXT(dialect::STATUSTEXT_DATA {
+        severity: sev,
+        text: t.into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+fn ack(cmd: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
+        command: cmd,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
+}
+
+impl SimAutopilot {
+    /// A vehicle on the ground, disarmed, in the flavour's default mode.
+    pub fn new(cfg: &SimConfig) -> Self {
+        let ap = adapter(cfg.flavour);
+        let mut params = ParamTable::defaults(cfg.flavour);
+        for (k, v) in &cfg.params {
+            params.set(k, *v);
+        }
+        let quad = Quad::new(cfg.ground_z_m);
+        let home = quad.p;
+        let mode = match cfg.flavour {
+            Flavour::Px4 => FlightMode::Position,
+            Flavour::ArduPilot => FlightMode::Manual,
+        };
+        let intervals = STREAMS.iter().map(|&(id, hz)| (id, 1.0 / hz)).collect();
+        Self {
+            ap,
+            system_id: cfg.system_id,
+            params,
+            model: cfg.model,
+            quad,
+            mode,
+            armed: false,
+            faults: cfg.faults.clone(),
+            now: 0.0,
+            origin_set: cfg.origin_set,
+            battery_pct: 100.0,
+            external: (Vector3::zeros(), 0.0),
+            home,
+            hold_point: home,
+            takeoff_z: None,
+            setpoint: None,
+            stream_start: None,
+            setpoints_received: 0,
+            guided_timed_out: false,
+            landed_since: Some(0.0),
+            armed_at: None,
+            took_off: false,
+            fence_breached: false,
+            intervals,
+            next_due: HashMap::new(),
+            next_heartbeat: 0.0,
+            noise: Noise::new(cfg.seed),
+            events: Arc::new(Vec::new()),
+            boot_ms_offset: 0.0,
+        }
+    }
+
+    fn flavour(&self) -> Flavour {
+        self.ap.flavour()
+    }
+
+    fn event(&mut self, out: &mut Vec<MavMessage>, sev: MavSeverity, text: String) {
+        tracing::info!("sim: {text}");
+        out.push(statustext(sev, &text));
+        Arc::make_mut(&mut self.events).push(text);
+    }
+
+    /// Switch mode (no checks), with the entry actions of the new mode.
+    pub fn enter_mode(&mut self, mode: FlightMode) {
+        if mode != self.mode {
+            tracing::debug!("sim: mode {:?} -> {mode:?}", self.mode);
+        }
+        self.mode = mode;
+        self.hold_point = self.quad.p;
+        self.guided_timed_out = false;
+        if mode == FlightMode::Offboard && self.flavour() == Flavour::ArduPilot {
+            // GUIDED starts by holding where it is until a target arrives.
+            self.setpoint = None;
+        }
+        if mode != FlightMode::Takeoff
+            && !(mode == FlightMode::Offboard && self.takeoff_z.is_some())
+        {
+            self.takeoff_z = None;
+        }
+    }
+
+    fn setpoint_stream_ok(&self, for_s: f64) -> bool {
+        match (self.stream_start, &self.setpoint) {
+            (Some(start), Some(sp)) => {
+                self.now - sp.at <= STREAM_GAP_S && self.now - start >= for_s
+            }
+            _ => false,
+        }
+    }
+
+    /// The landed state as the firmware reports it.
+    pub fn landed(&self) -> Landed {
+        if self.armed && self.takeoff_z.is_some() {
+            Landed::Takeoff
+        } else if self.quad.on_ground {
+            Landed::OnGround
+        } else if self.mode == FlightMode::Land {
+            Landed::Landing
+        } else {
+            Landed::InAir
+        }
+    }
+
+    fn pre_arm_failure(&self) -> Option<String> {
+        if self.faults.deny_arm {
+            return Some("PreArm: simulated check failure".into());
+        }
+        let low = match self.flavour() {
+            Flavour::Px4 => self.params.get_or("BAT_LOW_THR", 0.15) * 100.0,
+            Flavour::ArduPilot => 15.0,
+        };
+        if self.battery_pct < low {
+            return Some(format!(
+                "PreArm: battery {:.0}% below {low:.0}%",
+                self.battery_pct
+            ));
+        }
+        match (self.flavour(), self.mode) {
+            (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission) => {
+                Some(format!("PreArm: mode {:?} not armable", self.mode))
+            }
+            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(0.0) => {
+                Some("PreArm: offboard without setpoints".into())
+            }
+            (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
+                Some("PreArm: EKF origin not set".into())
+            }
+            _ => None,
+        }
+    }
+
+    fn handle_command(
+        &mut self,
+        c: &dialect::COMMAND_LONG_DATA,
+        out: &mut Vec<MavMessage>,
+    ) -> MavResult {
+        use MavResult::*;
+        match c.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                let force = (c.param2 - 21196.0).abs() < 0.5;
+                if c.param1 > 0.5 {
+                    if self.armed {
+                        return MAV_RESULT_ACCEPTED;
+                    }
+                    if let Some(why) = self.pre_arm_failure() {
+                        if !force {
+                            self.event(out, MavSeverity::MAV_SEVERITY_CRITICAL, why);
+                            return MAV_RESULT_DENIED;
+                        }
+                    }
+                    self.armed = true;
+                    self.armed_at = Some(self.now);
+                    self.took_off = false;
+                    self.hold_point = self.quad.p;
+                    self.event(out, MavSeverity::MAV_SEVERITY_INFO, "Armed".into());
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    if !self.armed {
+                        return MAV_RESULT_ACCEPTED;
+                    }
+                    if !self.quad.on_ground && !force {
+                        self.event(
+                            out,
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Disarming denied: not landed".into(),
+                        );
+                        return MAV_RESULT_DENIED;
+                    }
+                    self.disarm(out, "Disarmed by command");
+                    MAV_RESULT_ACCEPTED
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                if (c.param1 as u32) & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32
+                    == 0
+                {
+                    return MAV_RESULT_UNSUPPORTED;
+                }
+                let custom = match self.flavour() {
+                    Flavour::Px4 => crate::mav::px4::custom_mode(c.param2 as u32, c.param3 as u32),
+                    Flavour::ArduPilot => c.param2 as u32,
+                };
+                let mode = self.ap.decode_mode(custom);
+                self.request_mode(mode, out)
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.request_takeoff(c.param7, out),
+            MavCmd::MAV_CMD_NAV_LAND => {
+                if !self.armed {
+                    return MAV_RESULT_DENIED;
+                }
+                self.enter_mode(FlightMode::Land);
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
+                if !self.armed {
+                    return MAV_RESULT_DENIED;
+                }
+                self.enter_mode(FlightMode::ReturnToLaunch);
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = c.param1 as u32;
+                let Some(&(_, default_hz)) = STREAMS.iter().find(|(i, _)| *i == id) else {
+                    return MAV_RESULT_DENIED;
+                };
+                let us = c.param2;
+                if us < -0.5 {
+                    self.intervals.remove(&id);
+                } else if us.abs() < 0.5 {
+                    self.intervals.insert(id, 1.0 / default_hz);
+                } else {
+                    self.intervals.insert(id, (us as f64 / 1e6).max(0.005));
+                }
+                self.next_due.remove(&id);
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = c.param1 as u32;
+                match self.stream_message(id) {
+                    Some(m) => {
+                        out.push(m);
+                        MAV_RESULT_ACCEPTED
+                    }
+                    None if id == 0 => {
+                        out.push(self.heartbeat());
+                        MAV_RESULT_ACCEPTED
+                    }
+                    None => MAV_RESULT_DENIED,
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN => {
+                self.origin_set = true;
+                MAV_RESULT_ACCEPTED
+            }
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// A mode change by command (preconditions checked).
+    fn request_mode(&mut self, mode: FlightMode, out: &mut Vec<MavMessage>) -> MavResult {
+        use MavResult::*;
+        match (self.flavour(), mode) {
+            (_, FlightMode::Other(_)) => return MAV_RESULT_DENIED,
+            (Flavour::Px4, FlightMode::Offboard) => {
+                if !self.setpoint_stream_ok(OFFBOARD_PROOF_S) {
+                    self.event(
+                        out,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Switching to Offboard is currently not available".into(),
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+            }
+            (Flavour::ArduPilot, FlightMode::Offboard) => {
+                if !self.origin_set {
+                    self.event(
+                        out,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Mode change to GUIDED failed: requires position".into(),
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+            }
+            (Flavour::Px4, FlightMode::Takeoff) => {
+                return self.request_takeoff(f32::NAN, out);
+            }
+            (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission)
+                if !self.armed =>
+            {
+                if mode == FlightMode::Mission {
+                    return MAV_RESULT_DENIED;
+                }
+            }
+            _ => {}
+        }
+        self.enter_mode(mode);
+        MAV_RESULT_ACCEPTED
+    }
+
+    fn request_takeoff(&mut self, param7: f32, out: &mut Vec<MavMessage>) -> MavResult {
+        use MavResult::*;
+        if !self.armed || !self.quad.on_ground {
+            self.event(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Takeoff denied: disarmed or already flying".into(),
+            );
+            return MAV_RESULT_DENIED;
+        }
+        let alt = match self.flavour() {
+            // PX4 param7 is AMSL; the sim's home is at 0 m AMSL, so it equals height above home.
+            Flavour::Px4 if param7.is_finite() => param7 as f64,
+            Flavour::Px4 => self.params.get_or("MIS_TAKEOFF_ALT", 2.5),
+            Flavour::ArduPilot => {
+                if self.mode != FlightMode::Offboard {
+                    self.event(
+                        out,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Takeoff denied: not in GUIDED".into(),
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+                param7 as f64
+            }
+        };
+        if alt.is_nan() || alt <= 0.0 {
+            return MAV_RESULT_DENIED;
+        }
+        let z = self.home.z - alt;
+        match self.flavour() {
+            Flavour::Px4 => self.enter_mode(FlightMode::Takeoff),
+            Flavour::ArduPilot => {}
+        }
+        self.takeoff_z = Some(z);
+        self.hold_point = Point3::new(self.quad.p.x, self.quad.p.y, z);
+        MAV_RESULT_ACCEPTED
+    }
+
+    fn disarm(&mut self, out: &mut Vec<MavMessage>, why: &str) {
+        self.armed = false;
+        self.armed_at = None;
+        self.takeoff_z = None;
+        self.event(out, MavSeverity::MAV_SEVERITY_INFO, why.to_owned());
+    }
+
+    fn handle_setpoint(&mut self, s: &dialect::SET_POSITION_TARGET_LOCAL_NED_DATA) {
+        if s.coordinate_frame != dialect::MavFrame::MAV_FRAME_LOCAL_NED {
+            return; // the sim (like the companion) uses LOCAL_NED only
+        }
+        let m = s.type_mask.bits();
+        let pos = (m & 0b111 == 0).then(|| Point3::new(s.x as f64, s.y as f64, s.z as f64));
+        let vel = if m & 0b111000 == 0 {
+            Vector3::new(s.vx as f64, s.vy as f64, s.vz as f64)
+        } else {
+            Vector3::zeros()
+        };
+        let acc = if m & 0b111000000 == 0 {
+            Vector3::new(s.afx as f64, s.afy as f64, s.afz as f64)
+        } else {
+            Vector3::zeros()
+        };
+        let yaw = (m & 0x0400 == 0).then_some(s.yaw as f64);
+        let fresh = self
+            .setpoint
+            .is_some_and(|sp| self.now - sp.at <= STREAM_GAP_S);
+        if !fresh || self.stream_start.is_none() {
+            self.stream_start = Some(self.now);
+        }
+        self.setpoints_received += 1;
+        self.guided_timed_out = false;
+        self.setpoint = Some(SetpointIn {
+            target: Target {
+                position: pos,
+                velocity: vel,
+                acceleration: acc,
+                yaw,
+                vz_override: None,
+            },
+            type_mask: m,
+            at: self.now,
+        });
+    }
+
+    fn param_value(&self, i: usize) -> Option<MavMessage> {
+        let p = self.params.by_index(i)?;
+        let mut id = [0u8; 16];
+        id[..p.name.len()].copy_from_slice(p.name.as_bytes());
+        Some(MavMessage::PARAM_VALUE(dialect::PARAM_VALUE_DATA {
+            param_value: encode_value(p.value, p.param_type, self.ap.param_encoding()),
+            param_count: self.params.len() as u16,
+            param_index: i as u16,
+            param_id: id.into(),
+            param_type: p.param_type,
+        }))
+    }
+
+    /// Handle one incoming message from (system, component); returns the replies.
+    // SET_MODE and SET_GPS_GLOBAL_ORIGIN are deprecated but still sent by GCSs and scripts.
+    #[allow(deprecated)]
+    pub fn handle(&mut self, from: (u8, u8), msg: &MavMessage) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        let for_us = |t: u8| t == 0 || t == self.system_id;
+        match msg {
+            MavMessage::COMMAND_LONG(c) if for_us(c.target_system) => {
+                let r = self.handle_command(c, &mut out);
+                out.insert(0, ack(c.command, r, from));
+            }
+            MavMessage::COMMAND_INT(c) if for_us(c.target_system) => {
+                out.push(ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED, from));
+            }
+            MavMessage::SET_MODE(m) if for_us(m.target_system) => {
+                let mode = self.ap.decode_mode(m.custom_mode);
+                self.request_mode(mode, &mut out);
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) if for_us(s.target_system) => {
+                self.handle_setpoint(s);
+            }
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
+                self.origin_set = true;
+                self.event(
+                    &mut out,
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "EKF origin set".into(),
+                );
+            }
+            MavMessage::PARAM_REQUEST_READ(r) if for_us(r.target_system) => {
+                let idx = if r.param_index >= 0 {
+                    Some(r.param_index as usize)
+                } else {
+                    let name = crate::mav::params::id_to_string(&r.param_id[..]);
+                    self.params.find(&name).map(|(i, _)| i)
+                };
+                out.extend(idx.and_then(|i| self.param_value(i)));
+            }
+            MavMessage::PARAM_REQUEST_LIST(r) if for_us(r.target_system) => {
+                out.extend((0..self.params.len()).filter_map(|i| self.param_value(i)));
+            }
+            MavMessage::PARAM_SET(s) if for_us(s.target_system) => {
+                let name = crate::mav::params::id_to_string(&s.param_id[..]);
+                if let Some((i, p)) = self.params.find(&name) {
+                    let t = p.param_type;
+                    // Decode with the parameter's own type, as the firmware does.
+                    let v = decode_value(s.param_value, t, self.ap.param_encoding());
+                    self.params.set(&name, v);
+                    out.extend(self.param_value(i));
+                }
+            }
+            _ => {}
+        }
+        out
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        if matches!(
+            self.mode,
+            FlightMode::Offboard
+                | FlightMode::Hold
+                | FlightMode::Takeoff
+                | FlightMode::Land
+                | FlightMode::ReturnToLaunch
+                | FlightMode::Mission
+        ) {
+            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
+                | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        } else {
+            base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        }
+        MavMessage::HEARTBEAT(dialect::HEARTBEAT_DATA {
+            custom_mode: self.ap.encode_mode(self.mode).unwrap_or(0),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: match self.flavour() {
+                Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                Flavour::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            },
+            base_mode: base,
+            system_status: if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    fn time_boot_ms(&self) -> u32 {
+        ((self.now + self.boot_ms_offset) * 1000.0) as u32
+    }
+
+    fn stream_message(&mut self, id: u32) -> Option<MavMessage> {
+        let t = self.time_boot_ms();
+        Some(match id {
+            1 => {
+                let volts = 14.0 + 2.8 * self.battery_pct / 100.0; // 4S LiPo, 3.5 .. 4.2 V/cell
+                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+                MavMessage::SYS_STATUS(dialect::SYS_STATUS_DATA {
+                    onboard_control_sensors_present: sensors,
+                    onboard_control_sensors_enabled: sensors,
+                    onboard_control_sensors_health: sensors,
+                    load: 300,
+                    voltage_battery: (volts * 1000.0) as u16,
+                    current_battery: if self.armed { 1200 } else { 50 },
+                    battery_remaining: self.battery_pct.round() as i8,
+                    ..Default::default()
+                })
+            }
+            245 => MavMessage::EXTENDED_SYS_STATE(dialect::EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: match self.landed() {
+                    Landed::OnGround => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+                    Landed::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                    Landed::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                    Landed::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+                    Landed::Undefined => MavLandedState::MAV_LANDED_STATE_UNDEFINED,
+                },
+            }),
+            32 => {
+                let p = self.quad.p.coords + self.noise.vec3(0.01);
+                let v = self.quad.v + self.noise.vec3(0.02);
+                MavMessage::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: t,
+                    x: p.x as f32,
+                    y: p.y as f32,
+                    z: p.z as f32,
+                    vx: v.x as f32,
+                    vy: v.y as f32,
+                    vz: v.z as f32,
+                })
+            }
+            31 => {
+                let n = self.noise.vec3(0.002);
+                let q = self.quad.q * nalgebra::UnitQuaternion::from_scaled_axis(n);
+                let r = self.quad.rates;
+                MavMessage::ATTITUDE_QUATERNION(dialect::ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: t,
+                    q1: q.w as f32,
+                    q2: q.i as f32,
+                    q3: q.j as f32,
+                    q4: q.k as f32,
+                    rollspeed: r.x as f32,
+                    pitchspeed: r.y as f32,
+                    yawspeed: r.z as f32,
+                    ..Default::default()
+                })
+            }
+            30 => {
+                let (roll, pitch, yaw) = self.quad.q.euler_angles();
+                let r = self.quad.rates;
+                MavMessage::ATTITUDE(dialect::ATTITUDE_DATA {
+                    time_boot_ms: t,
+                    roll: roll as f32,
+                    pitch: pitch as f32,
+                    yaw: yaw as f32,
+                    rollspeed: r.x as f32,
+                    pitchspeed: r.y as f32,
+                    yawspeed: r.z as f32,
+                })
+            }
+            _ => return None,
+        })
+    }
+
+    /// The target of the current mode.
+    fn target(&mut self) -> Target {
+        let hold = Target {
+            position: Some(self.hold_point),
+            ..Default::default()
+        };
+        match self.mode {
+            FlightMode::Offboard => {
+                if let Some(z) = self.takeoff_z {
+                    // ArduPilot GUIDED takeoff: climb at the takeoff speed to the target height.
+                    let mut t = hold;
+                    t.position = Some(Point3::new(self.hold_point.x, self.hold_point.y, z));
+                    return t;
+                }
+                match (&self.setpoint, self.guided_timed_out) {
+                    (Some(sp), false) => sp.target,
+                    _ => hold,
+                }
+            }
+            FlightMode::Takeoff => {
+                let mut t = hold;
+                t.vz_override = Some(
+                    -self
+                        .params
+                        .get_or("MPC_TKO_SPEED", 1.5)
+                        .min((self.quad.p.z - self.takeoff_z.unwrap_or(self.quad.p.z)).max(0.2)),
+                );
+                t.position = Some(Point3::new(
+                    self.hold_point.x,
+                    self.hold_point.y,
+                    self.quad.p.z,
+                ));
+                t
+            }
+            FlightMode::Land => {
+                let speed = match self.flavour() {
+                    Flavour::Px4 => self.params.get_or("MPC_LAND_SPEED", 0.7),
+                    Flavour::ArduPilot => self.params.get_or("LAND_SPEED", 50.0) / 100.0,
+                };
+                Target {
+                    position: Some(Point3::new(
+                        self.hold_point.x,
+                        self.hold_point.y,
+                        self.quad.p.z,
+                    )),
+                    vz_override: Some(speed),
+                    ..Default::default()
+                }
+            }
+            FlightMode::ReturnToLaunch => Target {
+                position: Some(Point3::new(
+                    self.home.x,
+                    self.home.y,
+                    self.quad.p.z.min(self.home.z - 1.0),
+                )),
+                ..Default::default()
+            },
+            _ => hold,
+        }
+    }
+
+    fn failsafes(&mut self, out: &mut Vec<MavMessage>) {
+        let now = self.now;
+        // PX4 offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT.
+        if self.flavour() == Flavour::Px4 && self.mode == FlightMode::Offboard {
+            let age = self.setpoint.map_or(f64::INFINITY, |s| now - s.at);
+            if age > self.params.get_or("COM_OF_LOSS_T", 1.0) {
+                let next = match self.params.get_or("COM_OBL_RC_ACT", 0.0) as i64 {
+                    1 => FlightMode::Altitude,
+                    2 => FlightMode::Manual,
+                    3 => FlightMode::ReturnToLaunch,
+                    4 => FlightMode::Land,
+                    5 => FlightMode::Hold,
+                    _ => FlightMode::Position,
+                };
+                self.enter_mode(next);
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!("Failsafe: offboard lost, {next:?}"),
+                );
+            }
+        }
+        // ArduPilot GUIDED: no target for GUID_TIMEOUT -> stop and hold position (stays GUIDED).
+        if self.flavour() == Flavour::ArduPilot
+            && self.mode == FlightMode::Offboard
+            && !self.guided_timed_out
+        {
+            if let Some(sp) = self.setpoint {
+                if now - sp.at > self.params.get_or("GUID_TIMEOUT", 3.0) {
+                    self.guided_timed_out = true;
+                    self.hold_point = self.quad.p;
+                    self.event(
+                        out,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Guided: target timeout, holding".into(),
+                    );
+                }
+            }
+        }
+        // Geofence.
+        if self.armed && !self.quad.on_ground {
+            let d = self.quad.p - self.home;
+            let hor = d.xy().norm();
+            let up = -d.z;
+            let action = match self.flavour() {
+                Flavour::Px4 => {
+                    let a = self.params.get_or("GF_ACTION", 1.0) as i64;
+                    let h = self.params.get_or("GF_MAX_HOR_DIST", 0.0);
+                    let v = self.params.get_or("GF_MAX_VER_DIST", 0.0);
+                    let breach = (h > 0.0 && hor > h) || (v > 0.0 && up > v);
+                    breach
+                        .then_some(match a {
+                            2 => Some(FlightMode::Hold),
+                            3 => Some(FlightMode::ReturnToLaunch),
+                            5 => Some(FlightMode::Land),
+                            4 => Some(FlightMode::Manual), // terminate: handled below
+                            _ => None,
+                        })
+                        .map(|m| (m, a == 4))
+                }
+                Flavour::ArduPilot => {
+                    let on = self.params.get_or("FENCE_ENABLE", 0.0) > 0.5;
+                    let ty = self.params.get_or("FENCE_TYPE", 7.0) as i64;
+                    let r = self.params.get_or("FENCE_RADIUS", 300.0);
+                    let alt = self.params.get_or("FENCE_ALT_MAX", 100.0);
+                    let breach = on && ((ty & 2 != 0 && hor > r) || (ty & 1 != 0 && up > alt));
+                    breach
+                        .then_some(match self.params.get_or("FENCE_ACTION", 1.0) as i64 {
+                            0 => None,
+                            2 => Some(FlightMode::Land),
+                            4 => Some(FlightMode::Hold),
+                            _ => Some(FlightMode::ReturnToLaunch),
+                        })
+                        .map(|m| (m, false))
+                }
+            };
+            match action {
+                Some((mode, terminate)) if !self.fence_breached => {
+                    self.fence_breached = true;
+                    self.event(
+                        out,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Geofence breached".into(),
+                    );
+                    if terminate {
+                        self.disarm(out, "Flight termination");
+                    } else if let Some(m) = mode {
+                        self.enter_mode(m);
+                    }
+                }
+                None => self.fence_breached = false,
+                _ => {}
+            }
+        }
+        // Takeoff done.
+        if let Some(z) = self.takeoff_z {
+            if (self.quad.p.z - z).abs() < 0.15 && self.armed {
+                self.takeoff_z = None;
+                self.took_off = true;
+                self.hold_point = Point3::new(self.quad.p.x, self.quad.p.y, z);
+                if self.flavour() == Flavour::Px4 {
+                    self.mode = FlightMode::Hold;
+                }
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Takeoff complete".into(),
+                );
+            }
+        }
+        // Landing and auto-disarm.
+        if self.quad.on_ground && self.armed {
+            if !self.took_off && self.takeoff_z.is_none() && self.quad.p.z >= self.home.z - 1e-6 {
+                // Armed on the ground without taking off: PX4 COM_DISARM_PRFLT / ArduPilot DISARM_DELAY.
+                let limit = match self.flavour() {
+                    Flavour::Px4 => self.params.get_or("COM_DISARM_PRFLT", 10.0),
+                    Flavour::ArduPilot => self.params.get_or("DISARM_DELAY", 10.0),
+                };
+                let since = self.armed_at.unwrap_or(now);
+                let moving_up = self.mode == FlightMode::Offboard
+                    && self.setpoint.is_some_and(|s| {
+                        s.target.position.is_some_and(|p| p.z < self.home.z - 0.1)
+                    });
+                if limit > 0.0 && now - since > limit && !moving_up {
+                    self.disarm(out, "Disarmed: no takeoff");
+                }
+            } else if self.took_off {
+                let since = *self.landed_since.get_or_insert(now);
+                let limit = match self.flavour() {
+                    Flavour::Px4 => self.params.get_or("COM_DISARM_LAND", 2.0),
+                    Flavour::ArduPilot => 2.0,
+                };
+                if now - since > limit {
+                    self.disarm(out, "Landed, disarmed");
+                    self.took_off = false;
+                    if self.mode == FlightMode::Land || self.mode == FlightMode::ReturnToLaunch {
+                        self.enter_mode(match self.flavour() {
+                            Flavour::Px4 => FlightMode::Position,
+                            Flavour::ArduPilot => FlightMode::Land,
+                        });
+                    }
+                }
+            }
+        } else if !self.quad.on_ground {
+            self.landed_since = None;
+            self.took_off = true;
+        }
+        // RTL: over home, land.
+        if self.mode == FlightMode::ReturnToLaunch
+            && (self.quad.p - self.home).xy().norm() < 0.3
+            && self.quad.v.norm() < 0.3
+        {
+            self.enter_mode(FlightMode::Land);
+        }
+    }
+
+    fn apply_faults(&mut self, out: &mut Vec<MavMessage>) {
+        let now = self.now;
+        if let Some((at, mode)) = self.faults.pilot_mode_switch {
+            if now >= at {
+                self.faults.pilot_mode_switch = None;
+                self.enter_mode(mode);
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!("Pilot took over: {mode:?}"),
+                );
+            }
+        }
+        if let Some((at, pct)) = self.faults.battery_drop {
+            if now >= at {
+                self.faults.battery_drop = None;
+                self.battery_pct = pct;
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!("Battery dropped to {pct:.0}%"),
+                );
+            }
+        }
+    }
+
+    /// Advance by `dt` and return the messages due (telemetry, events).
+    pub fn tick(&mut self, dt: f64) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        self.now += dt;
+        self.apply_faults(&mut out);
+        self.failsafes(&mut out);
+        let target = self.target();
+        let ext = if self.now < self.external.1 {
+            self.external.0
+        } else {
+            Vector3::zeros()
+        };
+        let mut model = self.model;
+        if self.flavour() == Flavour::Px4 {
+            model.vel_hor_max = self.params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
+            model.vel_up_max = self.params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
+            model.vel_down_max = self.params.get_or("MPC_Z_VEL_MAX_DN", model.vel_down_max);
+            model.acc_hor_max = self.params.get_or("MPC_ACC_HOR_MAX", model.acc_hor_max);
+            model.tilt_max_rad = self.params.get_or("MPC_TILTMAX_AIR", 45.0).to_radians();
+        } else {
+            model.tilt_max_rad = (self.params.get_or("ANGLE_MAX", 3000.0) / 100.0).to_radians();
+        }
+        let thrust = self.armed && !(self.quad.on_ground && self.target_keeps_on_ground(&target));
+        self.quad.step(
+            &model,
+            &target,
+            dt,
+            thrust || (self.armed && !self.quad.on_ground),
+            ext,
+        );
+        if self.armed {
+            // About 20 minutes of hover on a full pack.
+            self.battery_pct = (self.battery_pct - dt * 100.0 / 1200.0).max(0.0);
+        }
+        // Heartbeat at 1 Hz unless the fault stops it.
+        let hb_stopped = self.faults.heartbeat_stop_at.is_some_and(|t| self.now >= t);
+        if self.now >= self.next_heartbeat {
+            self.next_heartbeat = self.now + 1.0;
+            if !hb_stopped {
+                out.push(self.heartbeat());
+            }
+        }
+        let ids: Vec<(u32, f64)> = self.intervals.iter().map(|(k, v)| (*k, *v)).collect();
+        for (id, period) in ids {
+            let due = *self.next_due.get(&id).unwrap_or(&self.now);
+            if self.now + 1e-9 >= due {
+                self.next_due
+                    .insert(id, due.max(self.now - period) + period);
+                if let Some(m) = self.stream_message(id) {
+                    out.push(m);
+                }
+            }
+        }
+        out
+    }
+
+    fn target_keeps_on_ground(&self, t: &Target) -> bool {
+        if t.vz_override.is_some_and(|v| v < 0.0) {
+            return false;
+        }
+        match t.position {
+            Some(p) => {
+                p.z >= self.quad.ground_z - 0.05
+                    && t.velocity.z >= -0.05
+                    && t.acceleration.z >= -0.05
+            }
+            None => t.velocity.z >= -0.05 && t.acceleration.z >= -0.05,
+        }
+    }
+
+    /// The true state for tests.
+    pub fn truth(&self) -> SimTruth {
+        SimTruth {
+            time_s: self.now,
+            position_m: self.quad.p,
+            velocity_m_s: self.quad.v,
+            acceleration_m_s2: self.quad.a,
+            attitude: self.quad.q,
+            armed: self.armed,
+            mode: self.mode,
+            landed: self.landed(),
+            battery_pct: self.battery_pct,
+            setpoints_received: self.setpoints_received,
+            last_setpoint: self.setpoint,
+            origin_set: self.origin_set,
+            events: self.events.clone(),
+        }
+    }
+
+    /// Parameter type by name (for the handle's direct set).
+    pub fn param_type(&self, name: &str) -> Option<MavParamType> {
+        self.params.find(name).map(|(_, p)| p.param_type)
+    }
+}

@@ -1,0 +1,302 @@
+//! Quadrotor translational dynamics under a cascaded position / velocity controller, the way PX4's
+//! `mc_pos_control` and ArduCopter's `AC_PosControl` shape it: P on position, P on velocity plus
+//! feed-forward, velocity / acceleration / tilt limits, then a dead time and a first-order lag that
+//! stand in for the attitude loop and motors. Attitude is derived from the thrust direction
+//! (differential flatness: the body z axis is anti-parallel to the specific force).
+//!
+//! Frame: LOCAL_NED (x north, y east, z down), SI units.
+
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
+use std::collections::VecDeque;
+
+/// Standard gravity, m/s^2.
+pub const G: f64 = 9.80665;
+
+/// Controller limits and gains (defaults: PX4 v1.16 multicopter defaults, see shared/NOTES.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleModel {
+    /// Position gain, 1/s (MPC_XY_P 0.95).
+    pub kp_pos: f64,
+    /// Velocity gain, 1/s (MPC_XY_VEL_P_ACC 1.8 ... 4).
+    pub kp_vel: f64,
+    /// Maximum horizontal speed, m/s (MPC_XY_VEL_MAX).
+    pub vel_hor_max: f64,
+    /// Maximum climb rate, m/s (MPC_Z_VEL_MAX_UP).
+    pub vel_up_max: f64,
+    /// Maximum descent rate, m/s (MPC_Z_VEL_MAX_DN).
+    pub vel_down_max: f64,
+    /// Maximum horizontal acceleration, m/s^2 (MPC_ACC_HOR_MAX).
+    pub acc_hor_max: f64,
+    /// Maximum vertical acceleration either way, m/s^2.
+    pub acc_vert_max: f64,
+    /// Maximum tilt, rad (MPC_TILTMAX_AIR).
+    pub tilt_max_rad: f64,
+    /// Attitude / thrust response time constant, s (about 10 rad/s bandwidth).
+    pub tau_s: f64,
+    /// Dead time between command and response, s.
+    pub delay_s: f64,
+    /// Linear drag, 1/s.
+    pub drag: f64,
+    /// Maximum yaw rate, rad/s.
+    pub yaw_rate_max: f64,
+}
+
+impl Default for VehicleModel {
+    fn default() -> Self {
+        Self {
+            kp_pos: 0.95,
+            kp_vel: 3.0,
+            vel_hor_max: 12.0,
+            vel_up_max: 3.0,
+            vel_down_max: 1.5,
+            acc_hor_max: 5.0,
+            acc_vert_max: 4.0,
+            tilt_max_rad: 45f64.to_radians(),
+            tau_s: 0.1,
+            delay_s: 0.02,
+            drag: 0.05,
+            yaw_rate_max: 90f64.to_radians(),
+        }
+    }
+}
+
+/// What the controller tracks this step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Target {
+    /// Position to track; `None` tracks velocity only.
+    pub position: Option<Point3<f64>>,
+    /// Velocity feed-forward, m/s.
+    pub velocity: Vector3<f64>,
+    /// Acceleration feed-forward, m/s^2.
+    pub acceleration: Vector3<f64>,
+    /// Yaw to turn to, rad; `None` keeps the heading.
+    pub yaw: Option<f64>,
+    /// Climb/descent rate override (takeoff, land): vertical velocity command, m/s (NED).
+    pub vz_override: Option<f64>,
+}
+
+/// The simulated vehicle's true state.
+#[derive(Debug, Clone)]
+pub struct Quad {
+    /// Position, m.
+    pub p: Point3<f64>,
+    /// Velocity, m/s.
+    pub v: Vector3<f64>,
+    /// Acceleration produced by thrust (excluding gravity balance), m/s^2.
+    pub a: Vector3<f64>,
+    /// Heading, rad.
+    pub yaw: f64,
+    /// Attitude, body FRD to NED.
+    pub q: UnitQuaternion<f64>,
+    /// Body rates, rad/s.
+    pub rates: Vector3<f64>,
+    /// Ground height (NED z of the ground; positive is below the origin).
+    pub ground_z: f64,
+    /// On the ground.
+    pub on_ground: bool,
+    pipeline: VecDeque<Vector3<f64>>,
+}
+
+impl Quad {
+    /// A vehicle resting on the ground at (0, 0, ground_z).
+    pub fn new(ground_z: f64) -> Self {
+        Self {
+            p: Point3::new(0.0, 0.0, ground_z),
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            yaw: 0.0,
+            q: UnitQuaternion::identity(),
+            rates: Vector3::zeros(),
+            ground_z,
+            on_ground: true,
+            pipeline: VecDeque::new(),
+        }
+    }
+
+    /// Advance by `dt` seconds. `thrust` false means motors off (disarmed): on the ground it
+    /// stays, in the air it falls. `external` is an extra acceleration (wind gust, push).
+    pub fn step(
+        &mut self,
+        m: &VehicleModel,
+        t: &Target,
+        dt: f64,
+        thrust: bool,
+        external: Vector3<f64>,
+    ) {
+        let a_cmd = if thrust {
+            self.control(m, t)
+        } else {
+            Vector3::new(0.0, 0.0, G)
+        };
+        // Dead time: a FIFO of commands, delay_s long.
+        let n = (m.delay_s / dt).round().max(0.0) as usize;
+        self.pipeline.push_back(a_cmd);
+        let a_delayed = if self.pipeline.len() > n {
+            self.pipeline.pop_front().expect("non-empty")
+        } else {
+            *self.pipeline.front().expect("non-empty")
+        };
+        // First-order lag of the attitude/thrust loop; motors off act at once.
+        if thrust {
+            let k = (dt / m.tau_s).min(1.0);
+            self.a += (a_delayed - self.a) * k;
+        } else {
+            self.a = a_cmd;
+        }
+        let acc = self.a + external - self.v * m.drag;
+        self.v += acc * dt;
+        self.p += self.v * dt;
+        // Ground contact: no penetration; friction stops sliding while thrust does not lift.
+        if self.p.z >= self.ground_z {
+            self.p.z = self.ground_z;
+            if self.v.z > 0.0 {
+                self.v.z = 0.0;
+            }
+            let lifting = acc.z < -1e-3 && thrust;
+            if !lifting {
+                self.v = Vector3::zeros();
+            }
+            self.on_ground = !lifting;
+        } else {
+            self.on_ground = false;
+        }
+        if thrust {
+            if let Some(yaw_sp) = t.yaw {
+                let e = wrap_pi(yaw_sp - self.yaw);
+                let max = m.yaw_rate_max * dt;
+                self.yaw = wrap_pi(self.yaw + e.clamp(-max, max));
+            }
+        }
+        let q_new = attitude_from_accel(self.a, self.yaw);
+        let dq = self.q.inverse() * q_new;
+        self.rates = dq.scaled_axis() / dt;
+        self.q = q_new;
+    }
+
+    /// The cascaded controller: acceleration command (thrust-produced, i.e. gravity compensated).
+    fn control(&self, m: &VehicleModel, t: &Target) -> Vector3<f64> {
+        let mut v_cmd = t.velocity;
+        if let Some(p) = t.position {
+            v_cmd += (p - self.p) * m.kp_pos;
+        }
+        if let Some(vz) = t.vz_override {
+            v_cmd.z = vz;
+        }
+        let h = v_cmd.xy();
+        let hn = h.norm();
+        if hn > m.vel_hor_max {
+            let s = m.vel_hor_max / hn;
+            v_cmd.x *= s;
+            v_cmd.y *= s;
+        }
+        v_cmd.z = v_cmd.z.clamp(-m.vel_up_max, m.vel_down_max);
+        let mut a = t.acceleration + (v_cmd - self.v) * m.kp_vel;
+        a.z = a.z.clamp(-m.acc_vert_max, m.acc_vert_max);
+        // Tilt limit: horizontal specific force may be at most tan(tilt) of the vertical one.
+        let vert = (G - a.z).max(0.5);
+        let a_h_max = m.acc_hor_max.min(vert * m.tilt_max_rad.tan());
+        let ah = a.xy();
+        let n = ah.norm();
+        if n > a_h_max {
+            a.x *= a_h_max / n;
+            a.y *= a_h_max / n;
+        }
+        a
+    }
+}
+
+/// Wrap an angle to (-pi, pi].
+pub fn wrap_pi(a: f64) -> f64 {
+    let mut a = a % std::f64::consts::TAU;
+    if a > std::f64::consts::PI {
+        a -= std::f64::consts::TAU;
+    } else if a <= -std::f64::consts::PI {
+        a += std::f64::consts::TAU;
+    }
+    a
+}
+
+/// Body attitude whose -z axis carries the specific force `a - g` (NED), with heading `yaw`.
+pub fn attitude_from_accel(a: Vector3<f64>, yaw: f64) -> UnitQuaternion<f64> {
+    let f = a - Vector3::new(0.0, 0.0, G); // specific force, NED; points up when hovering
+    let bz = if f.norm() < 1e-6 {
+        Vector3::z()
+    } else {
+        -f.normalize()
+    };
+    let xc = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    let by = bz.cross(&xc);
+    let by = if by.norm() < 1e-6 {
+        Vector3::y()
+    } else {
+        by.normalize()
+    };
+    let bx = by.cross(&bz);
+    let r = Matrix3::from_columns(&[bx, by, bz]);
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fly_to(target: Point3<f64>, secs: f64) -> Quad {
+        let m = VehicleModel::default();
+        let mut q = Quad::new(0.0);
+        let t = Target {
+            position: Some(target),
+            ..Default::default()
+        };
+        let dt = 0.01;
+        for _ in 0..(secs / dt) as usize {
+            q.step(&m, &t, dt, true, Vector3::zeros());
+        }
+        q
+    }
+
+    #[test]
+    fn climbs_and_settles_at_the_setpoint() {
+        let q = fly_to(Point3::new(1.0, -1.0, -2.0), 12.0);
+        assert!(
+            (q.p - Point3::new(1.0, -1.0, -2.0)).norm() < 0.05,
+            "{:?}",
+            q.p
+        );
+        assert!(q.v.norm() < 0.05);
+        assert!(!q.on_ground);
+        // Hovering: level, body z down.
+        let bz = q.q * Vector3::z();
+        assert!((bz - Vector3::z()).norm() < 0.02, "{bz:?}");
+    }
+
+    #[test]
+    fn limits_hold_on_a_far_target() {
+        let m = VehicleModel::default();
+        let mut q = Quad::new(0.0);
+        let t = Target {
+            position: Some(Point3::new(100.0, 0.0, -50.0)),
+            ..Default::default()
+        };
+        let mut max_tilt: f64 = 0.0;
+        for _ in 0..1000 {
+            q.step(&m, &t, 0.01, true, Vector3::zeros());
+            let bz = q.q * Vector3::z();
+            max_tilt = max_tilt.max(bz.angle(&Vector3::z()));
+            assert!(-q.v.z <= m.vel_up_max + 1e-6);
+            assert!(q.v.xy().norm() <= m.vel_hor_max + 1e-6);
+        }
+        assert!(max_tilt <= m.tilt_max_rad + 1e-3, "{max_tilt}");
+        assert!(max_tilt > 0.1);
+    }
+
+    #[test]
+    fn motors_off_stays_on_ground() {
+        let m = VehicleModel::default();
+        let mut q = Quad::new(0.3);
+        for _ in 0..100 {
+            q.step(&m, &Target::default(), 0.01, false, Vector3::zeros());
+        }
+        assert_eq!(q.p, Point3::new(0.0, 0.0, 0.3));
+        assert!(q.on_ground);
+    }
+}

@@ -1,0 +1,79 @@
+//! Shared helpers: a sim on an ephemeral loopback port and a companion connected to it.
+#![allow(dead_code)]
+
+use std::time::Duration;
+
+use swarmsign::mav::command::CommandConfig;
+use swarmsign::mav::link::LinkConfig;
+use swarmsign::mav::vehicle::{Setpoint, Vehicle, VehicleConfig};
+use swarmsign::mav::Flavour;
+use swarmsign::sim::{self, SimConfig, SimHandle};
+
+/// Every test body runs under this limit so that nothing can hang.
+pub const TEST_LIMIT: Duration = Duration::from_secs(25);
+
+/// Fast command settings for tests (loopback answers within milliseconds).
+pub fn fast_commands() -> CommandConfig {
+    CommandConfig {
+        ack_timeout: Duration::from_millis(300),
+        attempts: 3,
+        in_progress_limit: Duration::from_secs(2),
+    }
+}
+
+/// A companion config for a sim.
+pub fn companion_config(sim: &SimHandle) -> VehicleConfig {
+    let mut c = VehicleConfig::new(LinkConfig::new(sim.companion_address()));
+    c.connect_timeout = Duration::from_secs(5);
+    c.command = fast_commands();
+    c
+}
+
+/// Start a sim and connect to it.
+pub async fn sim_and_vehicle(cfg: SimConfig) -> (SimHandle, Vehicle) {
+    let sim = sim::spawn(cfg).await.expect("sim starts");
+    let v = Vehicle::connect(companion_config(&sim))
+        .await
+        .expect("companion connects");
+    (sim, v)
+}
+
+/// Default sim for a flavour.
+pub async fn connected(flavour: Flavour) -> (SimHandle, Vehicle) {
+    sim_and_vehicle(SimConfig::new(flavour)).await
+}
+
+/// Stream a constant setpoint at 20 Hz in the background until the handle is dropped.
+pub fn stream_setpoints(v: &Vehicle, sp: Setpoint) -> tokio::task::JoinHandle<()> {
+    let link = v.link().clone();
+    let mask = v.autopilot().setpoint_type_mask();
+    let target = v.target();
+    tokio::spawn(async move {
+        let mut t = tokio::time::interval(Duration::from_millis(50));
+        t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            t.tick().await;
+            let m = swarmsign::mav::vehicle::setpoint_message(&sp, mask, target, 0);
+            if link.send(m).await.is_err() {
+                return;
+            }
+        }
+    })
+}
+
+/// A hover setpoint `h` metres above a ground at z = ground_z.
+pub fn hover_at(x: f64, y: f64, z: f64) -> Setpoint {
+    Setpoint {
+        position_m: nalgebra::Point3::new(x, y, z),
+        velocity_m_s: nalgebra::Vector3::zeros(),
+        acceleration_m_s2: nalgebra::Vector3::zeros(),
+        yaw_rad: 0.0,
+    }
+}
+
+/// Run a test body under [`TEST_LIMIT`].
+pub async fn limited<F: std::future::Future<Output = ()>>(f: F) {
+    tokio::time::timeout(TEST_LIMIT, f)
+        .await
+        .expect("test exceeded its time limit");
+}
