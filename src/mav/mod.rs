@@ -109,6 +109,24 @@ impl FlightMode {
     }
 }
 
+impl std::str::FromStr for FlightMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s.to_ascii_lowercase().as_str() {
+            "manual" | "stabilize" => Self::Manual,
+            "altitude" | "altctl" | "alt_hold" => Self::Altitude,
+            "position" | "posctl" | "poshold" => Self::Position,
+            "offboard" | "guided" => Self::Offboard,
+            "hold" | "loiter" => Self::Hold,
+            "takeoff" => Self::Takeoff,
+            "land" => Self::Land,
+            "rtl" | "return" => Self::ReturnToLaunch,
+            "mission" | "auto" => Self::Mission,
+            _ => return Err(format!("unknown mode {s:?}: manual, altitude, position, offboard, hold, land, rtl, mission")),
+        })
+    }
+}
+
 /// A COMMAND_LONG to send: command id and its seven parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CommandSpec {

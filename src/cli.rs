@@ -1,0 +1,258 @@
+//! Command-line arguments (clap) and their conversion into library configs.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use clap::{Args, Parser, Subcommand};
+
+use swarmsign::mav::link::{Impairment, LinkAddress, LinkConfig, Signing};
+use swarmsign::mav::params;
+use swarmsign::mav::signing::SigningKey;
+use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
+use swarmsign::mav::{Flavour, FlightMode};
+use swarmsign::sim::{self, Faults, SimConfig};
+
+/// swarmsign: drones that talk by flying.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
+    Sim(SimArgs),
+    /// Check or apply an autopilot parameter file.
+    Params(ParamsArgs),
+}
+
+/// `swarmsign sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Where to listen: udpin:HOST:PORT or tcpin:HOST:PORT.
+    #[arg(long, default_value = "udpin:127.0.0.1:14540")]
+    pub listen: LinkAddress,
+    /// Firmware to imitate: px4 or ardupilot.
+    #[arg(long, default_value = "px4")]
+    pub flavour: Flavour,
+    /// System id of the simulated autopilot.
+    #[arg(long, default_value_t = 1)]
+    pub sysid: u8,
+    /// Require MAVLink 2 signing with this key file (64 hex digits, or a passphrase).
+    #[arg(long)]
+    pub sign_key: Option<PathBuf>,
+    /// Record the sim's link to this .tlog.
+    #[arg(long)]
+    pub tlog: Option<PathBuf>,
+    /// Lose this percentage of frames, each way.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss_pct: f64,
+    /// Add this one-way latency, milliseconds.
+    #[arg(long, default_value_t = 0)]
+    pub latency_ms: u64,
+    /// A pilot switches the mode at this time (seconds after start).
+    #[arg(long)]
+    pub pilot_mode_switch_at: Option<f64>,
+    /// The mode the pilot switches to.
+    #[arg(long, default_value = "position")]
+    pub pilot_mode: FlightMode,
+    /// Make pre-arm checks fail.
+    #[arg(long)]
+    pub deny_arm: bool,
+    /// Stop heartbeats at this time (seconds after start).
+    #[arg(long)]
+    pub heartbeat_stop_at: Option<f64>,
+    /// Drop the battery at this time (seconds after start) ...
+    #[arg(long, requires = "battery_drop_to")]
+    pub battery_drop_at: Option<f64>,
+    /// ... to this percentage.
+    #[arg(long)]
+    pub battery_drop_to: Option<f64>,
+    /// ArduPilot: start without an EKF origin (GUIDED waits for SET_GPS_GLOBAL_ORIGIN).
+    #[arg(long)]
+    pub no_origin: bool,
+    /// Override a parameter at start: NAME=VALUE (repeatable).
+    #[arg(long = "param", value_parser = parse_param)]
+    pub params: Vec<(String, f64)>,
+    /// Stop after this many seconds (default: run until interrupted).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn parse_param(s: &str) -> Result<(String, f64), String> {
+    let (k, v) = s.split_once('=').ok_or("expected NAME=VALUE")?;
+    let v = v.parse().map_err(|_| format!("bad value in {s:?}"))?;
+    Ok((k.to_owned(), v))
+}
+
+/// `swarmsign params`.
+#[derive(Debug, Args)]
+pub struct ParamsArgs {
+    /// check or apply.
+    #[command(subcommand)]
+    pub action: ParamsAction,
+}
+
+/// Parameter actions.
+#[derive(Debug, Subcommand)]
+pub enum ParamsAction {
+    /// List the parameters whose values differ from the file (exit code 1 if any).
+    Check(ParamsFileArgs),
+    /// Set the parameters that differ, verify each, and report exactly what changed.
+    Apply(ParamsFileArgs),
+}
+
+/// Connection and file of a parameter action.
+#[derive(Debug, Args)]
+pub struct ParamsFileArgs {
+    /// Autopilot link: udpin:, udpout:, tcpout:, serial:DEVICE:BAUD.
+    #[arg(long)]
+    pub connect: LinkAddress,
+    /// QGroundControl .params or Mission Planner .parm file.
+    pub file: PathBuf,
+    /// Sign with this key file.
+    #[arg(long)]
+    pub sign_key: Option<PathBuf>,
+    /// Record the link to this .tlog.
+    #[arg(long)]
+    pub tlog: Option<PathBuf>,
+    /// Seconds to wait for the autopilot.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+}
+
+fn signing(key: &Option<PathBuf>) -> anyhow::Result<Signing> {
+    Ok(match key {
+        Some(p) => Signing::Required(SigningKey::from_file(p)?),
+        None => Signing::Off,
+    })
+}
+
+impl SimArgs {
+    /// The library config these arguments describe.
+    pub fn to_config(&self) -> anyhow::Result<SimConfig> {
+        let mut c = SimConfig::new(self.flavour);
+        c.listen = self.listen.clone();
+        c.system_id = self.sysid;
+        c.signing = signing(&self.sign_key)?;
+        c.tlog = self.tlog.clone();
+        if !(0.0..=100.0).contains(&self.loss_pct) {
+            bail!("--loss-pct must be within 0..100");
+        }
+        c.faults = Faults {
+            link: Impairment {
+                loss_pct: self.loss_pct,
+                latency: Duration::from_millis(self.latency_ms),
+            },
+            pilot_mode_switch: self.pilot_mode_switch_at.map(|t| (t, self.pilot_mode)),
+            deny_arm: self.deny_arm,
+            heartbeat_stop_at: self.heartbeat_stop_at,
+            battery_drop: self.battery_drop_at.zip(self.battery_drop_to),
+        };
+        c.origin_set = !self.no_origin;
+        c.params = self.params.clone();
+        c.seed = self.seed;
+        Ok(c)
+    }
+}
+
+async fn run_sim(a: SimArgs) -> anyhow::Result<ExitCode> {
+    let cfg = a.to_config()?;
+    let sim = sim::spawn(cfg).await.context("starting the sim")?;
+    eprintln!(
+        "sim: {:?} autopilot listening on {} (connect with {})",
+        a.flavour,
+        sim.local_addr(),
+        sim.companion_address()
+    );
+    match a.duration {
+        Some(d) => tokio::time::sleep(Duration::from_secs_f64(d)).await,
+        None => {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = sim.join() => {}
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn run_params(a: ParamsArgs) -> anyhow::Result<ExitCode> {
+    let (f, apply) = match &a.action {
+        ParamsAction::Check(f) => (f, false),
+        ParamsAction::Apply(f) => (f, true),
+    };
+    let entries = params::load_file(&f.file)?;
+    let mut link = LinkConfig::new(f.connect.clone());
+    link.signing = signing(&f.sign_key)?;
+    link.tlog = f.tlog.clone();
+    let mut vc = VehicleConfig::new(link);
+    vc.connect_timeout = Duration::from_secs_f64(f.timeout);
+    let v = Vehicle::connect(vc)
+        .await
+        .with_context(|| format!("connecting to {}", f.connect))?;
+    let client = v.params();
+    if !apply {
+        let mismatches = params::check(&client, &entries).await?;
+        for m in &mismatches {
+            println!("{m}");
+        }
+        println!(
+            "{}: {} parameters, {} mismatched",
+            f.file.display(),
+            entries.len(),
+            mismatches.len()
+        );
+        return Ok(if mismatches.is_empty() {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        });
+    }
+    match params::apply(&client, &entries).await {
+        Ok(r) => {
+            for n in &r.changed {
+                println!("set {n}");
+            }
+            println!(
+                "{}: applied; {} changed and verified, {} already right",
+                f.file.display(),
+                r.changed.len(),
+                r.unchanged.len()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(e @ params::ParamError::Missing(_)) => {
+            println!("nothing applied: {e}");
+            Ok(ExitCode::from(2))
+        }
+        Err(params::ParamError::PartlyApplied { applied, failed }) => {
+            println!("FILE APPLIED ONLY PARTLY");
+            for n in &applied {
+                println!("set {n}");
+            }
+            for (n, why) in &failed {
+                println!("NOT set {n}: {why}");
+            }
+            Ok(ExitCode::from(3))
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Run a parsed command line.
+pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Sim(a) => run_sim(a).await,
+        Command::Params(a) => run_params(a).await,
+    }
+}
