@@ -180,11 +180,12 @@ impl Vehicle {
                     r.frame.header.component_id,
                     h.autopilot,
                     h.mavtype,
+                    (r.frame.msg.clone(), r.at),
                 )),
                 _ => None,
             })
             .await;
-        let (sys, comp, kind, mavtype) = match found {
+        let (sys, comp, kind, mavtype, first) = match found {
             Ok(f) => f,
             Err(LinkError::Timeout(_)) => {
                 heartbeat.abort();
@@ -217,7 +218,11 @@ impl Vehicle {
             system_id: sys,
             component_id: comp,
         };
-        let (tx, state) = watch::channel(VehicleState::new(info));
+        // Start from the heartbeat that found the autopilot: mode, armed and last_heartbeat are
+        // known at once, and link_lost starts false.
+        let mut initial = VehicleState::new(info);
+        super::telemetry::apply(&mut initial, autopilot.as_ref(), &first.0, first.1);
+        let (tx, state) = watch::channel(initial);
         let telemetry = tokio::spawn(super::telemetry::run(
             link.subscribe(),
             autopilot.clone(),
