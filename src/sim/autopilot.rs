@@ -197,19 +197,21 @@ impl SimAutopilot {
 
     /// Switch mode (no checks), with the entry actions of the new mode.
     pub fn enter_mode(&mut self, mode: FlightMode) {
-        if mode != self.mode {
-            tracing::debug!("sim: mode {:?} -> {mode:?}", self.mode);
+        let previous = self.mode;
+        if mode != previous {
+            tracing::debug!("sim: mode {previous:?} -> {mode:?}");
         }
         self.mode = mode;
         self.hold_point = self.quad.p;
         self.guided_timed_out = false;
-        if mode == FlightMode::Offboard && self.flavour() == Flavour::ArduPilot {
+        if mode == FlightMode::Offboard && previous != mode && self.flavour() == Flavour::ArduPilot
+        {
             // GUIDED starts by holding where it is until a target arrives.
             self.setpoint = None;
         }
-        if mode != FlightMode::Takeoff
-            && !(mode == FlightMode::Offboard && self.takeoff_z.is_some())
-        {
+        // Any change of mode cancels a takeoff in progress; re-selecting the same mode does not
+        // (an ArduPilot GUIDED takeoff goes on if GUIDED is requested again).
+        if mode != previous && mode != FlightMode::Takeoff {
             self.takeoff_z = None;
         }
     }
