@@ -240,7 +240,7 @@ impl Drop for Inner {
 
 #[derive(Debug)]
 enum Outgoing {
-    Msg(MavMessage),
+    Msg(Box<MavMessage>),
     Raw(Vec<u8>),
 }
 
@@ -483,7 +483,7 @@ impl Link {
     pub async fn send(&self, msg: MavMessage) -> Result<(), LinkError> {
         self.inner
             .tx
-            .send(Outgoing::Msg(msg))
+            .send(Outgoing::Msg(Box::new(msg)))
             .await
             .map_err(|_| LinkError::Closed)
     }

@@ -192,7 +192,7 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
                     voltage_v: (b.voltage_battery != u16::MAX)
                         .then(|| b.voltage_battery as f64 / 1000.0),
                     current_a: (b.current_battery >= 0).then(|| b.current_battery as f64 / 100.0),
-                    remaining_pct: (b.battery_remaining >= 0).then(|| b.battery_remaining as f64),
+                    remaining_pct: (b.battery_remaining >= 0).then_some(b.battery_remaining as f64),
                 },
                 at,
                 time_boot_ms: None,

@@ -378,36 +378,27 @@ impl SimAutopilot {
         use MavResult::*;
         match (self.flavour(), mode) {
             (_, FlightMode::Other(_)) => return MAV_RESULT_DENIED,
-            (Flavour::Px4, FlightMode::Offboard) => {
-                if !self.setpoint_stream_ok(OFFBOARD_PROOF_S) {
-                    self.event(
-                        out,
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Switching to Offboard is currently not available".into(),
-                    );
-                    return MAV_RESULT_DENIED;
-                }
+            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(OFFBOARD_PROOF_S) => {
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available".into(),
+                );
+                return MAV_RESULT_DENIED;
             }
-            (Flavour::ArduPilot, FlightMode::Offboard) => {
-                if !self.origin_set {
-                    self.event(
-                        out,
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Mode change to GUIDED failed: requires position".into(),
-                    );
-                    return MAV_RESULT_DENIED;
-                }
+            (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Mode change to GUIDED failed: requires position".into(),
+                );
+                return MAV_RESULT_DENIED;
             }
             (Flavour::Px4, FlightMode::Takeoff) => {
                 return self.request_takeoff(f32::NAN, out);
             }
-            (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission)
-                if !self.armed =>
-            {
-                if mode == FlightMode::Mission {
-                    return MAV_RESULT_DENIED;
-                }
-            }
+            // A mission needs an armed vehicle (and a mission, which the sim does not model).
+            (_, FlightMode::Mission) if !self.armed => return MAV_RESULT_DENIED,
             _ => {}
         }
         self.enter_mode(mode);
