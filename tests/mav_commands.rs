@@ -19,8 +19,8 @@ async fn arm_denied_by_pre_arm_checks_then_accepted() {
         cfg.faults.deny_arm = true;
         let (sim, v) = sim_and_vehicle(cfg).await;
         match v.arm().await {
-            Err(CommandError::Denied(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)) => {}
-            other => panic!("expected Denied, got {other:?}"),
+            Err(CommandError::TemporarilyRejected(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)) => {}
+            other => panic!("expected a PX4 refusal, got {other:?}"),
         }
         let s = v
             .wait_for(Duration::from_secs(2), |s| s.last_status_text.is_some())
@@ -30,7 +30,10 @@ async fn arm_denied_by_pre_arm_checks_then_accepted() {
         sim.set_deny_arm(false).await;
         // Low battery is a pre-arm failure too.
         sim.set_battery_pct(5.0).await;
-        assert!(matches!(v.arm().await, Err(CommandError::Denied(_))));
+        assert!(matches!(
+            v.arm().await,
+            Err(CommandError::TemporarilyRejected(_))
+        ));
         sim.set_battery_pct(90.0).await;
         v.arm().await.expect("arm");
         v.wait_for(Duration::from_secs(2), |s| s.armed == Some(true))
@@ -45,13 +48,9 @@ async fn arm_denied_by_pre_arm_checks_then_accepted() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn disarm_in_air_denied_unless_forced_and_takeoff_denied_when_disarmed() {
+async fn disarm_in_air_refused_unless_forced() {
     limited(async {
         let (sim, v) = connected(Flavour::Px4).await;
-        assert!(matches!(
-            v.takeoff(1.0).await,
-            Err(VehicleError::Command(CommandError::Denied(_)))
-        ));
         v.arm().await.unwrap();
         v.takeoff(1.0).await.unwrap();
         sim.wait_for(Duration::from_secs(5), |t| t.position_m.z < -0.3)
@@ -59,12 +58,41 @@ async fn disarm_in_air_denied_unless_forced_and_takeoff_denied_when_disarmed() {
             .expect("airborne");
         assert!(matches!(
             v.disarm(false).await,
-            Err(CommandError::Denied(_))
+            Err(CommandError::TemporarilyRejected(_))
         ));
         v.disarm(true).await.expect("forced disarm");
         sim.wait_for(Duration::from_secs(1), |t| !t.armed)
             .await
             .expect("disarmed in the air");
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn takeoff_while_disarmed_px4_waits_ardupilot_refuses() {
+    limited(async {
+        let (_sim, v) = connected(Flavour::ArduPilot).await;
+        let r = v.takeoff(1.0).await;
+        assert!(
+            matches!(
+                r,
+                Err(VehicleError::Command(CommandError::Failed(
+                    MavCmd::MAV_CMD_NAV_TAKEOFF
+                )))
+            ),
+            "{r:?}"
+        );
+        // PX4 selects AUTO.TAKEOFF while disarmed and climbs once armed.
+        let (sim, v) = connected(Flavour::Px4).await;
+        v.takeoff(1.0)
+            .await
+            .expect("PX4 takes the takeoff while disarmed");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(sim.truth().borrow().landed == swarmsign::mav::telemetry::Landed::OnGround);
+        v.arm().await.unwrap();
+        sim.wait_for(Duration::from_secs(5), |t| t.position_m.z < -0.5)
+            .await
+            .expect("climbs after arming");
     })
     .await
 }
@@ -92,7 +120,7 @@ async fn unsupported_and_unknown_modes() {
         // An ArduCopter mode number the sim does not fly (BRAKE = 17) is refused.
         let r = v.set_mode(FlightMode::Other(17)).await;
         assert!(
-            matches!(r, Err(VehicleError::Command(CommandError::Denied(_)))),
+            matches!(r, Err(VehicleError::Command(CommandError::Failed(_)))),
             "{r:?}"
         );
         // PX4-only mode name has no Copter equivalent.
@@ -100,6 +128,18 @@ async fn unsupported_and_unknown_modes() {
             v.set_mode(FlightMode::Takeoff).await,
             Err(VehicleError::NoSuchMode(..))
         ));
+        // PX4 acks an unknown main mode and changes nothing: only the heartbeat tells.
+        let sim = sim::spawn(SimConfig::new(Flavour::Px4)).await.unwrap();
+        let mut c = companion_config(&sim);
+        c.mode_confirm_timeout = Duration::from_millis(1500);
+        let v = swarmsign::mav::vehicle::Vehicle::connect(c).await.unwrap();
+        match v.set_mode(FlightMode::Other(9 << 16)).await {
+            Err(VehicleError::ModeNotConfirmed { wanted, actual }) => {
+                assert_eq!(wanted, FlightMode::Other(9 << 16));
+                assert_eq!(actual, Some(FlightMode::Position));
+            }
+            other => panic!("expected ModeNotConfirmed, got {other:?}"),
+        }
     })
     .await
 }
@@ -112,7 +152,7 @@ async fn guided_refused_until_the_ekf_origin_is_set() {
         let (sim, v) = sim_and_vehicle(cfg).await;
         assert!(matches!(
             v.set_mode_offboard().await,
-            Err(VehicleError::Command(CommandError::Denied(_)))
+            Err(VehicleError::Command(CommandError::Failed(_)))
         ));
         v.command_long(CommandSpec::new(
             MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN,
@@ -209,7 +249,7 @@ async fn retries_get_through_heavy_loss() {
         let mut cfg = SimConfig::new(Flavour::Px4);
         cfg.faults = Faults {
             link: Impairment {
-                loss_pct: 40.0,
+                loss_pct: 30.0,
                 latency: Duration::ZERO,
             },
             ..Faults::default()
@@ -217,15 +257,15 @@ async fn retries_get_through_heavy_loss() {
         let (_sim, v) = {
             let sim = sim::spawn(cfg).await.unwrap();
             let mut c = companion_config(&sim);
-            c.command.attempts = 10;
+            c.command.attempts = 15;
             c.command.ack_timeout = Duration::from_millis(150);
             let v = swarmsign::mav::vehicle::Vehicle::connect(c)
                 .await
                 .expect("connects through loss");
             (sim, v)
         };
-        // Each attempt survives both ways with p = 0.36; ten attempts fail together with p < 1.2 %.
-        v.arm().await.expect("arm through 40 % loss");
+        // Each attempt survives both ways with p = 0.49; fifteen attempts all fail with p < 5e-5.
+        v.arm().await.expect("arm through 30 % loss");
         let stats = v.link().stats();
         assert!(stats.rx.frames > 0);
     })

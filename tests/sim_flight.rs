@@ -26,9 +26,9 @@ async fn px4_detect_arm_takeoff_offboard_land() {
         assert_eq!(s.landed, Some(Landed::OnGround));
         assert_eq!(v.link().identity(), (1, 191));
 
-        // OFFBOARD without setpoints: refused.
+        // OFFBOARD without setpoints: refused (PX4 answers TEMPORARILY_REJECTED).
         match v.set_mode_offboard().await {
-            Err(VehicleError::Command(CommandError::Denied(_))) => {}
+            Err(VehicleError::Command(CommandError::TemporarilyRejected(_))) => {}
             other => panic!("expected a denial, got {other:?}"),
         }
         v.arm().await.expect("arm");
@@ -96,7 +96,7 @@ async fn ardupilot_guided_takeoff_setpoints_hold() {
             .expect("heartbeat");
         assert_eq!(s.autopilot.flavour, Flavour::ArduPilot);
         assert_eq!(s.mode, Some(FlightMode::Manual));
-        // Takeoff outside GUIDED is refused.
+        // Takeoff outside GUIDED is refused (ArduPilot answers FAILED).
         v.arm().await.expect("arm");
         match v
             .command_long(swarmsign::mav::CommandSpec::new(
@@ -105,8 +105,8 @@ async fn ardupilot_guided_takeoff_setpoints_hold() {
             ))
             .await
         {
-            Err(CommandError::Denied(_)) => {}
-            other => panic!("expected a denial, got {other:?}"),
+            Err(CommandError::Failed(_)) => {}
+            other => panic!("expected a refusal, got {other:?}"),
         }
         v.takeoff(2.0).await.expect("guided takeoff");
         sim.wait_for(Duration::from_secs(8), |t| {

@@ -56,6 +56,9 @@ pub struct VehicleConfig {
     pub rates: TelemetryRates,
     /// Command retries and timeouts.
     pub command: CommandConfig,
+    /// How long [`Vehicle::set_mode`] waits for a heartbeat showing the new mode after the ack
+    /// (default 3 s; heartbeats come at 1 Hz). PX4 acks some requests it then ignores.
+    pub mode_confirm_timeout: Duration,
 }
 
 impl VehicleConfig {
@@ -68,6 +71,7 @@ impl VehicleConfig {
             link_lost_after: Duration::from_secs(3),
             rates: TelemetryRates::default(),
             command: CommandConfig::default(),
+            mode_confirm_timeout: Duration::from_secs(3),
         }
     }
 }
@@ -97,6 +101,14 @@ pub enum VehicleError {
     /// This firmware has no such mode.
     #[error("{0:?} has no mode {1:?}")]
     NoSuchMode(Flavour, FlightMode),
+    /// The mode change was acked but no heartbeat showed it in time.
+    #[error("mode {wanted:?} acked but not confirmed by a heartbeat (still {actual:?})")]
+    ModeNotConfirmed {
+        /// Requested mode.
+        wanted: FlightMode,
+        /// Mode in the last heartbeat.
+        actual: Option<FlightMode>,
+    },
 }
 
 /// A setpoint for SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame; all SI).
@@ -121,6 +133,7 @@ pub struct Vehicle {
     target: (u8, u8),
     state: watch::Receiver<VehicleState>,
     command_cfg: CommandConfig,
+    mode_confirm_timeout: Duration,
     /// One command at a time: MAVLink matches acks by command id only.
     command_gate: Mutex<()>,
     tasks: Vec<JoinHandle<()>>,
@@ -236,6 +249,7 @@ impl Vehicle {
             target: (sys, comp),
             state,
             command_cfg: cfg.command,
+            mode_confirm_timeout: cfg.mode_confirm_timeout,
             command_gate: Mutex::new(()),
             tasks: vec![heartbeat, telemetry],
             boot: tokio::time::Instant::now(),
@@ -309,13 +323,24 @@ impl Vehicle {
         self.command_long(arm_command(false, force)).await
     }
 
-    /// Request a flight mode. The ack says the request was taken; confirm from the heartbeat.
+    /// Request a flight mode and confirm it from the autopilot's heartbeat: an ack only says the
+    /// request was taken (PX4 acks an unknown mode and changes nothing).
     pub async fn set_mode(&self, mode: FlightMode) -> Result<(), VehicleError> {
         let spec = self
             .autopilot
             .set_mode_command(mode)
             .ok_or(VehicleError::NoSuchMode(self.autopilot.flavour(), mode))?;
-        Ok(self.command_long(spec).await?)
+        self.command_long(spec).await?;
+        match self
+            .wait_for(self.mode_confirm_timeout, |s| s.mode == Some(mode))
+            .await
+        {
+            Some(_) => Ok(()),
+            None => Err(VehicleError::ModeNotConfirmed {
+                wanted: mode,
+                actual: self.state.borrow().mode,
+            }),
+        }
     }
 
     /// OFFBOARD (PX4: DO_SET_MODE 1, 6) or GUIDED (ArduPilot: DO_SET_MODE 1, 4). PX4 refuses

@@ -238,6 +238,15 @@ impl SimAutopilot {
         }
     }
 
+    /// The result a refused command gets: PX4 answers TEMPORARILY_REJECTED (Commander.cpp), ArduPilot
+    /// FAILED (GCS_Common.cpp `_set_mode_common`, arming and takeoff handlers).
+    fn refusal(&self) -> MavResult {
+        match self.flavour() {
+            Flavour::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+            Flavour::ArduPilot => MavResult::MAV_RESULT_FAILED,
+        }
+    }
+
     fn pre_arm_failure(&self) -> Option<String> {
         if self.faults.deny_arm {
             return Some("PreArm: simulated check failure".into());
@@ -282,7 +291,7 @@ impl SimAutopilot {
                     if let Some(why) = self.pre_arm_failure() {
                         if !force {
                             self.event(out, MavSeverity::MAV_SEVERITY_CRITICAL, why);
-                            return MAV_RESULT_DENIED;
+                            return self.refusal();
                         }
                     }
                     self.armed = true;
@@ -301,7 +310,7 @@ impl SimAutopilot {
                             MavSeverity::MAV_SEVERITY_CRITICAL,
                             "Disarming denied: not landed".into(),
                         );
-                        return MAV_RESULT_DENIED;
+                        return self.refusal();
                     }
                     self.disarm(out, "Disarmed by command");
                     MAV_RESULT_ACCEPTED
@@ -323,14 +332,14 @@ impl SimAutopilot {
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.request_takeoff(c.param7, out),
             MavCmd::MAV_CMD_NAV_LAND => {
                 if !self.armed {
-                    return MAV_RESULT_DENIED;
+                    return self.refusal();
                 }
                 self.enter_mode(FlightMode::Land);
                 MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
                 if !self.armed {
-                    return MAV_RESULT_DENIED;
+                    return self.refusal();
                 }
                 self.enter_mode(FlightMode::ReturnToLaunch);
                 MAV_RESULT_ACCEPTED
@@ -377,14 +386,17 @@ impl SimAutopilot {
     fn request_mode(&mut self, mode: FlightMode, out: &mut Vec<MavMessage>) -> MavResult {
         use MavResult::*;
         match (self.flavour(), mode) {
-            (_, FlightMode::Other(_)) => return MAV_RESULT_DENIED,
+            // PX4 acks an unknown custom mode as accepted and changes nothing (the mode must be
+            // confirmed from the heartbeat); ArduPilot refuses it.
+            (Flavour::Px4, FlightMode::Other(_)) => return MAV_RESULT_ACCEPTED,
+            (Flavour::ArduPilot, FlightMode::Other(_)) => return self.refusal(),
             (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(OFFBOARD_PROOF_S) => {
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     "Switching to Offboard is currently not available".into(),
                 );
-                return MAV_RESULT_DENIED;
+                return self.refusal();
             }
             (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
                 self.event(
@@ -392,13 +404,13 @@ impl SimAutopilot {
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     "Mode change to GUIDED failed: requires position".into(),
                 );
-                return MAV_RESULT_DENIED;
+                return self.refusal();
             }
             (Flavour::Px4, FlightMode::Takeoff) => {
                 return self.request_takeoff(f32::NAN, out);
             }
             // A mission needs an armed vehicle (and a mission, which the sim does not model).
-            (_, FlightMode::Mission) if !self.armed => return MAV_RESULT_DENIED,
+            (_, FlightMode::Mission) if !self.armed => return self.refusal(),
             _ => {}
         }
         self.enter_mode(mode);
@@ -407,13 +419,16 @@ impl SimAutopilot {
 
     fn request_takeoff(&mut self, param7: f32, out: &mut Vec<MavMessage>) -> MavResult {
         use MavResult::*;
-        if !self.armed || !self.quad.on_ground {
+        // PX4 accepts a takeoff while disarmed (it selects AUTO.TAKEOFF and climbs once armed);
+        // ArduPilot needs the motors armed.
+        let armed_ok = self.armed || self.flavour() == Flavour::Px4;
+        if !armed_ok || !self.quad.on_ground {
             self.event(
                 out,
                 MavSeverity::MAV_SEVERITY_CRITICAL,
                 "Takeoff denied: disarmed or already flying".into(),
             );
-            return MAV_RESULT_DENIED;
+            return self.refusal();
         }
         let alt = match self.flavour() {
             // PX4 param7 is AMSL; the sim's home is at 0 m AMSL, so it equals height above home.
@@ -426,13 +441,13 @@ impl SimAutopilot {
                         MavSeverity::MAV_SEVERITY_CRITICAL,
                         "Takeoff denied: not in GUIDED".into(),
                     );
-                    return MAV_RESULT_DENIED;
+                    return self.refusal();
                 }
                 param7 as f64
             }
         };
         if alt.is_nan() || alt <= 0.0 {
-            return MAV_RESULT_DENIED;
+            return self.refusal();
         }
         let z = self.home.z - alt;
         match self.flavour() {

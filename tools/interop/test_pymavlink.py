@@ -183,7 +183,7 @@ def test_px4_heartbeat_params_arm_takeoff_offboard(sim_factory):
     assert p is not None and abs(p.param_value - 1.0) < 1e-6
     assert p.param_type == M.MAV_PARAM_TYPE_REAL32
 
-    assert command(mav, M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_DENIED  # no setpoints yet
+    assert command(mav, M.MAV_CMD_DO_SET_MODE, 1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED  # no setpoints yet
     assert command(mav, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert wait_for(mav, "HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 3)
     assert command(mav, M.MAV_CMD_NAV_TAKEOFF, *([float("nan")] * 7)) == M.MAV_RESULT_ACCEPTED
