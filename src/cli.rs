@@ -7,7 +7,7 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
 
-use swarmsign::mav::link::{Impairment, LinkAddress, LinkConfig, Signing};
+use swarmsign::mav::link::{Impairment, LinkAddress, LinkConfig, Signing, UdpPeer};
 use swarmsign::mav::params;
 use swarmsign::mav::signing::SigningKey;
 use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
@@ -35,7 +35,8 @@ pub enum Command {
 /// `swarmsign sim`.
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Where to listen: udpin:HOST:PORT or tcpin:HOST:PORT.
+    /// Where to listen: udpin:HOST:PORT or tcpin:HOST:PORT; or udpout:HOST:PORT to speak first,
+    /// as PX4 SITL does towards a companion on 14540.
     #[arg(long, default_value = "udpin:127.0.0.1:14540")]
     pub listen: LinkAddress,
     /// Firmware to imitate: px4 or ardupilot.
@@ -86,6 +87,72 @@ pub struct SimArgs {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Whom a udpin sim answers: first (PX4's habit, the PX4 default) or last (ArduPilot's).
+    #[arg(long)]
+    pub udp_peer: Option<UdpPeer>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim_flags_become_a_config() {
+        let cli = Cli::try_parse_from([
+            "swarmsign",
+            "sim",
+            "--flavour",
+            "ardupilot",
+            "--listen",
+            "udpin:127.0.0.1:0",
+            "--loss-pct",
+            "5",
+            "--latency-ms",
+            "40",
+            "--pilot-mode-switch-at",
+            "20",
+            "--pilot-mode",
+            "loiter",
+            "--deny-arm",
+            "--heartbeat-stop-at",
+            "30",
+            "--battery-drop-at",
+            "40",
+            "--battery-drop-to",
+            "15",
+            "--param",
+            "GUID_TIMEOUT=0.5",
+            "--udp-peer",
+            "first",
+        ])
+        .unwrap();
+        let Command::Sim(a) = cli.command else {
+            panic!("not sim")
+        };
+        let c = a.to_config().unwrap();
+        assert_eq!(c.flavour, Flavour::ArduPilot);
+        assert_eq!(c.faults.link.loss_pct, 5.0);
+        assert_eq!(c.faults.link.latency, Duration::from_millis(40));
+        assert_eq!(c.faults.pilot_mode_switch, Some((20.0, FlightMode::Hold)));
+        assert!(c.faults.deny_arm);
+        assert_eq!(c.faults.heartbeat_stop_at, Some(30.0));
+        assert_eq!(c.faults.battery_drop, Some((40.0, 15.0)));
+        assert_eq!(c.params, vec![("GUID_TIMEOUT".to_string(), 0.5)]);
+        assert_eq!(c.udp_peer, Some(UdpPeer::First));
+    }
+
+    #[test]
+    fn bad_flags_are_refused() {
+        assert!(Cli::try_parse_from(["swarmsign", "sim", "--flavour", "inav"]).is_err());
+        assert!(Cli::try_parse_from(["swarmsign", "sim", "--listen", "udp:nope"]).is_err());
+        assert!(Cli::try_parse_from(["swarmsign", "sim", "--battery-drop-at", "3"]).is_err());
+        let cli = Cli::try_parse_from(["swarmsign", "sim", "--loss-pct", "120"]).unwrap();
+        let Command::Sim(a) = cli.command else {
+            panic!("not sim")
+        };
+        assert!(a.to_config().is_err());
+        assert!(Cli::try_parse_from(["swarmsign", "params", "check", "x.params"]).is_err());
+    }
 }
 
 fn parse_param(s: &str) -> Result<(String, f64), String> {
@@ -161,6 +228,7 @@ impl SimArgs {
         c.origin_set = !self.no_origin;
         c.params = self.params.clone();
         c.seed = self.seed;
+        c.udp_peer = self.udp_peer;
         Ok(c)
     }
 }

@@ -7,7 +7,7 @@ use std::time::Duration;
 use common::*;
 use swarmsign::mav::command::CommandError;
 use swarmsign::mav::frame::{encode_v1, encode_v2, Decoder};
-use swarmsign::mav::link::{Link, LinkAddress, LinkConfig, Signing};
+use swarmsign::mav::link::{Link, LinkAddress, LinkConfig, Signing, UdpPeer};
 use swarmsign::mav::signing::SigningKey;
 use swarmsign::mav::tlog::read_tlog;
 use swarmsign::mav::vehicle::{companion_heartbeat, Vehicle, VehicleError};
@@ -166,6 +166,7 @@ async fn signing_required_drops_unsigned_and_wrongly_signed_frames() {
         let key = SigningKey::from_text("swarmsign test key").unwrap();
         let mut cfg = SimConfig::new(Flavour::Px4);
         cfg.signing = Signing::Required(key.clone());
+        cfg.udp_peer = Some(UdpPeer::Last); // several companions in turn
         let sim = sim::spawn(cfg).await.unwrap();
 
         // The right key: everything works.
@@ -241,7 +242,7 @@ async fn bad_addresses_and_closed_ports_fail_cleanly() {
     limited(async {
         assert!(sim::spawn({
             let mut c = SimConfig::new(Flavour::Px4);
-            c.listen = "udpout:127.0.0.1:9".parse().unwrap();
+            c.listen = "tcpout:127.0.0.1:9".parse().unwrap();
             c
         })
         .await
@@ -263,6 +264,47 @@ async fn bad_addresses_and_closed_ports_fail_cleanly() {
         ))
         .await;
         assert!(r.is_err());
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_keeps_its_first_udp_peer_ardupilot_follows_the_last() {
+    limited(async {
+        for (flavour, second_heard) in [(Flavour::Px4, false), (Flavour::ArduPilot, true)] {
+            let (_sim, first) = connected(flavour).await;
+            let sim_addr = _sim.companion_address();
+            // The first companion goes away (a restart gets a new ephemeral port).
+            drop(first);
+            let mut c = swarmsign::mav::vehicle::VehicleConfig::new(LinkConfig::new(sim_addr));
+            c.connect_timeout = Duration::from_millis(2500);
+            let second = Vehicle::connect(c).await;
+            assert_eq!(second.is_ok(), second_heard, "{flavour:?}: {second:?}");
+        }
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_udpout_sim_speaks_first_to_a_udpin_companion() {
+    limited(async {
+        // The PX4 SITL arrangement: the autopilot sends to the companion's fixed port.
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.listen = format!("udpout:127.0.0.1:{port}").parse().unwrap();
+        let sim = sim::spawn(cfg).await.unwrap();
+        assert_eq!(
+            sim.companion_address(),
+            LinkAddress::UdpIn(format!("127.0.0.1:{port}"))
+        );
+        let v = Vehicle::connect(companion_config(&sim))
+            .await
+            .expect("udpin companion hears the sim");
+        v.arm().await.expect("and is answered");
     })
     .await
 }

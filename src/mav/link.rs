@@ -142,6 +142,27 @@ pub enum Signing {
     Required(SigningKey),
 }
 
+/// Whom a `udpin` link answers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum UdpPeer {
+    /// Whoever sent the last datagram (MAVProxy, ArduPilot).
+    #[default]
+    Last,
+    /// The first sender, for good (PX4, per shared/NOTES.md): a companion should keep a fixed port.
+    First,
+}
+
+impl FromStr for UdpPeer {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "last" => Ok(Self::Last),
+            "first" => Ok(Self::First),
+            _ => Err(format!("expected first or last, got {s:?}")),
+        }
+    }
+}
+
 /// Network impairment applied inside the link (used by the sim's fault flags and by tests).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Impairment {
@@ -168,6 +189,8 @@ pub struct LinkConfig {
     pub tlog: Option<PathBuf>,
     /// Loss and latency to apply (none by default).
     pub impairment: Impairment,
+    /// Whom a `udpin` link answers (default: the last sender).
+    pub udp_peer: UdpPeer,
 }
 
 impl LinkConfig {
@@ -182,6 +205,7 @@ impl LinkConfig {
             link_id: 0,
             tlog: None,
             impairment: Impairment::default(),
+            udp_peer: UdpPeer::Last,
         }
     }
 }
@@ -397,7 +421,7 @@ impl Link {
             Transport::Udp { sock, fixed_peer } => {
                 let _ = peer_tx.send(fixed_peer);
                 (
-                    ReadSide::Udp(sock.clone(), fixed_peer.is_none()),
+                    ReadSide::Udp(sock.clone(), fixed_peer.is_none().then_some(cfg.udp_peer)),
                     WriteSide::Udp(sock, peer_rx),
                 )
             }
@@ -547,8 +571,8 @@ async fn sleep_until_opt(t: Option<Instant>) {
 }
 
 enum ReadSide {
-    /// Socket, and whether the peer follows the last sender (udpin).
-    Udp(Arc<UdpSocket>, bool),
+    /// Socket, and how the peer follows senders (udpin); `None` for a fixed peer (udpout).
+    Udp(Arc<UdpSocket>, Option<UdpPeer>),
     Stream(Box<dyn AsyncRead + Unpin + Send>),
 }
 
@@ -563,7 +587,13 @@ impl ReadSide {
             ReadSide::Udp(sock, follow) => loop {
                 match sock.recv_from(buf).await {
                     Ok((n, from)) => {
-                        if *follow && *peer.borrow() != Some(from) {
+                        let current = *peer.borrow();
+                        let take = match follow {
+                            Some(UdpPeer::Last) => current != Some(from),
+                            Some(UdpPeer::First) => current.is_none(),
+                            None => false,
+                        };
+                        if take {
                             let _ = peer.send(Some(from));
                         }
                         return Some((n, true));

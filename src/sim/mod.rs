@@ -58,7 +58,9 @@ use nalgebra::{Point3, UnitQuaternion, Vector3};
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio::task::JoinHandle;
 
-use crate::mav::link::{Impairment, Link, LinkAddress, LinkConfig, LinkError, LinkStats, Signing};
+use crate::mav::link::{
+    Impairment, Link, LinkAddress, LinkConfig, LinkError, LinkStats, Signing, UdpPeer,
+};
 use crate::mav::telemetry::Landed;
 use crate::mav::{Flavour, FlightMode};
 use autopilot::{SetpointIn, SimAutopilot};
@@ -107,6 +109,9 @@ pub struct SimConfig {
     pub params: Vec<(String, f64)>,
     /// Noise seed.
     pub seed: u64,
+    /// Whom a `udpin` sim answers; `None` (default) is the flavour's habit: PX4 keeps the first
+    /// peer, ArduPilot follows the last sender.
+    pub udp_peer: Option<UdpPeer>,
 }
 
 impl SimConfig {
@@ -125,6 +130,7 @@ impl SimConfig {
             origin_set: true,
             params: Vec::new(),
             seed: 1,
+            udp_peer: None,
         }
     }
 }
@@ -166,8 +172,8 @@ pub enum SimError {
     /// The link could not be opened.
     #[error(transparent)]
     Link(#[from] LinkError),
-    /// The sim must listen on a socket address (udpin or tcpin).
-    #[error("the sim listens with udpin: or tcpin:, not {0}")]
+    /// The sim needs a socket address: udpin, udpout (it speaks first, like PX4 SITL) or tcpin.
+    #[error("the sim uses udpin:, udpout: or tcpin:, not {0}")]
     NotListening(String),
 }
 
@@ -185,7 +191,7 @@ enum Control {
 #[derive(Debug)]
 pub struct SimHandle {
     addr: SocketAddr,
-    tcp: bool,
+    kind: LinkAddress,
     link: Link,
     ctrl: mpsc::Sender<Control>,
     truth: watch::Receiver<SimTruth>,
@@ -210,12 +216,13 @@ impl SimHandle {
         self.addr
     }
 
-    /// The address a companion connects to (`udpout:` / `tcpout:` to the sim).
+    /// The address a companion uses to reach the sim: `udpout:` to a udpin sim, `tcpout:` to a
+    /// tcpin sim, and `udpin:` on the port a udpout sim sends to.
     pub fn companion_address(&self) -> LinkAddress {
-        if self.tcp {
-            LinkAddress::TcpOut(self.addr.to_string())
-        } else {
-            LinkAddress::UdpOut(self.addr.to_string())
+        match &self.kind {
+            LinkAddress::TcpIn(_) => LinkAddress::TcpOut(self.addr.to_string()),
+            LinkAddress::UdpOut(to) => LinkAddress::UdpIn(to.clone()),
+            _ => LinkAddress::UdpOut(self.addr.to_string()),
         }
     }
 
@@ -313,7 +320,10 @@ impl SimHandle {
 
 /// Start a sim in this tokio runtime.
 pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
-    if !matches!(cfg.listen, LinkAddress::UdpIn(_) | LinkAddress::TcpIn(_)) {
+    if !matches!(
+        cfg.listen,
+        LinkAddress::UdpIn(_) | LinkAddress::UdpOut(_) | LinkAddress::TcpIn(_)
+    ) {
         return Err(SimError::NotListening(cfg.listen.to_string()));
     }
     let mut lc = LinkConfig::new(cfg.listen.clone());
@@ -322,6 +332,10 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
     lc.signing = cfg.signing.clone();
     lc.tlog = cfg.tlog.clone();
     lc.impairment = cfg.faults.link;
+    lc.udp_peer = cfg.udp_peer.unwrap_or(match cfg.flavour {
+        Flavour::Px4 => UdpPeer::First,
+        Flavour::ArduPilot => UdpPeer::Last,
+    });
     let link = Link::open(lc).await?;
     let addr = link
         .local_addr()
@@ -377,7 +391,7 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
     });
     Ok(SimHandle {
         addr,
-        tcp: matches!(cfg.listen, LinkAddress::TcpIn(_)),
+        kind: cfg.listen.clone(),
         link,
         ctrl,
         truth,

@@ -232,7 +232,7 @@ def test_signed_sim_accepts_pymavlink_signatures_and_drops_unsigned(sim_factory,
     key = bytes(range(32))
     key_file = tmp_path / "key.hex"
     key_file.write_text(key.hex() + "\n")
-    sim = sim_factory("px4", ["--sign-key", str(key_file)])
+    sim = sim_factory("px4", ["--sign-key", str(key_file), "--udp-peer", "last"])
     unsigned = connect(sim)
     wait_heartbeat(unsigned)  # its heartbeats are signed; an unsigned peer can still read them
     assert command(unsigned, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0) is None
@@ -242,7 +242,7 @@ def test_signed_sim_accepts_pymavlink_signatures_and_drops_unsigned(sim_factory,
 
 
 def test_params_check_cli_and_its_tlog(sim_factory, tmp_path):
-    sim = sim_factory("px4")
+    sim = sim_factory("px4", ["--udp-peer", "last"])  # three clients in turn
     tlog = tmp_path / "companion.tlog"
     r = subprocess.run(
         [binary(), "params", "check", "--connect", f"udpout:127.0.0.1:{sim.port}",
