@@ -18,7 +18,10 @@
 pub mod bench;
 pub mod dataset;
 pub mod fence;
+pub mod flight;
 pub mod kineme;
+pub mod mav;
 pub mod plan;
 pub mod plot;
+pub mod sim;
 pub mod traj;

@@ -1,9 +1,12 @@
-//! Command-line interface: clap structs, converted once into library inputs.
+//! `swarmsign plan` and `swarmsign bench-minsnap`.
 
+use std::fs::File;
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, Subcommand};
+use clap::Args;
 use nalgebra::{Point3, Vector3};
 
 use swarmsign::fence::{self, Geofence};
@@ -12,33 +15,8 @@ use swarmsign::plan::PlanRequest;
 use swarmsign::traj::allocation::Allocation;
 use swarmsign::traj::feasibility::VehicleLimits;
 
-/// The lab fence, embedded so that `plan` works from any directory.
-const LAB_FENCE_TOML: &str = include_str!("../configs/fences/lab.toml");
-
-/// swarmsign: drones that talk by flying. Plans kineme trajectories (and, in later releases,
-/// flies and decodes them).
-#[derive(Parser, Debug)]
-#[command(name = "swarmsign", version, about, long_about = None)]
-pub struct Cli {
-    /// Log verbosity (error, warn, info, debug, trace); RUST_LOG overrides it.
-    #[arg(long, global = true, default_value = "warn")]
-    pub log: String,
-    /// What to do.
-    #[command(subcommand)]
-    pub command: Command,
-}
-
-/// Subcommands.
-#[derive(Subcommand, Debug)]
-pub enum Command {
-    /// Plan one kineme: exact minimum snap, feasibility and geofence gate, CSV and SVG.
-    ///
-    /// Exit status: 0 accepted, 2 refused (the reasons are printed), 1 bad input.
-    Plan(Box<PlanArgs>),
-    /// Time the exact min-snap solve per shape and write the cases as JSON (used by
-    /// tools/bench/minsnap_compare.py, which solves the same cases with the Python package).
-    BenchMinsnap(BenchMinsnapArgs),
-}
+/// Exit status for a plan that was refused (distinct from 1, bad input or an internal error).
+pub const EXIT_REFUSED: u8 = 2;
 
 /// `swarmsign plan`.
 #[derive(Args, Debug)]
@@ -93,7 +71,7 @@ pub struct BenchMinsnapArgs {
     pub repeats: usize,
 }
 
-fn parse_vec3(text: &str, what: &str) -> Result<Vector3<f64>> {
+pub fn parse_vec3(text: &str, what: &str) -> Result<Vector3<f64>> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
         bail!("--{what} needs three comma-separated numbers like 0,1,0, got '{text}'");
@@ -107,7 +85,7 @@ fn parse_vec3(text: &str, what: &str) -> Result<Vector3<f64>> {
     Ok(v)
 }
 
-fn read(path: &Path) -> Result<String> {
+pub fn read(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
@@ -152,7 +130,7 @@ impl PlanArgs {
         };
         let fence: Geofence = match &self.fence {
             Some(p) => fence::load(p)?,
-            None => Geofence::from_toml_str(LAB_FENCE_TOML).context("embedded lab fence")?,
+            None => fence::lab(),
         };
         Ok(PlanRequest {
             spec: self.spec()?,
@@ -161,4 +139,36 @@ impl PlanArgs {
             allocation: self.allocation,
         })
     }
+}
+
+/// Runs `swarmsign plan`.
+pub fn run_plan(args: &PlanArgs) -> Result<ExitCode> {
+    let request = args.request()?;
+    let report = swarmsign::plan::plan(&request)?;
+    print!("{report}");
+    if let Some(path) = &args.csv {
+        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        report.write_csv(BufWriter::new(file), 100.0)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.svg {
+        std::fs::write(path, report.svg(&request.limits)).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(if report.accepted() { ExitCode::SUCCESS } else { ExitCode::from(EXIT_REFUSED) })
+}
+
+/// Runs `swarmsign bench-minsnap`.
+pub fn run_bench_minsnap(args: &BenchMinsnapArgs) -> Result<ExitCode> {
+    let timings = swarmsign::bench::time_minsnap(args.repeats);
+    let doc = serde_json::json!({
+        "generator": format!("swarmsign {}", env!("CARGO_PKG_VERSION")),
+        "cases": timings,
+    });
+    std::fs::write(&args.out, serde_json::to_string_pretty(&doc)?)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    for t in &timings {
+        println!("{:<11} {:>8.2} us  snap cost {:.6e}", t.case.shape, t.rust_solve_s * 1e6, t.rust_snap_cost);
+    }
+    Ok(ExitCode::SUCCESS)
 }

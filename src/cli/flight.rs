@@ -1,0 +1,141 @@
+//! `swarmsign check` and `swarmsign fly`.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use nalgebra::Point3;
+use tokio::sync::watch;
+
+use swarmsign::fence::{self, Geofence};
+use swarmsign::flight::route::plan_route;
+use swarmsign::flight::script::FlightScript;
+use swarmsign::flight::{self as flight_lib, FlyOptions, Outcome};
+use swarmsign::mav::link::{LinkAddress, LinkConfig};
+use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
+use swarmsign::mav::Flavour;
+use swarmsign::sim::{self, SimConfig};
+use swarmsign::traj::feasibility::VehicleLimits;
+
+use super::mav::signing;
+use super::plan::EXIT_REFUSED;
+
+/// `swarmsign check`.
+#[derive(Args, Debug)]
+pub struct CheckArgs {
+    /// The flight script (TOML; see configs/scripts/).
+    pub script: PathBuf,
+    /// Start point in LOCAL_NED, north,east,down (m): where the vehicle sits before takeoff, or
+    /// its hover point for start = "hover".
+    #[arg(long, default_value = "0,0,0", allow_hyphen_values = true)]
+    pub start: String,
+}
+
+/// `swarmsign fly`.
+#[derive(Args, Debug)]
+pub struct FlyArgs {
+    /// The flight script (TOML; see configs/scripts/).
+    pub script: PathBuf,
+    /// Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, serial:DEVICE:BAUD.
+    #[arg(long, required_unless_present = "dry_run")]
+    pub connect: Option<LinkAddress>,
+    /// Fly against the simulated autopilot, started in-process on loopback.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Firmware of the simulated autopilot (with --dry-run).
+    #[arg(long, default_value = "px4")]
+    pub flavour: Flavour,
+    /// Sign the link with this key file (MAVLink 2 signing).
+    #[arg(long)]
+    pub sign_key: Option<PathBuf>,
+    /// Folder for the flight log: flight.tlog, flight.csv (planned vs actual), flight.svg.
+    #[arg(long, default_value = "out/flight")]
+    pub log_dir: PathBuf,
+    /// Seconds the autopilot's takeoff may take.
+    #[arg(long, default_value_t = 30.0)]
+    pub takeoff_timeout: f64,
+}
+
+/// Script, limits and fence, with the script's paths resolved against its folder.
+fn load(script_path: &Path) -> Result<(FlightScript, VehicleLimits, Geofence)> {
+    let script = FlightScript::load(script_path)?;
+    let limits = match &script.flight.vehicle {
+        Some(p) => VehicleLimits::load(&script.resolve(p))?,
+        None => VehicleLimits::default_quad(),
+    };
+    let fence = match &script.flight.fence {
+        Some(p) => fence::load(&script.resolve(p))?,
+        None => fence::lab(),
+    };
+    Ok((script, limits, fence))
+}
+
+/// Runs `swarmsign check`.
+pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
+    let (script, limits, fence) = load(&args.script)?;
+    let start = Point3::from(super::plan::parse_vec3(&args.start, "start")?);
+    let route = plan_route(&script, start, &limits, &fence);
+    print!("{route}");
+    if route.ok() {
+        println!("verdict  FLYABLE: every segment is feasible and inside the fence (margin {:.2} m)", fence.margin_m());
+        Ok(ExitCode::SUCCESS)
+    } else {
+        let (seg, reasons) = route.first_failure().expect("not ok means a failure");
+        println!("verdict  REFUSED at step {}: {}", seg.step, reasons.join("; "));
+        Ok(ExitCode::from(EXIT_REFUSED))
+    }
+}
+
+/// Runs `swarmsign fly`.
+pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
+    let (script, limits, fence) = load(&args.script)?;
+    std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
+    // The sim (dry run) lives as long as this function.
+    let (_sim, address) = match (&args.connect, args.dry_run) {
+        (_, true) => {
+            let sim = sim::spawn(SimConfig::new(args.flavour)).await.context("starting the simulated autopilot")?;
+            let address = sim.companion_address();
+            println!("dry run: simulated {:?} autopilot on {}", args.flavour, sim.local_addr());
+            (Some(sim), address)
+        }
+        (Some(a), false) => (None, a.clone()),
+        (None, false) => unreachable!("clap requires --connect without --dry-run"),
+    };
+    let mut link = LinkConfig::new(address.clone());
+    link.signing = signing(&args.sign_key)?;
+    link.tlog = Some(args.log_dir.join("flight.tlog"));
+    let vehicle = Arc::new(
+        Vehicle::connect(VehicleConfig::new(link))
+            .await
+            .with_context(|| format!("connecting to the autopilot on {address}"))?,
+    );
+    let (interrupt_tx, interrupt) = watch::channel(false);
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            let _ = interrupt_tx.send(true);
+        }
+    });
+    let opts = FlyOptions {
+        interrupt,
+        takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
+    };
+    let summary = flight_lib::fly(vehicle, &script, &limits, &fence, opts).await?;
+    print!("{}", summary.route);
+    print!("{summary}");
+    let csv = args.log_dir.join("flight.csv");
+    summary
+        .log
+        .write_csv(BufWriter::new(File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?))?;
+    let svg = args.log_dir.join("flight.svg");
+    std::fs::write(&svg, summary.log.svg(&script.flight.name))?;
+    println!("  log          {} (.tlog, .csv, .svg)", args.log_dir.display());
+    Ok(match summary.outcome {
+        Outcome::Completed => ExitCode::SUCCESS,
+        _ => ExitCode::from(EXIT_REFUSED),
+    })
+}

@@ -1,0 +1,58 @@
+//! Command-line interface: clap structs per concern, converted once into library inputs. The
+//! binary's `main` only parses, calls [`run`], and maps the result to an exit status.
+
+pub mod flight;
+pub mod mav;
+pub mod plan;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// swarmsign: drones that talk by flying. Plans and flies kinemes (small planar gestures that
+/// carry a message) from a companion computer next to a PX4 or ArduPilot autopilot.
+#[derive(Parser, Debug)]
+#[command(name = "swarmsign", version, about, long_about = None)]
+pub struct Cli {
+    /// Log verbosity (error, warn, info, debug, trace); RUST_LOG overrides it.
+    #[arg(long, global = true, default_value = "warn")]
+    pub log: String,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Plan one kineme: exact minimum snap, feasibility and geofence gate, CSV and SVG.
+    ///
+    /// Exit status: 0 accepted, 2 refused (the reasons are printed), 1 bad input.
+    Plan(Box<plan::PlanArgs>),
+    /// Check a flight script offline: every segment solved, feasibility- and fence-checked.
+    ///
+    /// Exit status: 0 flyable, 2 refused (the failing step and why), 1 bad input.
+    Check(flight::CheckArgs),
+    /// Fly a flight script in PX4 OFFBOARD / ArduPilot GUIDED (or against the simulated
+    /// autopilot with --dry-run).
+    Fly(Box<flight::FlyArgs>),
+    /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
+    Sim(Box<mav::SimArgs>),
+    /// Check or apply an autopilot parameter file.
+    Params(mav::ParamsArgs),
+    /// Time the exact min-snap solve per shape and write the cases as JSON (used by
+    /// tools/bench/minsnap_compare.py, which solves the same cases with the Python package).
+    BenchMinsnap(plan::BenchMinsnapArgs),
+}
+
+/// Runs a parsed command line.
+pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Plan(a) => plan::run_plan(&a),
+        Command::Check(a) => flight::run_check(&a),
+        Command::Fly(a) => flight::run_fly(*a).await,
+        Command::Sim(a) => mav::run_sim(*a).await,
+        Command::Params(a) => mav::run_params(a).await,
+        Command::BenchMinsnap(a) => plan::run_bench_minsnap(&a),
+    }
+}

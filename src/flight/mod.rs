@@ -1,0 +1,393 @@
+//! Offboard kineme flight: flight scripts, the offline check, the 20 Hz streamer and the in-flight
+//! monitors, wired together by [`fly`].
+//!
+//! The order of a flight, and why:
+//! 1. Plan every segment from the vehicle's real start point and refuse before arming if any
+//!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors.
+//! 2. Check the autopilot's parameters against the firmware file (refuse or warn by policy).
+//! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
+//! 4. Stream hold setpoints for over a second, then request OFFBOARD / GUIDED and confirm it from
+//!    the heartbeat (PX4 refuses offboard without a setpoint stream).
+//! 5. Fly each segment, re-anchored on the vehicle's actual position at its start, with the
+//!    monitors checked every tick ([`monitor`]).
+//! 6. End in a hold or a landing. An abort hovers, then runs the configured action; a pilot who
+//!    takes over gets the vehicle at once and is never fought.
+
+pub mod log;
+pub mod monitor;
+pub mod route;
+pub mod script;
+pub mod stream;
+
+use std::fmt;
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::Point3;
+use tokio::sync::watch;
+use tokio::time::{timeout, Instant};
+
+use crate::fence::Geofence;
+use crate::mav::params::{self, ParamEntry};
+use crate::mav::telemetry::Landed;
+use crate::mav::vehicle::{Vehicle, VehicleError};
+use crate::mav::{Flavour, FlightMode};
+use crate::traj::feasibility::VehicleLimits;
+use monitor::{Abort, MonitorConfig};
+use route::{plan_route, Route, SegmentKind};
+use script::{AbortAction, FlightScript, ParamPolicy, Start};
+use stream::{StreamerConfig, StreamerHandle, Target, TickStats};
+
+/// The firmware files, embedded so that `fly` checks parameters from any directory.
+pub fn firmware_params(flavour: Flavour) -> Vec<ParamEntry> {
+    let (name, text) = match flavour {
+        Flavour::Px4 => ("px4_offboard.params", include_str!("../../firmware_params/px4_offboard.params")),
+        Flavour::ArduPilot => ("ardupilot_guided.parm", include_str!("../../firmware_params/ardupilot_guided.parm")),
+    };
+    params::parse_file_text(name, text).expect("embedded firmware parameter files parse")
+}
+
+/// Why a flight did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum FlightError {
+    /// The plan failed a check: nothing was armed.
+    #[error("flight refused before arming: step {step} ({segment}): {reasons}")]
+    Refused {
+        /// Script step.
+        step: usize,
+        /// Segment label.
+        segment: String,
+        /// Why.
+        reasons: String,
+    },
+    /// Parameters differ from the firmware file and the policy is to refuse.
+    #[error("flight refused before arming: {0} parameter(s) differ from the firmware file: {1}")]
+    Params(usize, String),
+    /// No position telemetry to start from.
+    #[error("no position telemetry from the autopilot within {0:?}")]
+    NoPosition(Duration),
+    /// The vehicle is not in the state the script's start needs.
+    #[error("cannot start: {0}")]
+    BadStart(String),
+    /// A vehicle action failed (arm, takeoff, mode change).
+    #[error("{action} failed: {source}")]
+    Vehicle {
+        /// What was attempted.
+        action: &'static str,
+        /// The cause.
+        source: VehicleError,
+    },
+}
+
+/// How the flight ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Every segment flew and the end action ran.
+    Completed,
+    /// A monitor or Ctrl-C stopped it; the abort action ran.
+    Aborted(Abort),
+    /// A pilot, the GCS or a lost link took it: the companion let go.
+    HandedOff(Abort),
+}
+
+/// What `fly` reports.
+#[derive(Debug)]
+pub struct FlightSummary {
+    /// The planned route.
+    pub route: Route,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Segments flown to their end.
+    pub segments_flown: usize,
+    /// Time from offboard to the end (s).
+    pub offboard_s: f64,
+    /// Streamer timing.
+    pub ticks: TickStats,
+    /// Planned vs actual.
+    pub log: log::FlightLog,
+    /// The action run at the end or on abort, and whether the autopilot confirmed it.
+    pub end_action: Option<(String, bool)>,
+}
+
+impl fmt::Display for FlightSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let total = self.route.segments.iter().filter(|s| s.kind != SegmentKind::Takeoff).count();
+        writeln!(f, "flight '{}'", self.route.name)?;
+        match &self.outcome {
+            Outcome::Completed => writeln!(f, "  outcome      completed")?,
+            Outcome::Aborted(a) => writeln!(f, "  outcome      ABORTED: {a}")?,
+            Outcome::HandedOff(a) => writeln!(f, "  outcome      HANDED OFF: {a}")?,
+        }
+        writeln!(f, "  segments     {} of {} flown", self.segments_flown, total)?;
+        writeln!(f, "  offboard     {:.1} s, {} setpoints at 20 Hz", self.offboard_s, self.ticks.sent)?;
+        writeln!(
+            f,
+            "  timing       jitter p50 {:.2} ms, p99 {:.2} ms, missed ticks {}, bunched {}",
+            self.ticks.jitter_quantile(0.5) * 1e3,
+            self.ticks.jitter_quantile(0.99) * 1e3,
+            self.ticks.missed,
+            self.ticks.bunched
+        )?;
+        writeln!(f, "  tracking     max error {:.3} m", self.log.max_error_m())?;
+        if let Some((action, confirmed)) = &self.end_action {
+            writeln!(f, "  end          {action} ({})", if *confirmed { "confirmed" } else { "NOT confirmed" })?;
+        }
+        Ok(())
+    }
+}
+
+/// Run-time options of a flight.
+pub struct FlyOptions {
+    /// Raised (true) by Ctrl-C.
+    pub interrupt: watch::Receiver<bool>,
+    /// How long the autopilot's takeoff may take.
+    pub takeoff_timeout: Duration,
+}
+
+async fn wait_position(vehicle: &Vehicle, within: Duration) -> Result<Point3<f64>, FlightError> {
+    vehicle
+        .wait_for(within, |s| s.position.is_some())
+        .await
+        .and_then(|s| s.position.map(|p| p.value.position_m))
+        .ok_or(FlightError::NoPosition(within))
+}
+
+async fn check_params(vehicle: &Vehicle, policy: ParamPolicy) -> Result<(), FlightError> {
+    if policy == ParamPolicy::Skip {
+        return Ok(());
+    }
+    let entries = firmware_params(vehicle.autopilot().flavour());
+    let mismatches = params::check(&vehicle.params(), &entries).await.map_err(|e| FlightError::Vehicle {
+        action: "parameter check",
+        source: VehicleError::Param(e),
+    })?;
+    if mismatches.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = mismatches
+        .iter()
+        .map(|m| match m.actual {
+            Some(a) => format!("{} is {a} (want {})", m.name, m.wanted),
+            None => format!("{} missing (want {})", m.name, m.wanted),
+        })
+        .collect();
+    if policy == ParamPolicy::Refuse {
+        return Err(FlightError::Params(mismatches.len(), list.join(", ")));
+    }
+    tracing::warn!("parameters differ from the firmware file: {}", list.join(", "));
+    Ok(())
+}
+
+/// Arms and takes off (script start = takeoff) or checks the pilot's hover; returns the point to
+/// start streaming from.
+async fn start_flight(vehicle: &Vehicle, script: &FlightScript, route: &Route, wait: Duration) -> Result<Point3<f64>, FlightError> {
+    let state = vehicle.state().borrow().clone();
+    match script.flight.start {
+        Start::Hover => {
+            if state.armed != Some(true) || state.landed == Some(Landed::OnGround) {
+                return Err(FlightError::BadStart("start = \"hover\" needs the vehicle armed and in the air".into()));
+            }
+        }
+        Start::Takeoff => {
+            if state.armed == Some(true) {
+                return Err(FlightError::BadStart("start = \"takeoff\" needs the vehicle disarmed on the ground".into()));
+            }
+            let top = route.segments[0].trajectory.eval(f64::INFINITY, 0);
+            let alt = (route.start_ned_m.z - top.z) as f32;
+            vehicle.arm().await.map_err(|e| FlightError::Vehicle {
+                action: "arm",
+                source: VehicleError::Command(e),
+            })?;
+            vehicle.takeoff(alt).await.map_err(|source| FlightError::Vehicle { action: "takeoff", source })?;
+            let arrived = vehicle
+                .wait_for(wait, |s| {
+                    s.position.as_ref().is_some_and(|p| {
+                        (p.value.position_m.z - top.z).abs() < 0.15 && p.value.velocity_m_s.norm() < 0.25
+                    })
+                })
+                .await;
+            if arrived.is_none() {
+                return Err(FlightError::BadStart(format!("takeoff did not reach {alt:.2} m within {wait:?}")));
+            }
+        }
+    }
+    wait_position(vehicle, Duration::from_secs(1)).await
+}
+
+/// Waits for the streamer to report `id` done, an abort, or its end.
+async fn wait_segment(streamer: &mut StreamerHandle, id: u64) -> Result<(), Abort> {
+    loop {
+        {
+            let s = streamer.status.borrow_and_update();
+            if let Some(a) = &s.abort {
+                return Err(a.clone());
+            }
+            if s.done == Some(id) {
+                return Ok(());
+            }
+            if s.stopped {
+                return Err(Abort::LinkLost);
+            }
+        }
+        if streamer.status.changed().await.is_err() {
+            return Err(Abort::LinkLost);
+        }
+    }
+}
+
+/// Runs the end or abort action; returns its name and whether the autopilot confirmed it.
+async fn run_action(vehicle: &Vehicle, action: AbortAction) -> (String, bool) {
+    let result = match action {
+        AbortAction::Hold => vehicle.hold().await,
+        AbortAction::Rtl => vehicle.set_mode(FlightMode::ReturnToLaunch).await,
+        AbortAction::Land => match vehicle.land().await {
+            Ok(()) => Ok(()),
+            Err(e) => Err(VehicleError::Command(e)),
+        },
+    };
+    if let Err(e) = &result {
+        tracing::error!("{action:?} failed: {e}");
+    }
+    (format!("{action:?}").to_lowercase(), result.is_ok())
+}
+
+/// Flies a script: see the module docs for the order. Returns `Err` only when the flight did not
+/// start (nothing flew in offboard); every started flight ends in a [`FlightSummary`].
+pub async fn fly(
+    vehicle: Arc<Vehicle>,
+    script: &FlightScript,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+    opts: FlyOptions,
+) -> Result<FlightSummary, FlightError> {
+    let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
+    let route = plan_route(script, ground, limits, fence);
+    if let Some((seg, reasons)) = route.first_failure() {
+        return Err(FlightError::Refused {
+            step: seg.step,
+            segment: format!("{:?}", seg.kind).chars().take(40).collect(),
+            reasons: reasons.join("; "),
+        });
+    }
+    check_params(&vehicle, script.flight.params).await?;
+    let hover_point = start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
+
+    let mut streamer = stream::spawn(
+        StreamerConfig {
+            vehicle: vehicle.clone(),
+            fence: fence.clone(),
+            monitor: MonitorConfig {
+                tracking_error_max_m: script.flight.tracking_error_max_m,
+                battery_min_pct: script.flight.battery_min_pct,
+                telemetry_timeout: Duration::from_millis(500),
+                braking_acc_m_s2: limits.braking_acc_m_s2,
+            },
+            interrupt: opts.interrupt.clone(),
+            yaw_rad: 0.0,
+        },
+        hover_point,
+    );
+    // PX4 accepts OFFBOARD only after about a second of setpoints.
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let early_abort = streamer.status.borrow().abort.clone();
+    let offboard = match early_abort {
+        Some(a) => Err(a),
+        None => Ok(vehicle.set_mode_offboard().await),
+    };
+    match offboard {
+        Ok(Ok(())) => {}
+        Ok(Err(source)) => {
+            let _ = streamer.target.send(Target::Stop);
+            let _ = streamer.join.await;
+            return Err(FlightError::Vehicle { action: "switch to offboard", source });
+        }
+        Err(abort) => {
+            let _ = streamer.target.send(Target::Stop);
+            let _ = streamer.join.await;
+            return Err(FlightError::BadStart(format!("before offboard: {abort}")));
+        }
+    }
+    let _ = streamer.in_control.send(true);
+    let offboard_at = Instant::now();
+
+    let mut flown = 0;
+    let mut outcome = Outcome::Completed;
+    for (id, seg) in route.segments.iter().enumerate() {
+        if seg.kind == SegmentKind::Takeoff {
+            continue;
+        }
+        // Re-anchor on where the vehicle really is, so the setpoint never jumps away from it; the
+        // shifted segment must still be proved inside the fence.
+        let here = vehicle.state().borrow().position.map(|p| p.value.position_m);
+        let planned_start = seg.trajectory.eval(0.0, 0);
+        let shift = here.map_or(nalgebra::Vector3::zeros(), |p| p.coords - planned_start);
+        let shifted = seg.trajectory.translated(shift);
+        let trajectory = if fence.check_trajectory(&shifted, 0.0).is_inside() {
+            shifted
+        } else {
+            tracing::warn!("segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned", shift.norm());
+            seg.trajectory.clone()
+        };
+        let _ = streamer.target.send(Target::Follow {
+            id: id as u64,
+            trajectory: Arc::new(trajectory),
+        });
+        match wait_segment(&mut streamer, id as u64).await {
+            Ok(()) => flown += 1,
+            Err(abort) if abort.hands_off() => {
+                outcome = Outcome::HandedOff(abort);
+                break;
+            }
+            Err(abort) => {
+                outcome = Outcome::Aborted(abort);
+                break;
+            }
+        }
+    }
+    let offboard_s = offboard_at.elapsed().as_secs_f64();
+
+    let end_action = match &outcome {
+        Outcome::HandedOff(_) => None,
+        Outcome::Aborted(_) => {
+            // The streamer hovers at the last good setpoint while the action takes over; it ends
+            // itself once the heartbeat shows the new mode.
+            let action = run_action(&vehicle, script.flight.abort).await;
+            let _ = timeout(Duration::from_secs(5), async {
+                while !streamer.status.borrow().stopped {
+                    if streamer.status.changed().await.is_err() {
+                        break;
+                    }
+                }
+            })
+            .await;
+            Some(action)
+        }
+        Outcome::Completed => {
+            let end_point = route.segments.last().map(|s| s.trajectory.eval(f64::INFINITY, 0));
+            if let Some(p) = end_point {
+                let _ = streamer.target.send(Target::Hold(Point3::from(p)));
+            }
+            // The end action leaves offboard on purpose: no longer a reason to abort.
+            let _ = streamer.in_control.send(false);
+            let action = if script.ends_landed() { AbortAction::Land } else { AbortAction::Hold };
+            let result = run_action(&vehicle, action).await;
+            if action == AbortAction::Land {
+                vehicle
+                    .wait_for(Duration::from_secs(30), |s| s.landed == Some(Landed::OnGround) || s.armed == Some(false))
+                    .await;
+            }
+            Some(result)
+        }
+    };
+    let _ = streamer.target.send(Target::Stop);
+    let (ticks, log) = streamer.join.await.unwrap_or_default();
+    Ok(FlightSummary {
+        route,
+        outcome,
+        segments_flown: flown,
+        offboard_s,
+        ticks,
+        log,
+        end_action,
+    })
+}

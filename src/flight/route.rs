@@ -1,0 +1,324 @@
+//! The whole flight planned offline: every step (and the transits between them) solved,
+//! feasibility-checked and fence-checked with margin. `swarmsign check` prints this; `fly`
+//! re-plans it from the vehicle's real start point and refuses to arm unless every step passes.
+
+use std::fmt;
+
+use nalgebra::{Point3, Vector3};
+
+use super::script::{Frame, FlightScript, StepSpec};
+use crate::fence::{FenceVerdict, Geofence};
+use crate::kineme::KinemeSpec;
+use crate::plan::{plan, PlanRequest};
+use crate::traj::allocation::Allocation;
+use crate::traj::feasibility::{self, FeasibilityReport, Limit, VehicleLimits};
+use crate::traj::{minsnap, Piece, PiecewisePoly};
+
+/// What a planned segment does.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SegmentKind {
+    /// The autopilot's own takeoff (checked as a vertical climb).
+    Takeoff,
+    /// A straight transit.
+    Transit,
+    /// Holding position.
+    Hover,
+    /// A kineme (its spec, in LOCAL_NED).
+    Kineme(Box<KinemeSpec>),
+}
+
+impl SegmentKind {
+    fn label(&self) -> String {
+        match self {
+            SegmentKind::Takeoff => "takeoff".into(),
+            SegmentKind::Transit => "transit".into(),
+            SegmentKind::Hover => "hover".into(),
+            SegmentKind::Kineme(s) => format!("kineme {} {:.2} m", s.shape, s.size_m),
+        }
+    }
+}
+
+/// One planned segment: a trajectory in LOCAL_NED and its verdicts.
+#[derive(Debug, Clone)]
+pub struct Segment {
+    /// Script step number (1-based) that produced it.
+    pub step: usize,
+    /// What it does.
+    pub kind: SegmentKind,
+    /// The trajectory, LOCAL_NED, starting at t = 0.
+    pub trajectory: PiecewisePoly,
+    /// Dynamic feasibility.
+    pub feasibility: FeasibilityReport,
+    /// Fence containment (with the fence's margin).
+    pub fence: FenceVerdict,
+    /// When the segment is refused, the smallest feasible duration (kinemes only).
+    pub feasible_duration_s: Option<f64>,
+}
+
+impl Segment {
+    /// Whether this segment may be flown.
+    pub fn ok(&self) -> bool {
+        self.feasibility.feasible() && self.fence.is_inside()
+    }
+
+    /// Why not, one line per reason.
+    pub fn reasons(&self) -> Vec<String> {
+        let mut out = self.feasibility.describe_violations();
+        match &self.fence {
+            FenceVerdict::Inside { .. } => {}
+            FenceVerdict::Breach { at_s, point, by_m, .. } => out.push(format!(
+                "leaves the fence minus its margin at t = {at_s:.2} s, at [{:.2}, {:.2}, {:.2}] m NED, by {by_m:.3} m",
+                point.x, point.y, point.z
+            )),
+            FenceVerdict::Unproven { at_s, .. } => {
+                out.push(format!("cannot be proved inside the fence margin near t = {at_s:.2} s"))
+            }
+        }
+        if let Some(t) = self.feasible_duration_s {
+            out.push(format!("feasible with a duration of {t:.2} s or more"));
+        }
+        out
+    }
+
+    /// Smallest clearance to the fence [m], when proved inside.
+    pub fn clearance_m(&self) -> Option<f64> {
+        match self.fence {
+            FenceVerdict::Inside { min_clearance_m, .. } => Some(min_clearance_m),
+            _ => None,
+        }
+    }
+}
+
+/// The planned flight.
+#[derive(Debug, Clone)]
+pub struct Route {
+    /// Script name.
+    pub name: String,
+    /// Where it starts (LOCAL_NED).
+    pub start_ned_m: Point3<f64>,
+    /// Segments in flight order.
+    pub segments: Vec<Segment>,
+}
+
+impl Route {
+    /// Whether every segment may be flown.
+    pub fn ok(&self) -> bool {
+        self.segments.iter().all(Segment::ok)
+    }
+
+    /// Total duration of the planned segments [s].
+    pub fn duration_s(&self) -> f64 {
+        self.segments.iter().map(|s| s.trajectory.duration()).sum()
+    }
+
+    /// The first refused segment and its reasons, for the error message.
+    pub fn first_failure(&self) -> Option<(&Segment, Vec<String>)> {
+        self.segments.iter().find(|s| !s.ok()).map(|s| (s, s.reasons()))
+    }
+}
+
+impl fmt::Display for Route {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "flight '{}' from [{:.2}, {:.2}, {:.2}] m NED: {} segments, {:.1} s",
+            self.name,
+            self.start_ned_m.x,
+            self.start_ned_m.y,
+            self.start_ned_m.z,
+            self.segments.len(),
+            self.duration_s()
+        )?;
+        writeln!(
+            f,
+            "  {:>4}  {:<22} {:>8} {:>9} {:>9} {:>9} {:>10}  ok",
+            "step", "segment", "time s", "speed", "thrust g", "rate d/s", "clearance"
+        )?;
+        for s in &self.segments {
+            let r = &s.feasibility;
+            writeln!(
+                f,
+                "  {:>4}  {:<22} {:>8.2} {:>9.2} {:>9.2} {:>9.1} {:>10}  {}",
+                s.step,
+                s.kind.label(),
+                s.trajectory.duration(),
+                r.get(Limit::Speed).peak,
+                r.get(Limit::ThrustMax).peak,
+                r.get(Limit::BodyRate).peak,
+                s.clearance_m().map_or("-".into(), |c| format!("{c:.2} m")),
+                if s.ok() { "yes" } else { "NO" }
+            )?;
+            if !s.ok() {
+                for reason in s.reasons() {
+                    writeln!(f, "          - {reason}")?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A trajectory that stays at `p` for `duration` seconds.
+pub fn hover(p: Point3<f64>, duration: f64) -> PiecewisePoly {
+    let mut coeffs = [[0.0; 9]; 3];
+    for axis in 0..3 {
+        coeffs[axis][0] = p[axis];
+    }
+    PiecewisePoly::new(vec![Piece { duration, coeffs }])
+}
+
+/// A straight rest-to-rest minimum-snap transit, as fast as the limits allow (within 0.1 %),
+/// but never faster than half the speed limit on average (gentle near people).
+pub fn transit(from: Point3<f64>, to: Point3<f64>, limits: &VehicleLimits) -> PiecewisePoly {
+    let distance = (to - from).norm();
+    if distance < 1e-3 {
+        return hover(to, 0.5);
+    }
+    let nominal = (distance / (0.5 * limits.speed_max_m_s)).max(1.0);
+    let traj = minsnap::solve(&[from, to], &[nominal]).expect("two distinct finite points solve");
+    // A straight line at half the speed limit is feasible for any sane vehicle; stretch if not.
+    feasibility::stretch_to_feasible(&traj, limits, feasibility::gravity_ned(), 16.0)
+        .map(|s| s.trajectory)
+        .unwrap_or(traj)
+}
+
+fn checked(step: usize, kind: SegmentKind, trajectory: PiecewisePoly, limits: &VehicleLimits, fence: &Geofence) -> Segment {
+    let feasibility = feasibility::check(&trajectory, limits, feasibility::gravity_ned());
+    let verdict = fence.check_trajectory(&trajectory, fence.margin_m());
+    Segment {
+        step,
+        kind,
+        trajectory,
+        feasibility,
+        fence: verdict,
+        feasible_duration_s: None,
+    }
+}
+
+/// Plans every step from `start` (LOCAL_NED: the ground point for a takeoff start, the hover
+/// point otherwise).
+pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLimits, fence: &Geofence) -> Route {
+    let origin = match script.flight.frame {
+        Frame::Start => start.coords,
+        Frame::LocalNed => Vector3::zeros(),
+    };
+    let mut here = start;
+    let mut segments = Vec::new();
+    for (i, step) in script.steps.iter().enumerate() {
+        let n = i + 1;
+        match step {
+            StepSpec::Takeoff { alt_m } => {
+                let top = start - Vector3::z() * *alt_m;
+                segments.push(checked(n, SegmentKind::Takeoff, transit(here, top, limits), limits, fence));
+                here = top;
+            }
+            StepSpec::Goto { pos_m } => {
+                let target = Point3::from(Vector3::from(*pos_m) + origin);
+                segments.push(checked(n, SegmentKind::Transit, transit(here, target, limits), limits, fence));
+                here = target;
+            }
+            StepSpec::Hover { duration_s } => {
+                segments.push(checked(n, SegmentKind::Hover, hover(here, *duration_s), limits, fence));
+            }
+            StepSpec::Kineme {
+                shape,
+                size_m,
+                normal,
+                angle_deg,
+                duration_s,
+                centre_m,
+            } => {
+                let spec_at = |centre: Point3<f64>| {
+                    KinemeSpec::new(*shape, *size_m, (*normal).into(), angle_deg.to_radians(), *duration_s, centre)
+                        .expect("validated with the script")
+                };
+                let spec = match centre_m {
+                    Some(c) => spec_at(Point3::from(Vector3::from(*c) + origin)),
+                    None => {
+                        // Place the kineme so that its first waypoint is where the vehicle is.
+                        let first = spec_at(Point3::origin()).waypoints()[0];
+                        spec_at(here - first.coords)
+                    }
+                };
+                let entry = spec.waypoints()[0];
+                if (entry - here).norm() > 1e-6 {
+                    segments.push(checked(n, SegmentKind::Transit, transit(here, entry, limits), limits, fence));
+                }
+                let report = plan(&PlanRequest {
+                    spec: spec.clone(),
+                    limits: limits.clone(),
+                    fence: fence.clone(),
+                    allocation: Allocation::Proportional,
+                })
+                .expect("a validated kineme solves");
+                here = Point3::from(report.trajectory.eval(report.trajectory.duration(), 0));
+                segments.push(Segment {
+                    step: n,
+                    kind: SegmentKind::Kineme(Box::new(spec)),
+                    trajectory: report.trajectory,
+                    feasibility: report.feasibility,
+                    fence: report.fence,
+                    feasible_duration_s: report.feasible_duration_s,
+                });
+            }
+            StepSpec::Land => {}
+        }
+    }
+    Route {
+        name: script.flight.name.clone(),
+        start_ned_m: start,
+        segments,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn lab() -> Geofence {
+        Geofence::from_toml_str(include_str!("../../configs/fences/lab.toml")).unwrap()
+    }
+
+    fn script(steps: &str) -> FlightScript {
+        let text = format!("[flight]\nname = \"t\"\n[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n{steps}");
+        FlightScript::from_toml_str(&text, "t.toml", PathBuf::from(".")).unwrap()
+    }
+
+    #[test]
+    fn segments_chain_without_jumps_and_pass() {
+        let s = script(
+            "[[step]]\ntype = \"goto\"\npos_m = [0.5, 0, -1.2]\n[[step]]\ntype = \"kineme\"\nshape = \"circle\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [0, 0, -1.3]\n[[step]]\ntype = \"hover\"\nduration_s = 2\n",
+        );
+        let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        assert!(route.ok(), "{route}");
+        // takeoff, goto, transit to the kineme's entry, kineme, hover.
+        assert_eq!(route.segments.len(), 5);
+        for w in route.segments.windows(2) {
+            let end = w[0].trajectory.eval(w[0].trajectory.duration(), 0);
+            let start = w[1].trajectory.eval(0.0, 0);
+            assert!((end - start).norm() < 1e-9, "jump between segments");
+        }
+    }
+
+    #[test]
+    fn kineme_crossing_the_fence_is_refused_with_reason() {
+        let s = script(
+            "[[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.8\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [1.6, 0, -1.2]\n",
+        );
+        let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        assert!(!route.ok());
+        let (seg, reasons) = route.first_failure().unwrap();
+        assert!(matches!(seg.kind, SegmentKind::Kineme(_)) || matches!(seg.kind, SegmentKind::Transit));
+        assert!(reasons.iter().any(|r| r.contains("leaves the fence")), "{reasons:?}");
+    }
+
+    #[test]
+    fn frame_start_shifts_everything_with_the_start_point() {
+        let s = script("[[step]]\ntype = \"goto\"\npos_m = [0.5, 0.5, -1.0]\n");
+        let a = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        let b = plan_route(&s, Point3::new(0.1, -0.2, 0.2), &VehicleLimits::default_quad(), &lab());
+        let end = |r: &Route| r.segments.last().unwrap().trajectory.eval(1e9, 0);
+        assert!((end(&b) - end(&a) - Vector3::new(0.1, -0.2, 0.2)).norm() < 1e-9);
+    }
+}
