@@ -10,7 +10,7 @@ use clap::{Args, Parser, Subcommand};
 use swarmsign::mav::link::{Impairment, LinkAddress, LinkConfig, Signing, UdpPeer};
 use swarmsign::mav::params;
 use swarmsign::mav::signing::SigningKey;
-use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
+use swarmsign::mav::vehicle::{TelemetryRates, Vehicle, VehicleConfig};
 use swarmsign::mav::{Flavour, FlightMode};
 use swarmsign::sim::{self, Faults, SimConfig};
 
@@ -265,6 +265,13 @@ async fn run_params(a: ParamsArgs) -> anyhow::Result<ExitCode> {
     link.tlog = f.tlog.clone();
     let mut vc = VehicleConfig::new(link);
     vc.connect_timeout = Duration::from_secs_f64(f.timeout);
+    // A parameter tool must not change the vehicle's telemetry rates.
+    vc.rates = TelemetryRates {
+        local_position_hz: 0.0,
+        attitude_hz: 0.0,
+        extended_sys_state_hz: 0.0,
+        sys_status_hz: 0.0,
+    };
     let v = Vehicle::connect(vc)
         .await
         .with_context(|| format!("connecting to {}", f.connect))?;

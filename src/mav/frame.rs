@@ -57,10 +57,9 @@ pub struct DecodeStats {
     pub parse_errors: u64,
     /// Frames dropped because signing is required and they were unsigned.
     pub unsigned_dropped: u64,
-    /// Frames dropped because their signature was wrong or replayed.
+    /// Frames dropped because signing is required and their signature was wrong or replayed.
+    /// (MAVLink 1 frames cannot be signed, so they count as unsigned.)
     pub bad_signature: u64,
-    /// Frames dropped by the link's receive policy (e.g. MAVLink 1 when only 2 is accepted).
-    pub policy_dropped: u64,
 }
 
 /// What a decode step produced.
@@ -74,21 +73,18 @@ enum Step {
 }
 
 /// Incremental decoder for a byte stream (TCP, serial) or a sequence of datagrams (UDP).
+/// Accepts MAVLink 1 and 2; with a verifier, only validly signed MAVLink 2.
 #[derive(Debug, Default)]
 pub struct Decoder {
     buf: Vec<u8>,
     stats: DecodeStats,
     verifier: Option<Verifier>,
-    allow_v1: bool,
 }
 
 impl Decoder {
     /// A decoder that accepts MAVLink 1 and 2 and does not require signatures.
     pub fn new() -> Self {
-        Self {
-            allow_v1: true,
-            ..Self::default()
-        }
+        Self::default()
     }
 
     /// Require valid MAVLink 2 signatures (unsigned and MAVLink 1 frames are dropped and counted).
@@ -198,9 +194,6 @@ impl Decoder {
                     return None;
                 }
             }
-        } else if !v2 && !self.allow_v1 {
-            self.stats.policy_dropped += 1;
-            return None;
         }
         let (version, header, msgid, payload) = if v2 {
             let len = raw[1] as usize;

@@ -409,7 +409,7 @@ impl Link {
         let counters = Arc::new(Counters::default());
         let system_id = Arc::new(AtomicU8::new(cfg.system_id));
         let component_id = Arc::new(AtomicU8::new(cfg.component_id));
-        let mut decoder = Decoder::new();
+        let mut decoder = Decoder::default();
         let mut signer = None;
         if let Signing::Required(key) = &cfg.signing {
             decoder = decoder.with_verifier(Verifier::new(key.clone()));
@@ -454,12 +454,13 @@ impl Link {
                     }
                     let _ = stats_tx.send(decoder.stats());
                     for frame in decoded {
-                        if let Some(t) = &tlog {
-                            t.record(&frame.raw);
-                        }
+                        // Impairment acts "on the wire": a lost frame never reaches the log.
                         if lose(imp.loss_pct) {
                             counters.impaired_dropped.fetch_add(1, Ordering::Relaxed);
                             continue;
+                        }
+                        if let Some(t) = &tlog {
+                            t.record(&frame.raw);
                         }
                         let r = Arc::new(Received {
                             frame,
@@ -681,12 +682,12 @@ async fn writer_task(
             }
             Outgoing::Raw(b) => b,
         };
-        if let Some(t) = &tlog {
-            t.record(&bytes);
-        }
         if lose(imp.loss_pct) {
             counters.impaired_dropped.fetch_add(1, Ordering::Relaxed);
             continue;
+        }
+        if let Some(t) = &tlog {
+            t.record(&bytes);
         }
         if imp.latency.is_zero() {
             if !out.write(&bytes, &counters).await {

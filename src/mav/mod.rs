@@ -1,25 +1,41 @@
 //! MAVLink link layer: links, identity and heartbeats, telemetry, commands, parameters, tlogs,
 //! signing, and one adapter per autopilot flavour.
 //!
-//! # Pieces
-//! - [`link`]: address forms (`udpin:`, `udpout:`, `tcpout:`, `tcpin:`, `serial:`), the transport
-//!   tasks, [`link::Link`] (async send of [`MavMessage`], [`link::Link::subscribe`] for receive with
-//!   timeouts), counters of everything skipped ([`link::LinkStats`]).
-//! - [`frame`]: MAVLink 1/2 framing; [`signing`]: MAVLink 2 signatures; [`tlog`]: `.tlog` files.
+//! # Pieces (one job per file)
+//! - [`link`]: address forms (`udpin:`, `udpout:`, `tcpout:`, `tcpin:`, `serial:DEVICE:BAUD`, and
+//!   the MAVSDK `://` spellings), one reader and one writer task per link, [`link::Link`] (async
+//!   [`link::Link::send`] of a [`MavMessage`]; [`link::Link::subscribe`] gives a
+//!   [`link::Subscription`] whose every receive takes a timeout), counters of everything skipped
+//!   ([`link::LinkStats`]), optional loss / latency ([`link::Impairment`]).
+//! - [`frame`]: MAVLink 1/2 framing, counting garbage, CRC failures, unknown ids and bad signatures;
+//!   [`signing`]: MAVLink 2 signatures with replay protection; [`tlog`]: `.tlog` files.
 //! - [`vehicle`]: [`vehicle::Vehicle::connect`] waits for the autopilot's HEARTBEAT, detects the
-//!   flavour, takes the autopilot's system id with component 191, starts the 1 Hz companion
-//!   heartbeat and the telemetry task, and requests the telemetry rates. It then offers
-//!   `arm`, `takeoff`, `set_mode_offboard`, `hold`, `land`, `send_setpoint`, `command_long` and the
-//!   parameter client.
-//! - [`telemetry`]: the typed, timestamped [`telemetry::VehicleState`] published on a
-//!   `tokio::sync::watch` channel (`Vehicle::state()`), with `link_lost` after 3 s without an
-//!   autopilot heartbeat.
-//! - [`command`]: COMMAND_LONG with retries and COMMAND_ACK matching; [`command::CommandError`].
-//! - [`params`]: PARAM_REQUEST_READ / PARAM_SET / PARAM_VALUE and the QGC / Mission Planner files.
+//!   flavour and vehicle type, takes the autopilot's system id with component 191 (never the
+//!   autopilot's own pair), starts the 1 Hz `MAV_TYPE_ONBOARD_CONTROLLER` heartbeat and the
+//!   telemetry task, and requests LOCAL_POSITION_NED, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE and
+//!   SYS_STATUS at the configured rates (MAV_CMD_SET_MESSAGE_INTERVAL).
+//! - [`telemetry`]: the typed, timestamped [`telemetry::VehicleState`] on a `tokio::sync::watch`
+//!   channel: position and velocity (LOCAL_NED), attitude quaternion and rates, armed, mode decoded
+//!   per flavour ([`FlightMode`], `is_companion_control()` for OFFBOARD / GUIDED), landed state,
+//!   battery, last heartbeat, `link_lost` after 3 s without one, last STATUSTEXT.
+//! - [`command`]: COMMAND_LONG with retries, IN_PROGRESS handling and typed outcomes
+//!   ([`command::CommandError`]: `Denied`, `TemporarilyRejected` (PX4's refusal), `Failed`
+//!   (ArduPilot's refusal), `Unsupported`, `TimedOut`, ...; `is_refusal()` groups the answered ones).
+//! - [`params`]: PARAM_REQUEST_READ / PARAM_SET / PARAM_VALUE with verification, both integer
+//!   encodings, the QGC and Mission Planner file formats, `check` and `apply`.
 //! - [`Autopilot`]: what differs between PX4 ([`px4::Px4`]) and ArduPilot
-//!   ([`ardupilot::ArduPilot`]): mode encoding, takeoff sequence, setpoint type mask, parameter value
-//!   encoding. The simulator uses the same adapters to encode its heartbeats, so both ends agree by
-//!   construction, and the unit tests pin each encoding to the firmware's documented numbers.
+//!   ([`ardupilot::ArduPilot`]): custom_mode encoding, DO_SET_MODE parameters, takeoff steps,
+//!   setpoint type mask (PX4 0x0800, ArduPilot 0x0C00), parameter encoding. The simulator encodes
+//!   its heartbeats with the same adapters, and unit tests pin each to the firmware's numbers.
+//!
+//! # For the flight code
+//! Hold the [`vehicle::Vehicle`] (in an `Arc` if several tasks command it); give the streamer
+//! `vehicle.link().clone()` plus [`vehicle::setpoint_message`] (or call
+//! [`vehicle::Vehicle::send_setpoint`]), and the monitors `vehicle.state()` (a `watch::Receiver`).
+//! [`vehicle::Vehicle::set_mode`] (and `set_mode_offboard`, `hold`) waits for the heartbeat to show
+//! the new mode, because an ack alone does not prove it (PX4 acks unknown modes); PX4 refuses
+//! OFFBOARD until setpoints have streamed for about a second, so start the streamer first.
+//! Commands run one at a time per vehicle (acks are matched by command id).
 //!
 //! # Example
 //! ```no_run

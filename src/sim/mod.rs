@@ -22,7 +22,13 @@
 //!   setpoints have streamed >= 1 s; GUIDED refused until the EKF origin is set when configured so),
 //!   NAV_TAKEOFF (PX4: MIS_TAKEOFF_ALT or param7, then AUTO.LOITER; ArduPilot: only in GUIDED,
 //!   param7 above home), NAV_LAND, NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE;
-//!   anything else is UNSUPPORTED. Refusals come with a STATUSTEXT.
+//!   anything else is UNSUPPORTED. Refusals come with a STATUSTEXT and the firmware's result code:
+//!   PX4 TEMPORARILY_REJECTED, ArduPilot FAILED. PX4 acks an unknown custom mode as ACCEPTED and
+//!   changes nothing, and takes a NAV_TAKEOFF while disarmed (it climbs once armed), as the real
+//!   Commander does.
+//! - UDP peers: a `udpin` PX4 sim keeps the first peer that spoke, an ArduPilot sim answers the
+//!   last one ([`SimConfig::udp_peer`] overrides); a `udpout` sim speaks first, like PX4 SITL
+//!   sending to a companion on 14540.
 //! - The parameter protocol (read by name or index, list, set with the firmware's int encoding:
 //!   PX4 bytewise, ArduPilot C cast); unknown names get no answer, as on the real firmware.
 //! - Failsafes: PX4 offboard loss after COM_OF_LOSS_T then COM_OBL_RC_ACT; ArduPilot GUIDED
@@ -193,7 +199,7 @@ pub struct SimHandle {
     addr: SocketAddr,
     kind: LinkAddress,
     link: Link,
-    ctrl: mpsc::Sender<Control>,
+    ctrl: mpsc::Sender<(Control, oneshot::Sender<()>)>,
     truth: watch::Receiver<SimTruth>,
     task: JoinHandle<()>,
 }
@@ -241,8 +247,13 @@ impl SimHandle {
         &self.link
     }
 
+    /// Hand a control to the sim task and wait until it has been applied, so that whatever the
+    /// caller does next (a command over the link, say) sees it.
     async fn control(&self, c: Control) {
-        let _ = self.ctrl.send(c).await;
+        let (done, applied) = oneshot::channel();
+        if self.ctrl.send((c, done)).await.is_ok() {
+            let _ = applied.await;
+        }
     }
 
     /// A pilot switches the mode (RC mode switch).
@@ -342,7 +353,7 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
         .ok_or_else(|| SimError::NotListening(cfg.listen.to_string()))?;
     let mut ap = SimAutopilot::new(&cfg);
     let (truth_tx, truth) = watch::channel(ap.truth());
-    let (ctrl, mut ctrl_rx) = mpsc::channel::<Control>(32);
+    let (ctrl, mut ctrl_rx) = mpsc::channel::<(Control, oneshot::Sender<()>)>(32);
     let io = link.clone();
     let dt = 1.0 / cfg.physics_hz.max(1.0);
     let task = tokio::spawn(async move {
@@ -350,6 +361,7 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
         let mut tick = tokio::time::interval(Duration::from_secs_f64(dt));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut last = tokio::time::Instant::now();
+        let mut ctrl_open = true;
         loop {
             let out = tokio::select! {
                 r = sub.recv(Duration::from_secs(3600)) => match r {
@@ -357,19 +369,24 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
                     Err(LinkError::Timeout(_)) => continue,
                     Err(_) => return,
                 },
-                c = ctrl_rx.recv() => {
+                c = ctrl_rx.recv(), if ctrl_open => {
+                    let Some((c, done)) = c else {
+                        ctrl_open = false; // handle gone: keep flying, stop listening
+                        continue;
+                    };
                     match c {
-                        Some(Control::Mode(m)) => ap.enter_mode(m),
-                        Some(Control::Heartbeat(on)) => {
+                        Control::Mode(m) => ap.enter_mode(m),
+                        Control::Heartbeat(on) => {
                             ap.faults.heartbeat_stop_at = if on { None } else { Some(ap.now) };
                         }
-                        Some(Control::Battery(p)) => ap.battery_pct = p,
-                        Some(Control::DenyArm(d)) => ap.faults.deny_arm = d,
-                        Some(Control::Push(a, d)) => ap.external = (a, ap.now + d),
-                        Some(Control::SetParam(n, v, tx)) => { let _ = tx.send(ap.params.set(&n, v)); }
-                        Some(Control::GetParam(n, tx)) => { let _ = tx.send(ap.params.get(&n)); }
-                        None => {}
+                        Control::Battery(p) => ap.battery_pct = p,
+                        Control::DenyArm(d) => ap.faults.deny_arm = d,
+                        Control::Push(a, d) => ap.external = (a, ap.now + d),
+                        Control::SetParam(n, v, tx) => { let _ = tx.send(ap.params.set(&n, v)); }
+                        Control::GetParam(n, tx) => { let _ = tx.send(ap.params.get(&n)); }
                     }
+                    let _ = done.send(());
+                    let _ = truth_tx.send(ap.truth());
                     Vec::new()
                 }
                 _ = tick.tick() => {
