@@ -308,3 +308,41 @@ async fn a_udpout_sim_speaks_first_to_a_udpin_companion() {
     })
     .await
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn serial_link_over_a_pseudo_terminal() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_serial::SerialPort;
+    limited(async {
+        // A pty pair stands in for the autopilot's UART: we open the slave by name, as a user would.
+        let (mut master, slave) = tokio_serial::SerialStream::pair().expect("pty pair");
+        let name = slave.name().expect("pty name");
+        let link = Link::open(LinkConfig::new(
+            format!("serial:{name}:57600").parse().unwrap(),
+        ))
+        .await
+        .expect("open serial");
+        let mut sub = link.subscribe();
+        // Autopilot -> companion: a MAVLink 1 heartbeat split across two writes.
+        let hb = encode_v1(header(1, 1), &companion_heartbeat()).unwrap();
+        master.write_all(&hb[..5]).await.unwrap();
+        master.write_all(&hb[5..]).await.unwrap();
+        let r = sub
+            .recv(Duration::from_secs(2))
+            .await
+            .expect("frame over serial");
+        assert_eq!(r.frame.header.system_id, 1);
+        // Companion -> autopilot.
+        link.send(companion_heartbeat()).await.unwrap();
+        let mut buf = [0u8; 64];
+        let n = tokio::time::timeout(Duration::from_secs(2), master.read(&mut buf))
+            .await
+            .expect("bytes in time")
+            .unwrap();
+        let frames = Decoder::new().push(&buf[..n]);
+        assert_eq!(frames.len(), 1);
+        assert_eq!(frames[0].header.component_id, 191);
+        drop(slave);
+    })
+    .await
+}
