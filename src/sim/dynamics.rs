@@ -289,6 +289,45 @@ mod tests {
         assert!(max_tilt > 0.1);
     }
 
+    /// A 0.5 m circle in 6 s (the scale of a kineme): with velocity and acceleration feed-forward
+    /// the lag and dead time leave centimetres of error; position alone lags far behind.
+    #[test]
+    fn feed_forward_tracks_a_kineme_sized_circle() {
+        let m = VehicleModel::default();
+        let run = |ff: bool| {
+            let mut q = Quad::new(0.0);
+            q.p = Point3::new(0.5, 0.0, -1.5);
+            q.on_ground = false;
+            q.a = Vector3::zeros();
+            let (r, w, dt) = (0.5, std::f64::consts::TAU / 6.0, 0.01);
+            let mut worst: f64 = 0.0;
+            for i in 0..1800 {
+                let t = i as f64 * dt;
+                let p = Point3::new(r * (w * t).cos(), r * (w * t).sin(), -1.5);
+                let v = Vector3::new(-r * w * (w * t).sin(), r * w * (w * t).cos(), 0.0);
+                let a = Vector3::new(-r * w * w * (w * t).cos(), -r * w * w * (w * t).sin(), 0.0);
+                let target = Target {
+                    position: Some(p),
+                    velocity: if ff { v } else { Vector3::zeros() },
+                    acceleration: if ff { a } else { Vector3::zeros() },
+                    ..Default::default()
+                };
+                q.step(&m, &target, dt, true, Vector3::zeros());
+                if t > 6.0 {
+                    worst = worst.max((q.p - p).norm());
+                }
+            }
+            worst
+        };
+        let with_ff = run(true);
+        let without = run(false);
+        assert!(with_ff < 0.05, "with feed-forward: {with_ff}");
+        assert!(
+            without > 3.0 * with_ff,
+            "without: {without}, with: {with_ff}"
+        );
+    }
+
     #[test]
     fn motors_off_stays_on_ground() {
         let m = VehicleModel::default();
