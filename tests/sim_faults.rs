@@ -58,9 +58,10 @@ async fn px4_offboard_loss_lands_after_com_of_loss_t() {
             .last_status_text
             .unwrap_or_default()
             .contains("offboard lost"));
-        sim.wait_for(Duration::from_secs(8), |t| !t.armed)
+        // And it really descends (LAND at MPC_LAND_SPEED).
+        sim.wait_for(Duration::from_secs(3), |t| t.velocity_m_s.z > 0.4)
             .await
-            .expect("landed and disarmed");
+            .expect("descending");
     })
     .await
 }

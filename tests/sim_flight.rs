@@ -13,7 +13,9 @@ use swarmsign::mav::{Flavour, FlightMode};
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn px4_detect_arm_takeoff_offboard_land() {
     limited(async {
-        let (sim, v) = connected(Flavour::Px4).await;
+        let mut cfg = swarmsign::sim::SimConfig::new(Flavour::Px4);
+        cfg.params = vec![("COM_DISARM_LAND".into(), 0.5)]; // keep the test short
+        let (sim, v) = sim_and_vehicle(cfg).await;
         let s = v
             .wait_for(Duration::from_secs(3), |s| {
                 s.mode.is_some() && s.position.is_some() && s.landed.is_some()
