@@ -19,6 +19,8 @@ pub struct LogRow {
     pub setpoint: Point3<f64>,
     /// Vehicle position (NED, m), if known.
     pub position: Option<Point3<f64>>,
+    /// Whether offboard control was ours (tracking is judged only then).
+    pub in_control: bool,
 }
 
 impl LogRow {
@@ -38,19 +40,24 @@ pub struct FlightLog {
 
 impl FlightLog {
     /// Records a sent setpoint.
-    pub fn record(&mut self, sp: &Setpoint, state: &VehicleState) {
+    pub fn record(&mut self, sp: &Setpoint, state: &VehicleState, in_control: bool) {
         let now = Instant::now();
         let start = *self.start.get_or_insert(now);
         self.rows.push(LogRow {
             t_s: (now - start).as_secs_f64(),
             setpoint: sp.position_m,
             position: state.position.as_ref().map(|p| p.value.position_m),
+            in_control,
         });
     }
 
-    /// Largest tracking error over the rows (m).
+    /// Largest tracking error while offboard control was ours (m).
     pub fn max_error_m(&self) -> f64 {
-        self.rows.iter().filter_map(LogRow::error_m).fold(0.0, f64::max)
+        self.rows
+            .iter()
+            .filter(|r| r.in_control)
+            .filter_map(LogRow::error_m)
+            .fold(0.0, f64::max)
     }
 
     /// Writes `t_s, sp_x, sp_y, sp_z, x, y, z, error_m` (NED, m).

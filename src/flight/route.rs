@@ -195,6 +195,25 @@ fn checked(step: usize, kind: SegmentKind, trajectory: PiecewisePoly, limits: &V
     }
 }
 
+/// The fence verdict of a single point held at time `at_s`.
+fn point_verdict(fence: &Geofence, p: Point3<f64>, at_s: f64) -> FenceVerdict {
+    let clearance = fence.clearance(&p);
+    if clearance >= fence.margin_m() {
+        FenceVerdict::Inside {
+            min_clearance_m: clearance,
+            at_s,
+            certified_min_m: clearance,
+        }
+    } else {
+        FenceVerdict::Breach {
+            at_s,
+            point: p,
+            by_m: fence.margin_m() - clearance,
+            worst_by_m: fence.margin_m() - clearance,
+        }
+    }
+}
+
 /// Plans every step from `start` (LOCAL_NED: the ground point for a takeoff start, the hover
 /// point otherwise).
 pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLimits, fence: &Geofence) -> Route {
@@ -209,7 +228,11 @@ pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLim
         match step {
             StepSpec::Takeoff { alt_m } => {
                 let top = start - Vector3::z() * *alt_m;
-                segments.push(checked(n, SegmentKind::Takeoff, transit(here, top, limits), limits, fence));
+                let mut seg = checked(n, SegmentKind::Takeoff, transit(here, top, limits), limits, fence);
+                // The autopilot flies the takeoff from the floor, which is the fence's own edge:
+                // what the companion must prove is the hover point it starts streaming from.
+                seg.fence = point_verdict(fence, top, seg.trajectory.duration());
+                segments.push(seg);
                 here = top;
             }
             StepSpec::Goto { pos_m } => {

@@ -167,7 +167,7 @@ async fn run(
             let sp = still(p, cfg.yaw_rad);
             if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
                 stats.record(Instant::now());
-                log.record(&sp, &state);
+                log.record(&sp, &state, *in_control.borrow());
             }
             continue;
         }
@@ -213,7 +213,7 @@ async fn run(
         if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
             stats.record(Instant::now());
             last_sp = Some(sp);
-            log.record(&sp, &state);
+            log.record(&sp, &state, *in_control.borrow());
         }
     }
     status.send_modify(|s| s.stopped = true);

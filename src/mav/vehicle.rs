@@ -261,8 +261,12 @@ impl Vehicle {
             (245, r.extended_sys_state_hz), // EXTENDED_SYS_STATE
             (1, r.sys_status_hz),           // SYS_STATUS
         ] {
+            // A refused or lost rate request is not fatal: the autopilot keeps its default rates,
+            // and the flight monitors judge telemetry by its age, not by the rate asked for.
             if hz > 0.0 {
-                v.set_message_interval(id, hz).await?;
+                if let Err(e) = v.set_message_interval(id, hz).await {
+                    tracing::warn!("telemetry rate for message {id} not set: {e}");
+                }
             }
         }
         Ok(v)

@@ -1,0 +1,339 @@
+//! Offboard kineme flights against the simulated autopilot over loopback UDP: a full script, the
+//! refusals before arming, and every fault the flight must survive. After every flight the
+//! companion's own `.tlog` is read back to prove that no setpoint outside the fence was sent.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use nalgebra::{Point3, Vector3};
+use tokio::sync::watch;
+
+use swarmsign::fence::{self, Geofence};
+use swarmsign::flight::monitor::Abort;
+use swarmsign::flight::script::FlightScript;
+use swarmsign::flight::{fly, FlightError, FlightSummary, FlyOptions, Outcome};
+use swarmsign::mav::dialect::MavCmd;
+use swarmsign::mav::frame::Decoder;
+use swarmsign::mav::link::Impairment;
+use swarmsign::mav::tlog::read_tlog;
+use swarmsign::mav::vehicle::Vehicle;
+use swarmsign::mav::{Flavour, FlightMode, MavMessage};
+use swarmsign::sim::{self, Faults, SimConfig, SimHandle};
+use swarmsign::traj::feasibility::VehicleLimits;
+
+use common::{companion_config, limited};
+
+/// A short flight: takeoff, hover, a 0.5 m circle in 5 s facing east, hover.
+const SHORT: &str = r#"
+[flight]
+name = "test"
+params = "skip"
+tracking_error_max_m = 0.5
+[[step]]
+type = "takeoff"
+alt_m = 1.0
+[[step]]
+type = "hover"
+duration_s = 1
+[[step]]
+type = "kineme"
+shape = "circle"
+size_m = 0.5
+normal = [0, 1, 0]
+duration_s = 5
+[[step]]
+type = "hover"
+duration_s = 1
+"#;
+
+struct Run {
+    sim: SimHandle,
+    vehicle: Arc<Vehicle>,
+    tlog: PathBuf,
+    interrupt: watch::Sender<bool>,
+    _dir: tempfile::TempDir,
+}
+
+async fn start(flavour: Flavour, faults: Faults) -> Run {
+    // A lossy link needs more attempts per command, as a user of such a link would configure.
+    let attempts = if faults.link.loss_pct > 0.0 { 8 } else { 3 };
+    let dir = tempfile::tempdir().unwrap();
+    let tlog = dir.path().join("companion.tlog");
+    let mut cfg = SimConfig::new(flavour);
+    cfg.faults = faults;
+    let sim = sim::spawn(cfg).await.unwrap();
+    let mut vc = companion_config(&sim);
+    vc.link.tlog = Some(tlog.clone());
+    vc.command.attempts = attempts;
+    let vehicle = Arc::new(Vehicle::connect(vc).await.unwrap());
+    let (interrupt, _) = watch::channel(false);
+    Run {
+        sim,
+        vehicle,
+        tlog,
+        interrupt,
+        _dir: dir,
+    }
+}
+
+fn script(text: &str) -> FlightScript {
+    FlightScript::from_toml_str(text, "test.toml", PathBuf::from(".")).unwrap()
+}
+
+async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError> {
+    let opts = FlyOptions {
+        interrupt: run.interrupt.subscribe(),
+        takeoff_timeout: Duration::from_secs(20),
+    };
+    fly(run.vehicle.clone(), &script(text), &VehicleLimits::default_quad(), &fence::lab(), opts).await
+}
+
+/// Every SET_POSITION_TARGET_LOCAL_NED the companion sent, with its tlog time (µs since epoch).
+fn sent_setpoints(tlog: &Path) -> Vec<(u64, Point3<f64>)> {
+    let mut decoder = Decoder::new();
+    let mut out = Vec::new();
+    for (t, raw) in read_tlog(tlog).unwrap() {
+        for f in decoder.push(&raw) {
+            if let (191, MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp)) = (f.header.component_id, &f.msg) {
+                out.push((t, Point3::new(sp.x as f64, sp.y as f64, sp.z as f64)));
+            }
+        }
+    }
+    out
+}
+
+/// Commands the companion sent after `after_us`.
+fn commands_after(tlog: &Path, after_us: u64) -> Vec<MavCmd> {
+    let mut decoder = Decoder::new();
+    let mut out = Vec::new();
+    for (t, raw) in read_tlog(tlog).unwrap() {
+        for f in decoder.push(&raw) {
+            if let (191, MavMessage::COMMAND_LONG(c)) = (f.header.component_id, &f.msg) {
+                if t > after_us {
+                    out.push(c.command);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn assert_all_setpoints_inside(tlog: &Path, fence: &Geofence) {
+    let sps = sent_setpoints(tlog);
+    assert!(!sps.is_empty(), "the flight sent setpoints");
+    for (_, p) in &sps {
+        // f32 on the wire: allow its rounding.
+        assert!(fence.clearance(p) > -1e-5, "setpoint {p} outside the fence");
+    }
+}
+
+/// Waits until the companion has streamed in offboard for about `seconds` (the pre-stream is
+/// 1.2 s at 20 Hz; ArduPilot is in GUIDED already during its takeoff, so the mode alone says
+/// nothing).
+async fn in_offboard_for(sim: &SimHandle, seconds: f64) {
+    let count = ((1.2 + seconds) * 20.0) as u64;
+    sim.wait_for(Duration::from_secs(30), |t| t.mode == FlightMode::Offboard && t.setpoints_received >= count)
+        .await
+        .expect("the flight reached offboard");
+}
+
+/// Two flights in one test need more than the shared limit.
+async fn limited_long<F: std::future::Future<Output = ()>>(f: F) {
+    tokio::time::timeout(Duration::from_secs(90), f).await.expect("test exceeded its time limit");
+}
+
+fn now_us() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_micros() as u64
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_script_flies_to_the_end_on_px4_and_ardupilot() {
+    limited_long(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let run = start(flavour, Faults::default()).await;
+            let summary = fly_script(&run, SHORT).await.unwrap();
+            assert_eq!(summary.outcome, Outcome::Completed, "{flavour:?}\n{summary}");
+            assert_eq!(summary.segments_flown, 3);
+            assert!(summary.log.max_error_m() < 0.5, "{summary}");
+            assert_eq!(summary.ticks.bunched, 0);
+            assert_eq!(summary.end_action, Some(("land".into(), true)));
+            let truth = run.sim.truth().borrow().clone();
+            assert!(truth.mode != FlightMode::Offboard, "not left in offboard");
+            assert_all_setpoints_inside(&run.tlog, &fence::lab());
+        }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn offboard_without_a_setpoint_stream_is_refused_and_reported() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        run.vehicle.arm().await.unwrap();
+        run.vehicle.takeoff(1.0).await.unwrap();
+        let err = run.vehicle.set_mode_offboard().await.unwrap_err();
+        assert!(err.to_string().contains("rejected") || err.to_string().contains("not confirmed"), "{err}");
+        assert_ne!(run.sim.truth().borrow().mode, FlightMode::Offboard);
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_kineme_that_would_cross_the_fence_is_refused_before_arming() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let text = SHORT.replace("duration_s = 5\n", "duration_s = 5\ncentre_m = [1.6, 0, -1.0]\n");
+        let err = fly_script(&run, &text).await.unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, FlightError::Refused { .. }), "{msg}");
+        assert!(msg.contains("leaves the fence"), "{msg}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!run.sim.truth().borrow().armed, "never armed");
+        assert!(sent_setpoints(&run.tlog).is_empty());
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gust_towards_the_fence_aborts_before_the_vehicle_leaves_it() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        // Hover 1.2 m from the north wall; a gust pushes north.
+        let text = SHORT.replace("duration_s = 5\n", "duration_s = 5\n").replace(
+            "[[step]]\ntype = \"hover\"\nduration_s = 1\n[[step]]\ntype = \"kineme\"",
+            "[[step]]\ntype = \"goto\"\npos_m = [0.8, 0, -1.0]\n[[step]]\ntype = \"hover\"\nduration_s = 8\n[[step]]\ntype = \"kineme\"",
+        );
+        let sim = &run.sim;
+        let gust = async {
+            sim.wait_for(Duration::from_secs(20), |t| t.mode == FlightMode::Offboard && t.position_m.x > 0.75)
+                .await;
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            sim.push(Vector3::new(8.0, 0.0, 0.0), Duration::from_millis(1500)).await;
+        };
+        let (summary, _) = tokio::join!(fly_script(&run, &text), gust);
+        let summary = summary.unwrap();
+        match &summary.outcome {
+            Outcome::Aborted(Abort::StoppingPointOutsideFence { .. }) | Outcome::Aborted(Abort::TrackingError { .. }) => {}
+            other => panic!("expected an abort before the wall, got {other:?}\n{summary}"),
+        }
+        // The abort came while the vehicle was still inside: its last logged position is inside.
+        let last = summary.log.rows.iter().rev().find_map(|r| r.position).unwrap();
+        assert!(fence::lab().clearance(&last) > 0.0, "{last}");
+        assert!(summary.end_action.as_ref().is_some_and(|a| a.0 == "land"));
+        assert_all_setpoints_inside(&run.tlog, &fence::lab());
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pilot_taking_over_gets_the_vehicle_at_once_and_is_never_fought() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let (sim, vehicle) = (&run.sim, run.vehicle.clone());
+        let pilot = async {
+            in_offboard_for(sim, 3.0).await;
+            sim.pilot_set_mode(FlightMode::Position).await;
+            // When the companion learns of it (the next heartbeat).
+            vehicle
+                .wait_for(Duration::from_secs(3), |s| s.mode == Some(FlightMode::Position))
+                .await
+                .expect("the heartbeat shows the pilot's mode");
+            now_us()
+        };
+        let (summary, seen_us) = tokio::join!(fly_script(&run, SHORT), pilot);
+        let summary = summary.unwrap();
+        assert!(matches!(summary.outcome, Outcome::HandedOff(Abort::ModeChanged { .. })), "{summary}");
+        assert_eq!(summary.end_action, None, "no action against the pilot");
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        assert_eq!(run.sim.truth().borrow().mode, FlightMode::Position, "the pilot keeps control");
+        // Streaming stopped within one tick (plus scheduling slack) of seeing the new mode.
+        let late: Vec<_> = sent_setpoints(&run.tlog).into_iter().filter(|(t, _)| *t > seen_us + 80_000).collect();
+        assert!(late.is_empty(), "{} setpoints after the takeover", late.len());
+        assert!(commands_after(&run.tlog, seen_us).is_empty(), "no commands after the takeover");
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn autopilot_heartbeat_loss_stops_the_companion() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let sim = &run.sim;
+        let cut = async {
+            in_offboard_for(sim, 1.0).await;
+            sim.set_heartbeat(false).await;
+        };
+        let (summary, _) = tokio::join!(fly_script(&run, SHORT), cut);
+        let summary = summary.unwrap();
+        assert!(matches!(summary.outcome, Outcome::HandedOff(Abort::LinkLost)), "{summary}");
+        assert_all_setpoints_inside(&run.tlog, &fence::lab());
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn twenty_percent_loss_and_fifty_ms_latency_still_fly_the_script() {
+    limited_long(async {
+        for link in [
+            Impairment {
+                loss_pct: 20.0,
+                latency: Duration::ZERO,
+            },
+            Impairment {
+                loss_pct: 0.0,
+                latency: Duration::from_millis(50),
+            },
+        ] {
+            let run = start(
+                Flavour::Px4,
+                Faults {
+                    link: link.clone(),
+                    ..Faults::default()
+                },
+            )
+            .await;
+            let summary = fly_script(&run, SHORT).await.unwrap();
+            assert_eq!(summary.outcome, Outcome::Completed, "{link:?}\n{summary}");
+            assert!(summary.log.max_error_m() < 0.5, "{summary}");
+            assert_all_setpoints_inside(&run.tlog, &fence::lab());
+        }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
+    limited_long(async {
+        // Battery drop.
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let sim = &run.sim;
+        let drop = async {
+            in_offboard_for(sim, 2.0).await;
+            sim.set_battery_pct(12.0).await;
+        };
+        let (summary, _) = tokio::join!(fly_script(&run, SHORT), drop);
+        let summary = summary.unwrap();
+        assert!(matches!(summary.outcome, Outcome::Aborted(Abort::BatteryLow { .. })), "{summary}");
+        assert_eq!(summary.end_action, Some(("land".into(), true)));
+        assert_ne!(run.sim.truth().borrow().mode, FlightMode::Offboard);
+        assert_all_setpoints_inside(&run.tlog, &fence::lab());
+
+        // Ctrl-C.
+        let run = start(Flavour::ArduPilot, Faults::default()).await;
+        let (sim, interrupt) = (&run.sim, &run.interrupt);
+        let press = async {
+            in_offboard_for(sim, 2.0).await;
+            interrupt.send(true).unwrap();
+        };
+        let (summary, _) = tokio::join!(fly_script(&run, SHORT), press);
+        let summary = summary.unwrap();
+        assert_eq!(summary.outcome, Outcome::Aborted(Abort::Interrupted), "{summary}");
+        assert_eq!(summary.end_action, Some(("land".into(), true)));
+        assert_ne!(run.sim.truth().borrow().mode, FlightMode::Offboard, "never left in offboard");
+        assert_all_setpoints_inside(&run.tlog, &fence::lab());
+    })
+    .await;
+}
