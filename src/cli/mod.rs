@@ -1,6 +1,7 @@
 //! Command-line interface: clap structs per concern, converted once into library inputs. The
 //! binary's `main` only parses, calls [`run`], and maps the result to an exit status.
 
+pub mod dataset;
 pub mod flight;
 pub mod mav;
 pub mod plan;
@@ -36,6 +37,8 @@ pub enum Command {
     /// Fly a flight script in PX4 OFFBOARD / ArduPilot GUIDED (or against the simulated
     /// autopilot with --dry-run).
     Fly(Box<flight::FlyArgs>),
+    /// Generate a training or test dataset (seeded, config-driven), or inspect one.
+    Dataset(Box<dataset::DatasetArgs>),
     /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
     Sim(Box<mav::SimArgs>),
     /// Check or apply an autopilot parameter file.
@@ -51,6 +54,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Plan(a) => plan::run_plan(&a),
         Command::Check(a) => flight::run_check(&a),
         Command::Fly(a) => flight::run_fly(*a).await,
+        Command::Dataset(a) => dataset::run_dataset(&a),
         Command::Sim(a) => mav::run_sim(*a).await,
         Command::Params(a) => mav::run_params(a).await,
         Command::BenchMinsnap(a) => plan::run_bench_minsnap(&a),

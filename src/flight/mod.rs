@@ -122,9 +122,10 @@ impl fmt::Display for FlightSummary {
         writeln!(f, "  offboard     {:.1} s, {} setpoints at 20 Hz", self.offboard_s, self.ticks.sent)?;
         writeln!(
             f,
-            "  timing       jitter p50 {:.2} ms, p99 {:.2} ms, missed ticks {}, bunched {}",
+            "  timing       jitter p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, missed ticks {}, bunched {}",
             self.ticks.jitter_quantile(0.5) * 1e3,
             self.ticks.jitter_quantile(0.99) * 1e3,
+            self.ticks.jitter_quantile(1.0) * 1e3,
             self.ticks.missed,
             self.ticks.bunched
         )?;

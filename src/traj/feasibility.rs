@@ -299,16 +299,18 @@ fn max_norm(points: &[Vector3<f64>], offset: Vector3<f64>) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Lower bound of |f| over the convex hull of the specific-force control points: the smallest
-/// projection on the up axis (|f| ≥ f·u), or 0.
+/// Lower bound of |f| over the convex hull of the specific-force control points: the larger of
+/// the distance from the origin to their bounding box and their smallest projection on the up
+/// axis. The box distance tends to |f| itself as the interval shrinks, so bounds built on it
+/// (the body rate divides by its square) converge to the true value.
 fn thrust_lower_bound(piece: &Piece, t0: f64, t1: f64, g: Vector3<f64>) -> f64 {
     let up = -g.normalize();
-    piece
-        .bernstein(2, t0, t1)
-        .iter()
-        .map(|a| (a - g).dot(&up))
-        .fold(f64::INFINITY, f64::min)
-        .max(0.0)
+    let f: Vec<Vector3<f64>> = piece.bernstein(2, t0, t1).iter().map(|a| a - g).collect();
+    let lo = f.iter().fold(Vector3::repeat(f64::INFINITY), |m, v| m.inf(v));
+    let hi = f.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |m, v| m.sup(v));
+    let gap = Vector3::from_fn(|i, _| if lo[i] > 0.0 { lo[i] } else if hi[i] < 0.0 { -hi[i] } else { 0.0 });
+    let up_min = f.iter().map(|v| v.dot(&up)).fold(f64::INFINITY, f64::min);
+    gap.norm().max(up_min).max(0.0)
 }
 
 impl Quantity for Thrust {
