@@ -1,80 +1,83 @@
-//! Helpers shared by the decoder and eval tests: where the fixtures and ONNX Runtime are.
+//! Shared test helpers: a sim on an ephemeral loopback port and a companion connected to it; and
+//! (in `models`) where the model fixtures and ONNX Runtime are. Each test binary uses a part.
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
+mod models;
+pub use models::*;
 
-/// The repository root.
-pub fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+use std::time::Duration;
+
+use swarmsign::mav::command::CommandConfig;
+use swarmsign::mav::link::LinkConfig;
+use swarmsign::mav::vehicle::{Setpoint, Vehicle, VehicleConfig};
+use swarmsign::mav::Flavour;
+use swarmsign::sim::{self, SimConfig, SimHandle};
+
+/// Every test body runs under this limit so that nothing can hang.
+pub const TEST_LIMIT: Duration = Duration::from_secs(25);
+
+/// Fast command settings for tests (loopback answers within milliseconds).
+pub fn fast_commands() -> CommandConfig {
+    CommandConfig {
+        ack_timeout: Duration::from_millis(300),
+        attempts: 3,
+        in_progress_limit: Duration::from_secs(2),
+    }
 }
 
-/// The training kit's fixtures (tiny model, parity and metrics cases).
-pub fn fixtures() -> PathBuf {
-    root().join("tools/train/fixtures")
+/// A companion config for a sim.
+pub fn companion_config(sim: &SimHandle) -> VehicleConfig {
+    let mut c = VehicleConfig::new(LinkConfig::new(sim.companion_address()));
+    c.connect_timeout = Duration::from_secs(5);
+    c.command = fast_commands();
+    c
 }
 
-/// The decoder's own fixtures (contract-violating model variants).
-pub fn decoder_fixtures() -> PathBuf {
-    root().join("tests/fixtures/decoder")
+/// Start a sim and connect to it.
+pub async fn sim_and_vehicle(cfg: SimConfig) -> (SimHandle, Vehicle) {
+    let sim = sim::spawn(cfg).await.expect("sim starts");
+    let v = Vehicle::connect(companion_config(&sim))
+        .await
+        .expect("companion connects");
+    (sim, v)
 }
 
-/// The tiny model.
-pub fn tiny_model() -> PathBuf {
-    fixtures().join("tiny_model.onnx")
+/// Default sim for a flavour.
+pub async fn connected(flavour: Flavour) -> (SimHandle, Vehicle) {
+    sim_and_vehicle(SimConfig::new(flavour)).await
 }
 
-/// The ONNX Runtime library: `ORT_DYLIB_PATH`, else the pip wheel's copy in `.venv`.
-pub fn onnxruntime_dylib() -> Option<PathBuf> {
-    if let Ok(p) = std::env::var("ORT_DYLIB_PATH") {
-        if !p.is_empty() && Path::new(&p).exists() {
-            return Some(PathBuf::from(p));
+/// Stream a constant setpoint at 20 Hz in the background until the handle is dropped.
+pub fn stream_setpoints(v: &Vehicle, sp: Setpoint) -> tokio::task::JoinHandle<()> {
+    let link = v.link().clone();
+    let mask = v.autopilot().setpoint_type_mask();
+    let target = v.target();
+    tokio::spawn(async move {
+        let mut t = tokio::time::interval(Duration::from_millis(50));
+        t.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            t.tick().await;
+            let m = swarmsign::mav::vehicle::setpoint_message(&sp, mask, target, 0);
+            if link.send(m).await.is_err() {
+                return;
+            }
         }
-    }
-    let lib = root().join(".venv/lib");
-    for py in std::fs::read_dir(&lib).ok()?.flatten() {
-        let capi = py.path().join("site-packages/onnxruntime/capi");
-        let Ok(entries) = std::fs::read_dir(&capi) else {
-            continue;
-        };
-        let mut found: Vec<PathBuf> = entries
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("libonnxruntime.so"))
-            })
-            .collect();
-        found.sort();
-        if let Some(p) = found.into_iter().next() {
-            return Some(p);
-        }
-    }
-    None
+    })
 }
 
-/// All numbers of a JSON value (nested arrays flattened, in order).
-pub fn flatten(v: &serde_json::Value, out: &mut Vec<f64>) {
-    match v {
-        serde_json::Value::Array(a) => a.iter().for_each(|x| flatten(x, out)),
-        serde_json::Value::Number(n) => out.push(n.as_f64().expect("finite")),
-        serde_json::Value::Null => out.push(f64::NAN),
-        other => panic!("not a number: {other}"),
+/// A hover setpoint `h` metres above a ground at z = ground_z.
+pub fn hover_at(x: f64, y: f64, z: f64) -> Setpoint {
+    Setpoint {
+        position_m: nalgebra::Point3::new(x, y, z),
+        velocity_m_s: nalgebra::Vector3::zeros(),
+        acceleration_m_s2: nalgebra::Vector3::zeros(),
+        yaw_rad: 0.0,
     }
 }
 
-/// Reads a JSON file.
-pub fn read_json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// A key of a JSON object, flattened to numbers.
-pub fn numbers(v: &serde_json::Value, key: &str) -> Vec<f64> {
-    let mut out = Vec::new();
-    flatten(
-        v.get(key).unwrap_or_else(|| panic!("no key {key}")),
-        &mut out,
-    );
-    out
+/// Run a test body under [`TEST_LIMIT`].
+pub async fn limited<F: std::future::Future<Output = ()>>(f: F) {
+    tokio::time::timeout(TEST_LIMIT, f)
+        .await
+        .expect("test exceeded its time limit");
 }
