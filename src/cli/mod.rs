@@ -2,6 +2,7 @@
 //! binary's `main` only parses, calls [`run`], and maps the result to an exit status.
 
 pub mod dataset;
+pub mod decode;
 pub mod flight;
 pub mod mav;
 pub mod plan;
@@ -39,6 +40,10 @@ pub enum Command {
     Fly(Box<flight::FlyArgs>),
     /// Generate a training or test dataset (seeded, config-driven), or inspect one.
     Dataset(Box<dataset::DatasetArgs>),
+    /// Decode a recorded pose stream (CSV or JSON lines) into messages with the ONNX model.
+    Decode(Box<decode::DecodeArgs>),
+    /// Evaluate a model on a dataset: the paper's metrics, PCA baseline, heatmaps, offsets.
+    Eval(Box<decode::EvalArgs>),
     /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
     Sim(Box<mav::SimArgs>),
     /// Check or apply an autopilot parameter file.
@@ -55,6 +60,8 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Check(a) => flight::run_check(&a),
         Command::Fly(a) => flight::run_fly(*a).await,
         Command::Dataset(a) => dataset::run_dataset(&a),
+        Command::Decode(a) => decode::run_decode(&a),
+        Command::Eval(a) => decode::run_eval(&a),
         Command::Sim(a) => mav::run_sim(*a).await,
         Command::Params(a) => mav::run_params(a).await,
         Command::BenchMinsnap(a) => plan::run_bench_minsnap(&a),

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 mod models;
+#[allow(unused_imports)] // Not every test binary uses the model helpers.
 pub use models::*;
 
 use std::time::Duration;

@@ -26,7 +26,7 @@ TEST_DATA="${TEST_DATA:-data/test}"
 echo "== environment"
 bash tools/setup.sh
 
-BIN="$ROOT/target/release/swarmsign"
+BIN="${BIN:-$ROOT/target/release/swarmsign}"
 if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
     echo "== release binary"
     cargo build --release --locked

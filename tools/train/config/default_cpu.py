@@ -18,5 +18,5 @@ dropout = 0.1
 batch_size = 128                    # the batch NOTES.md timed
 learning_rate = 1e-3                # Adam; ReduceLROnPlateau halves it after 2 flat epochs
 max_epochs = 14                     # ~2.5 min each at 200 samples/s: ~40 min in all
-max_minutes = 45.0                  # hard cap should the machine be slower than measured
+max_minutes = 35.0                  # hard cap should the machine be slower than measured
 early_stop_patience = 4

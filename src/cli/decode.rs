@@ -1,0 +1,114 @@
+//! `swarmsign decode` (a recorded pose stream to messages) and `swarmsign eval` (the paper's
+//! metrics on a dataset).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use swarmsign::decoder::messages::format_table;
+use swarmsign::decoder::{self, BackendChoice, DecodeConfig, Decoder};
+use swarmsign::eval;
+
+/// Which inference backend to use.
+#[derive(Args, Debug, Clone)]
+pub struct BackendArgs {
+    /// ONNX Runtime library (libonnxruntime.so) to load; default: ORT_DYLIB_PATH, then the system
+    /// library path, then the built-in tract backend.
+    #[arg(long)]
+    pub onnxruntime: Option<PathBuf>,
+    /// Use the built-in pure-Rust tract backend even if ONNX Runtime is available.
+    #[arg(long, conflicts_with = "onnxruntime")]
+    pub tract: bool,
+}
+
+impl BackendArgs {
+    fn choice(&self) -> BackendChoice {
+        match (&self.onnxruntime, self.tract) {
+            (_, true) => BackendChoice::Tract,
+            (Some(p), false) => BackendChoice::OnnxRuntime(Some(p.clone())),
+            (None, false) => BackendChoice::Auto,
+        }
+    }
+}
+
+/// `swarmsign decode`.
+#[derive(Args, Debug)]
+pub struct DecodeArgs {
+    /// The ONNX model (default: the shipped models/trajdecoder.onnx).
+    #[arg(long, default_value = "models/trajdecoder.onnx")]
+    pub model: PathBuf,
+    /// Recorded pose stream: CSV `t,x,y,z,qw,qx,qy,qz` or JSON lines
+    /// `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, observer frame (x right, y down, z forward), m and s.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Print JSON lines instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Backend.
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+/// `swarmsign eval`.
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// The ONNX model (default: the shipped models/trajdecoder.onnx).
+    #[arg(long, default_value = "models/trajdecoder.onnx")]
+    pub model: PathBuf,
+    /// Dataset folder written by `swarmsign dataset`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Folder for report.md, report.json and the heatmap SVGs.
+    #[arg(long, default_value = "out/eval")]
+    pub out: PathBuf,
+    /// Backend.
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+/// Runs `swarmsign decode`.
+pub fn run_decode(args: &DecodeArgs) -> Result<ExitCode> {
+    let mut model = Decoder::load(&args.model, args.backend.choice())
+        .with_context(|| format!("loading {}", args.model.display()))?;
+    let poses = decoder::read_pose_file(&args.input)?;
+    let decoded = decoder::decode_stream(&mut model, &poses, &DecodeConfig::default())?;
+    if args.json {
+        for m in &decoded.messages {
+            println!("{}", m.to_json_line());
+        }
+    } else {
+        print!("{}", format_table(&decoded.messages));
+        println!(
+            "{} message(s) from {} windows of {} ({:?} backend)",
+            decoded.messages.len(),
+            decoded.windows,
+            args.input.display(),
+            model.backend()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `swarmsign eval`.
+pub fn run_eval(args: &EvalArgs) -> Result<ExitCode> {
+    let mut model = Decoder::load(&args.model, args.backend.choice())
+        .with_context(|| format!("loading {}", args.model.display()))?;
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} windows ({eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("eval");
+    let report = eval::run(&mut model, &args.data, &args.out, &bar)?;
+    bar.finish_and_clear();
+    let md = args.out.join("report.md");
+    print!("{}", std::fs::read_to_string(&md).with_context(|| format!("reading {}", md.display()))?);
+    for f in &report.failures {
+        eprintln!("skipped: {f}");
+    }
+    println!("wrote {}", report.files.join(", "));
+    Ok(if report.failures.is_empty() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
