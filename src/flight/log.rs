@@ -81,13 +81,15 @@ impl FlightLog {
         Ok(())
     }
 
-    /// An SVG: the planned and flown paths (north, east, up) and the tracking error over time.
+    /// An SVG: the planned and flown paths (north, east, up) and the tracking error over time,
+    /// while offboard control was ours.
     pub fn svg(&self, title: &str) -> String {
         let up = |p: &Point3<f64>| Point3::new(p.x, p.y, -p.z);
-        let planned: Vec<Point3<f64>> = self.rows.iter().map(|r| up(&r.setpoint)).collect();
-        let flown: Vec<Point3<f64>> = self.rows.iter().filter_map(|r| r.position.as_ref().map(up)).collect();
-        let t: Vec<f64> = self.rows.iter().filter(|r| r.position.is_some()).map(|r| r.t_s).collect();
-        let e: Vec<f64> = self.rows.iter().filter_map(LogRow::error_m).collect();
+        let ours: Vec<&LogRow> = self.rows.iter().filter(|r| r.in_control).collect();
+        let planned: Vec<Point3<f64>> = ours.iter().map(|r| up(&r.setpoint)).collect();
+        let flown: Vec<Point3<f64>> = ours.iter().filter_map(|r| r.position.as_ref().map(up)).collect();
+        let t: Vec<f64> = ours.iter().filter(|r| r.position.is_some()).map(|r| r.t_s).collect();
+        let e: Vec<f64> = ours.iter().filter_map(|r| r.error_m()).collect();
         let mut svg = Svg::new(900.0, 500.0);
         svg.view3d(
             (0.0, 0.0, 450.0, 500.0),

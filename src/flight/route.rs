@@ -167,16 +167,16 @@ pub fn hover(p: Point3<f64>, duration: f64) -> PiecewisePoly {
     PiecewisePoly::new(vec![Piece { duration, coeffs }])
 }
 
-/// A straight rest-to-rest minimum-snap transit, as fast as the limits allow (within 0.1 %),
-/// but never faster than half the speed limit on average (gentle near people).
+/// A straight rest-to-rest minimum-snap transit at a quarter of the speed limit on average and at
+/// least 2 s long: gentle near people, and far inside every limit (stretched further if the
+/// vehicle's limits still bind).
 pub fn transit(from: Point3<f64>, to: Point3<f64>, limits: &VehicleLimits) -> PiecewisePoly {
     let distance = (to - from).norm();
     if distance < 1e-3 {
         return hover(to, 0.5);
     }
-    let nominal = (distance / (0.5 * limits.speed_max_m_s)).max(1.0);
+    let nominal = (distance / (0.25 * limits.speed_max_m_s)).max(2.0);
     let traj = minsnap::solve(&[from, to], &[nominal]).expect("two distinct finite points solve");
-    // A straight line at half the speed limit is feasible for any sane vehicle; stretch if not.
     feasibility::stretch_to_feasible(&traj, limits, feasibility::gravity_ned(), 16.0)
         .map(|s| s.trajectory)
         .unwrap_or(traj)
