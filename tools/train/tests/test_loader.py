@@ -66,20 +66,15 @@ def test_tiny_set_written_by_the_rust_tests():
 
 
 def _binary() -> Path | None:
-    for profile in ("release", "debug"):
-        b = ROOT / "target" / profile / "swarmsign"
-        if b.exists():
-            return b
-    return None
+    """The most recently built swarmsign binary (a stale release build must not win)."""
+    built = [b for b in (ROOT / "target" / p / "swarmsign" for p in ("release", "debug")) if b.exists()]
+    return max(built, key=lambda b: b.stat().st_mtime, default=None)
 
 
 def test_binary_generates_a_set_the_loader_reads(tmp_path):
     binary = _binary()
     if binary is None:
         pytest.skip("target/{debug,release}/swarmsign not built: run `cargo build`")
-    help_text = subprocess.run([str(binary), "--help"], capture_output=True, text=True).stdout
-    if "dataset" not in help_text:
-        pytest.skip(f"{binary} has no `dataset` subcommand yet")
     config = tmp_path / "small.toml"
     config.write_text('[dataset]\nname = "small"\nsamples = 40\nseed = 5\nshard_size = 16\n')
     out = tmp_path / "data"
