@@ -50,8 +50,14 @@ fn parse_shard(text: &str) -> Result<(usize, usize)> {
     let Some((k, n)) = text.split_once('/') else {
         bail!("--shard needs K/N, e.g. 0/4, got '{text}'");
     };
-    let k = k.trim().parse().with_context(|| format!("--shard {text}: K is not a number"))?;
-    let n = n.trim().parse().with_context(|| format!("--shard {text}: N is not a number"))?;
+    let k = k
+        .trim()
+        .parse()
+        .with_context(|| format!("--shard {text}: K is not a number"))?;
+    let n = n
+        .trim()
+        .parse()
+        .with_context(|| format!("--shard {text}: N is not a number"))?;
     Ok((k, n))
 }
 

@@ -105,10 +105,17 @@ pub fn run_eval(args: &EvalArgs) -> Result<ExitCode> {
     let report = eval::run(&mut model, &args.data, &args.out, &bar)?;
     bar.finish_and_clear();
     let md = args.out.join("report.md");
-    print!("{}", std::fs::read_to_string(&md).with_context(|| format!("reading {}", md.display()))?);
+    print!(
+        "{}",
+        std::fs::read_to_string(&md).with_context(|| format!("reading {}", md.display()))?
+    );
     for f in &report.failures {
         eprintln!("skipped: {f}");
     }
     println!("wrote {}", report.files.join(", "));
-    Ok(if report.failures.is_empty() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    Ok(if report.failures.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }

@@ -82,11 +82,18 @@ pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
     let route = plan_route(&script, start, &limits, &fence);
     print!("{route}");
     if route.ok() {
-        println!("verdict  FLYABLE: every segment is feasible and inside the fence (margin {:.2} m)", fence.margin_m());
+        println!(
+            "verdict  FLYABLE: every segment is feasible and inside the fence (margin {:.2} m)",
+            fence.margin_m()
+        );
         Ok(ExitCode::SUCCESS)
     } else {
         let (seg, reasons) = route.first_failure().expect("not ok means a failure");
-        println!("verdict  REFUSED at step {}: {}", seg.step, reasons.join("; "));
+        println!(
+            "verdict  REFUSED at step {}: {}",
+            seg.step,
+            reasons.join("; ")
+        );
         Ok(ExitCode::from(EXIT_REFUSED))
     }
 }
@@ -94,13 +101,20 @@ pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
 /// Runs `swarmsign fly`.
 pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
     let (script, limits, fence) = load(&args.script)?;
-    std::fs::create_dir_all(&args.log_dir).with_context(|| format!("cannot create {}", args.log_dir.display()))?;
+    std::fs::create_dir_all(&args.log_dir)
+        .with_context(|| format!("cannot create {}", args.log_dir.display()))?;
     // The sim (dry run) lives as long as this function.
     let (_sim, address) = match (&args.connect, args.dry_run) {
         (_, true) => {
-            let sim = sim::spawn(SimConfig::new(args.flavour)).await.context("starting the simulated autopilot")?;
+            let sim = sim::spawn(SimConfig::new(args.flavour))
+                .await
+                .context("starting the simulated autopilot")?;
             let address = sim.companion_address();
-            println!("dry run: simulated {:?} autopilot on {}", args.flavour, sim.local_addr());
+            println!(
+                "dry run: simulated {:?} autopilot on {}",
+                args.flavour,
+                sim.local_addr()
+            );
             (Some(sim), address)
         }
         (Some(a), false) => (None, a.clone()),
@@ -128,12 +142,15 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
     print!("{}", summary.route);
     print!("{summary}");
     let csv = args.log_dir.join("flight.csv");
-    summary
-        .log
-        .write_csv(BufWriter::new(File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?))?;
+    summary.log.write_csv(BufWriter::new(
+        File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
+    ))?;
     let svg = args.log_dir.join("flight.svg");
     std::fs::write(&svg, summary.log.svg(&script.flight.name))?;
-    println!("  log          {} (.tlog, .csv, .svg)", args.log_dir.display());
+    println!(
+        "  log          {} (.tlog, .csv, .svg)",
+        args.log_dir.display()
+    );
     Ok(match summary.outcome {
         Outcome::Completed => ExitCode::SUCCESS,
         _ => ExitCode::from(EXIT_REFUSED),

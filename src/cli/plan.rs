@@ -147,15 +147,21 @@ pub fn run_plan(args: &PlanArgs) -> Result<ExitCode> {
     let report = swarmsign::plan::plan(&request)?;
     print!("{report}");
     if let Some(path) = &args.csv {
-        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let file =
+            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         report.write_csv(BufWriter::new(file), 100.0)?;
         println!("wrote {}", path.display());
     }
     if let Some(path) = &args.svg {
-        std::fs::write(path, report.svg(&request.limits)).with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(path, report.svg(&request.limits))
+            .with_context(|| format!("cannot write {}", path.display()))?;
         println!("wrote {}", path.display());
     }
-    Ok(if report.accepted() { ExitCode::SUCCESS } else { ExitCode::from(EXIT_REFUSED) })
+    Ok(if report.accepted() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_REFUSED)
+    })
 }
 
 /// Runs `swarmsign bench-minsnap`.
@@ -168,7 +174,12 @@ pub fn run_bench_minsnap(args: &BenchMinsnapArgs) -> Result<ExitCode> {
     std::fs::write(&args.out, serde_json::to_string_pretty(&doc)?)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     for t in &timings {
-        println!("{:<11} {:>8.2} us  snap cost {:.6e}", t.case.shape, t.rust_solve_s * 1e6, t.rust_snap_cost);
+        println!(
+            "{:<11} {:>8.2} us  snap cost {:.6e}",
+            t.case.shape,
+            t.rust_solve_s * 1e6,
+            t.rust_snap_cost
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -181,7 +181,8 @@ impl Geofence {
 /// The paper's 4 × 4 × 2.5 m indoor flight box (`configs/fences/lab.toml`), embedded so that the
 /// binary works from any directory.
 pub fn lab() -> Geofence {
-    Geofence::from_toml_str(include_str!("../../configs/fences/lab.toml")).expect("the embedded lab fence is valid")
+    Geofence::from_toml_str(include_str!("../../configs/fences/lab.toml"))
+        .expect("the embedded lab fence is valid")
 }
 
 /// Loads a fence file (TOML, `configs/fences/*.toml`); errors name the file.

@@ -87,8 +87,15 @@ impl FlightLog {
         let up = |p: &Point3<f64>| Point3::new(p.x, p.y, -p.z);
         let ours: Vec<&LogRow> = self.rows.iter().filter(|r| r.in_control).collect();
         let planned: Vec<Point3<f64>> = ours.iter().map(|r| up(&r.setpoint)).collect();
-        let flown: Vec<Point3<f64>> = ours.iter().filter_map(|r| r.position.as_ref().map(up)).collect();
-        let t: Vec<f64> = ours.iter().filter(|r| r.position.is_some()).map(|r| r.t_s).collect();
+        let flown: Vec<Point3<f64>> = ours
+            .iter()
+            .filter_map(|r| r.position.as_ref().map(up))
+            .collect();
+        let t: Vec<f64> = ours
+            .iter()
+            .filter(|r| r.position.is_some())
+            .map(|r| r.t_s)
+            .collect();
         let e: Vec<f64> = ours.iter().filter_map(|r| r.error_m()).collect();
         let mut svg = Svg::new(900.0, 500.0);
         svg.view3d(

@@ -41,8 +41,14 @@ use stream::{StreamerConfig, StreamerHandle, Target, TickStats};
 /// The firmware files, embedded so that `fly` checks parameters from any directory.
 pub fn firmware_params(flavour: Flavour) -> Vec<ParamEntry> {
     let (name, text) = match flavour {
-        Flavour::Px4 => ("px4_offboard.params", include_str!("../../firmware_params/px4_offboard.params")),
-        Flavour::ArduPilot => ("ardupilot_guided.parm", include_str!("../../firmware_params/ardupilot_guided.parm")),
+        Flavour::Px4 => (
+            "px4_offboard.params",
+            include_str!("../../firmware_params/px4_offboard.params"),
+        ),
+        Flavour::ArduPilot => (
+            "ardupilot_guided.parm",
+            include_str!("../../firmware_params/ardupilot_guided.parm"),
+        ),
     };
     params::parse_file_text(name, text).expect("embedded firmware parameter files parse")
 }
@@ -111,15 +117,28 @@ pub struct FlightSummary {
 
 impl fmt::Display for FlightSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let total = self.route.segments.iter().filter(|s| s.kind != SegmentKind::Takeoff).count();
+        let total = self
+            .route
+            .segments
+            .iter()
+            .filter(|s| s.kind != SegmentKind::Takeoff)
+            .count();
         writeln!(f, "flight '{}'", self.route.name)?;
         match &self.outcome {
             Outcome::Completed => writeln!(f, "  outcome      completed")?,
             Outcome::Aborted(a) => writeln!(f, "  outcome      ABORTED: {a}")?,
             Outcome::HandedOff(a) => writeln!(f, "  outcome      HANDED OFF: {a}")?,
         }
-        writeln!(f, "  segments     {} of {} flown", self.segments_flown, total)?;
-        writeln!(f, "  offboard     {:.1} s, {} setpoints at 20 Hz", self.offboard_s, self.ticks.sent)?;
+        writeln!(
+            f,
+            "  segments     {} of {} flown",
+            self.segments_flown, total
+        )?;
+        writeln!(
+            f,
+            "  offboard     {:.1} s, {} setpoints at 20 Hz",
+            self.offboard_s, self.ticks.sent
+        )?;
         writeln!(
             f,
             "  timing       jitter p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, missed ticks {}, bunched {}",
@@ -129,9 +148,21 @@ impl fmt::Display for FlightSummary {
             self.ticks.missed,
             self.ticks.bunched
         )?;
-        writeln!(f, "  tracking     max error {:.3} m", self.log.max_error_m())?;
+        writeln!(
+            f,
+            "  tracking     max error {:.3} m",
+            self.log.max_error_m()
+        )?;
         if let Some((action, confirmed)) = &self.end_action {
-            writeln!(f, "  end          {action} ({})", if *confirmed { "confirmed" } else { "NOT confirmed" })?;
+            writeln!(
+                f,
+                "  end          {action} ({})",
+                if *confirmed {
+                    "confirmed"
+                } else {
+                    "NOT confirmed"
+                }
+            )?;
         }
         Ok(())
     }
@@ -158,10 +189,12 @@ async fn check_params(vehicle: &Vehicle, policy: ParamPolicy) -> Result<(), Flig
         return Ok(());
     }
     let entries = firmware_params(vehicle.autopilot().flavour());
-    let mismatches = params::check(&vehicle.params(), &entries).await.map_err(|e| FlightError::Vehicle {
-        action: "parameter check",
-        source: VehicleError::Param(e),
-    })?;
+    let mismatches = params::check(&vehicle.params(), &entries)
+        .await
+        .map_err(|e| FlightError::Vehicle {
+            action: "parameter check",
+            source: VehicleError::Param(e),
+        })?;
     if mismatches.is_empty() {
         return Ok(());
     }
@@ -175,23 +208,35 @@ async fn check_params(vehicle: &Vehicle, policy: ParamPolicy) -> Result<(), Flig
     if policy == ParamPolicy::Refuse {
         return Err(FlightError::Params(mismatches.len(), list.join(", ")));
     }
-    tracing::warn!("parameters differ from the firmware file: {}", list.join(", "));
+    tracing::warn!(
+        "parameters differ from the firmware file: {}",
+        list.join(", ")
+    );
     Ok(())
 }
 
 /// Arms and takes off (script start = takeoff) or checks the pilot's hover; returns the point to
 /// start streaming from.
-async fn start_flight(vehicle: &Vehicle, script: &FlightScript, route: &Route, wait: Duration) -> Result<Point3<f64>, FlightError> {
+async fn start_flight(
+    vehicle: &Vehicle,
+    script: &FlightScript,
+    route: &Route,
+    wait: Duration,
+) -> Result<Point3<f64>, FlightError> {
     let state = vehicle.state().borrow().clone();
     match script.flight.start {
         Start::Hover => {
             if state.armed != Some(true) || state.landed == Some(Landed::OnGround) {
-                return Err(FlightError::BadStart("start = \"hover\" needs the vehicle armed and in the air".into()));
+                return Err(FlightError::BadStart(
+                    "start = \"hover\" needs the vehicle armed and in the air".into(),
+                ));
             }
         }
         Start::Takeoff => {
             if state.armed == Some(true) {
-                return Err(FlightError::BadStart("start = \"takeoff\" needs the vehicle disarmed on the ground".into()));
+                return Err(FlightError::BadStart(
+                    "start = \"takeoff\" needs the vehicle disarmed on the ground".into(),
+                ));
             }
             let top = route.segments[0].trajectory.eval(f64::INFINITY, 0);
             let alt = (route.start_ned_m.z - top.z) as f32;
@@ -199,16 +244,25 @@ async fn start_flight(vehicle: &Vehicle, script: &FlightScript, route: &Route, w
                 action: "arm",
                 source: VehicleError::Command(e),
             })?;
-            vehicle.takeoff(alt).await.map_err(|source| FlightError::Vehicle { action: "takeoff", source })?;
+            vehicle
+                .takeoff(alt)
+                .await
+                .map_err(|source| FlightError::Vehicle {
+                    action: "takeoff",
+                    source,
+                })?;
             let arrived = vehicle
                 .wait_for(wait, |s| {
                     s.position.as_ref().is_some_and(|p| {
-                        (p.value.position_m.z - top.z).abs() < 0.15 && p.value.velocity_m_s.norm() < 0.25
+                        (p.value.position_m.z - top.z).abs() < 0.15
+                            && p.value.velocity_m_s.norm() < 0.25
                     })
                 })
                 .await;
             if arrived.is_none() {
-                return Err(FlightError::BadStart(format!("takeoff did not reach {alt:.2} m within {wait:?}")));
+                return Err(FlightError::BadStart(format!(
+                    "takeoff did not reach {alt:.2} m within {wait:?}"
+                )));
             }
         }
     }
@@ -300,7 +354,10 @@ pub async fn fly(
         Ok(Err(source)) => {
             let _ = streamer.target.send(Target::Stop);
             let _ = streamer.join.await;
-            return Err(FlightError::Vehicle { action: "switch to offboard", source });
+            return Err(FlightError::Vehicle {
+                action: "switch to offboard",
+                source,
+            });
         }
         Err(abort) => {
             let _ = streamer.target.send(Target::Stop);
@@ -319,14 +376,21 @@ pub async fn fly(
         }
         // Re-anchor on where the vehicle really is, so the setpoint never jumps away from it; the
         // shifted segment must still be proved inside the fence.
-        let here = vehicle.state().borrow().position.map(|p| p.value.position_m);
+        let here = vehicle
+            .state()
+            .borrow()
+            .position
+            .map(|p| p.value.position_m);
         let planned_start = seg.trajectory.eval(0.0, 0);
         let shift = here.map_or(nalgebra::Vector3::zeros(), |p| p.coords - planned_start);
         let shifted = seg.trajectory.translated(shift);
         let trajectory = if fence.check_trajectory(&shifted, 0.0).is_inside() {
             shifted
         } else {
-            tracing::warn!("segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned", shift.norm());
+            tracing::warn!(
+                "segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned",
+                shift.norm()
+            );
             seg.trajectory.clone()
         };
         let _ = streamer.target.send(Target::Follow {
@@ -364,17 +428,26 @@ pub async fn fly(
             Some(action)
         }
         Outcome::Completed => {
-            let end_point = route.segments.last().map(|s| s.trajectory.eval(f64::INFINITY, 0));
+            let end_point = route
+                .segments
+                .last()
+                .map(|s| s.trajectory.eval(f64::INFINITY, 0));
             if let Some(p) = end_point {
                 let _ = streamer.target.send(Target::Hold(Point3::from(p)));
             }
             // The end action leaves offboard on purpose: no longer a reason to abort.
             let _ = streamer.in_control.send(false);
-            let action = if script.ends_landed() { AbortAction::Land } else { AbortAction::Hold };
+            let action = if script.ends_landed() {
+                AbortAction::Land
+            } else {
+                AbortAction::Hold
+            };
             let result = run_action(&vehicle, action).await;
             if action == AbortAction::Land {
                 vehicle
-                    .wait_for(Duration::from_secs(30), |s| s.landed == Some(Landed::OnGround) || s.armed == Some(false))
+                    .wait_for(Duration::from_secs(30), |s| {
+                        s.landed == Some(Landed::OnGround) || s.armed == Some(false)
+                    })
                     .await;
             }
             Some(result)

@@ -129,7 +129,9 @@ pub fn check(
     now: Instant,
 ) -> Result<(), Abort> {
     if !fence.contains(setpoint, 0.0) {
-        return Err(Abort::SetpointOutsideFence { setpoint: *setpoint });
+        return Err(Abort::SetpointOutsideFence {
+            setpoint: *setpoint,
+        });
     }
     if state.link_lost {
         return Err(Abort::LinkLost);
@@ -148,13 +150,19 @@ pub fn check(
     let v = pos.value.velocity_m_s;
     let clearance = fence.clearance(&p);
     if clearance < 0.0 {
-        return Err(Abort::VehicleOutsideFence { position: p, by_m: -clearance });
+        return Err(Abort::VehicleOutsideFence {
+            position: p,
+            by_m: -clearance,
+        });
     }
     // Braking at a constant deceleration covers v² / (2 a).
     let stop = p + v * (v.norm() / (2.0 * cfg.braking_acc_m_s2));
     let stop_clearance = fence.clearance(&stop);
     if stop_clearance < 0.0 {
-        return Err(Abort::StoppingPointOutsideFence { stop, by_m: -stop_clearance });
+        return Err(Abort::StoppingPointOutsideFence {
+            stop,
+            by_m: -stop_clearance,
+        });
     }
     if in_control {
         let error = (p - setpoint).norm();
@@ -227,18 +235,30 @@ mod tests {
         assert_eq!(check(&ok, &here, &fence, &c, true, now), Ok(()));
 
         let outside_sp = Point3::new(2.5, 0.0, -1.2);
-        assert!(matches!(check(&ok, &outside_sp, &fence, &c, true, now), Err(Abort::SetpointOutsideFence { .. })));
+        assert!(matches!(
+            check(&ok, &outside_sp, &fence, &c, true, now),
+            Err(Abort::SetpointOutsideFence { .. })
+        ));
 
         // 1.8 m north at 2 m/s north: stops 0.67 m later, beyond the 2 m wall.
-        let fast = state(now, Point3::new(1.8, 0.0, -1.2), Vector3::new(2.0, 0.0, 0.0));
+        let fast = state(
+            now,
+            Point3::new(1.8, 0.0, -1.2),
+            Vector3::new(2.0, 0.0, 0.0),
+        );
         let sp = Point3::new(1.8, 0.0, -1.2);
         match check(&fast, &sp, &fence, &c, true, now) {
-            Err(Abort::StoppingPointOutsideFence { by_m, .. }) => assert!((by_m - (1.8 + 4.0 / 6.0 - 2.0)).abs() < 1e-9),
+            Err(Abort::StoppingPointOutsideFence { by_m, .. }) => {
+                assert!((by_m - (1.8 + 4.0 / 6.0 - 2.0)).abs() < 1e-9)
+            }
             other => panic!("{other:?}"),
         }
 
         let far = state(now, Point3::new(0.8, 0.0, -1.2), Vector3::zeros());
-        assert!(matches!(check(&far, &here, &fence, &c, true, now), Err(Abort::TrackingError { .. })));
+        assert!(matches!(
+            check(&far, &here, &fence, &c, true, now),
+            Err(Abort::TrackingError { .. })
+        ));
         // Before offboard is ours, tracking is not judged.
         assert_eq!(check(&far, &here, &fence, &c, false, now), Ok(()));
 
@@ -249,10 +269,16 @@ mod tests {
 
         let mut lost = ok.clone();
         lost.link_lost = true;
-        assert_eq!(check(&lost, &here, &fence, &c, true, now), Err(Abort::LinkLost));
+        assert_eq!(
+            check(&lost, &here, &fence, &c, true, now),
+            Err(Abort::LinkLost)
+        );
 
         let later = now + Duration::from_secs(1);
-        assert!(matches!(check(&ok, &here, &fence, &c, true, later), Err(Abort::TelemetryStale { age: Some(_) })));
+        assert!(matches!(
+            check(&ok, &here, &fence, &c, true, later),
+            Err(Abort::TelemetryStale { age: Some(_) })
+        ));
 
         let mut low = ok.clone();
         low.battery = Some(Stamped {
@@ -264,6 +290,9 @@ mod tests {
             at: now,
             time_boot_ms: None,
         });
-        assert!(matches!(check(&low, &here, &fence, &c, true, now), Err(Abort::BatteryLow { .. })));
+        assert!(matches!(
+            check(&low, &here, &fence, &c, true, now),
+            Err(Abort::BatteryLow { .. })
+        ));
     }
 }

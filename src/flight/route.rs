@@ -6,7 +6,7 @@ use std::fmt;
 
 use nalgebra::{Point3, Vector3};
 
-use super::script::{Frame, FlightScript, StepSpec};
+use super::script::{FlightScript, Frame, StepSpec};
 use crate::fence::{FenceVerdict, Geofence};
 use crate::kineme::KinemeSpec;
 use crate::plan::{plan, PlanRequest};
@@ -83,7 +83,9 @@ impl Segment {
     /// Smallest clearance to the fence [m], when proved inside.
     pub fn clearance_m(&self) -> Option<f64> {
         match self.fence {
-            FenceVerdict::Inside { min_clearance_m, .. } => Some(min_clearance_m),
+            FenceVerdict::Inside {
+                min_clearance_m, ..
+            } => Some(min_clearance_m),
             _ => None,
         }
     }
@@ -113,7 +115,10 @@ impl Route {
 
     /// The first refused segment and its reasons, for the error message.
     pub fn first_failure(&self) -> Option<(&Segment, Vec<String>)> {
-        self.segments.iter().find(|s| !s.ok()).map(|s| (s, s.reasons()))
+        self.segments
+            .iter()
+            .find(|s| !s.ok())
+            .map(|s| (s, s.reasons()))
     }
 }
 
@@ -182,7 +187,13 @@ pub fn transit(from: Point3<f64>, to: Point3<f64>, limits: &VehicleLimits) -> Pi
         .unwrap_or(traj)
 }
 
-fn checked(step: usize, kind: SegmentKind, trajectory: PiecewisePoly, limits: &VehicleLimits, fence: &Geofence) -> Segment {
+fn checked(
+    step: usize,
+    kind: SegmentKind,
+    trajectory: PiecewisePoly,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> Segment {
     let feasibility = feasibility::check(&trajectory, limits, feasibility::gravity_ned());
     let verdict = fence.check_trajectory(&trajectory, fence.margin_m());
     Segment {
@@ -216,7 +227,12 @@ fn point_verdict(fence: &Geofence, p: Point3<f64>, at_s: f64) -> FenceVerdict {
 
 /// Plans every step from `start` (LOCAL_NED: the ground point for a takeoff start, the hover
 /// point otherwise).
-pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLimits, fence: &Geofence) -> Route {
+pub fn plan_route(
+    script: &FlightScript,
+    start: Point3<f64>,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> Route {
     let origin = match script.flight.frame {
         Frame::Start => start.coords,
         Frame::LocalNed => Vector3::zeros(),
@@ -228,7 +244,13 @@ pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLim
         match step {
             StepSpec::Takeoff { alt_m } => {
                 let top = start - Vector3::z() * *alt_m;
-                let mut seg = checked(n, SegmentKind::Takeoff, transit(here, top, limits), limits, fence);
+                let mut seg = checked(
+                    n,
+                    SegmentKind::Takeoff,
+                    transit(here, top, limits),
+                    limits,
+                    fence,
+                );
                 // The autopilot flies the takeoff from the floor, which is the fence's own edge:
                 // what the companion must prove is the hover point it starts streaming from.
                 seg.fence = point_verdict(fence, top, seg.trajectory.duration());
@@ -237,11 +259,23 @@ pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLim
             }
             StepSpec::Goto { pos_m } => {
                 let target = Point3::from(Vector3::from(*pos_m) + origin);
-                segments.push(checked(n, SegmentKind::Transit, transit(here, target, limits), limits, fence));
+                segments.push(checked(
+                    n,
+                    SegmentKind::Transit,
+                    transit(here, target, limits),
+                    limits,
+                    fence,
+                ));
                 here = target;
             }
             StepSpec::Hover { duration_s } => {
-                segments.push(checked(n, SegmentKind::Hover, hover(here, *duration_s), limits, fence));
+                segments.push(checked(
+                    n,
+                    SegmentKind::Hover,
+                    hover(here, *duration_s),
+                    limits,
+                    fence,
+                ));
             }
             StepSpec::Kineme {
                 shape,
@@ -252,8 +286,15 @@ pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLim
                 centre_m,
             } => {
                 let spec_at = |centre: Point3<f64>| {
-                    KinemeSpec::new(*shape, *size_m, (*normal).into(), angle_deg.to_radians(), *duration_s, centre)
-                        .expect("validated with the script")
+                    KinemeSpec::new(
+                        *shape,
+                        *size_m,
+                        (*normal).into(),
+                        angle_deg.to_radians(),
+                        *duration_s,
+                        centre,
+                    )
+                    .expect("validated with the script")
                 };
                 let spec = match centre_m {
                     Some(c) => spec_at(Point3::from(Vector3::from(*c) + origin)),
@@ -265,7 +306,13 @@ pub fn plan_route(script: &FlightScript, start: Point3<f64>, limits: &VehicleLim
                 };
                 let entry = spec.waypoints()[0];
                 if (entry - here).norm() > 1e-6 {
-                    segments.push(checked(n, SegmentKind::Transit, transit(here, entry, limits), limits, fence));
+                    segments.push(checked(
+                        n,
+                        SegmentKind::Transit,
+                        transit(here, entry, limits),
+                        limits,
+                        fence,
+                    ));
                 }
                 let report = plan(&PlanRequest {
                     spec: spec.clone(),
@@ -304,7 +351,8 @@ mod tests {
     }
 
     fn script(steps: &str) -> FlightScript {
-        let text = format!("[flight]\nname = \"t\"\n[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n{steps}");
+        let text =
+            format!("[flight]\nname = \"t\"\n[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n{steps}");
         FlightScript::from_toml_str(&text, "t.toml", PathBuf::from(".")).unwrap()
     }
 
@@ -332,15 +380,25 @@ mod tests {
         let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
         assert!(!route.ok());
         let (seg, reasons) = route.first_failure().unwrap();
-        assert!(matches!(seg.kind, SegmentKind::Kineme(_)) || matches!(seg.kind, SegmentKind::Transit));
-        assert!(reasons.iter().any(|r| r.contains("leaves the fence")), "{reasons:?}");
+        assert!(
+            matches!(seg.kind, SegmentKind::Kineme(_)) || matches!(seg.kind, SegmentKind::Transit)
+        );
+        assert!(
+            reasons.iter().any(|r| r.contains("leaves the fence")),
+            "{reasons:?}"
+        );
     }
 
     #[test]
     fn frame_start_shifts_everything_with_the_start_point() {
         let s = script("[[step]]\ntype = \"goto\"\npos_m = [0.5, 0.5, -1.0]\n");
         let a = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
-        let b = plan_route(&s, Point3::new(0.1, -0.2, 0.2), &VehicleLimits::default_quad(), &lab());
+        let b = plan_route(
+            &s,
+            Point3::new(0.1, -0.2, 0.2),
+            &VehicleLimits::default_quad(),
+            &lab(),
+        );
         let end = |r: &Route| r.segments.last().unwrap().trajectory.eval(1e9, 0);
         assert!((end(&b) - end(&a) - Vector3::new(0.1, -0.2, 0.2)).norm() < 1e-9);
     }

@@ -236,18 +236,28 @@ impl FlightScript {
     fn validate(&self) -> Result<(), String> {
         let f = &self.flight;
         if !(f.tracking_error_max_m > 0.0) {
-            return Err(format!("flight.tracking_error_max_m must be positive, got {}", f.tracking_error_max_m));
+            return Err(format!(
+                "flight.tracking_error_max_m must be positive, got {}",
+                f.tracking_error_max_m
+            ));
         }
         if !(0.0..100.0).contains(&f.battery_min_pct) {
-            return Err(format!("flight.battery_min_pct must be in [0, 100), got {}", f.battery_min_pct));
+            return Err(format!(
+                "flight.battery_min_pct must be in [0, 100), got {}",
+                f.battery_min_pct
+            ));
         }
         if self.steps.is_empty() {
             return Err("a script needs at least one [[step]]".into());
         }
         let starts_with_takeoff = matches!(self.steps[0], StepSpec::Takeoff { .. });
         match (f.start, starts_with_takeoff) {
-            (Start::Takeoff, false) => return Err("start = \"takeoff\" needs a takeoff as step 1".into()),
-            (Start::Hover, true) => return Err("start = \"hover\" cannot begin with a takeoff step".into()),
+            (Start::Takeoff, false) => {
+                return Err("start = \"takeoff\" needs a takeoff as step 1".into())
+            }
+            (Start::Hover, true) => {
+                return Err("start = \"hover\" cannot begin with a takeoff step".into())
+            }
             _ => {}
         }
         let last = self.steps.len() - 1;
@@ -263,8 +273,12 @@ impl FlightScript {
                         return bad(format!("takeoff alt_m must be above 0.2 m, got {alt_m}"));
                     }
                 }
-                StepSpec::Hover { duration_s } if !(*duration_s > 0.0 && duration_s.is_finite()) => {
-                    return bad(format!("hover duration_s must be positive, got {duration_s}"));
+                StepSpec::Hover { duration_s }
+                    if !(*duration_s > 0.0 && duration_s.is_finite()) =>
+                {
+                    return bad(format!(
+                        "hover duration_s must be positive, got {duration_s}"
+                    ));
                 }
                 StepSpec::Goto { pos_m } if !pos_m.iter().all(|v| v.is_finite()) => {
                     return bad("goto pos_m must be finite".into());
@@ -346,12 +360,26 @@ duration_s = 2
     #[test]
     fn mistakes_are_named() {
         let cases = [
-            (GOOD.replace("alt_m = 1.2", "alt_m = 1.2\nspeed = 3"), "speed"),
-            (GOOD.replace("shape = \"square\"", "shape = \"hexagon\""), "hexagon"),
+            (
+                GOOD.replace("alt_m = 1.2", "alt_m = 1.2\nspeed = 3"),
+                "speed",
+            ),
+            (
+                GOOD.replace("shape = \"square\"", "shape = \"hexagon\""),
+                "hexagon",
+            ),
             (GOOD.replace("size_m = 0.6", "size_m = -0.6"), "step 2"),
             (GOOD.replace("duration_s = 2", "duration_s = 0"), "step 3"),
-            (GOOD.replace("[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n", ""), "takeoff"),
-            (format!("{GOOD}[[step]]\ntype = \"land\"\n[[step]]\ntype = \"hover\"\nduration_s = 1\n"), "last step"),
+            (
+                GOOD.replace("[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n", ""),
+                "takeoff",
+            ),
+            (
+                format!(
+                    "{GOOD}[[step]]\ntype = \"land\"\n[[step]]\ntype = \"hover\"\nduration_s = 1\n"
+                ),
+                "last step",
+            ),
         ];
         for (text, needle) in cases {
             let e = parse(&text).unwrap_err().to_string();

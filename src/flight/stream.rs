@@ -198,7 +198,14 @@ async fn run(
         let verdict = if *cfg.interrupt.borrow() {
             Err(Abort::Interrupted)
         } else {
-            monitor::check(&state, &sp.position_m, &cfg.fence, &cfg.monitor, *in_control.borrow(), now)
+            monitor::check(
+                &state,
+                &sp.position_m,
+                &cfg.fence,
+                &cfg.monitor,
+                *in_control.borrow(),
+                now,
+            )
         };
         if let Err(abort) = verdict {
             let hands_off = abort.hands_off();
@@ -207,7 +214,11 @@ async fn run(
                 break;
             }
             // Hover at the last setpoint that passed every check (it was inside the fence).
-            hovering_at = Some(last_sp.map_or(state_position(&state).unwrap_or(sp.position_m), |s| s.position_m));
+            hovering_at = Some(
+                last_sp.map_or(state_position(&state).unwrap_or(sp.position_m), |s| {
+                    s.position_m
+                }),
+            );
             continue;
         }
         if cfg.vehicle.send_setpoint(&sp).await.is_ok() {

@@ -306,9 +306,21 @@ fn max_norm(points: &[Vector3<f64>], offset: Vector3<f64>) -> f64 {
 fn thrust_lower_bound(piece: &Piece, t0: f64, t1: f64, g: Vector3<f64>) -> f64 {
     let up = -g.normalize();
     let f: Vec<Vector3<f64>> = piece.bernstein(2, t0, t1).iter().map(|a| a - g).collect();
-    let lo = f.iter().fold(Vector3::repeat(f64::INFINITY), |m, v| m.inf(v));
-    let hi = f.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |m, v| m.sup(v));
-    let gap = Vector3::from_fn(|i, _| if lo[i] > 0.0 { lo[i] } else if hi[i] < 0.0 { -hi[i] } else { 0.0 });
+    let lo = f
+        .iter()
+        .fold(Vector3::repeat(f64::INFINITY), |m, v| m.inf(v));
+    let hi = f
+        .iter()
+        .fold(Vector3::repeat(f64::NEG_INFINITY), |m, v| m.sup(v));
+    let gap = Vector3::from_fn(|i, _| {
+        if lo[i] > 0.0 {
+            lo[i]
+        } else if hi[i] < 0.0 {
+            -hi[i]
+        } else {
+            0.0
+        }
+    });
     let up_min = f.iter().map(|v| v.dot(&up)).fold(f64::INFINITY, f64::min);
     gap.norm().max(up_min).max(0.0)
 }
