@@ -140,10 +140,10 @@ fn assert_all_setpoints_inside(tlog: &Path, fence: &Geofence) {
 }
 
 /// Waits until the companion has streamed in offboard for about `seconds` (the pre-stream is
-/// 1.2 s at 20 Hz; ArduPilot is in GUIDED already during its takeoff, so the mode alone says
+/// 2 s at 20 Hz; ArduPilot is in GUIDED already during its takeoff, so the mode alone says
 /// nothing).
 async fn in_offboard_for(sim: &SimHandle, seconds: f64) {
-    let count = ((1.2 + seconds) * 20.0) as u64;
+    let count = ((2.0 + seconds) * 20.0) as u64;
     sim.wait_for(Duration::from_secs(30), |t| {
         t.mode == FlightMode::Offboard && t.setpoints_received >= count
     })

@@ -182,13 +182,18 @@ async fn signing_required_drops_unsigned_and_wrongly_signed_frames() {
         let mut c = companion_config(&sim);
         c.command.attempts = 2;
         c.command.ack_timeout = Duration::from_millis(150);
-        let v = Vehicle::connect(c).await;
-        // connect() requests message intervals; they time out because the sim drops them.
+        // connect() succeeds (it only listens; its rate requests are dropped, which it logs), but
+        // every command it sends is dropped by the sim and times out.
+        let v = Vehicle::connect(c)
+            .await
+            .expect("hears the signed autopilot");
+        let armed = v.arm().await;
         assert!(
-            matches!(v, Err(VehicleError::Command(CommandError::TimedOut { .. }))),
-            "{v:?}"
+            matches!(armed, Err(CommandError::TimedOut { .. })),
+            "{armed:?}"
         );
         assert!(sim.link_stats().rx.unsigned_dropped > 0);
+        drop(v);
 
         // The wrong key: the companion drops the autopilot's frames, the sim drops the companion's.
         let mut c = companion_config(&sim);

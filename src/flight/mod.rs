@@ -6,8 +6,8 @@
 //!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors.
 //! 2. Check the autopilot's parameters against the firmware file (refuse or warn by policy).
 //! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
-//! 4. Stream hold setpoints for over a second, then request OFFBOARD / GUIDED and confirm it from
-//!    the heartbeat (PX4 refuses offboard without a setpoint stream).
+//! 4. Stream hold setpoints for 2 s, then request OFFBOARD / GUIDED and confirm it from the
+//!    heartbeat (PX4 refuses offboard without a setpoint stream); one retry after 2 s more.
 //! 5. Fly each segment, re-anchored on the vehicle's actual position at its start, with the
 //!    monitors checked every tick ([`monitor`]).
 //! 6. End in a hold or a landing. An abort hovers, then runs the configured action; a pilot who
@@ -342,13 +342,19 @@ pub async fn fly(
         },
         hover_point,
     );
-    // PX4 accepts OFFBOARD only after about a second of setpoints.
-    tokio::time::sleep(Duration::from_millis(1200)).await;
-    let early_abort = streamer.status.borrow().abort.clone();
-    let offboard = match early_abort {
-        Some(a) => Err(a),
-        None => Ok(vehicle.set_mode_offboard().await),
-    };
+    // PX4 accepts OFFBOARD only after about a second of setpoints: stream 2 s first, and on a
+    // refusal once more (a loaded link or CPU can starve the first second).
+    let mut offboard = Ok(Ok(()));
+    for _attempt in 0..2 {
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        offboard = match streamer.status.borrow().abort.clone() {
+            Some(a) => Err(a),
+            None => Ok(vehicle.set_mode_offboard().await),
+        };
+        if !matches!(offboard, Ok(Err(_))) {
+            break;
+        }
+    }
     match offboard {
         Ok(Ok(())) => {}
         Ok(Err(source)) => {
