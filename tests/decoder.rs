@@ -241,16 +241,16 @@ fn messy_stream() -> Vec<PoseSample> {
     while t < 125.0 {
         if !(108.0..110.0).contains(&t) {
             let mut x = sample(t);
-            if k % 7 == 0 {
+            if k.is_multiple_of(7) {
                 for q in &mut x.quat_wxyz {
                     *q *= 3.0; // not normalised
                 }
             }
             s.push(x);
-            if k % 11 == 0 {
+            if k.is_multiple_of(11) {
                 s.push(sample(t + 0.0002)); // duplicate of the same instant
             }
-            if k % 13 == 0 {
+            if k.is_multiple_of(13) {
                 s.push(PoseSample::new(
                     t + 0.001,
                     [f64::NAN, 0.0, 0.0],

@@ -228,7 +228,7 @@ async fn a_gust_towards_the_fence_aborts_before_the_vehicle_leaves_it() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
         // Hover 1.2 m from the north wall; a gust pushes north.
-        let text = SHORT.replace("duration_s = 5\n", "duration_s = 5\n").replace(
+        let text = SHORT.replace(
             "[[step]]\ntype = \"hover\"\nduration_s = 1\n[[step]]\ntype = \"kineme\"",
             "[[step]]\ntype = \"goto\"\npos_m = [0.8, 0, -1.0]\n[[step]]\ntype = \"hover\"\nduration_s = 8\n[[step]]\ntype = \"kineme\"",
         );
@@ -341,7 +341,7 @@ async fn twenty_percent_loss_and_fifty_ms_latency_still_fly_the_script() {
             let run = start(
                 Flavour::Px4,
                 Faults {
-                    link: link.clone(),
+                    link,
                     ..Faults::default()
                 },
             )

@@ -135,7 +135,7 @@ pub fn write_shard(
         serde_json::to_value(metadata).expect("serialisable"),
     );
     let mut json = serde_json::to_string(&header).expect("serialisable");
-    while json.len() % 8 != 0 {
+    while !json.len().is_multiple_of(8) {
         json.push(' ');
     }
     let io_err = |source| DatasetError::Io {

@@ -228,7 +228,7 @@ impl Decoder {
     pub fn infer(&mut self, poses: &[f32]) -> Result<Outputs, DecoderError> {
         let w = self.info.window;
         let per = w * POSE_DIM;
-        if poses.is_empty() || poses.len() % per != 0 {
+        if poses.is_empty() || !poses.len().is_multiple_of(per) {
             return Err(DecoderError::BadInput {
                 len: poses.len(),
                 per,

@@ -235,7 +235,7 @@ impl FlightScript {
 
     fn validate(&self) -> Result<(), String> {
         let f = &self.flight;
-        if !(f.tracking_error_max_m > 0.0) {
+        if f.tracking_error_max_m.is_nan() || f.tracking_error_max_m <= 0.0 {
             return Err(format!(
                 "flight.tracking_error_max_m must be positive, got {}",
                 f.tracking_error_max_m
