@@ -244,13 +244,9 @@ async fn start_flight(
                 action: "arm",
                 source: VehicleError::Command(e),
             })?;
-            vehicle
-                .takeoff(alt)
-                .await
-                .map_err(|source| FlightError::Vehicle {
-                    action: "takeoff",
-                    source,
-                })?;
+            // Judge the takeoff by the telemetry, not the ack: on a lossy link a retried takeoff
+            // can be refused ("already taking off") while the first one is climbing.
+            let takeoff = vehicle.takeoff(alt).await;
             let arrived = vehicle
                 .wait_for(wait, |s| {
                     s.position.as_ref().is_some_and(|p| {
@@ -259,10 +255,19 @@ async fn start_flight(
                     })
                 })
                 .await;
-            if arrived.is_none() {
-                return Err(FlightError::BadStart(format!(
-                    "takeoff did not reach {alt:.2} m within {wait:?}"
-                )));
+            match (arrived, takeoff) {
+                (Some(_), _) => {}
+                (None, Err(source)) => {
+                    return Err(FlightError::Vehicle {
+                        action: "takeoff",
+                        source,
+                    })
+                }
+                (None, Ok(())) => {
+                    return Err(FlightError::BadStart(format!(
+                        "takeoff did not reach {alt:.2} m within {wait:?}"
+                    )));
+                }
             }
         }
     }

@@ -310,11 +310,14 @@ impl Vehicle {
 
     /// A parameter client for the autopilot.
     pub fn params(&self) -> ParamClient {
-        ParamClient::new(
+        let mut client = ParamClient::new(
             self.link.clone(),
             self.target,
             self.autopilot.param_encoding(),
-        )
+        );
+        // The same retry budget as commands: whoever sized it for a lossy link meant both.
+        client.attempts = self.command_cfg.attempts;
+        client
     }
 
     /// Arm (pre-arm checks run on the autopilot; a refusal is [`CommandError::Denied`] or similar).
