@@ -18,12 +18,15 @@
 pub mod bench;
 pub mod dataset;
 pub mod decoder;
+pub mod demo;
 pub mod eval;
 pub mod fence;
+pub mod frames;
 pub mod flight;
 pub mod kineme;
 pub mod mav;
 pub mod plan;
 pub mod plot;
+pub mod receiver;
 pub mod sim;
 pub mod traj;

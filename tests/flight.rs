@@ -87,6 +87,7 @@ async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError>
     let opts = FlyOptions {
         interrupt: run.interrupt.subscribe(),
         takeoff_timeout: Duration::from_secs(20),
+        progress: None,
     };
     fly(
         run.vehicle.clone(),

@@ -25,7 +25,7 @@ pub struct BackendArgs {
 }
 
 impl BackendArgs {
-    fn choice(&self) -> BackendChoice {
+    pub fn choice(&self) -> BackendChoice {
         match (&self.onnxruntime, self.tract) {
             (_, true) => BackendChoice::Tract,
             (Some(p), false) => BackendChoice::OnnxRuntime(Some(p.clone())),

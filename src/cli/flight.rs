@@ -137,6 +137,7 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
     let opts = FlyOptions {
         interrupt,
         takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
+        progress: None,
     };
     let summary = flight_lib::fly(vehicle, &script, &limits, &fence, opts).await?;
     print!("{}", summary.route);

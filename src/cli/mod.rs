@@ -6,6 +6,7 @@ pub mod decode;
 pub mod flight;
 pub mod mav;
 pub mod plan;
+pub mod receive;
 
 use std::process::ExitCode;
 
@@ -44,6 +45,14 @@ pub enum Command {
     Decode(Box<decode::DecodeArgs>),
     /// Evaluate a model on a dataset: the paper's metrics, PCA baseline, heatmaps, offsets.
     Eval(Box<decode::EvalArgs>),
+    /// Listen for a neighbour's poses (MAVLink ODOMETRY, UDP JSON lines or a replay file) and
+    /// print the messages it flies, decoded live by the ONNX model.
+    Listen(Box<receive::ListenArgs>),
+    /// Two (or more) simulated drones on loopback: one flies codebook messages with the real
+    /// `fly` path, the others observe it through the camera model and decode it with `listen`.
+    ///
+    /// Exit status: 0 every message decoded exactly by every receiver, 2 otherwise, 1 on errors.
+    Demo(Box<receive::DemoArgs>),
     /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
     Sim(Box<mav::SimArgs>),
     /// Check or apply an autopilot parameter file.
@@ -62,6 +71,8 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Dataset(a) => dataset::run_dataset(&a),
         Command::Decode(a) => decode::run_decode(&a),
         Command::Eval(a) => decode::run_eval(&a),
+        Command::Listen(a) => receive::run_listen(*a).await,
+        Command::Demo(a) => receive::run_demo(*a).await,
         Command::Sim(a) => mav::run_sim(*a).await,
         Command::Params(a) => mav::run_params(a).await,
         Command::BenchMinsnap(a) => plan::run_bench_minsnap(&a),

@@ -19,7 +19,7 @@ use super::config::NoiseSection;
 
 /// An observed pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Observed {
+pub struct Observed {
     /// Position, observer frame [m].
     pub pos: Vector3<f64>,
     /// Orientation, body → observer.
@@ -50,37 +50,47 @@ pub(crate) fn observe<R: Rng>(
     out: &mut Vec<Observed>,
 ) {
     out.clear();
-    let deg = std::f64::consts::PI / 180.0;
-    for (i, t) in truth.iter().enumerate() {
-        // Draw every random number for every frame so that the stream does not depend on outcomes.
-        let n = normal3(rng);
-        let xi = normal3(rng);
-        let u_drop: f64 = rng.random();
-        let u_out: f64 = rng.random();
-        let o = normal3(rng);
-        if i > 0 && u_drop < cfg.dropout_prob {
-            let last = out[i - 1];
-            out.push(last);
-            continue;
-        }
-        let d = t.pos.norm();
-        let (s_dep, s_lat) = position_sigmas(cfg, d);
-        let los = if d > 1e-9 { t.pos / d } else { Vector3::z() };
-        let helper = if los.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let e1 = los.cross(&helper).normalize();
-        let e2 = los.cross(&e1);
-        let mut pos = t.pos + los * (s_dep * n.x) + e1 * (s_lat * n.y) + e2 * (s_lat * n.z);
-        if u_out < cfg.outlier_prob {
-            pos += o * (cfg.outlier_sigma_per_m * d);
-        }
-        let s_rot = (cfg.rotation_sigma_deg + cfg.rotation_sigma_per_m_deg * d) * deg;
-        let rot = Rotation3::new(xi * s_rot) * t.rot;
-        out.push(Observed { pos, rot });
+    for t in truth {
+        let o = observe_frame(rng, cfg, t, out.last());
+        out.push(o);
     }
+}
+
+/// Observes one frame; `last` is the previous output (a dropout repeats it; none on the first
+/// frame). Every random number is drawn for every frame, so the stream does not depend on
+/// outcomes.
+pub(crate) fn observe_frame<R: Rng>(
+    rng: &mut R,
+    cfg: &NoiseSection,
+    t: &Observed,
+    last: Option<&Observed>,
+) -> Observed {
+    let deg = std::f64::consts::PI / 180.0;
+    let n = normal3(rng);
+    let xi = normal3(rng);
+    let u_drop: f64 = rng.random();
+    let u_out: f64 = rng.random();
+    let o = normal3(rng);
+    if let Some(last) = last.filter(|_| u_drop < cfg.dropout_prob) {
+        return *last;
+    }
+    let d = t.pos.norm();
+    let (s_dep, s_lat) = position_sigmas(cfg, d);
+    let los = if d > 1e-9 { t.pos / d } else { Vector3::z() };
+    let helper = if los.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let e1 = los.cross(&helper).normalize();
+    let e2 = los.cross(&e1);
+    let mut pos = t.pos + los * (s_dep * n.x) + e1 * (s_lat * n.y) + e2 * (s_lat * n.z);
+    if u_out < cfg.outlier_prob {
+        pos += o * (cfg.outlier_sigma_per_m * d);
+    }
+    let s_rot = (cfg.rotation_sigma_deg + cfg.rotation_sigma_per_m_deg * d) * deg;
+    let rot = Rotation3::new(xi * s_rot) * t.rot;
+    Observed { pos, rot }
 }
 
 #[cfg(test)]

@@ -325,94 +325,131 @@ struct JsonPose {
     q: [Option<f64>; 4],
 }
 
+/// The text format of a pose file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseFormat {
+    /// `t,x,y,z,qw,qx,qy,qz`.
+    Csv,
+    /// `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` per line.
+    JsonLines,
+}
+
+impl PoseFormat {
+    /// By the extension (`.csv`; `.jsonl`, `.ndjson`, `.json`), else by the first non-blank
+    /// character of the text.
+    pub fn detect(path: &Path, text: &str) -> Self {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        match ext.as_str() {
+            "csv" => PoseFormat::Csv,
+            "jsonl" | "ndjson" | "json" => PoseFormat::JsonLines,
+            _ if text.trim_start().starts_with('{') => PoseFormat::JsonLines,
+            _ => PoseFormat::Csv,
+        }
+    }
+}
+
 /// Reads a pose file (CSV or JSON lines, see the module docs).
 pub fn read_pose_file(path: &Path) -> Result<Vec<PoseSample>, ReadError> {
     let text = std::fs::read_to_string(path).map_err(|source| ReadError::Io {
         path: path.display().to_string(),
         source,
     })?;
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    let json = match ext.as_str() {
-        "csv" => false,
-        "jsonl" | "ndjson" | "json" => true,
-        _ => text.trim_start().starts_with('{'),
-    };
     let name = path.display().to_string();
-    if json {
-        parse_json_lines(&text, &name)
-    } else {
-        parse_csv(&text, &name)
+    match PoseFormat::detect(path, &text) {
+        PoseFormat::JsonLines => parse_json_lines(&text, &name),
+        PoseFormat::Csv => parse_csv(&text, &name),
     }
+}
+
+/// CSV header of a pose file.
+const CSV_HEADER: [&str; 8] = ["t", "x", "y", "z", "qw", "qx", "qy", "qz"];
+
+/// One CSV line: `Ok(None)` for a blank line, a `#` comment or the header (accepted only as the
+/// first line, `first`), else a sample or what is wrong with the line.
+pub fn parse_csv_line(line: &str, first: bool) -> Result<Option<PoseSample>, String> {
+    let line = line.trim();
+    if line.is_empty() || line.starts_with('#') {
+        return Ok(None);
+    }
+    let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+    if first && cells.first().is_some_and(|c| c.eq_ignore_ascii_case("t")) {
+        let ok = cells.len() == 8
+            && cells
+                .iter()
+                .zip(CSV_HEADER)
+                .all(|(c, w)| c.eq_ignore_ascii_case(w));
+        return if ok {
+            Ok(None)
+        } else {
+            Err(format!("header must be {}", CSV_HEADER.join(",")))
+        };
+    }
+    if cells.len() != 8 {
+        return Err(format!(
+            "expected 8 columns t,x,y,z,qw,qx,qy,qz, got {}",
+            cells.len()
+        ));
+    }
+    let mut v = [0f64; 8];
+    for (k, c) in cells.iter().enumerate() {
+        v[k] = c
+            .parse::<f64>()
+            .map_err(|_| format!("column {}: `{c}` is not a number", k + 1))?;
+    }
+    Ok(Some(PoseSample::new(
+        v[0],
+        [v[1], v[2], v[3]],
+        [v[4], v[5], v[6], v[7]],
+    )))
+}
+
+/// One JSON line `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` (`null` reads as NaN): `Ok(None)` for a
+/// blank line.
+pub fn parse_json_line(line: &str) -> Result<Option<PoseSample>, String> {
+    let line = line.trim();
+    if line.is_empty() {
+        return Ok(None);
+    }
+    let j: JsonPose = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    let f = |x: Option<f64>| x.unwrap_or(f64::NAN);
+    Ok(Some(PoseSample::new(f(j.t), j.p.map(f), j.q.map(f))))
+}
+
+/// Parses a whole text with a line parser; the first bad line is the error.
+fn parse_lines(
+    text: &str,
+    name: &str,
+    mut parse: impl FnMut(&str, bool) -> Result<Option<PoseSample>, String>,
+) -> Result<Vec<PoseSample>, ReadError> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        match parse(line, out.is_empty()) {
+            Ok(Some(s)) => out.push(s),
+            Ok(None) => {}
+            Err(problem) => {
+                return Err(ReadError::Parse {
+                    path: name.to_string(),
+                    line: i + 1,
+                    problem,
+                })
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Parses CSV `t,x,y,z,qw,qx,qy,qz` (optional header; `#` comments; `nan` allowed).
 pub fn parse_csv(text: &str, name: &str) -> Result<Vec<PoseSample>, ReadError> {
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
-        let err = |problem: String| ReadError::Parse {
-            path: name.to_string(),
-            line: i + 1,
-            problem,
-        };
-        if out.is_empty() && cells.first().is_some_and(|c| c.eq_ignore_ascii_case("t")) {
-            let want = ["t", "x", "y", "z", "qw", "qx", "qy", "qz"];
-            if cells.len() != 8
-                || !cells
-                    .iter()
-                    .zip(want)
-                    .all(|(c, w)| c.eq_ignore_ascii_case(w))
-            {
-                return Err(err(format!("header must be {}", want.join(","))));
-            }
-            continue;
-        }
-        if cells.len() != 8 {
-            return Err(err(format!(
-                "expected 8 columns t,x,y,z,qw,qx,qy,qz, got {}",
-                cells.len()
-            )));
-        }
-        let mut v = [0f64; 8];
-        for (k, c) in cells.iter().enumerate() {
-            v[k] = c
-                .parse::<f64>()
-                .map_err(|_| err(format!("column {}: `{c}` is not a number", k + 1)))?;
-        }
-        out.push(PoseSample::new(
-            v[0],
-            [v[1], v[2], v[3]],
-            [v[4], v[5], v[6], v[7]],
-        ));
-    }
-    Ok(out)
+    parse_lines(text, name, parse_csv_line)
 }
 
 /// Parses JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` (`null` reads as NaN).
 pub fn parse_json_lines(text: &str, name: &str) -> Result<Vec<PoseSample>, ReadError> {
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() {
-            continue;
-        }
-        let j: JsonPose = serde_json::from_str(line).map_err(|e| ReadError::Parse {
-            path: name.to_string(),
-            line: i + 1,
-            problem: e.to_string(),
-        })?;
-        let f = |x: Option<f64>| x.unwrap_or(f64::NAN);
-        out.push(PoseSample::new(f(j.t), j.p.map(f), j.q.map(f)));
-    }
-    Ok(out)
+    parse_lines(text, name, |line, _| parse_json_line(line))
 }
 
 #[cfg(test)]

@@ -24,7 +24,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use nalgebra::Point3;
-use tokio::sync::watch;
+use tokio::sync::{mpsc, watch};
 use tokio::time::{timeout, Instant};
 
 use crate::fence::Geofence;
@@ -174,6 +174,23 @@ pub struct FlyOptions {
     pub interrupt: watch::Receiver<bool>,
     /// How long the autopilot's takeoff may take.
     pub takeoff_timeout: Duration,
+    /// Where to report each segment flown to its end (the demo times its kinemes with it).
+    pub progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
+}
+
+/// A segment streamed to its end.
+#[derive(Debug, Clone)]
+pub struct SegmentFlown {
+    /// Index in the route.
+    pub index: usize,
+    /// Script step (1-based).
+    pub step: usize,
+    /// What it was.
+    pub kind: SegmentKind,
+    /// When its trajectory was handed to the streamer.
+    pub started: Instant,
+    /// When the streamer reported its end.
+    pub ended: Instant,
 }
 
 async fn wait_position(vehicle: &Vehicle, within: Duration) -> Result<Point3<f64>, FlightError> {
@@ -352,7 +369,9 @@ pub async fn fly(
     let mut offboard = Ok(Ok(()));
     for _attempt in 0..2 {
         tokio::time::sleep(Duration::from_secs(2)).await;
-        offboard = match streamer.status.borrow().abort.clone() {
+        // The status borrow must end before the await: holding it would block the streamer.
+        let abort = streamer.status.borrow().abort.clone();
+        offboard = match abort {
             Some(a) => Err(a),
             None => Ok(vehicle.set_mode_offboard().await),
         };
@@ -404,12 +423,24 @@ pub async fn fly(
             );
             seg.trajectory.clone()
         };
+        let started = Instant::now();
         let _ = streamer.target.send(Target::Follow {
             id: id as u64,
             trajectory: Arc::new(trajectory),
         });
         match wait_segment(&mut streamer, id as u64).await {
-            Ok(()) => flown += 1,
+            Ok(()) => {
+                flown += 1;
+                if let Some(tx) = &opts.progress {
+                    let _ = tx.send(SegmentFlown {
+                        index: id,
+                        step: seg.step,
+                        kind: seg.kind.clone(),
+                        started,
+                        ended: Instant::now(),
+                    });
+                }
+            }
             Err(abort) if abort.hands_off() => {
                 outcome = Outcome::HandedOff(abort);
                 break;

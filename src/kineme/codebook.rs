@@ -257,6 +257,12 @@ impl Codebook {
         })
     }
 
+    /// The shipped codebook, `configs/codebook.toml`, built into the binary.
+    pub fn embedded() -> Self {
+        Self::from_toml_str(include_str!("../../configs/codebook.toml"), "codebook.toml")
+            .expect("the shipped codebook is valid (tested)")
+    }
+
     /// A checked message.
     pub fn message(
         &self,
@@ -383,8 +389,7 @@ mod tests {
     use super::*;
 
     fn book() -> Codebook {
-        Codebook::from_toml_str(include_str!("../../configs/codebook.toml"), "codebook.toml")
-            .unwrap()
+        Codebook::embedded()
     }
 
     #[test]

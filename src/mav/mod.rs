@@ -68,6 +68,20 @@ pub use mavlink::dialects::ardupilotmega as dialect;
 
 use dialect::{MavCmd, MavModeFlag};
 
+/// A STATUSTEXT of at most 50 bytes (longer text is cut; MAVLink 2 chunking is not used).
+pub fn statustext(severity: dialect::MavSeverity, text: &str) -> MavMessage {
+    let mut t = [0u8; 50];
+    let b = text.as_bytes();
+    let n = b.len().min(50);
+    t[..n].copy_from_slice(&b[..n]);
+    MavMessage::STATUSTEXT(dialect::STATUSTEXT_DATA {
+        severity,
+        text: t.into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
 /// MAV_COMP_ID_ONBOARD_COMPUTER: our component id.
 pub const COMPANION_COMPONENT_ID: u8 = 191;
 /// MAV_COMP_ID_AUTOPILOT1: the autopilot's usual component id.

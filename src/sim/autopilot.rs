@@ -113,19 +113,6 @@ pub struct SimAutopilot {
     boot_ms_offset: f64,
 }
 
-fn statustext(sev: MavSeverity, text: &str) -> MavMessage {
-    let mut t = [0u8; 50];
-    let b = text.as_bytes();
-    let n = b.len().min(50);
-    t[..n].copy_from_slice(&b[..n]);
-    MavMessage::STATUSTEXT(dialect::STATUSTEXT_DATA {
-        severity: sev,
-        text: t.into(),
-        id: 0,
-        chunk_seq: 0,
-    })
-}
-
 fn ack(cmd: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
     MavMessage::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
         command: cmd,
@@ -191,7 +178,7 @@ impl SimAutopilot {
 
     fn event(&mut self, out: &mut Vec<MavMessage>, sev: MavSeverity, text: String) {
         tracing::info!("sim: {text}");
-        out.push(statustext(sev, &text));
+        out.push(crate::mav::statustext(sev, &text));
         Arc::make_mut(&mut self.events).push(text);
     }
 

@@ -54,6 +54,7 @@
 
 pub mod autopilot;
 pub mod dynamics;
+pub mod observer;
 pub mod params;
 
 use std::net::SocketAddr;

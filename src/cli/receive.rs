@@ -1,0 +1,256 @@
+//! `swarmsign listen` (neighbour poses in, messages out) and `swarmsign demo` (two or more
+//! simulated drones on loopback).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
+
+use swarmsign::decoder::{DecodeConfig, Decoder};
+use swarmsign::demo::{self, DemoConfig, Live};
+use swarmsign::kineme::codebook::Codebook;
+use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
+use swarmsign::mav::Flavour;
+use swarmsign::receiver::sources::{self, EstimatorId, Source};
+use swarmsign::receiver::{listen, ListenConfig, Sinks};
+
+use super::decode::BackendArgs;
+
+/// `swarmsign listen`.
+#[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["mavlink", "udp", "replay"])))]
+pub struct ListenArgs {
+    /// Take ODOMETRY (MAV_FRAME_BODY_FRD of this drone) from the pose estimator on this MAVLink
+    /// link, e.g. udpin:0.0.0.0:14560.
+    #[arg(long)]
+    pub mavlink: Option<LinkAddress>,
+    /// The pose estimator's MAVLink system:component ids.
+    #[arg(long, default_value = "1:197")]
+    pub estimator: String,
+    /// Take JSON lines {"t":..,"p":[x,y,z],"q":[w,x,y,z]} (camera frame: x right, y down,
+    /// z forward; m, s) from UDP datagrams on HOST:PORT.
+    #[arg(long)]
+    pub udp: Option<String>,
+    /// Replay a file: CSV t,x,y,z,qw,qx,qy,qz, JSON lines, or a .tlog with ODOMETRY.
+    #[arg(long)]
+    pub replay: Option<PathBuf>,
+    /// With --replay: deliver the poses at the file's own pace.
+    #[arg(long, requires = "replay")]
+    pub realtime: bool,
+    /// The ONNX model.
+    #[arg(long, default_value = "models/trajdecoder.onnx")]
+    pub model: PathBuf,
+    /// The codebook naming the messages (default: the shipped configs/codebook.toml).
+    #[arg(long)]
+    pub codebook: Option<PathBuf>,
+    /// Also send each message as a JSON line to this UDP HOST:PORT.
+    #[arg(long)]
+    pub out_udp: Option<SocketAddr>,
+    /// Also send each message to the autopilot or GCS on this MAVLink link, as a STATUSTEXT and
+    /// a NAMED_VALUE_INT "kineme" (class*100 + level*10 + direction).
+    #[arg(long)]
+    pub notify: Option<LinkAddress>,
+    /// Do not print the messages on stdout.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Seconds between two decoded windows.
+    #[arg(long, default_value_t = 0.5)]
+    pub stride: f64,
+    /// Live poses that arrive later than this many seconds are skipped as stale.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_delay: f64,
+    /// Backend.
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+fn parse_ids(s: &str) -> Result<EstimatorId> {
+    let (a, b) = s
+        .split_once(':')
+        .with_context(|| format!("--estimator {s:?}: expected SYSTEM:COMPONENT, e.g. 1:197"))?;
+    Ok(EstimatorId {
+        system_id: a.trim().parse().with_context(|| format!("--estimator system id {a:?}"))?,
+        component_id: b
+            .trim()
+            .parse()
+            .with_context(|| format!("--estimator component id {b:?}"))?,
+    })
+}
+
+fn ctrl_c() -> watch::Receiver<bool> {
+    let (tx, rx) = watch::channel(false);
+    tokio::spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            let _ = tx.send(true);
+        }
+    });
+    rx
+}
+
+/// Runs `swarmsign listen`.
+pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
+    if !(args.stride > 0.0) {
+        bail!("--stride must be positive, got {}", args.stride);
+    }
+    let estimator = parse_ids(&args.estimator)?;
+    let codebook = match &args.codebook {
+        Some(p) => Codebook::from_file(p)?,
+        None => Codebook::embedded(),
+    };
+    let decoder = Decoder::load(&args.model, args.backend.choice())
+        .with_context(|| format!("loading {}", args.model.display()))?;
+    let source = match (&args.mavlink, &args.udp, &args.replay) {
+        (Some(a), _, _) => Source::Mavlink {
+            address: a.clone(),
+            estimator,
+        },
+        (_, Some(b), _) => Source::Udp { bind: b.clone() },
+        (_, _, Some(p)) => Source::Replay {
+            path: p.clone(),
+            estimator,
+            realtime: args.realtime,
+        },
+        _ => unreachable!("clap requires one source"),
+    };
+    let epoch = Instant::now();
+    let (tx, rx) = mpsc::channel(4096);
+    let running = sources::start(&source, tx, epoch).await?;
+    if let Some(a) = running.local_addr {
+        eprintln!("listening for poses on udp {a}");
+    }
+    let mut sinks = Sinks {
+        stdout: !args.quiet,
+        started: Some(epoch),
+        ..Sinks::default()
+    };
+    if let Some(peer) = args.out_udp {
+        sinks.udp = Some(Sinks::udp_to(peer).await.context("--out-udp socket")?);
+    }
+    if let Some(a) = &args.notify {
+        sinks.mavlink = Some(
+            Link::open(LinkConfig::new(a.clone()))
+                .await
+                .with_context(|| format!("--notify {a}"))?,
+        );
+    }
+    let mut decode = DecodeConfig::default();
+    decode.window.stride_s = args.stride;
+    let cfg = ListenConfig {
+        decode,
+        max_delay_s: args.max_delay,
+        codebook,
+    };
+    let summary = listen(decoder, rx, &sinks, &cfg, ctrl_c()).await?;
+    running.task.abort();
+    eprintln!(
+        "{} message(s) from {} windows; input: {}",
+        summary.reports.len(),
+        summary.windows,
+        summary.input
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `swarmsign demo`.
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Messages the transmitter flies (drawn from the codebook by --seed).
+    #[arg(long, default_value_t = 6)]
+    pub messages: usize,
+    /// Receivers, evenly from 2 to 6 m away (one: 4 m), at bearings 0, +20, -20, +10, -10°.
+    #[arg(long, default_value_t = 1)]
+    pub receivers: usize,
+    /// Receiver ranges in metres, comma separated (instead of --receivers).
+    #[arg(long, conflicts_with = "receivers", value_delimiter = ',')]
+    pub ranges: Vec<f64>,
+    /// Seed of the messages and of the observation noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Seconds of hover between two kinemes.
+    #[arg(long, default_value_t = 4.0)]
+    pub hover: f64,
+    /// The ONNX model.
+    #[arg(long, default_value = "models/trajdecoder.onnx")]
+    pub model: PathBuf,
+    /// Firmware of the simulated autopilots.
+    #[arg(long, default_value = "px4")]
+    pub flavour: Flavour,
+    /// Write the full result (every kineme, every reading, latencies) as JSON here.
+    #[arg(long, default_value = "out/demo/summary.json")]
+    pub summary: PathBuf,
+    /// Backend.
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+/// Runs `swarmsign demo`. Exit status 0 when every message was decoded exactly by every
+/// receiver, 2 when some were not, 1 on errors.
+pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
+    if args.messages == 0 {
+        bail!("--messages must be at least 1");
+    }
+    let ranges = if args.ranges.is_empty() {
+        if args.receivers == 0 {
+            bail!("--receivers must be at least 1");
+        }
+        DemoConfig::spread_ranges(args.receivers)
+    } else {
+        args.ranges.clone()
+    };
+    if let Some(r) = ranges.iter().find(|r| !(**r >= 1.0 && **r <= 30.0)) {
+        bail!("receiver range {r} m is outside 1..30 m");
+    }
+    let mut cfg = DemoConfig::new(args.model.clone());
+    cfg.messages = args.messages;
+    cfg.ranges_m = ranges;
+    cfg.seed = args.seed;
+    cfg.hover_s = args.hover;
+    cfg.flavour = args.flavour;
+    cfg.backend = args.backend.choice();
+    println!(
+        "demo: {} message(s), receivers at {} m; model {}",
+        cfg.messages,
+        cfg.ranges_m
+            .iter()
+            .map(|r| format!("{r:.1}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        cfg.model.display()
+    );
+    let result = demo::run(&cfg, ctrl_c(), |ev| match ev {
+        Live::Sent(k, m) => println!(
+            "sent     #{:<3} {} L{} {}",
+            k + 1,
+            m.word,
+            m.level,
+            m.direction.name()
+        ),
+        Live::Decoded {
+            receiver,
+            report,
+            at_s,
+        } => println!(
+            "decoded  rx{receiver} {} (kineme {:.1}-{:.1} s, at {at_s:.1} s)",
+            report.summary(),
+            report.message.start_s,
+            report.message.end_s
+        ),
+    })
+    .await?;
+    print!("{}", demo::format_summary(&result));
+    if let Some(dir) = args.summary.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(&args.summary, serde_json::to_string_pretty(&result)?)
+        .with_context(|| format!("writing {}", args.summary.display()))?;
+    println!("wrote {}", args.summary.display());
+    Ok(if result.all_through() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}

@@ -1,0 +1,758 @@
+//! `swarmsign demo`: one drone flies messages, others watch and decode them, all on loopback.
+//!
+//! Everything runs in this process, through the same code as on real vehicles:
+//! - the **transmitter** is a simulated autopilot flown by [`crate::flight::fly`] with a script
+//!   made from codebook messages (word → shape, level → size, direction → plane normal);
+//! - each **receiver** is a second simulated autopilot, flown by `fly` too (take off, hover,
+//!   watch). Its camera looks north along its body x axis; it sits `range` metres south of the
+//!   kinemes' centre, at a bearing, and at their height;
+//! - the **observation model** ([`crate::sim::observer`]) turns both true poses into what the
+//!   receiver's estimator reports (camera frame, the dataset's noise, 30 Hz, latency, lost frames)
+//!   and sends it as UDP JSON lines to the receiver's listener;
+//! - each **listener** is [`crate::receiver::listen`] on a UDP source with the shipped model.
+//!
+//! A kineme counts as decoded by a receiver when a report's segment overlaps the kineme's flight
+//! time by more than half of the shorter of the two; it is correct when word, size level and
+//! direction all match what was sent. Latency: from the end of the kineme's trajectory to the
+//! report reaching the demo.
+
+use std::fmt::Write as _;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
+
+use crate::decoder::{BackendChoice, DecodeConfig, Decoder};
+use crate::fence;
+use crate::flight::route::SegmentKind;
+use crate::flight::script::FlightScript;
+use crate::flight::{fly, FlyOptions, Outcome, SegmentFlown};
+use crate::frames::ned_to_camera;
+use crate::kineme::KinemeSpec;
+use crate::traj::feasibility::{gravity_ned, stretch_to_feasible};
+use crate::traj::plan_kineme;
+use crate::kineme::codebook::{Codebook, CodebookMessage};
+use crate::mav::link::LinkConfig;
+use crate::mav::vehicle::{Vehicle, VehicleConfig};
+use crate::mav::Flavour;
+use crate::receiver::sources::{self, Source};
+use crate::receiver::{listen, ListenConfig, Report, Sinks};
+use crate::sim::observer::{self, ObserverConfig, WorldVehicle};
+use crate::sim::{self, SimConfig, SimHandle};
+use crate::traj::feasibility::VehicleLimits;
+
+/// Height of the kinemes and of the receivers above their take-off spots (m).
+const ALTITUDE_M: f64 = 1.3;
+/// Longest kineme flown (s): the 12 s window must also hold non-kineme poses on both sides.
+const MAX_KINEME_S: f64 = 11.0;
+
+/// Settings of a demo.
+#[derive(Debug, Clone)]
+pub struct DemoConfig {
+    /// Messages to send.
+    pub messages: usize,
+    /// Receivers' distances to the kinemes' centre (m), one receiver each.
+    pub ranges_m: Vec<f64>,
+    /// Seed of the message draw and of the observation noise.
+    pub seed: u64,
+    /// The decoder model.
+    pub model: PathBuf,
+    /// Which inference engine.
+    pub backend: BackendChoice,
+    /// The codebook.
+    pub codebook: Codebook,
+    /// The observation model (its seed is offset per receiver).
+    pub observer: ObserverConfig,
+    /// Firmware of the simulated autopilots.
+    pub flavour: Flavour,
+    /// Hover between two kinemes (s): the decoder needs non-kineme motion on both sides.
+    pub hover_s: f64,
+}
+
+impl DemoConfig {
+    /// The defaults: 6 messages, one receiver at 4 m, the shipped model and codebook.
+    pub fn new(model: PathBuf) -> Self {
+        Self {
+            messages: 6,
+            ranges_m: vec![4.0],
+            seed: 1,
+            model,
+            backend: BackendChoice::Auto,
+            codebook: Codebook::embedded(),
+            observer: ObserverConfig::default(),
+            flavour: Flavour::Px4,
+            hover_s: 4.0,
+        }
+    }
+
+    /// `n` receivers evenly from 2 to 6 m (4 m for one).
+    pub fn spread_ranges(n: usize) -> Vec<f64> {
+        match n {
+            0 => Vec::new(),
+            1 => vec![4.0],
+            _ => (0..n).map(|i| 2.0 + 4.0 * i as f64 / (n - 1) as f64).collect(),
+        }
+    }
+}
+
+/// Where a receiver sits.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Placement {
+    /// Distance to the kinemes' centre (m).
+    pub range_m: f64,
+    /// Bearing of the kinemes' centre from the camera axis, positive to the right (deg).
+    pub bearing_deg: f64,
+    /// Take-off spot in the world frame (the transmitter's LOCAL_NED; m).
+    pub origin_m: [f64; 3],
+}
+
+/// Receivers alternate 0°, +20°, -20°, +10°, -10° of bearing.
+pub fn placements(ranges_m: &[f64]) -> Vec<Placement> {
+    const BEARINGS: [f64; 5] = [0.0, 20.0, -20.0, 10.0, -10.0];
+    ranges_m
+        .iter()
+        .enumerate()
+        .map(|(i, &r)| {
+            let b = BEARINGS[i % BEARINGS.len()];
+            let (s, c) = b.to_radians().sin_cos();
+            Placement {
+                range_m: r,
+                bearing_deg: b,
+                origin_m: [-r * c, -r * s, 0.0],
+            }
+        })
+        .collect()
+}
+
+/// A message and the duration it is flown in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Planned {
+    /// The message.
+    pub message: CodebookMessage,
+    /// Kineme duration (s): the codebook's, or longer where the vehicle cannot fly it that fast.
+    pub duration_s: f64,
+}
+
+/// The plane normal (NED) of a message for receivers that look north.
+fn normal_ned(m: &CodebookMessage) -> Vector3<f64> {
+    ned_to_camera(&UnitQuaternion::identity()).inverse() * m.direction.vector()
+}
+
+/// The duration a message is flown in: the codebook's, stretched (plus 2 %, rounded up to
+/// 0.1 s) where the vehicle's limits need it; `None` if it needs more than [`MAX_KINEME_S`].
+pub fn flyable_duration(book: &Codebook, m: &CodebookMessage, limits: &VehicleLimits) -> Option<f64> {
+    let spec = KinemeSpec::new(
+        book.shape_of(&m.word).ok()?,
+        book.levels_m[m.level],
+        normal_ned(m),
+        0.0,
+        book.duration_s,
+        Point3::new(0.0, 0.0, -ALTITUDE_M),
+    )
+    .ok()?;
+    let traj = plan_kineme(&spec).ok()?;
+    let stretch = stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
+    let d = if stretch.factor > 1.0 {
+        (book.duration_s * stretch.factor * 1.02 * 10.0).ceil() / 10.0
+    } else {
+        book.duration_s
+    };
+    (d <= MAX_KINEME_S).then_some(d)
+}
+
+/// The transmitter's flight script: take off, then per message a kineme at the centre and a
+/// hover; land. Normals: the message's direction in the receivers' camera frame (they all look
+/// north), turned into NED.
+pub fn transmitter_script(book: &Codebook, messages: &[Planned], hover_s: f64) -> String {
+    let mut s = String::from(
+        "[flight]\nname = \"demo transmitter\"\nframe = \"start\"\nstart = \"takeoff\"\n\
+         end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n",
+    );
+    let _ = writeln!(s, "[[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n");
+    let _ = writeln!(s, "[[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n");
+    for p in messages {
+        let m = &p.message;
+        let shape = book.shape_of(&m.word).expect("messages come from the codebook");
+        let n = normal_ned(m);
+        let _ = writeln!(
+            s,
+            "[[step]]\ntype = \"kineme\"\nshape = \"{}\"\nsize_m = {}\nnormal = [{}, {}, {}]\n\
+             duration_s = {}\ncentre_m = [0.0, 0.0, {}]\n",
+            shape.name(),
+            book.levels_m[m.level],
+            n.x,
+            n.y,
+            n.z,
+            p.duration_s,
+            -ALTITUDE_M
+        );
+        let _ = writeln!(s, "[[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n");
+    }
+    s
+}
+
+fn receiver_script(hover_s: f64) -> String {
+    format!(
+        "[flight]\nname = \"demo receiver\"\nframe = \"start\"\nstart = \"takeoff\"\n\
+         end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n\
+         [[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n\n\
+         [[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n"
+    )
+}
+
+/// `n` flyable messages drawn without repetition (until the codebook is used up) by `seed`.
+pub fn draw_messages(book: &Codebook, n: usize, seed: u64, limits: &VehicleLimits) -> Vec<Planned> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let all: Vec<Planned> = book
+        .all_messages()
+        .into_iter()
+        .filter_map(|message| {
+            let duration_s = flyable_duration(book, &message, limits)?;
+            Some(Planned { message, duration_s })
+        })
+        .collect();
+    if all.is_empty() {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let mut batch = all.clone();
+        batch.shuffle(&mut rng);
+        out.extend(batch.into_iter().take(n - out.len()));
+    }
+    out
+}
+
+/// One kineme as flown.
+#[derive(Debug, Clone, Serialize)]
+pub struct Sent {
+    /// The message.
+    pub message: CodebookMessage,
+    /// Flight time of its trajectory (s since the demo's epoch).
+    pub start_s: f64,
+    /// End of its trajectory (s since the epoch).
+    pub end_s: f64,
+}
+
+/// What one receiver made of one kineme.
+#[derive(Debug, Clone, Serialize)]
+pub struct KinemeOutcome {
+    /// Index into the sent kinemes.
+    pub sent: usize,
+    /// The matching report, if any.
+    pub decoded: Option<CodebookMessage>,
+    /// Class, size level and direction all right.
+    pub correct: bool,
+    /// From the kineme's end to the report (s).
+    pub latency_s: Option<f64>,
+}
+
+/// One receiver's results.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReceiverResult {
+    /// Where it was.
+    pub placement: Placement,
+    /// Per sent kineme.
+    pub outcomes: Vec<KinemeOutcome>,
+    /// Reports that matched no kineme.
+    pub spurious: usize,
+    /// Input counters of its listener.
+    pub input: crate::receiver::input::InputStats,
+}
+
+impl ReceiverResult {
+    /// Kinemes decoded (any reading).
+    pub fn decoded(&self) -> usize {
+        self.outcomes.iter().filter(|o| o.decoded.is_some()).count()
+    }
+
+    /// Kinemes decoded exactly.
+    pub fn correct(&self) -> usize {
+        self.outcomes.iter().filter(|o| o.correct).count()
+    }
+
+    /// Latencies of the decoded kinemes (s).
+    pub fn latencies(&self) -> Vec<f64> {
+        self.outcomes.iter().filter_map(|o| o.latency_s).collect()
+    }
+}
+
+/// The demo's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoResult {
+    /// Kinemes flown.
+    pub sent: Vec<Sent>,
+    /// Messages the script held.
+    pub planned: usize,
+    /// The transmitter's flight outcome.
+    pub flight: String,
+    /// Per receiver.
+    pub receivers: Vec<ReceiverResult>,
+}
+
+impl DemoResult {
+    /// Every planned message flown and decoded exactly by every receiver.
+    pub fn all_through(&self) -> bool {
+        self.sent.len() == self.planned
+            && self
+                .receivers
+                .iter()
+                .all(|r| r.correct() == self.sent.len() && r.spurious == 0)
+    }
+}
+
+/// Events printed while the demo runs.
+#[derive(Debug, Clone)]
+pub enum Live {
+    /// A kineme's trajectory ended.
+    Sent(usize, CodebookMessage),
+    /// A receiver reported a message.
+    Decoded {
+        /// Receiver index.
+        receiver: usize,
+        /// The report.
+        report: Box<Report>,
+        /// Seconds since the epoch at arrival.
+        at_s: f64,
+    },
+}
+
+/// Why the demo could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The model could not be loaded.
+    #[error("model {path}")]
+    Model {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: crate::decoder::DecoderError,
+    },
+    /// A sim, link or script failed before anything flew.
+    #[error("{0}")]
+    Setup(String),
+    /// The transmitter's flight did not start.
+    #[error("transmitter flight")]
+    Flight(#[from] crate::flight::FlightError),
+}
+
+fn setup<E: std::fmt::Display>(what: &str) -> impl FnOnce(E) -> DemoError + '_ {
+    move |e| DemoError::Setup(format!("{what}: {e}"))
+}
+
+struct Drone {
+    sim: SimHandle,
+    vehicle: Arc<Vehicle>,
+}
+
+async fn drone(flavour: Flavour, seed: u64) -> Result<Drone, DemoError> {
+    let mut cfg = SimConfig::new(flavour);
+    cfg.seed = seed;
+    let sim = sim::spawn(cfg).await.map_err(setup("starting a sim"))?;
+    let vehicle = Vehicle::connect(VehicleConfig::new(LinkConfig::new(sim.companion_address())))
+        .await
+        .map_err(setup("connecting to a sim"))?;
+    Ok(Drone {
+        sim,
+        vehicle: Arc::new(vehicle),
+    })
+}
+
+/// Sends observer samples to a UDP listener as JSON lines.
+fn udp_delivery(to: SocketAddr) -> std::io::Result<impl FnMut(crate::decoder::PoseSample) -> bool> {
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    sock.set_nonblocking(true)?;
+    Ok(move |s: crate::decoder::PoseSample| {
+        let line = serde_json::json!({"t": s.t_s, "p": s.position_m, "q": s.quat_wxyz});
+        // A full socket buffer loses the frame, as a congested link would.
+        let _ = sock.send_to(format!("{line}\n").as_bytes(), to);
+        true
+    })
+}
+
+/// The sent kineme of a flown segment (message k is the script's step 3 + 2k), if it is one.
+fn kineme_sent(seg: &SegmentFlown, messages: &[Planned], epoch: Instant) -> Option<(usize, Sent)> {
+    let SegmentKind::Kineme(_) = seg.kind else {
+        return None;
+    };
+    let k = (seg.step - 3) / 2;
+    let secs = |t: Instant| t.saturating_duration_since(epoch).as_secs_f64();
+    Some((
+        k,
+        Sent {
+            message: messages[k].message.clone(),
+            start_s: secs(seg.started),
+            end_s: secs(seg.ended),
+        },
+    ))
+}
+
+/// Runs the demo; `on_live` sees each kineme sent and each report as it happens. Raising
+/// `interrupt` (Ctrl-C) aborts the transmitter's flight (it lands) and ends the demo.
+pub async fn run(
+    cfg: &DemoConfig,
+    interrupt: watch::Receiver<bool>,
+    mut on_live: impl FnMut(Live) + Send,
+) -> Result<DemoResult, DemoError> {
+    let limits = VehicleLimits::default_quad();
+    let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, &limits);
+    if messages.is_empty() {
+        return Err(DemoError::Setup("no codebook message is flyable within the vehicle limits".into()));
+    }
+    let script = FlightScript::from_toml_str(
+        &transmitter_script(&cfg.codebook, &messages, cfg.hover_s),
+        "demo transmitter",
+        PathBuf::from("."),
+    )
+    .map_err(setup("transmitter script"))?;
+    let lab = fence::lab();
+    let places = placements(&cfg.ranges_m);
+    let mut decoders = Vec::new();
+    for _ in &places {
+        decoders.push(Decoder::load(&cfg.model, cfg.backend.clone()).map_err(|source| {
+            DemoError::Model {
+                path: cfg.model.display().to_string(),
+                source,
+            }
+        })?);
+    }
+
+    let epoch = Instant::now();
+    let tx = drone(cfg.flavour, cfg.seed).await?;
+    let transmitter = WorldVehicle {
+        truth: tx.sim.truth(),
+        origin_m: Vector3::zeros(),
+    };
+    let (stop_tx, stop) = watch::channel(false);
+    let (reports_tx, mut reports_rx) = mpsc::unbounded_channel::<(usize, Report)>();
+    let mut receivers = Vec::new();
+    let mut tasks = Vec::new();
+    // The receivers hover for the whole transmission and are stopped when it is over.
+    let hover_s = 30.0
+        + messages
+            .iter()
+            .map(|p| p.duration_s + cfg.hover_s + 10.0)
+            .sum::<f64>();
+    let rx_script = FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
+        .map_err(setup("receiver script"))?;
+    let (rx_interrupt_tx, rx_interrupt) = watch::channel(false);
+    for (i, (place, decoder)) in places.iter().zip(decoders).enumerate() {
+        let d = drone(cfg.flavour, cfg.seed + 1 + i as u64).await?;
+        let (ev_tx, ev_rx) = mpsc::channel(1024);
+        let src = sources::start(&Source::Udp { bind: "127.0.0.1:0".into() }, ev_tx, epoch)
+            .await
+            .map_err(setup("receiver pose input"))?;
+        let to = src.local_addr.expect("a UDP source has an address");
+        let world = WorldVehicle {
+            truth: d.sim.truth(),
+            origin_m: Vector3::from(place.origin_m),
+        };
+        let mut ocfg = cfg.observer.clone();
+        ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
+        let deliver = udp_delivery(to).map_err(setup("observer socket"))?;
+        tasks.push(observer::spawn(transmitter.clone(), world, ocfg, epoch, deliver));
+        tasks.push(src.task);
+        let (chan_tx, mut chan_rx) = mpsc::unbounded_channel();
+        let fwd = reports_tx.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Some(r) = chan_rx.recv().await {
+                let _ = fwd.send((i, r));
+            }
+        }));
+        let lcfg = ListenConfig {
+            decode: DecodeConfig::default(),
+            max_delay_s: 1.0,
+            codebook: cfg.codebook.clone(),
+        };
+        let stop = stop.clone();
+        let listener = tokio::spawn(async move {
+            let sinks = Sinks {
+                channel: Some(chan_tx),
+                ..Sinks::default()
+            };
+            listen(decoder, ev_rx, &sinks, &lcfg, stop).await
+        });
+        let vehicle = d.vehicle.clone();
+        let (script, limits, lab) = (rx_script.clone(), limits.clone(), lab.clone());
+        let opts = FlyOptions {
+            interrupt: rx_interrupt.clone(),
+            takeoff_timeout: Duration::from_secs(30),
+            progress: None,
+        };
+        let flight = tokio::spawn(async move { fly(vehicle, &script, &limits, &lab, opts).await });
+        receivers.push((d, listener, flight));
+    }
+    drop(reports_tx);
+
+    let (progress_tx, mut progress_rx) = mpsc::unbounded_channel::<SegmentFlown>();
+    let opts = FlyOptions {
+        interrupt,
+        takeoff_timeout: Duration::from_secs(30),
+        progress: Some(progress_tx),
+    };
+    let vehicle = tx.vehicle.clone();
+    let (s2, l2, f2) = (script.clone(), limits.clone(), lab.clone());
+    let mut flight = tokio::spawn(async move { fly(vehicle, &s2, &l2, &f2, opts).await });
+
+    let mut sent: Vec<Sent> = Vec::new();
+    let mut arrivals: Vec<(usize, Report, f64)> = Vec::new();
+    let summary = loop {
+        tokio::select! {
+            res = &mut flight => break res,
+            Some(seg) = progress_rx.recv() => {
+                if let Some((k, s)) = kineme_sent(&seg, &messages, epoch) {
+                    on_live(Live::Sent(k, s.message.clone()));
+                    sent.push(s);
+                }
+            }
+            Some((i, r)) = reports_rx.recv() => {
+                let at_s = epoch.elapsed().as_secs_f64();
+                on_live(Live::Decoded { receiver: i, report: Box::new(r.clone()), at_s });
+                arrivals.push((i, r, at_s));
+            }
+        }
+    };
+    while let Ok(seg) = progress_rx.try_recv() {
+        if let Some((k, s)) = kineme_sent(&seg, &messages, epoch) {
+            on_live(Live::Sent(k, s.message.clone()));
+            sent.push(s);
+        }
+    }
+    let flight_outcome = match summary {
+        Ok(Ok(s)) => match s.outcome {
+            Outcome::Completed => "completed".to_string(),
+            o => format!("{o:?}"),
+        },
+        Ok(Err(e)) => return Err(DemoError::Flight(e)),
+        Err(e) => return Err(DemoError::Setup(format!("transmitter task: {e}"))),
+    };
+    // The last kineme's decode comes within a second of its end; the landing gives it time.
+    let _ = stop_tx.send(true);
+    let _ = rx_interrupt_tx.send(true);
+    let mut results = Vec::new();
+    for (i, (d, listener, flight)) in receivers.into_iter().enumerate() {
+        let summary = listener
+            .await
+            .map_err(|e| DemoError::Setup(format!("listener task: {e}")))?
+            .map_err(|source| DemoError::Model {
+                path: cfg.model.display().to_string(),
+                source,
+            })?;
+        flight.abort();
+        drop(d);
+        while let Ok((j, r)) = reports_rx.try_recv() {
+            let at_s = epoch.elapsed().as_secs_f64();
+            on_live(Live::Decoded { receiver: j, report: Box::new(r.clone()), at_s });
+            arrivals.push((j, r, at_s));
+        }
+        let mine: Vec<(Report, f64)> = arrivals
+            .iter()
+            .filter(|(j, _, _)| *j == i)
+            .map(|(_, r, at)| (r.clone(), *at))
+            .collect();
+        results.push(score_receiver(places[i], &sent, &mine, summary.input));
+    }
+    for t in tasks {
+        t.abort();
+    }
+    Ok(DemoResult {
+        sent,
+        planned: messages.len(),
+        flight: flight_outcome,
+        receivers: results,
+    })
+}
+
+/// Overlap of two intervals over the shorter one's length.
+fn overlap_fraction(a: (f64, f64), b: (f64, f64)) -> f64 {
+    let ov = a.1.min(b.1) - a.0.max(b.0);
+    let shorter = (a.1 - a.0).min(b.1 - b.0).max(1e-9);
+    ov / shorter
+}
+
+/// Matches one receiver's reports to the kinemes sent.
+pub fn score_receiver(
+    placement: Placement,
+    sent: &[Sent],
+    reports: &[(Report, f64)],
+    input: crate::receiver::input::InputStats,
+) -> ReceiverResult {
+    let mut used = vec![false; reports.len()];
+    let outcomes = sent
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let hit = reports.iter().enumerate().find(|(j, (r, _))| {
+                !used[*j]
+                    && overlap_fraction(
+                        (s.start_s, s.end_s),
+                        (r.message.start_s, r.message.end_s),
+                    ) > 0.5
+            });
+            match hit {
+                Some((j, (r, at))) => {
+                    used[j] = true;
+                    KinemeOutcome {
+                        sent: k,
+                        decoded: r.meaning.clone(),
+                        correct: r.meaning.as_ref() == Some(&s.message),
+                        latency_s: Some(at - s.end_s),
+                    }
+                }
+                None => KinemeOutcome {
+                    sent: k,
+                    decoded: None,
+                    correct: false,
+                    latency_s: None,
+                },
+            }
+        })
+        .collect();
+    ReceiverResult {
+        placement,
+        outcomes,
+        spurious: used.iter().filter(|u| !**u).count(),
+        input,
+    }
+}
+
+/// The closing table: per receiver (range, bearing), decoded, correct, latency.
+pub fn format_summary(r: &DemoResult) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "transmitter: {} of {} messages flown, flight {}",
+        r.sent.len(),
+        r.planned,
+        r.flight
+    );
+    let _ = writeln!(
+        s,
+        "{:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>10} {:>10}",
+        "range_m", "bearing", "sent", "decoded", "correct", "spurious", "lat_mean_s", "lat_max_s"
+    );
+    for rx in &r.receivers {
+        let lat = rx.latencies();
+        let mean = if lat.is_empty() {
+            f64::NAN
+        } else {
+            lat.iter().sum::<f64>() / lat.len() as f64
+        };
+        let max = lat.iter().copied().fold(f64::NAN, f64::max);
+        let _ = writeln!(
+            s,
+            "{:>8.1} {:>7.0}° {:>8} {:>8} {:>4} {:>3.0}% {:>9} {:>10.2} {:>10.2}",
+            rx.placement.range_m,
+            rx.placement.bearing_deg,
+            r.sent.len(),
+            rx.decoded(),
+            rx.correct(),
+            100.0 * rx.correct() as f64 / r.sent.len().max(1) as f64,
+            rx.spurious,
+            mean,
+            max
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_script_flies_every_message_inside_the_fence() {
+        let book = Codebook::embedded();
+        let limits = VehicleLimits::default_quad();
+        let msgs = draw_messages(&book, 60, 3, &limits);
+        assert_eq!(msgs.len(), 60);
+        // the slowest kineme still leaves non-kineme poses in a 12 s window
+        assert!(msgs.iter().all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
+        let script = FlightScript::from_toml_str(
+            &transmitter_script(&book, &msgs, 4.0),
+            "t",
+            ".".into(),
+        )
+        .unwrap();
+        let route = crate::flight::route::plan_route(
+            &script,
+            nalgebra::Point3::new(0.0, 0.0, 0.2),
+            &limits,
+            &fence::lab(),
+        );
+        assert!(route.ok(), "{route}");
+        let kinemes = route
+            .segments
+            .iter()
+            .filter(|s| matches!(s.kind, SegmentKind::Kineme(_)))
+            .count();
+        assert_eq!(kinemes, 60);
+    }
+
+    #[test]
+    fn receivers_sit_at_their_range_and_bearing() {
+        let p = placements(&DemoConfig::spread_ranges(3));
+        assert_eq!(p.len(), 3);
+        for q in &p {
+            let o = Vector3::from(q.origin_m);
+            assert!((o.norm() - q.range_m).abs() < 1e-9);
+            // seen from the receiver (looking north), the centre is at the bearing
+            let bearing = (-o.y).atan2(-o.x).to_degrees();
+            assert!((bearing - q.bearing_deg).abs() < 1e-9);
+        }
+        assert_eq!(p[0].range_m, 2.0);
+        assert_eq!(p[2].range_m, 6.0);
+    }
+
+    fn sent(start: f64, end: f64, m: &CodebookMessage) -> Sent {
+        Sent {
+            message: m.clone(),
+            start_s: start,
+            end_s: end,
+        }
+    }
+
+    #[test]
+    fn reports_match_the_kineme_they_overlap() {
+        let book = Codebook::embedded();
+        let msgs: Vec<CodebookMessage> = draw_messages(&book, 2, 1, &VehicleLimits::default_quad())
+            .into_iter()
+            .map(|p| p.message)
+            .collect();
+        let report = |start: f64, end: f64, m: &CodebookMessage| Report {
+            message: crate::decoder::Message {
+                class_id: book.shape_of(&m.word).unwrap().class_id(),
+                class_name: String::new(),
+                probability: 0.9,
+                size_m: 0.6,
+                normal: [0.0, 0.0, 1.0],
+                start_s: start,
+                end_s: end,
+                window_start_s: 0.0,
+            },
+            meaning: Some(m.clone()),
+            decoded_at_s: end + 0.3,
+        };
+        let s = vec![sent(10.0, 18.0, &msgs[0]), sent(30.0, 38.0, &msgs[1])];
+        // first right, second read as the first message, one spurious report between
+        let reports = vec![
+            (report(10.2, 17.9, &msgs[0]), 18.4),
+            (report(21.0, 24.0, &msgs[0]), 24.5),
+            (report(30.1, 38.2, &msgs[0]), 38.9),
+        ];
+        let p = placements(&[4.0])[0];
+        let r = score_receiver(p, &s, &reports, Default::default());
+        assert_eq!(r.decoded(), 2);
+        assert_eq!(r.correct(), usize::from(msgs[0] == msgs[1]) + 1);
+        assert_eq!(r.spurious, 1);
+        assert!((r.outcomes[0].latency_s.unwrap() - 0.4).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,93 @@
+//! The receiver (`swarmsign listen`): neighbour poses in, decoded messages out.
+//!
+//! ```text
+//! source task (MAVLink ODOMETRY | UDP JSON lines | replay file)
+//!     -> SourceEvent channel -> Gate (bad input counted, logged once per kind, skipped)
+//!     -> LiveDecoder (newest 12 s on the 30 Hz grid, every stride) -> MessageTracker
+//!     -> Report (codebook meaning) -> Sinks (stdout / UDP JSON lines, STATUSTEXT + NAMED_VALUE_INT)
+//! ```
+//!
+//! Pieces: [`sources`] (the inputs), [`input`] (what is refused and counted), [`live`] (online
+//! decoding), [`sinks`] (the outputs). [`listen`] runs them until the source ends or `stop` is
+//! raised.
+
+pub mod input;
+pub mod live;
+pub mod sinks;
+pub mod sources;
+
+use tokio::sync::{mpsc, watch};
+
+use crate::decoder::{DecodeConfig, Decoder, DecoderError};
+use crate::kineme::codebook::Codebook;
+use input::{Gate, InputStats};
+use live::LiveDecoder;
+pub use sinks::{Report, Sinks};
+pub use sources::{EstimatorId, Source, SourceEvent};
+
+/// Settings of a listener.
+#[derive(Debug, Clone)]
+pub struct ListenConfig {
+    /// Windowing and message extraction.
+    pub decode: DecodeConfig,
+    /// Live samples arriving later than this (s) are stale. Default 1.
+    pub max_delay_s: f64,
+    /// Names the decoded kinemes.
+    pub codebook: Codebook,
+}
+
+/// What a listener did.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct ListenSummary {
+    /// Input counters.
+    pub input: InputStats,
+    /// Windows decoded.
+    pub windows: u64,
+    /// Every report, in order.
+    pub reports: Vec<Report>,
+}
+
+/// Runs a listener on the events of a source until it ends, its channel closes, or `stop` is
+/// raised. Fails only if inference fails.
+pub async fn listen(
+    decoder: Decoder,
+    mut events: mpsc::Receiver<SourceEvent>,
+    sinks: &Sinks,
+    cfg: &ListenConfig,
+    mut stop: watch::Receiver<bool>,
+) -> Result<ListenSummary, DecoderError> {
+    let mut live = LiveDecoder::new(decoder, cfg.decode.clone());
+    let mut gate = Gate::new(cfg.max_delay_s);
+    let mut summary = ListenSummary::default();
+    loop {
+        let ev = tokio::select! {
+            ev = events.recv() => ev,
+            _ = stop.wait_for(|s| *s) => None,
+        };
+        let (sample, received_s) = match ev {
+            None | Some(SourceEvent::End) => break,
+            Some(SourceEvent::Bad(kind, why)) => {
+                summary.input.skip(kind, &why);
+                continue;
+            }
+            Some(SourceEvent::Pose { sample, received_s }) => (sample, received_s),
+        };
+        if let Err((kind, why)) = gate.check(&sample, received_s) {
+            summary.input.skip(kind, &why);
+            continue;
+        }
+        summary.input.accepted += 1;
+        for message in live.push(sample)? {
+            let meaning = cfg.codebook.decode_message(&message).ok();
+            let r = Report {
+                message,
+                meaning,
+                decoded_at_s: sample.t_s,
+            };
+            sinks.emit(&r).await;
+            summary.reports.push(r);
+        }
+    }
+    summary.windows = live.windows();
+    Ok(summary)
+}

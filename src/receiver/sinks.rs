@@ -1,0 +1,124 @@
+//! Where decoded messages go: JSON lines on stdout or to a UDP peer, a STATUSTEXT and a
+//! NAMED_VALUE_INT to the autopilot or GCS, and (for the demo and tests) a channel.
+//!
+//! NAMED_VALUE_INT `kineme` = class id × 100 + size level × 10 + direction code (right 0,
+//! left 1, up 2, down 3, toward 4, away 5), so a GCS script can act on one integer; the value is
+//! -1 when the codebook could not name the message.
+
+use std::net::SocketAddr;
+
+use serde::Serialize;
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use crate::decoder::Message;
+use crate::kineme::codebook::{CodebookMessage, Direction};
+use crate::mav::dialect::{MavSeverity, NAMED_VALUE_INT_DATA};
+use crate::mav::link::Link;
+use crate::mav::{statustext, MavMessage};
+
+/// A decoded message as reported.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// What the model decoded.
+    #[serde(flatten)]
+    pub message: Message,
+    /// The codebook's reading of it (word, level, direction), if any.
+    pub meaning: Option<CodebookMessage>,
+    /// Stream time of the newest sample when it was decoded (s): `decoded_at_s - end_s` is the
+    /// decoding latency on the stream clock.
+    pub decoded_at_s: f64,
+}
+
+impl Report {
+    /// The NAMED_VALUE_INT value (see the module docs).
+    pub fn code(&self) -> i32 {
+        match &self.meaning {
+            Some(m) => {
+                let d = Direction::ALL
+                    .iter()
+                    .position(|d| *d == m.direction)
+                    .expect("listed") as i32;
+                i32::from(self.message.class_id) * 100 + (m.level as i32) * 10 + d
+            }
+            None => -1,
+        }
+    }
+
+    /// One human line: `orbit L2 up (circle p=0.93)`.
+    pub fn summary(&self) -> String {
+        match &self.meaning {
+            Some(m) => format!(
+                "{} L{} {} ({} p={:.2})",
+                m.word,
+                m.level,
+                m.direction.name(),
+                self.message.class_name,
+                self.message.probability
+            ),
+            None => format!(
+                "{} p={:.2}",
+                self.message.class_name, self.message.probability
+            ),
+        }
+    }
+}
+
+/// The outputs of a listener.
+#[derive(Debug, Default)]
+pub struct Sinks {
+    /// JSON lines on stdout.
+    pub stdout: bool,
+    /// JSON lines to this UDP peer.
+    pub udp: Option<(UdpSocket, SocketAddr)>,
+    /// STATUSTEXT + NAMED_VALUE_INT on this link.
+    pub mavlink: Option<Link>,
+    /// Every report, for whoever runs the listener in-process.
+    pub channel: Option<mpsc::UnboundedSender<Report>>,
+    /// Start of the listener (NAMED_VALUE_INT `time_boot_ms`).
+    pub started: Option<Instant>,
+}
+
+impl Sinks {
+    /// A UDP output: binds an ephemeral local port towards `peer`.
+    pub async fn udp_to(peer: SocketAddr) -> std::io::Result<(UdpSocket, SocketAddr)> {
+        let bind = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
+        Ok((UdpSocket::bind(bind).await?, peer))
+    }
+
+    /// Sends a report everywhere configured. Output failures are logged, never fatal: the
+    /// listener keeps decoding.
+    pub async fn emit(&self, r: &Report) {
+        let line = serde_json::to_string(r).expect("serialisable");
+        if self.stdout {
+            println!("{line}");
+        }
+        if let Some((sock, peer)) = &self.udp {
+            if let Err(e) = sock.send_to(format!("{line}\n").as_bytes(), peer).await {
+                tracing::warn!("message output to udp {peer}: {e}");
+            }
+        }
+        if let Some(link) = &self.mavlink {
+            let ms = self.started.map_or(0, |s| s.elapsed().as_millis() as u32);
+            let mut name = [0u8; 10];
+            name[..6].copy_from_slice(b"kineme");
+            let msgs = [
+                statustext(MavSeverity::MAV_SEVERITY_INFO, &format!("kineme {}", r.summary())),
+                MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+                    time_boot_ms: ms,
+                    value: r.code(),
+                    name: name.into(),
+                }),
+            ];
+            for m in msgs {
+                if let Err(e) = link.send(m).await {
+                    tracing::warn!("message output to MAVLink: {e}");
+                }
+            }
+        }
+        if let Some(tx) = &self.channel {
+            let _ = tx.send(r.clone());
+        }
+    }
+}

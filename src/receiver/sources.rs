@@ -1,0 +1,357 @@
+//! Where neighbour poses come from: MAVLink ODOMETRY, UDP JSON lines, or a replay file.
+//!
+//! Each source runs as a task and sends [`SourceEvent`]s down one channel: a sample (with its
+//! local receive time for live sources), a piece of bad input (what and why), or the end.
+//!
+//! - **MAVLink**: ODOMETRY from the pose-estimator component `system_id/component_id` (other
+//!   senders' traffic on the link is ignored), in `MAV_FRAME_BODY_FRD` of the receiver: the
+//!   neighbour's position and attitude relative to our body (x forward, y right, z down). It is
+//!   turned into the camera frame of the decoder (x right, y down, z forward) for a camera that
+//!   looks along the body x axis. Another `frame_id` is bad input. Time: `time_usec`.
+//! - **UDP**: datagrams of JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, camera frame.
+//! - **Replay**: a CSV (`t,x,y,z,qw,qx,qy,qz`), JSON-lines or `.tlog` file (its ODOMETRY
+//!   frames, filtered as for MAVLink), as fast as it can be read or at its own pace.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+use super::input::BadInput;
+use crate::decoder::window::{parse_csv_line, parse_json_line, PoseFormat};
+use crate::decoder::PoseSample;
+use crate::frames::camera_from_body;
+use crate::mav::dialect::{MavFrame, ODOMETRY_DATA};
+use crate::mav::frame::Decoder as FrameDecoder;
+use crate::mav::link::{Link, LinkAddress, LinkConfig, LinkError};
+use crate::mav::tlog::read_tlog;
+use crate::mav::MavMessage;
+
+/// What a source delivers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceEvent {
+    /// A parsed sample; `received_s` is the local receive time (s since the listener's epoch)
+    /// for a live source.
+    Pose {
+        /// The sample (camera frame).
+        sample: PoseSample,
+        /// Local receive time, live sources only.
+        received_s: Option<f64>,
+    },
+    /// Input that could not become a sample.
+    Bad(BadInput, String),
+    /// The source has nothing more (end of a replay file).
+    End,
+}
+
+/// Which MAVLink sender is the pose estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EstimatorId {
+    /// System id.
+    pub system_id: u8,
+    /// Component id (the CLI's default is 197, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
+    pub component_id: u8,
+}
+
+/// A pose source.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// ODOMETRY on a MAVLink link.
+    Mavlink {
+        /// The link.
+        address: LinkAddress,
+        /// Whose ODOMETRY to take.
+        estimator: EstimatorId,
+    },
+    /// JSON lines over UDP, received on this address.
+    Udp {
+        /// `HOST:PORT` to bind.
+        bind: String,
+    },
+    /// A file.
+    Replay {
+        /// CSV, JSON lines or `.tlog`.
+        path: PathBuf,
+        /// Whose ODOMETRY to take from a `.tlog`.
+        estimator: EstimatorId,
+        /// Deliver at the file's own pace instead of at once.
+        realtime: bool,
+    },
+}
+
+/// Why a source could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// The MAVLink link could not be opened.
+    #[error("pose link: {0}")]
+    Link(#[from] LinkError),
+    /// The UDP socket could not be bound.
+    #[error("cannot listen for poses on udp {bind}: {source}")]
+    Bind {
+        /// The address.
+        bind: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The replay file could not be read.
+    #[error("cannot read {path}: {problem}")]
+    Replay {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        problem: String,
+    },
+}
+
+/// A running source: its task, and for UDP the bound address.
+#[derive(Debug)]
+pub struct RunningSource {
+    /// The task (aborting it stops the source).
+    pub task: JoinHandle<()>,
+    /// Where a UDP source listens (useful with port 0).
+    pub local_addr: Option<std::net::SocketAddr>,
+}
+
+/// An ODOMETRY in the receiver's body FRD as a camera-frame sample.
+pub fn odometry_sample(o: &ODOMETRY_DATA) -> Result<PoseSample, (BadInput, String)> {
+    if o.frame_id != MavFrame::MAV_FRAME_BODY_FRD {
+        return Err((
+            BadInput::WrongFrame,
+            format!("ODOMETRY frame_id {:?}, expected MAV_FRAME_BODY_FRD", o.frame_id),
+        ));
+    }
+    let c = camera_from_body();
+    let p = c * Vector3::new(f64::from(o.x), f64::from(o.y), f64::from(o.z));
+    let q = o.q.map(f64::from);
+    let raw = Quaternion::new(q[0], q[1], q[2], q[3]);
+    let norm = raw.norm();
+    let quat = if norm.is_finite() && norm > 1e-6 {
+        let r = c * UnitQuaternion::from_quaternion(raw).to_rotation_matrix();
+        let u = UnitQuaternion::from_rotation_matrix(&r);
+        [u.w, u.i, u.j, u.k]
+    } else {
+        q // passed on as given: the gate refuses it as non-finite or zero
+    };
+    Ok(PoseSample::new(o.time_usec as f64 * 1e-6, [p.x, p.y, p.z], quat))
+}
+
+/// The sample of an ODOMETRY frame from the estimator, `None` for any other frame. `ids` are the
+/// frame header's (system, component).
+fn odometry_event(
+    msg: &MavMessage,
+    ids: (u32, u8),
+    want: EstimatorId,
+) -> Option<Result<PoseSample, (BadInput, String)>> {
+    match msg {
+        MavMessage::ODOMETRY(o) if ids == (u32::from(want.system_id), want.component_id) => {
+            Some(odometry_sample(o))
+        }
+        _ => None,
+    }
+}
+
+fn since(epoch: Instant) -> f64 {
+    epoch.elapsed().as_secs_f64()
+}
+
+/// Starts a source; events go to `tx` until it ends or the receiver is dropped.
+pub async fn start(
+    source: &Source,
+    tx: mpsc::Sender<SourceEvent>,
+    epoch: Instant,
+) -> Result<RunningSource, SourceError> {
+    match source {
+        Source::Mavlink { address, estimator } => {
+            let link = Link::open(LinkConfig::new(address.clone())).await?;
+            let want = *estimator;
+            let task = tokio::spawn(async move {
+                let mut sub = link.subscribe();
+                loop {
+                    let r = match sub.recv(Duration::from_secs(3600)).await {
+                        Ok(r) => r,
+                        Err(LinkError::Timeout(_)) => continue,
+                        Err(_) => return,
+                    };
+                    let ids = (r.frame.header.system_id, r.frame.header.component_id);
+                    let Some(res) = odometry_event(&r.frame.msg, ids, want) else {
+                        continue;
+                    };
+                    let ev = match res {
+                        Ok(sample) => SourceEvent::Pose {
+                            sample,
+                            received_s: Some(since(epoch)),
+                        },
+                        Err((k, why)) => SourceEvent::Bad(k, why),
+                    };
+                    if tx.send(ev).await.is_err() {
+                        return;
+                    }
+                }
+            });
+            Ok(RunningSource {
+                task,
+                local_addr: None,
+            })
+        }
+        Source::Udp { bind } => {
+            let sock = UdpSocket::bind(bind).await.map_err(|source| SourceError::Bind {
+                bind: bind.clone(),
+                source,
+            })?;
+            let local_addr = sock.local_addr().ok();
+            let task = tokio::spawn(async move {
+                let mut buf = vec![0u8; 65536];
+                loop {
+                    let Ok((n, _from)) = sock.recv_from(&mut buf).await else {
+                        return;
+                    };
+                    let received_s = Some(since(epoch));
+                    let text = String::from_utf8_lossy(&buf[..n]);
+                    for line in text.lines() {
+                        let ev = match parse_json_line(line) {
+                            Ok(None) => continue,
+                            Ok(Some(sample)) => SourceEvent::Pose { sample, received_s },
+                            Err(why) => SourceEvent::Bad(BadInput::Malformed, why),
+                        };
+                        if tx.send(ev).await.is_err() {
+                            return;
+                        }
+                    }
+                }
+            });
+            Ok(RunningSource { task, local_addr })
+        }
+        Source::Replay {
+            path,
+            estimator,
+            realtime,
+        } => {
+            let events = read_replay(path, *estimator)?;
+            let realtime = *realtime;
+            let task = tokio::spawn(async move {
+                let start = Instant::now();
+                let mut t0 = None;
+                for ev in events {
+                    if let (true, SourceEvent::Pose { sample, .. }) = (realtime, &ev) {
+                        let t0 = *t0.get_or_insert(sample.t_s);
+                        let due = Duration::from_secs_f64((sample.t_s - t0).max(0.0));
+                        tokio::time::sleep_until(start + due).await;
+                    }
+                    if tx.send(ev).await.is_err() {
+                        return;
+                    }
+                }
+                let _ = tx.send(SourceEvent::End).await;
+            });
+            Ok(RunningSource {
+                task,
+                local_addr: None,
+            })
+        }
+    }
+}
+
+/// The events of a replay file, in file order.
+pub fn read_replay(path: &Path, estimator: EstimatorId) -> Result<Vec<SourceEvent>, SourceError> {
+    let err = |problem: String| SourceError::Replay {
+        path: path.display().to_string(),
+        problem,
+    };
+    let is_tlog = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("tlog"));
+    if is_tlog {
+        let records = read_tlog(path).map_err(|e| err(e.to_string()))?;
+        let mut dec = FrameDecoder::new();
+        let mut out = Vec::new();
+        for (_t_us, bytes) in records {
+            for f in dec.push(&bytes) {
+                let ids = (f.header.system_id, f.header.component_id);
+                if let Some(res) = odometry_event(&f.msg, ids, estimator) {
+                    out.push(match res {
+                        Ok(sample) => SourceEvent::Pose {
+                            sample,
+                            received_s: None,
+                        },
+                        Err((k, why)) => SourceEvent::Bad(k, why),
+                    });
+                }
+            }
+            dec.end_datagram();
+        }
+        return Ok(out);
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let format = PoseFormat::detect(path, &text);
+    let mut first = true;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let parsed = match format {
+            PoseFormat::Csv => parse_csv_line(line, first),
+            PoseFormat::JsonLines => parse_json_line(line),
+        };
+        match parsed {
+            Ok(None) => {}
+            Ok(Some(sample)) => {
+                first = false;
+                out.push(SourceEvent::Pose {
+                    sample,
+                    received_s: None,
+                });
+            }
+            Err(why) => {
+                first = false;
+                out.push(SourceEvent::Bad(
+                    BadInput::Malformed,
+                    format!("{}:{}: {why}", path.display(), i + 1),
+                ));
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn odo(frame: MavFrame) -> ODOMETRY_DATA {
+        ODOMETRY_DATA {
+            time_usec: 2_500_000,
+            x: 4.0,
+            y: 1.0,
+            z: -0.5,
+            q: [1.0, 0.0, 0.0, 0.0],
+            frame_id: frame,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn body_frd_odometry_becomes_camera_frame() {
+        let s = odometry_sample(&odo(MavFrame::MAV_FRAME_BODY_FRD)).unwrap();
+        assert_eq!(s.t_s, 2.5);
+        // 4 m ahead, 1 m right, 0.5 m up -> camera x right 1, y down -0.5, z forward 4
+        assert_eq!(s.position_m, [1.0, -0.5, 4.0]);
+        // a neighbour aligned with us: its body axes in camera coordinates are the mount's
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(
+            s.quat_wxyz[0],
+            s.quat_wxyz[1],
+            s.quat_wxyz[2],
+            s.quat_wxyz[3],
+        ));
+        let fwd = q * Vector3::x();
+        assert!((fwd - Vector3::z()).norm() < 1e-9, "{fwd}");
+    }
+
+    #[test]
+    fn other_frames_are_refused() {
+        let e = odometry_sample(&odo(MavFrame::MAV_FRAME_LOCAL_NED)).unwrap_err();
+        assert_eq!(e.0, BadInput::WrongFrame);
+    }
+}

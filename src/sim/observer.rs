@@ -1,0 +1,192 @@
+//! The camera observation model: what a receiver's camera-based pose estimator reports of a
+//! transmitter that it watches.
+//!
+//! Per frame, at the estimator's rate (30 Hz):
+//! 1. the true poses of both vehicles (their sims' truth, each offset by where its local NED
+//!    origin sits in a shared world frame) give the transmitter's pose relative to the receiver's
+//!    camera. The camera looks along the receiver's body x axis (forward, level mount), so the
+//!    camera frame is x right, y down, z forward;
+//! 2. the dataset's noise model ([`crate::dataset::noise`]) perturbs it, exactly as in training:
+//!    depth-dependent anisotropic position noise, orientation noise, outliers, and the tracker's
+//!    repeated pose on a failed detection;
+//! 3. a frame is lost outright with probability `loss_prob` (nothing is delivered);
+//! 4. the estimate is delivered `latency_s` after its capture, stamped with the capture time.
+//!
+//! Times are seconds since a shared `epoch` instant, so that the demo can compare them with the
+//! flight's own timing.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tokio::time::{Instant, MissedTickBehavior};
+
+use super::SimTruth;
+use crate::dataset::config::NoiseSection;
+use crate::dataset::noise::{observe_frame, Observed};
+use crate::decoder::PoseSample;
+use crate::frames::ned_to_camera;
+
+/// Settings of one observer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObserverConfig {
+    /// Estimator rate (Hz). Default 30.
+    pub rate_hz: f64,
+    /// Capture-to-delivery delay (s). Default 0.05.
+    pub latency_s: f64,
+    /// Probability that a frame is not delivered at all. Default 0.02.
+    pub loss_prob: f64,
+    /// The estimator's noise (default: the dataset's defaults, those the shipped model saw).
+    pub noise: NoiseSection,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 30.0,
+            latency_s: 0.05,
+            loss_prob: 0.02,
+            noise: NoiseSection::default(),
+            seed: 1,
+        }
+    }
+}
+
+/// A vehicle's pose in the world frame: its sim truth plus where its local origin sits.
+#[derive(Debug, Clone)]
+pub struct WorldVehicle {
+    /// The sim's truth.
+    pub truth: watch::Receiver<SimTruth>,
+    /// Its local NED origin in the world frame (NED, m).
+    pub origin_m: Vector3<f64>,
+}
+
+impl WorldVehicle {
+    fn pose(&self) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        let t = self.truth.borrow();
+        (t.position_m.coords + self.origin_m, t.attitude)
+    }
+}
+
+/// The true pose of `transmitter` in the camera frame of `receiver`.
+pub fn relative_pose(transmitter: &WorldVehicle, receiver: &WorldVehicle) -> Observed {
+    let (p_t, q_t) = transmitter.pose();
+    let (p_r, q_r) = receiver.pose();
+    let r = ned_to_camera(&q_r);
+    Observed {
+        pos: r * (p_t - p_r),
+        rot: r * q_t.to_rotation_matrix(),
+    }
+}
+
+/// One observer's noise state.
+#[derive(Debug)]
+pub struct Observer {
+    cfg: ObserverConfig,
+    rng: ChaCha8Rng,
+    last: Option<Observed>,
+}
+
+impl Observer {
+    /// A seeded observer.
+    pub fn new(cfg: ObserverConfig) -> Self {
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        Self {
+            cfg,
+            rng,
+            last: None,
+        }
+    }
+
+    /// The estimate of a true relative pose captured at `t_s`, or `None` for a lost frame.
+    pub fn observe(&mut self, t_s: f64, truth: &Observed) -> Option<PoseSample> {
+        let o = observe_frame(&mut self.rng, &self.cfg.noise, truth, self.last.as_ref());
+        self.last = Some(o);
+        if self.rng.random::<f64>() < self.cfg.loss_prob {
+            return None;
+        }
+        let q = UnitQuaternion::from_rotation_matrix(&o.rot);
+        Some(PoseSample::new(
+            t_s,
+            [o.pos.x, o.pos.y, o.pos.z],
+            [q.w, q.i, q.j, q.k],
+        ))
+    }
+}
+
+/// Runs an observer: every frame, observe `transmitter` from `receiver` and hand the estimate to
+/// `deliver` after the latency. Ends when `deliver` returns false or a sim stops.
+pub fn spawn(
+    transmitter: WorldVehicle,
+    receiver: WorldVehicle,
+    cfg: ObserverConfig,
+    epoch: Instant,
+    mut deliver: impl FnMut(PoseSample) -> bool + Send + 'static,
+) -> JoinHandle<()> {
+    tokio::spawn(async move {
+        let period = std::time::Duration::from_secs_f64(1.0 / cfg.rate_hz);
+        let latency = std::time::Duration::from_secs_f64(cfg.latency_s.max(0.0));
+        let mut observer = Observer::new(cfg);
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+        // Estimates in flight: (delivery time, sample), in capture order.
+        let mut pending: std::collections::VecDeque<(Instant, PoseSample)> = Default::default();
+        loop {
+            let now = tick.tick().await;
+            if transmitter.truth.has_changed().is_err() || receiver.truth.has_changed().is_err() {
+                return;
+            }
+            let truth = relative_pose(&transmitter, &receiver);
+            if let Some(s) = observer.observe((now - epoch).as_secs_f64(), &truth) {
+                pending.push_back((now + latency, s));
+            }
+            while pending.front().is_some_and(|(due, _)| *due <= now) {
+                let (_, s) = pending.pop_front().expect("front exists");
+                if !deliver(s) {
+                    return;
+                }
+            }
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    #[test]
+    fn noise_grows_with_range_and_losses_are_counted() {
+        let cfg = ObserverConfig {
+            loss_prob: 0.1,
+            ..ObserverConfig::default()
+        };
+        let spread = |depth: f64| {
+            let mut o = Observer::new(cfg.clone());
+            let truth = Observed {
+                pos: Vector3::new(0.0, 0.0, depth),
+                rot: Rotation3::identity(),
+            };
+            let got: Vec<PoseSample> = (0..3000)
+                .filter_map(|k| o.observe(k as f64 / 30.0, &truth))
+                .collect();
+            let n = got.len() as f64;
+            let var = got
+                .iter()
+                .map(|s| (s.position_m[2] - depth).powi(2))
+                .sum::<f64>()
+                / n;
+            (n, var.sqrt())
+        };
+        let (n2, s2) = spread(2.0);
+        let (_, s6) = spread(6.0);
+        // about 10 % lost
+        assert!((2500.0..2900.0).contains(&n2), "{n2}");
+        // depth σ = 0.005 + 0.015 d (outliers add a little): ~0.035 m at 2 m, ~0.095 m at 6 m
+        assert!((0.025..0.05).contains(&s2), "{s2}");
+        assert!((0.08..0.13).contains(&s6), "{s6}");
+    }
+}
