@@ -36,10 +36,8 @@ use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
 use crate::flight::{fly, FlyOptions, Outcome, SegmentFlown};
 use crate::frames::ned_to_camera;
-use crate::kineme::KinemeSpec;
-use crate::traj::feasibility::{gravity_ned, stretch_to_feasible};
-use crate::traj::plan_kineme;
 use crate::kineme::codebook::{Codebook, CodebookMessage};
+use crate::kineme::KinemeSpec;
 use crate::mav::link::LinkConfig;
 use crate::mav::vehicle::{Vehicle, VehicleConfig};
 use crate::mav::Flavour;
@@ -48,6 +46,8 @@ use crate::receiver::{listen, ListenConfig, Report, Sinks};
 use crate::sim::observer::{self, ObserverConfig, WorldVehicle};
 use crate::sim::{self, SimConfig, SimHandle};
 use crate::traj::feasibility::VehicleLimits;
+use crate::traj::feasibility::{gravity_ned, stretch_to_feasible};
+use crate::traj::plan_kineme;
 
 /// Height of the kinemes and of the receivers above their take-off spots (m).
 const ALTITUDE_M: f64 = 1.3;
@@ -98,7 +98,9 @@ impl DemoConfig {
         match n {
             0 => Vec::new(),
             1 => vec![4.0],
-            _ => (0..n).map(|i| 2.0 + 4.0 * i as f64 / (n - 1) as f64).collect(),
+            _ => (0..n)
+                .map(|i| 2.0 + 4.0 * i as f64 / (n - 1) as f64)
+                .collect(),
         }
     }
 }
@@ -148,7 +150,11 @@ fn normal_ned(m: &CodebookMessage) -> Vector3<f64> {
 
 /// The duration a message is flown in: the codebook's, stretched (plus 2 %, rounded up to
 /// 0.1 s) where the vehicle's limits need it; `None` if it needs more than [`MAX_KINEME_S`].
-pub fn flyable_duration(book: &Codebook, m: &CodebookMessage, limits: &VehicleLimits) -> Option<f64> {
+pub fn flyable_duration(
+    book: &Codebook,
+    m: &CodebookMessage,
+    limits: &VehicleLimits,
+) -> Option<f64> {
     let spec = KinemeSpec::new(
         book.shape_of(&m.word).ok()?,
         book.levels_m[m.level],
@@ -159,7 +165,8 @@ pub fn flyable_duration(book: &Codebook, m: &CodebookMessage, limits: &VehicleLi
     )
     .ok()?;
     let traj = plan_kineme(&spec).ok()?;
-    let stretch = stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
+    let stretch =
+        stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
     let d = if stretch.factor > 1.0 {
         (book.duration_s * stretch.factor * 1.02 * 10.0).ceil() / 10.0
     } else {
@@ -180,7 +187,9 @@ pub fn transmitter_script(book: &Codebook, messages: &[Planned], hover_s: f64) -
     let _ = writeln!(s, "[[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n");
     for p in messages {
         let m = &p.message;
-        let shape = book.shape_of(&m.word).expect("messages come from the codebook");
+        let shape = book
+            .shape_of(&m.word)
+            .expect("messages come from the codebook");
         let n = normal_ned(m);
         let _ = writeln!(
             s,
@@ -216,7 +225,10 @@ pub fn draw_messages(book: &Codebook, n: usize, seed: u64, limits: &VehicleLimit
         .into_iter()
         .filter_map(|message| {
             let duration_s = flyable_duration(book, &message, limits)?;
-            Some(Planned { message, duration_s })
+            Some(Planned {
+                message,
+                duration_s,
+            })
         })
         .collect();
     if all.is_empty() {
@@ -405,7 +417,9 @@ pub async fn run(
     let limits = VehicleLimits::default_quad();
     let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, &limits);
     if messages.is_empty() {
-        return Err(DemoError::Setup("no codebook message is flyable within the vehicle limits".into()));
+        return Err(DemoError::Setup(
+            "no codebook message is flyable within the vehicle limits".into(),
+        ));
     }
     let script = FlightScript::from_toml_str(
         &transmitter_script(&cfg.codebook, &messages, cfg.hover_s),
@@ -417,12 +431,12 @@ pub async fn run(
     let places = placements(&cfg.ranges_m);
     let mut decoders = Vec::new();
     for _ in &places {
-        decoders.push(Decoder::load(&cfg.model, cfg.backend.clone()).map_err(|source| {
-            DemoError::Model {
+        decoders.push(
+            Decoder::load(&cfg.model, cfg.backend.clone()).map_err(|source| DemoError::Model {
                 path: cfg.model.display().to_string(),
                 source,
-            }
-        })?);
+            })?,
+        );
     }
 
     let epoch = Instant::now();
@@ -441,15 +455,22 @@ pub async fn run(
             .iter()
             .map(|p| p.duration_s + cfg.hover_s + 10.0)
             .sum::<f64>();
-    let rx_script = FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
-        .map_err(setup("receiver script"))?;
+    let rx_script =
+        FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
+            .map_err(setup("receiver script"))?;
     let (rx_interrupt_tx, rx_interrupt) = watch::channel(false);
     for (i, (place, decoder)) in places.iter().zip(decoders).enumerate() {
         let d = drone(cfg.flavour, cfg.seed + 1 + i as u64).await?;
         let (ev_tx, ev_rx) = mpsc::channel(1024);
-        let src = sources::start(&Source::Udp { bind: "127.0.0.1:0".into() }, ev_tx, epoch)
-            .await
-            .map_err(setup("receiver pose input"))?;
+        let src = sources::start(
+            &Source::Udp {
+                bind: "127.0.0.1:0".into(),
+            },
+            ev_tx,
+            epoch,
+        )
+        .await
+        .map_err(setup("receiver pose input"))?;
         let to = src.local_addr.expect("a UDP source has an address");
         let world = WorldVehicle {
             truth: d.sim.truth(),
@@ -458,7 +479,13 @@ pub async fn run(
         let mut ocfg = cfg.observer.clone();
         ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
         let deliver = udp_delivery(to).map_err(setup("observer socket"))?;
-        tasks.push(observer::spawn(transmitter.clone(), world, ocfg, epoch, deliver));
+        tasks.push(observer::spawn(
+            transmitter.clone(),
+            world,
+            ocfg,
+            epoch,
+            deliver,
+        ));
         tasks.push(src.task);
         let (chan_tx, mut chan_rx) = mpsc::unbounded_channel();
         let fwd = reports_tx.clone();
@@ -550,7 +577,11 @@ pub async fn run(
         drop(d);
         while let Ok((j, r)) = reports_rx.try_recv() {
             let at_s = epoch.elapsed().as_secs_f64();
-            on_live(Live::Decoded { receiver: j, report: Box::new(r.clone()), at_s });
+            on_live(Live::Decoded {
+                receiver: j,
+                report: Box::new(r.clone()),
+                at_s,
+            });
             arrivals.push((j, r, at_s));
         }
         let mine: Vec<(Report, f64)> = arrivals
@@ -592,10 +623,8 @@ pub fn score_receiver(
         .map(|(k, s)| {
             let hit = reports.iter().enumerate().find(|(j, (r, _))| {
                 !used[*j]
-                    && overlap_fraction(
-                        (s.start_s, s.end_s),
-                        (r.message.start_s, r.message.end_s),
-                    ) > 0.5
+                    && overlap_fraction((s.start_s, s.end_s), (r.message.start_s, r.message.end_s))
+                        > 0.5
             });
             match hit {
                 Some((j, (r, at))) => {
@@ -624,9 +653,36 @@ pub fn score_receiver(
     }
 }
 
-/// The closing table: per receiver (range, bearing), decoded, correct, latency.
+fn reading(m: &CodebookMessage) -> String {
+    format!("{} L{} {}", m.word, m.level, m.direction.name())
+}
+
+/// The closing tables: each message as sent and as each receiver read it; then per receiver
+/// (range, bearing) decoded, correct, latency.
 pub fn format_summary(r: &DemoResult) -> String {
     let mut s = String::new();
+    let _ = write!(s, "{:>4}  {:<22}", "#", "sent");
+    for i in 0..r.receivers.len() {
+        let _ = write!(s, "  {:<28}", format!("rx{i} decoded"));
+    }
+    s.push('\n');
+    for (k, sent) in r.sent.iter().enumerate() {
+        let _ = write!(s, "{:>4}  {:<22}", k + 1, reading(&sent.message));
+        for rx in &r.receivers {
+            let o = &rx.outcomes[k];
+            let cell = match (&o.decoded, o.latency_s) {
+                (Some(m), Some(lat)) => format!(
+                    "{} {} {:.2} s",
+                    if o.correct { "ok " } else { "BAD" },
+                    reading(m),
+                    lat
+                ),
+                _ => "--- not decoded".to_string(),
+            };
+            let _ = write!(s, "  {cell:<28}");
+        }
+        s.push('\n');
+    }
     let _ = writeln!(
         s,
         "transmitter: {} of {} messages flown, flight {}",
@@ -675,13 +731,12 @@ mod tests {
         let msgs = draw_messages(&book, 60, 3, &limits);
         assert_eq!(msgs.len(), 60);
         // the slowest kineme still leaves non-kineme poses in a 12 s window
-        assert!(msgs.iter().all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
-        let script = FlightScript::from_toml_str(
-            &transmitter_script(&book, &msgs, 4.0),
-            "t",
-            ".".into(),
-        )
-        .unwrap();
+        assert!(msgs
+            .iter()
+            .all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
+        let script =
+            FlightScript::from_toml_str(&transmitter_script(&book, &msgs, 4.0), "t", ".".into())
+                .unwrap();
         let route = crate::flight::route::plan_route(
             &script,
             nalgebra::Point3::new(0.0, 0.0, 0.2),

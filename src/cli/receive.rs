@@ -73,7 +73,10 @@ fn parse_ids(s: &str) -> Result<EstimatorId> {
         .split_once(':')
         .with_context(|| format!("--estimator {s:?}: expected SYSTEM:COMPONENT, e.g. 1:197"))?;
     Ok(EstimatorId {
-        system_id: a.trim().parse().with_context(|| format!("--estimator system id {a:?}"))?,
+        system_id: a
+            .trim()
+            .parse()
+            .with_context(|| format!("--estimator system id {a:?}"))?,
         component_id: b
             .trim()
             .parse()
@@ -93,7 +96,7 @@ fn ctrl_c() -> watch::Receiver<bool> {
 
 /// Runs `swarmsign listen`.
 pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
-    if !(args.stride > 0.0) {
+    if args.stride.is_nan() || args.stride <= 0.0 {
         bail!("--stride must be positive, got {}", args.stride);
     }
     let estimator = parse_ids(&args.estimator)?;
@@ -201,7 +204,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     } else {
         args.ranges.clone()
     };
-    if let Some(r) = ranges.iter().find(|r| !(**r >= 1.0 && **r <= 30.0)) {
+    if let Some(r) = ranges.iter().find(|r| !(1.0..=30.0).contains(*r)) {
         bail!("receiver range {r} m is outside 1..30 m");
     }
     let mut cfg = DemoConfig::new(args.model.clone());

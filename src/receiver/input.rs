@@ -119,7 +119,11 @@ impl Gate {
     /// Checks a sample; `received_s` is the local receive time of a live sample (any origin,
     /// seconds), `None` for a replay. The sample's own clock may have another origin: the
     /// smallest `received - t` seen is taken as the clock offset plus the least latency.
-    pub fn check(&mut self, s: &PoseSample, received_s: Option<f64>) -> Result<(), (BadInput, String)> {
+    pub fn check(
+        &mut self,
+        s: &PoseSample,
+        received_s: Option<f64>,
+    ) -> Result<(), (BadInput, String)> {
         let finite = s.t_s.is_finite()
             && s.position_m.iter().all(|v| v.is_finite())
             && s.quat_wxyz.iter().all(|v| v.is_finite());
@@ -127,10 +131,7 @@ impl Gate {
         if !finite || qn < 1e-6 {
             return Err((
                 BadInput::NonFinite,
-                format!(
-                    "t {} p {:?} q {:?}",
-                    s.t_s, s.position_m, s.quat_wxyz
-                ),
+                format!("t {} p {:?} q {:?}", s.t_s, s.position_m, s.quat_wxyz),
             ));
         }
         if let Some(last) = self.last_t {
@@ -173,16 +174,31 @@ mod tests {
     fn gate_refuses_each_kind() {
         let mut g = Gate::new(0.5);
         assert!(g.check(&at(10.0), Some(100.0)).is_ok());
-        assert_eq!(g.check(&at(9.0), Some(100.1)).unwrap_err().0, BadInput::Backwards);
-        assert_eq!(g.check(&at(10.0), Some(100.1)).unwrap_err().0, BadInput::Backwards);
+        assert_eq!(
+            g.check(&at(9.0), Some(100.1)).unwrap_err().0,
+            BadInput::Backwards
+        );
+        assert_eq!(
+            g.check(&at(10.0), Some(100.1)).unwrap_err().0,
+            BadInput::Backwards
+        );
         let mut nan = at(11.0);
         nan.position_m[1] = f64::NAN;
-        assert_eq!(g.check(&nan, Some(101.0)).unwrap_err().0, BadInput::NonFinite);
+        assert_eq!(
+            g.check(&nan, Some(101.0)).unwrap_err().0,
+            BadInput::NonFinite
+        );
         let mut zero = at(11.0);
         zero.quat_wxyz = [0.0; 4];
-        assert_eq!(g.check(&zero, Some(101.0)).unwrap_err().0, BadInput::NonFinite);
+        assert_eq!(
+            g.check(&zero, Some(101.0)).unwrap_err().0,
+            BadInput::NonFinite
+        );
         // taken at 11, received at 102: 1 s later than the best offset (90)
-        assert_eq!(g.check(&at(11.0), Some(102.0)).unwrap_err().0, BadInput::Stale);
+        assert_eq!(
+            g.check(&at(11.0), Some(102.0)).unwrap_err().0,
+            BadInput::Stale
+        );
         // a refused sample does not move the clock: 11.0 is still accepted on time
         assert!(g.check(&at(11.0), Some(101.05)).is_ok());
         // replays have no receive time: no staleness

@@ -83,7 +83,11 @@ pub struct Sinks {
 impl Sinks {
     /// A UDP output: binds an ephemeral local port towards `peer`.
     pub async fn udp_to(peer: SocketAddr) -> std::io::Result<(UdpSocket, SocketAddr)> {
-        let bind = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" };
+        let bind = if peer.is_ipv4() {
+            "0.0.0.0:0"
+        } else {
+            "[::]:0"
+        };
         Ok((UdpSocket::bind(bind).await?, peer))
     }
 
@@ -104,7 +108,10 @@ impl Sinks {
             let mut name = [0u8; 10];
             name[..6].copy_from_slice(b"kineme");
             let msgs = [
-                statustext(MavSeverity::MAV_SEVERITY_INFO, &format!("kineme {}", r.summary())),
+                statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("kineme {}", r.summary()),
+                ),
                 MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
                     time_boot_ms: ms,
                     value: r.code(),

@@ -112,7 +112,7 @@ pub enum SourceError {
 pub struct RunningSource {
     /// The task (aborting it stops the source).
     pub task: JoinHandle<()>,
-    /// Where a UDP source listens (useful with port 0).
+    /// Where a UDP or MAVLink-over-UDP source listens (useful with port 0).
     pub local_addr: Option<std::net::SocketAddr>,
 }
 
@@ -121,7 +121,10 @@ pub fn odometry_sample(o: &ODOMETRY_DATA) -> Result<PoseSample, (BadInput, Strin
     if o.frame_id != MavFrame::MAV_FRAME_BODY_FRD {
         return Err((
             BadInput::WrongFrame,
-            format!("ODOMETRY frame_id {:?}, expected MAV_FRAME_BODY_FRD", o.frame_id),
+            format!(
+                "ODOMETRY frame_id {:?}, expected MAV_FRAME_BODY_FRD",
+                o.frame_id
+            ),
         ));
     }
     let c = camera_from_body();
@@ -136,7 +139,11 @@ pub fn odometry_sample(o: &ODOMETRY_DATA) -> Result<PoseSample, (BadInput, Strin
     } else {
         q // passed on as given: the gate refuses it as non-finite or zero
     };
-    Ok(PoseSample::new(o.time_usec as f64 * 1e-6, [p.x, p.y, p.z], quat))
+    Ok(PoseSample::new(
+        o.time_usec as f64 * 1e-6,
+        [p.x, p.y, p.z],
+        quat,
+    ))
 }
 
 /// The sample of an ODOMETRY frame from the estimator, `None` for any other frame. `ids` are the
@@ -167,6 +174,7 @@ pub async fn start(
     match source {
         Source::Mavlink { address, estimator } => {
             let link = Link::open(LinkConfig::new(address.clone())).await?;
+            let local_addr = link.local_addr();
             let want = *estimator;
             let task = tokio::spawn(async move {
                 let mut sub = link.subscribe();
@@ -192,16 +200,15 @@ pub async fn start(
                     }
                 }
             });
-            Ok(RunningSource {
-                task,
-                local_addr: None,
-            })
+            Ok(RunningSource { task, local_addr })
         }
         Source::Udp { bind } => {
-            let sock = UdpSocket::bind(bind).await.map_err(|source| SourceError::Bind {
-                bind: bind.clone(),
-                source,
-            })?;
+            let sock = UdpSocket::bind(bind)
+                .await
+                .map_err(|source| SourceError::Bind {
+                    bind: bind.clone(),
+                    source,
+                })?;
             let local_addr = sock.local_addr().ok();
             let task = tokio::spawn(async move {
                 let mut buf = vec![0u8; 65536];

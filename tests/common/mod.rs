@@ -78,7 +78,12 @@ pub fn hover_at(x: f64, y: f64, z: f64) -> Setpoint {
 
 /// Run a test body under [`TEST_LIMIT`].
 pub async fn limited<F: std::future::Future<Output = ()>>(f: F) {
-    tokio::time::timeout(TEST_LIMIT, f)
+    limited_for(TEST_LIMIT, f).await
+}
+
+/// Run a test body under a limit of its own (the long end-to-end runs).
+pub async fn limited_for<F: std::future::Future<Output = ()>>(limit: Duration, f: F) {
+    tokio::time::timeout(limit, f)
         .await
         .expect("test exceeded its time limit");
 }

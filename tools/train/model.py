@@ -43,6 +43,11 @@ class DecoderConfig:
     d_ff: int = 256                  # feed-forward width of an encoder layer
     d_head: int = 64                 # hidden width of the class / size / normal MLPs
     dropout: float = 0.1
+    # Multiply the Conv1d embedding by sqrt(d_model) before the positional encoding is added, as
+    # Vaswani et al. do. Without it the unit-amplitude sinusoids swamp the small initial
+    # embedding of a few-centimetre kineme and the encoder learns very slowly (measured: see the
+    # model card). False only for models trained before the option existed.
+    scale_embed: bool = False
 
     def __post_init__(self):
         self.features = tuple(self.features)
@@ -150,6 +155,7 @@ class TrajDecoder(nn.Module):
         T = cfg.window // cfg.k
         self.features = FeatureBuilder(cfg)
         self.embed = nn.Conv1d(cfg.in_dim, cfg.d_model, kernel_size=cfg.k, stride=cfg.k)
+        self.embed_scale = math.sqrt(cfg.d_model) if cfg.scale_embed else 1.0
         self.cls_token = nn.Parameter(torch.zeros(1, 1, cfg.d_model))
         self.register_buffer("pos_enc", sinusoidal_encoding(T + 1, cfg.d_model)[None])  # (1, T+1, C)
         self.drop = nn.Dropout(cfg.dropout)
@@ -168,7 +174,7 @@ class TrajDecoder(nn.Module):
     def forward(self, poses: torch.Tensor) -> dict[str, torch.Tensor]:
         B = poses.shape[0]
         x = self.features(poses)                                  # (B, L, D_i)
-        x = self.embed(x.transpose(1, 2)).transpose(1, 2)         # (B, T, C), T = L / k
+        x = self.embed(x.transpose(1, 2)).transpose(1, 2) * self.embed_scale  # (B, T, C), T = L / k
         cls = self.cls_token.expand(B, -1, -1)                    # (B, 1, C)
         x = self.drop(torch.cat([cls, x], dim=1) + self.pos_enc)  # (B, T+1, C)
         for layer in self.layers:

@@ -44,7 +44,7 @@ DEFAULTS = dict(
     pos_min=(), pos_max=(),                                     # () = derived from the dataset config
     # model (model.DecoderConfig)
     features=("pos", "relpos", "orient"), k=4, d_model=64, n_head=4, n_layer=3, d_ff=256, d_head=64,
-    dropout=0.1,
+    dropout=0.1, scale_embed=True,
     # loss weights per head (0 = head off: the paper's head ablation)
     w_cls=1.0, w_seg=1.0, w_size=1.0, w_normal=1.0,
     # optimisation: Adam + ReduceLROnPlateau on the validation score, early stopping on it
@@ -53,7 +53,8 @@ DEFAULTS = dict(
     lr_factor=0.5, lr_patience=2, min_lr=1e-5, early_stop_patience=6,
     eval_batch_size=512,
     # system
-    out_dir="out/default", init_from="scratch",                 # or 'resume' (out_dir/ckpt.pt)
+    out_dir="out/default", init_from="scratch",                 # or 'resume' (out_dir/ckpt.pt), or
+    init_ckpt="",                                               # 'finetune': weights of init_ckpt, fresh optimiser
     seed=1337, device="auto", num_threads=0, amp=True, progress=True,
 )
 
@@ -218,7 +219,7 @@ def main(argv: list[str]) -> dict:
     margs = DecoderConfig(
         window=train.window, features=cfg["features"], pos_min=cfg["pos_min"] or lo, pos_max=cfg["pos_max"] or hi,
         k=cfg["k"], d_model=cfg["d_model"], n_head=cfg["n_head"], n_layer=cfg["n_layer"], d_ff=cfg["d_ff"],
-        d_head=cfg["d_head"], dropout=cfg["dropout"],
+        d_head=cfg["d_head"], dropout=cfg["dropout"], scale_embed=cfg["scale_embed"],
     )
     model = TrajDecoder(margs).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg["learning_rate"], weight_decay=cfg["weight_decay"])
@@ -237,8 +238,19 @@ def main(argv: list[str]) -> dict:
         torch.set_rng_state(ckpt["rng"])
         margs = model.cfg
         print(f"resumed from {out_dir / 'ckpt.pt'} after epoch {state['epoch']}")
+    elif cfg["init_from"] == "finetune":
+        if not cfg["init_ckpt"]:
+            raise ValueError("init_from='finetune' needs init_ckpt, the checkpoint to start from")
+        ckpt = torch.load(cfg["init_ckpt"], map_location=device, weights_only=False)
+        model = TrajDecoder(DecoderConfig(**ckpt["model_args"])).to(device)
+        model.load_state_dict(ckpt["model"])
+        opt = torch.optim.Adam(model.parameters(), lr=cfg["learning_rate"], weight_decay=cfg["weight_decay"])
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="max", factor=cfg["lr_factor"],
+                                                           patience=cfg["lr_patience"], min_lr=cfg["min_lr"])
+        margs = model.cfg
+        print(f"fine-tuning {cfg['init_ckpt']} (trained {ckpt['state']['epoch']} epochs)")
     elif cfg["init_from"] != "scratch":
-        raise ValueError(f"init_from must be 'scratch' or 'resume', got {cfg['init_from']!r}")
+        raise ValueError(f"init_from must be 'scratch', 'resume' or 'finetune', got {cfg['init_from']!r}")
     print(f"model: {model.num_params():,} parameters, features {margs.features}")
 
     weights = LossWeights(cfg["w_cls"], cfg["w_seg"], cfg["w_size"], cfg["w_normal"])

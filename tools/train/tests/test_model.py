@@ -157,3 +157,36 @@ def test_explicit_validation_shards(synthetic_dir, tmp_path):
                        f"--val_dir={synthetic_dir}", "--val_shards=3", "--val_samples=20", "--max_epochs=1",
                        f"--out_dir={tmp_path}", "--batch_size=20"])
     assert info["train_samples"] == 60 and info["val_samples"] == 20
+
+
+def test_finetune_starts_from_the_weights_with_a_fresh_optimiser(synthetic_dir, tmp_path):
+    base = [str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--batch_size=16"]
+    train.main(base + [f"--out_dir={tmp_path / 'base'}", "--max_epochs=1", "--d_model=24", "--n_head=3"])
+    start = torch.load(tmp_path / "base" / "best.pt", weights_only=False)
+    info = train.main(base + [f"--out_dir={tmp_path / 'tuned'}", "--init_from=finetune",
+                              f"--init_ckpt={tmp_path / 'base' / 'best.pt'}", "--max_epochs=1"])
+    # a fresh run of one epoch, but on the base model's architecture (its d_model, not smoke.py's)
+    assert info["state"]["epoch"] == 1
+    tuned = torch.load(tmp_path / "tuned" / "ckpt.pt", weights_only=False)
+    assert tuned["model_args"] == start["model_args"] and tuned["model_args"]["d_model"] == 24
+    # the weights moved from the base model's
+    moved = [not torch.equal(tuned["model"][k], start["model"][k]) for k in start["model"] if "weight" in k]
+    assert any(moved)
+    with pytest.raises(ValueError, match="init_ckpt"):
+        train.main(base + [f"--out_dir={tmp_path / 'x'}", "--init_from=finetune"])
+
+
+def test_scaled_embedding_multiplies_the_patch_embedding():
+    torch.manual_seed(0)
+    plain = TrajDecoder(DecoderConfig(d_model=16, n_head=2, n_layer=1, d_ff=32, d_head=16))
+    scaled = TrajDecoder(DecoderConfig(d_model=16, n_head=2, n_layer=1, d_ff=32, d_head=16, scale_embed=True))
+    # the same as a plain model whose embedding weights are 4 (sqrt 16) times larger
+    state = dict(scaled.state_dict())
+    state["embed.weight"] = state["embed.weight"] * 4.0
+    state["embed.bias"] = state["embed.bias"] * 4.0
+    plain.load_state_dict(state)
+    plain.eval(), scaled.eval()
+    x = torch.randn(2, 360, 9)
+    a, b = plain(x), scaled(x)
+    for k in a:
+        assert torch.allclose(a[k], b[k], atol=1e-5), k

@@ -1,0 +1,195 @@
+//! The two-drone loop on loopback: the observation model sees the kineme the transmitter flies
+//! (plane, sense and size in the receiver's camera frame), and `swarmsign demo` decodes messages
+//! end to end with the shipped model.
+
+mod common;
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use nalgebra::{Matrix3, Vector3};
+use tokio::sync::{mpsc, watch};
+use tokio::time::Instant;
+
+use swarmsign::dataset::config::NoiseSection;
+use swarmsign::decoder::{BackendChoice, PoseSample};
+use swarmsign::demo::{self, DemoConfig, Planned};
+use swarmsign::fence;
+use swarmsign::flight::route::SegmentKind;
+use swarmsign::flight::script::FlightScript;
+use swarmsign::flight::{fly, FlyOptions, Outcome};
+use swarmsign::kineme::codebook::{Codebook, Direction};
+use swarmsign::mav::Flavour;
+use swarmsign::sim::observer::{self, ObserverConfig, WorldVehicle};
+use swarmsign::sim::SimConfig;
+use swarmsign::traj::feasibility::VehicleLimits;
+
+/// An observer without noise or losses.
+fn perfect_observer() -> ObserverConfig {
+    ObserverConfig {
+        latency_s: 0.0,
+        loss_prob: 0.0,
+        noise: NoiseSection {
+            lateral_sigma_m: 0.0,
+            lateral_sigma_per_m: 0.0,
+            depth_sigma_m: 0.0,
+            depth_sigma_per_m: 0.0,
+            rotation_sigma_deg: 0.0,
+            rotation_sigma_per_m_deg: 0.0,
+            dropout_prob: 0.0,
+            outlier_prob: 0.0,
+            ..NoiseSection::default()
+        },
+        ..ObserverConfig::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
+    common::limited_for(Duration::from_secs(90), async {
+        let book = Codebook::embedded();
+        let limits = VehicleLimits::default_quad();
+        // "orbit" (circle), level 1 (0.6 m), turning toward the camera: normal -z, camera frame
+        let message = book.message("orbit", 1, Direction::Toward).unwrap();
+        let duration_s = demo::flyable_duration(&book, &message, &limits).unwrap();
+        let plan = [Planned {
+            message,
+            duration_s,
+        }];
+        let script = FlightScript::from_toml_str(
+            &demo::transmitter_script(&book, &plan, 1.0),
+            "t",
+            ".".into(),
+        )
+        .unwrap();
+
+        let (tx_sim, tx) = common::sim_and_vehicle(SimConfig::new(Flavour::Px4)).await;
+        // the receiver waits on the ground 4 m south, looking north
+        let rx_sim = swarmsign::sim::spawn(SimConfig::new(Flavour::Px4))
+            .await
+            .unwrap();
+        let seen = Arc::new(Mutex::new(Vec::<PoseSample>::new()));
+        let sink = seen.clone();
+        let epoch = Instant::now();
+        let obs = observer::spawn(
+            WorldVehicle {
+                truth: tx_sim.truth(),
+                origin_m: Vector3::zeros(),
+            },
+            WorldVehicle {
+                truth: rx_sim.truth(),
+                origin_m: Vector3::new(-4.0, 0.0, 0.0),
+            },
+            perfect_observer(),
+            epoch,
+            move |s| {
+                sink.lock().unwrap().push(s);
+                true
+            },
+        );
+        let (progress_tx, mut progress) = mpsc::unbounded_channel();
+        let (_stop, interrupt) = watch::channel(false);
+        let opts = FlyOptions {
+            interrupt,
+            takeoff_timeout: Duration::from_secs(20),
+            progress: Some(progress_tx),
+        };
+        let summary = fly(Arc::new(tx), &script, &limits, &fence::lab(), opts)
+            .await
+            .expect("flies");
+        assert!(matches!(summary.outcome, Outcome::Completed), "{summary}");
+        obs.abort();
+        let mut kineme = None;
+        while let Ok(seg) = progress.try_recv() {
+            if matches!(seg.kind, SegmentKind::Kineme(_)) {
+                kineme = Some((
+                    (seg.started - epoch).as_secs_f64(),
+                    (seg.ended - epoch).as_secs_f64(),
+                ));
+            }
+        }
+        let (t0, t1) = kineme.expect("the kineme was flown");
+        assert!(
+            (t1 - t0 - duration_s).abs() < 0.3,
+            "{t0}..{t1} for {duration_s} s"
+        );
+
+        let all = seen.lock().unwrap().clone();
+        // 30 Hz, no losses: one sample per frame over the whole flight
+        let span = all.last().unwrap().t_s - all[0].t_s;
+        assert!(
+            (all.len() as f64 - span * 30.0).abs() < 0.05 * span * 30.0,
+            "{} in {span} s",
+            all.len()
+        );
+        let pts: Vec<Vector3<f64>> = all
+            .iter()
+            .filter(|s| s.t_s >= t0 + 0.3 && s.t_s <= t1)
+            .map(|s| Vector3::from(s.position_m))
+            .collect();
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        // about 4 m ahead, at the receiver's axis (it sits on the ground: the kineme is above)
+        assert!(
+            (c.z - 4.0).abs() < 0.3 && c.x.abs() < 0.3 && c.y < -0.8,
+            "centre {c}"
+        );
+        // plane: the smallest principal axis; sense: the swept area vector
+        let cov = pts
+            .iter()
+            .fold(Matrix3::zeros(), |m, p| m + (p - c) * (p - c).transpose());
+        let eig = cov.symmetric_eigen();
+        let k = eig.eigenvalues.imin();
+        let normal = eig.eigenvectors.column(k).into_owned();
+        let want = Direction::Toward.vector();
+        assert!(normal.dot(&want).abs() > 0.97, "plane normal {normal}");
+        let area: Vector3<f64> = pts.windows(2).map(|w| (w[0] - c).cross(&(w[1] - c))).sum();
+        assert!(area.normalize().dot(&want) > 0.95, "swept area {area}");
+        // size: the largest distance between two points, against the 0.6 m level
+        let mut size: f64 = 0.0;
+        for a in &pts {
+            for b in &pts {
+                size = size.max((a - b).norm());
+            }
+        }
+        assert!((size - 0.6).abs() < 0.1, "observed size {size}");
+        drop(rx_sim);
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_decodes_messages_end_to_end() {
+    common::limited_for(Duration::from_secs(150), async {
+        let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+        cfg.messages = 3;
+        cfg.backend = BackendChoice::Tract;
+        let mut sent_live = 0;
+        let result = demo::run(&cfg, watch::channel(false).1, |ev| {
+            if let demo::Live::Sent(..) = ev {
+                sent_live += 1;
+            }
+        })
+        .await
+        .expect("the demo runs");
+        print!("{}", demo::format_summary(&result));
+        assert_eq!(result.flight, "completed");
+        assert_eq!((result.sent.len(), sent_live), (3, 3));
+        let rx = &result.receivers[0];
+        // loopback, one receiver: no bad input, ~29 poses/s (2 % lost) for the whole flight
+        assert_eq!(rx.input.skipped_total(), 0, "{}", rx.input);
+        let flight_s = result.sent.last().unwrap().end_s;
+        assert!(
+            rx.input.accepted as f64 > 25.0 * flight_s,
+            "{} poses in {flight_s} s",
+            rx.input.accepted
+        );
+        // what was decoded: at least two of three kinemes found where they were flown, each read
+        // as a codebook message, within a second of the kineme's end
+        assert!(rx.decoded() >= 2, "{:?}", rx.outcomes);
+        for o in rx.outcomes.iter().filter(|o| o.decoded.is_some()) {
+            let lat = o.latency_s.unwrap();
+            assert!(lat < 1.0, "latency {lat} s: {o:?}");
+        }
+    })
+    .await;
+}
