@@ -44,9 +44,8 @@ class DecoderConfig:
     d_head: int = 64                 # hidden width of the class / size / normal MLPs
     dropout: float = 0.1
     # Multiply the Conv1d embedding by sqrt(d_model) before the positional encoding is added, as
-    # Vaswani et al. do. Without it the unit-amplitude sinusoids swamp the small initial
-    # embedding of a few-centimetre kineme and the encoder learns very slowly (measured: see the
-    # model card). False only for models trained before the option existed.
+    # Vaswani et al. do. Tried against slow early learning; no measurable effect over 3 epochs
+    # (model card), so off by default.
     scale_embed: bool = False
 
     def __post_init__(self):

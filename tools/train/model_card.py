@@ -73,15 +73,79 @@ def gap_section(report: dict, curve: list[dict]) -> list[str]:
     return lines
 
 
-def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str) -> str:
+def run_summary(run: Path) -> list[str]:
+    """Data, config and timing lines of one training run (train.py's out_dir)."""
     info = json.loads((run / "train_info.json").read_text()) if (run / "train_info.json").exists() else {}
     cfg = info.get("config", {})
     state = info.get("state", {})
+    wall = state.get("wall_s", float("nan"))
+    start = f"; started from `{cfg.get('init_ckpt')}`" if cfg.get("init_from") == "finetune" else ""
+    return [
+        f"- data: `{cfg.get('train_dir')}` shards {cfg.get('train_shards') or 'all'} ({info.get('train_samples')} samples); "
+        f"validation `{cfg.get('val_dir') or cfg.get('train_dir')}` shards {cfg.get('val_shards') or '(tail)'} "
+        f"({info.get('val_samples')} samples)",
+        f"- config files: {', '.join(cfg.get('config_files', [])) or '–'}{start}",
+        f"- optimiser: Adam, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, ReduceLROnPlateau "
+        f"(factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')}) and early stopping (patience "
+        f"{cfg.get('early_stop_patience')}) on the validation score; seed {cfg.get('seed')}",
+        f"- ran {state.get('epoch')} epochs, best at epoch {state.get('best_epoch')} (validation score "
+        f"{state.get('best_score', float('nan')):.4f})",
+        f"- wall time {wall / 60:.1f} min on {info.get('hardware')}, torch {info.get('torch')}; training "
+        f"throughput {state.get('train_samples_per_s', float('nan')):.0f} samples/s (last epoch)",
+    ]
+
+
+def curve_table(curve: list[dict]) -> list[str]:
+    keys = ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")
+    lines = ["| epoch | lr | train loss | " + " | ".join(LABELS[k] for k in keys) + " |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in curve:
+        lines.append(f"| {int(r['epoch'])} | {r['lr']:.1e} | {r['loss_total']:.4f} | " + " | ".join(
+            fmt(r[k], k) if k != "score" else f"{r[k]:.4f}" for k in keys) + " |")
+    return lines
+
+
+def experiments_section(experiments: list[tuple[str, Path]]) -> list[str]:
+    """Each experiment's validation metrics after its last epoch (tools/train/experiments.sh runs them)."""
+    if not experiments:
+        return []
+    keys = ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")
+    lines = ["## Experiments behind the choices", "",
+             "Short runs, each read from its own `metrics.csv`; `bash tools/train/experiments.sh` repeats them.", "",
+             "| run | epochs | validation | " + " | ".join(LABELS[k] for k in keys) + " |",
+             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for label, run in experiments:
+        curve = read_curve(run)
+        if not curve:
+            lines.append(f"| {label} | – | (no metrics.csv in {run}) | | | | | |")
+            continue
+        info = json.loads((run / "train_info.json").read_text()) if (run / "train_info.json").exists() else {}
+        cfg = info.get("config", {})
+        last = curve[-1]
+        val = f"{Path(cfg.get('val_dir', '?')).name} shard {cfg.get('val_shards', '?')}" if cfg else "–"
+        lines.append(f"| {label} | {int(last['epoch'])} | {val} | " + " | ".join(
+            fmt(last[k], k) if k != "score" else f"{last[k]:.4f}" for k in keys) + " |")
+    return lines + [""]
+
+
+def domain_section(domain: dict, config: Path, test_config: Path) -> list[str]:
+    return ["## Operating-domain test set", "",
+            f"`{test_config}` (the test split of `{config}`: size ≥ 0.4 m, T_exec 7.2–11 s, completeness ≥ 0.6; "
+            f"name {domain['dataset']['name']}, seed {domain['dataset']['seed']}, {domain['dataset']['samples']} samples). "
+            "This is where the demo and real flights decode; the paper reports F1 classif > "
+            f"{PAPER_OPERATING_DOMAIN['f1_classif']} %, mean E_G < {PAPER_OPERATING_DOMAIN['eg_mean_deg']}° and F1 seg > "
+            f"{PAPER_OPERATING_DOMAIN['f1_seg']} % in this domain.", "", markdown(domain), ""]
+
+
+def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
+         stage1: Path | None = None, domain: dict | None = None, domain_config: Path | None = None,
+         domain_test_config: Path | None = None, experiments: list[tuple[str, Path]] = ()) -> str:
+    first = stage1 or run  # the run on the train distribution
+    info = json.loads((first / "train_info.json").read_text()) if (first / "train_info.json").exists() else {}
+    cfg = info.get("config", {})
     curve = read_curve(run)
     meta = json.loads(onnx.with_suffix(".json").read_text()) if onnx.with_suffix(".json").exists() else {}
-    dcfg = meta.get("dataset_config") or {}
     margs = meta.get("model_args", {})
-    wall = state.get("wall_s", float("nan"))
     lines = [
         "# trajdecoder: the default 3DTrajDecoder", "",
         f"`{onnx.name}`: the paper's multi-task Transformer (3DTrajDecoder) trained by `tools/train` on the "
@@ -94,31 +158,29 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         "that convention, and E_G is measured against it.", "",
         "## Reproduce", "", f"    {command}", "",
         "## Data", "",
-        f"- train: `{train_config}` (name {dcfg.get('dataset', {}).get('name')}, seed {dcfg.get('dataset', {}).get('seed')}), "
-        f"shards {cfg.get('train_shards') or 'all'}: {info.get('train_samples')} samples",
+        f"- train: `{train_config}`, shards {cfg.get('train_shards') or 'all'}: {info.get('train_samples')} samples",
         f"- validation (early stopping): shards {cfg.get('val_shards') or '(tail of train)'} of `{cfg.get('val_dir') or cfg.get('train_dir')}`: "
         f"{info.get('val_samples')} samples",
         f"- test: `{test_config}` (name {report['dataset']['name']}, seed {report['dataset']['seed']}): "
-        f"{report['dataset']['samples']} samples, generator version {report['dataset']['generator_version']}", "",
+        f"{report['dataset']['samples']} samples, generator version {report['dataset']['generator_version']}",
+        *([f"- fine-tuning: `{domain_config}` (stage 2 below)"] if stage1 else []), "",
         "## Training", "",
-        f"- config files: {', '.join(cfg.get('config_files', [])) or '–'}; model: d_model {margs.get('d_model')}, "
-        f"{margs.get('n_layer')} layers, {margs.get('n_head')} heads, d_ff {margs.get('d_ff')}, features "
-        f"{margs.get('features')}, k = {margs.get('k')}; {info.get('parameters', 0):,} parameters",
-        f"- optimiser: Adam, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, ReduceLROnPlateau "
-        f"(factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')}) and early stopping (patience "
-        f"{cfg.get('early_stop_patience')}) on the validation score; seed {cfg.get('seed')}",
-        f"- ran {state.get('epoch')} epochs, best at epoch {state.get('best_epoch')} (validation score "
-        f"{state.get('best_score', float('nan')):.4f})",
-        f"- wall time {wall / 60:.1f} min on {info.get('hardware')}, torch {info.get('torch')}; training "
-        f"throughput {state.get('train_samples_per_s', float('nan')):.0f} samples/s (last epoch)", "",
+        f"- model: d_model {margs.get('d_model')}, {margs.get('n_layer')} layers, {margs.get('n_head')} heads, "
+        f"d_ff {margs.get('d_ff')}, features {margs.get('features')}, k = {margs.get('k')}; "
+        f"{info.get('parameters', 0):,} parameters", "",
+        *((["### Stage 1: the paper's train distribution", "", *run_summary(stage1), "",
+            "### Stage 2: fine-tuned on the operating domain", "", *run_summary(run), ""]) if stage1 else
+          [*run_summary(run), ""]),
         "## Test metrics beside the paper", "", markdown(report), "",
-        "## Targets missed", "", *gap_section(report, curve), "",
-        "## Validation curve", "", "| epoch | lr | train loss | " + " | ".join(LABELS[k] for k in ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")) + " |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        *(domain_section(domain, domain_config, domain_test_config) if domain else []),
+        "## Targets missed", "", *gap_section(report, read_curve(stage1) if stage1 else curve), "",
+        *experiments_section(list(experiments)),
     ]
-    for r in curve:
-        lines.append(f"| {int(r['epoch'])} | {r['lr']:.1e} | {r['loss_total']:.4f} | " + " | ".join(
-            fmt(r[k], k) if k != "score" else f"{r[k]:.4f}" for k in ("f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg", "score")) + " |")
+    if stage1:
+        lines += ["## Validation curve, stage 1 (train distribution)", "", *curve_table(read_curve(stage1)), "",
+                  "## Validation curve, stage 2 (operating domain)", "", *curve_table(curve)]
+    else:
+        lines += ["## Validation curve", "", *curve_table(curve)]
     return "\n".join(lines) + "\n"
 
 
@@ -131,9 +193,20 @@ def main(argv=None) -> None:
     ap.add_argument("--test-config", required=True)
     ap.add_argument("--command", required=True, help="the one command that reproduces the model")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--stage1-run", help="out_dir of the first stage, when --run is a fine-tuning run")
+    ap.add_argument("--domain-eval", help="evaluate.py JSON on the operating-domain test set")
+    ap.add_argument("--domain-config")
+    ap.add_argument("--domain-test-config")
+    ap.add_argument("--experiment", action="append", default=[], metavar="LABEL=DIR",
+                    help="a short run (train.py out_dir) to list under the experiments")
     a = ap.parse_args(argv)
+    experiments = [(e.split("=", 1)[0], Path(e.split("=", 1)[1])) for e in a.experiment]
     text = card(json.loads(Path(a.eval).read_text()), Path(a.run), Path(a.onnx), Path(a.train_config),
-                Path(a.test_config), a.command)
+                Path(a.test_config), a.command, stage1=Path(a.stage1_run) if a.stage1_run else None,
+                domain=json.loads(Path(a.domain_eval).read_text()) if a.domain_eval else None,
+                domain_config=Path(a.domain_config) if a.domain_config else None,
+                domain_test_config=Path(a.domain_test_config) if a.domain_test_config else None,
+                experiments=experiments)
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 

@@ -44,7 +44,7 @@ DEFAULTS = dict(
     pos_min=(), pos_max=(),                                     # () = derived from the dataset config
     # model (model.DecoderConfig)
     features=("pos", "relpos", "orient"), k=4, d_model=64, n_head=4, n_layer=3, d_ff=256, d_head=64,
-    dropout=0.1, scale_embed=True,
+    dropout=0.1, scale_embed=False,
     # loss weights per head (0 = head off: the paper's head ablation)
     w_cls=1.0, w_seg=1.0, w_size=1.0, w_normal=1.0,
     # optimisation: Adam + ReduceLROnPlateau on the validation score, early stopping on it
@@ -282,6 +282,8 @@ def main(argv: list[str]) -> dict:
         save(out_dir / "ckpt.pt", **ckpt)
         if improved:
             save(out_dir / "best.pt", **ckpt)
+        # The run's record after every epoch, so that a stopped run still says what it did.
+        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": cfg}, indent=2))
         if state["bad_epochs"] >= cfg["early_stop_patience"]:
             print(f"early stop: no better score for {state['bad_epochs']} epochs")
             break

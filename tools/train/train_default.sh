@@ -1,27 +1,34 @@
 #!/usr/bin/env bash
 # The whole default-model pipeline, from the committed code and configs:
 #   build the release binary -> generate the train/validation shards (configs/dataset/train.toml)
-#   and the test set (configs/dataset/test.toml) -> train -> export models/trajdecoder.onnx ->
-#   evaluate on the test set -> write the model card models/trajdecoder.md.
+#   and the test set (configs/dataset/test.toml) -> train (stage 1) -> generate the operating-domain
+#   shards (configs/dataset/domain.toml, domain_test.toml) -> fine-tune on them (stage 2,
+#   FINETUNE) -> export models/trajdecoder.onnx -> evaluate on both test sets -> write the model
+#   card models/trajdecoder.md.
 #
 #   bash tools/train/train_default.sh                               # default: config/default_cpu.py
-#   CONFIG=config/full_gpu.py bash tools/train/train_default.sh     # paper size, where a GPU is present
+#                                                                   #   then config/domain_finetune.py
+#   CONFIG=config/full_gpu.py FINETUNE= bash tools/train/train_default.sh   # paper size, one stage, on a GPU
 #
 # CONFIG is relative to tools/train. Shards that already exist are not generated again, and a
 # finished training is not repeated unless FORCE_TRAIN=1 (a stopped one: RESUME=1 goes on from its
 # last checkpoint). MODEL (default models/trajdecoder.onnx) names the exported file; the card goes
 # next to it with the .md suffix. For checking the pipeline itself without building or generating:
-#   SKIP_BUILD=1 SKIP_DATA=1 TEST_DATA=target/test-shards/tiny CONFIG=config/smoke.py \
+#   SKIP_BUILD=1 SKIP_DATA=1 TEST_DATA=target/test-shards/tiny CONFIG=config/smoke.py FINETUNE= \
 #   MODEL=out/smoke/trajdecoder.onnx bash tools/train/train_default.sh
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
 CONFIG="${CONFIG:-config/default_cpu.py}"
+FINETUNE="${FINETUNE-config/domain_finetune.py}"   # empty: no stage 2
 MODEL="${MODEL:-models/trajdecoder.onnx}"
 PY="$ROOT/.venv/bin/python"
 TRAIN_TOML=configs/dataset/train.toml
 TEST_TOML=configs/dataset/test.toml
 TEST_DATA="${TEST_DATA:-data/test}"
+DOMAIN_TOML=configs/dataset/domain.toml
+DOMAIN_TEST_TOML=configs/dataset/domain_test.toml
+DOMAIN_TEST_DATA="${DOMAIN_TEST_DATA:-data/domain_test}"
 
 echo "== environment"
 bash tools/setup.sh
@@ -32,14 +39,15 @@ if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
     cargo build --release --locked
 fi
 
-# Reads keys of the training config (config file over train.py's DEFAULTS), paths made absolute.
+# Reads a key of a training config (config file over train.py's DEFAULTS), paths made absolute:
+# config_value KEY [CONFIG_FILE, default $CONFIG].
 config_value() {
     (cd tools/train && "$PY" -c "
 import sys, os; sys.argv = ['x']
 from train import DEFAULTS; from configurator import configure
-c = dict(DEFAULTS); configure(c, ['$CONFIG'])
+c = dict(DEFAULTS); configure(c, ['${2:-$CONFIG}'])
 v = c['$1']
-print(os.path.abspath(v) if '$1'.endswith('_dir') and v else v)")
+print(os.path.abspath(v) if ('$1'.endswith('_dir') or '$1' == 'init_ckpt') and v else v)")
 }
 TRAIN_DIR="$(config_value train_dir)"
 VAL_DIR="$(config_value val_dir)"
@@ -87,11 +95,41 @@ else
     echo "$OUT_DIR/train_info.json exists: training done (FORCE_TRAIN=1 repeats it)"
 fi
 
+BEST="$OUT_DIR/best.pt"
+RUN_DIR="$OUT_DIR"
+if [[ -n "$FINETUNE" ]]; then
+    FT_DIR="$(config_value out_dir "$FINETUNE")"
+    cd "$ROOT"
+    echo "== operating-domain data"
+    if [[ "${SKIP_DATA:-0}" != 1 ]]; then
+        generate "$(config_value train_dir "$FINETUNE")" "$DOMAIN_TOML" \
+            "$(config_value train_shards "$FINETUNE"),$(config_value val_shards "$FINETUNE")"
+        generate "$DOMAIN_TEST_DATA" "$DOMAIN_TEST_TOML" ""
+    fi
+    echo "== fine-tune ($FINETUNE -> $FT_DIR)"
+    cd tools/train
+    if [[ "${FORCE_TRAIN:-0}" == 1 || ! -f "$FT_DIR/train_info.json" ]]; then
+        rm -f "$FT_DIR/metrics.csv"
+        "$PY" train.py "$FINETUNE" --init_ckpt="$BEST"
+    else
+        echo "$FT_DIR/train_info.json exists: fine-tuning done (FORCE_TRAIN=1 repeats it)"
+    fi
+    BEST="$FT_DIR/best.pt"
+    RUN_DIR="$FT_DIR"
+fi
+
 echo "== export, evaluate, model card"
-"$PY" export.py --ckpt "$OUT_DIR/best.pt" --out "$ROOT/$MODEL"
-"$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/$TEST_DATA" --json "$OUT_DIR/eval_test.json" --md "$OUT_DIR/eval_test.md"
-"$PY" model_card.py --eval "$OUT_DIR/eval_test.json" --run "$OUT_DIR" --onnx "$ROOT/$MODEL" \
-    --train-config "$TRAIN_TOML" --test-config "$TEST_TOML" \
+"$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL"
+"$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/$TEST_DATA" --json "$RUN_DIR/eval_test.json" --md "$RUN_DIR/eval_test.md"
+CARD_EXTRA=()
+if [[ -n "$FINETUNE" ]]; then
+    "$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/$DOMAIN_TEST_DATA" \
+        --json "$RUN_DIR/eval_domain_test.json" --md "$RUN_DIR/eval_domain_test.md"
+    CARD_EXTRA=(--stage1-run "$OUT_DIR" --domain-eval "$RUN_DIR/eval_domain_test.json"
+                --domain-config "$DOMAIN_TOML" --domain-test-config "$DOMAIN_TEST_TOML")
+fi
+"$PY" model_card.py --eval "$RUN_DIR/eval_test.json" --run "$RUN_DIR" --onnx "$ROOT/$MODEL" \
+    --train-config "$TRAIN_TOML" --test-config "$TEST_TOML" "${CARD_EXTRA[@]}" \
     --command "$( [[ "$CONFIG" == config/default_cpu.py ]] && echo "bash tools/train/train_default.sh" || echo "CONFIG=$CONFIG bash tools/train/train_default.sh")" \
     --out "$ROOT/${MODEL%.onnx}.md"
 echo "== done: $MODEL, ${MODEL%.onnx}.md"
