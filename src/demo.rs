@@ -51,6 +51,8 @@ use crate::traj::plan_kineme;
 
 /// Height of the kinemes and of the receivers above their take-off spots (m).
 const ALTITUDE_M: f64 = 1.3;
+/// The paper's operating domain ends at this range (m).
+pub const DOMAIN_RANGE_M: f64 = 6.0;
 /// Longest kineme flown (s): the 12 s window must also hold non-kineme poses on both sides.
 const MAX_KINEME_S: f64 = 11.0;
 
@@ -697,15 +699,16 @@ pub fn format_summary(r: &DemoResult) -> String {
     );
     for rx in &r.receivers {
         let lat = rx.latencies();
-        let mean = if lat.is_empty() {
-            f64::NAN
+        let (mean, max) = if lat.is_empty() {
+            ("–".to_string(), "–".to_string())
         } else {
-            lat.iter().sum::<f64>() / lat.len() as f64
+            let mean = lat.iter().sum::<f64>() / lat.len() as f64;
+            let max = lat.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (format!("{mean:.2}"), format!("{max:.2}"))
         };
-        let max = lat.iter().copied().fold(f64::NAN, f64::max);
         let _ = writeln!(
             s,
-            "{:>8.1} {:>7.0}° {:>8} {:>8} {:>4} {:>3.0}% {:>9} {:>10.2} {:>10.2}",
+            "{:>8.1} {:>7.0}° {:>8} {:>8} {:>4} {:>3.0}% {:>9} {:>10} {:>10}",
             rx.placement.range_m,
             rx.placement.bearing_deg,
             r.sent.len(),
@@ -716,6 +719,27 @@ pub fn format_summary(r: &DemoResult) -> String {
             mean,
             max
         );
+    }
+    let inside: Vec<&ReceiverResult> = r
+        .receivers
+        .iter()
+        .filter(|rx| rx.placement.range_m <= DOMAIN_RANGE_M)
+        .collect();
+    let readings = inside.len() * r.sent.len();
+    if readings > 0 {
+        let exact: usize = inside.iter().map(|rx| rx.correct()).sum();
+        let mut lat: Vec<f64> = inside.iter().flat_map(|rx| rx.latencies()).collect();
+        lat.sort_by(f64::total_cmp);
+        let q = |f: f64| lat.get(((lat.len() as f64 - 1.0) * f).round() as usize).copied();
+        let _ = write!(
+            s,
+            "within {DOMAIN_RANGE_M} m: {exact} of {readings} readings exact ({:.1} %)",
+            100.0 * exact as f64 / readings as f64
+        );
+        if let (Some(p50), Some(max)) = (q(0.5), q(1.0)) {
+            let _ = write!(s, "; latency after the kineme's end: median {p50:.2} s, max {max:.2} s");
+        }
+        s.push('\n');
     }
     s
 }
@@ -789,6 +813,7 @@ mod tests {
                 probability: 0.9,
                 size_m: 0.6,
                 normal: [0.0, 0.0, 1.0],
+                model_normal: [0.0, 0.0, 1.0],
                 start_s: start,
                 end_s: end,
                 window_start_s: 0.0,

@@ -64,6 +64,28 @@ fn shipped_configs_load_and_test_is_train_scaled_down() {
 }
 
 #[test]
+fn domain_configs_are_the_train_set_restricted_to_the_operating_domain() {
+    let train = DatasetConfig::load(root().join("configs/dataset/train.toml")).unwrap();
+    let domain = DatasetConfig::load(root().join("configs/dataset/domain.toml")).unwrap();
+    let test = DatasetConfig::load(root().join("configs/dataset/domain_test.toml")).unwrap();
+    assert_ne!(domain.dataset.seed, test.dataset.seed);
+    assert_ne!(domain.dataset.seed, train.dataset.seed);
+    // the codebook's sizes (0.45-0.9 m) and the demo's durations (8-11 s) lie inside
+    assert_eq!(domain.kineme.size_m, [0.4, 1.0]);
+    assert_eq!(domain.kineme.t_exec_s, [7.2, 11.0]);
+    assert_eq!(domain.sampling.min_completeness, 0.6);
+    // noise, walk, vehicle and everything else are the train set's: the demo's observer uses it
+    let mut d2 = domain.clone();
+    d2.dataset = train.dataset.clone();
+    d2.kineme = train.kineme.clone();
+    d2.sampling.min_completeness = train.sampling.min_completeness;
+    assert_eq!(d2, train);
+    let mut t2 = test.clone();
+    t2.dataset = domain.dataset.clone();
+    assert_eq!(t2, domain);
+}
+
+#[test]
 fn same_bytes_for_any_thread_count_and_sharding() {
     let mut cfg = tiny();
     cfg.dataset.samples = 150;

@@ -420,7 +420,7 @@ fn a_kineme_is_reported_once_when_complete() {
     for k in 0..=60 {
         let w0 = 5.0 + 0.5 * k as f64;
         let out = window_outputs(w0, 20.0, 28.0, 0.9);
-        if let Some(m) = tr.push(w0, &out, 0) {
+        if let Some(m) = tr.push(w0, &out, 0, None) {
             reported.push(m);
         }
     }
@@ -469,7 +469,7 @@ fn low_confidence_and_two_kinemes() {
         } else {
             window_outputs(w0, 30.0, 35.0, 0.6)
         };
-        tr.push(w0, &out, 0);
+        tr.push(w0, &out, 0, None);
     }
     let all = tr.into_messages();
     assert_eq!(all.len(), 1, "{all:?}");

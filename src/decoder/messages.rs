@@ -9,9 +9,14 @@
 //!    is 3 s);
 //! 3. the segment is *complete* when it starts at least `edge_margin_s` (default 0.1 s) after the
 //!    window's first pose and ends as long before its last: non-kineme poses are seen on both sides.
-//!    Only a complete segment is reported, with the window's class, probability, size and normal;
-//!    start and end are the times of the segment's first and last poses;
-//! 4. overlapping windows see the same kineme many times: a segment that overlaps an already
+//!    Only a complete segment is reported, with the window's class, probability and size; start
+//!    and end are the times of the segment's first and last poses;
+//! 4. the normal is, by default ([`NormalSource::Segment`]), the PCA normal of the positions in the
+//!    segment, signed by the traversal (or facing the camera for the sign-free shapes), as
+//!    [`crate::eval::pca`] computes it: on the operating-domain test set that is measured far more
+//!    accurate than the shipped model's normal head (models/trajdecoder.md). The head's normal is
+//!    kept in the message as `model_normal`, and is the normal when no poses are given;
+//! 5. overlapping windows see the same kineme many times: a segment that overlaps an already
 //!    reported one by more than `overlap_fraction` (default 0.5) of the shorter of the two is the
 //!    same kineme and is not reported again, whatever its class (one motion carries one message).
 //!    The first complete sighting wins: the lowest latency.
@@ -20,7 +25,10 @@
 
 use serde::Serialize;
 
-use super::model::NUM_CLASSES;
+use nalgebra::Vector3;
+
+use super::model::{NUM_CLASSES, POSE_DIM};
+use crate::eval::pca::pca_normal;
 use super::Outputs;
 use crate::kineme::CLASS_NAMES;
 
@@ -37,6 +45,17 @@ pub struct MessageConfig {
     pub edge_margin_s: f64,
     /// Overlap (fraction of the shorter segment) above which two sightings are one kineme. Default 0.5.
     pub overlap_fraction: f64,
+    /// Where the reported normal comes from. Default [`NormalSource::Segment`].
+    pub normal_from: NormalSource,
+}
+
+/// Where a message's plane normal comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NormalSource {
+    /// The PCA normal of the segmented poses, signed by the traversal (see the module docs).
+    Segment,
+    /// The model's normal head.
+    Model,
 }
 
 impl Default for MessageConfig {
@@ -47,6 +66,7 @@ impl Default for MessageConfig {
             merge_gap_s: 0.2,
             edge_margin_s: 0.1,
             overlap_fraction: 0.5,
+            normal_from: NormalSource::Segment,
         }
     }
 }
@@ -62,8 +82,10 @@ pub struct Message {
     pub probability: f32,
     /// Size (largest distance between two points of the path; m).
     pub size_m: f32,
-    /// Unit plane normal, observer frame.
+    /// Unit plane normal, observer frame (see [`NormalSource`]).
     pub normal: [f32; 3],
+    /// The model's normal head, observer frame.
+    pub model_normal: [f32; 3],
     /// Time of the segment's first pose (s, stream clock).
     pub start_s: f64,
     /// Time of the segment's last pose (s).
@@ -137,6 +159,17 @@ pub fn longest_run(labels: &[u8], class: u8, merge_gap: usize) -> Option<(usize,
         .max_by_key(|r| (r.1 - r.0, usize::MAX - r.0))
 }
 
+/// The PCA normal of the positions of poses `a..=b` (features of 9 per pose, position first).
+fn segment_normal(poses: &[f32], a: usize, b: usize, class: u8) -> Option<[f32; 3]> {
+    let pts: Vec<Vector3<f64>> = poses
+        .chunks_exact(POSE_DIM)
+        .skip(a)
+        .take(b + 1 - a)
+        .map(|f| Vector3::new(f64::from(f[0]), f64::from(f[1]), f64::from(f[2])))
+        .collect();
+    pca_normal(&pts, class).map(|n| n.map(|v| v as f32))
+}
+
 /// Turns window outputs, pushed in time order, into messages (online: call [`push`] as windows
 /// are decoded, and [`take_new`] to collect what became complete).
 ///
@@ -162,9 +195,17 @@ impl MessageTracker {
     }
 
     /// What window `i` of `out`, starting at `window_start_s`, shows: a complete, new kineme, or
-    /// nothing. Returns the message if one was reported.
-    pub fn push(&mut self, window_start_s: f64, out: &Outputs, i: usize) -> Option<Message> {
-        let m = self.candidate(window_start_s, out, i)?;
+    /// nothing. `poses` are the window's model input (`window × 9` features, position first), for
+    /// the segment's normal; without them the model's normal is used. Returns the message if one
+    /// was reported.
+    pub fn push(
+        &mut self,
+        window_start_s: f64,
+        out: &Outputs,
+        i: usize,
+        poses: Option<&[f32]>,
+    ) -> Option<Message> {
+        let m = self.candidate(window_start_s, out, i, poses)?;
         let dup = self.reported.iter().any(|r| {
             let overlap = r.end_s.min(m.end_s) - r.start_s.max(m.start_s);
             let shorter = (r.end_s - r.start_s).min(m.end_s - m.start_s);
@@ -177,7 +218,13 @@ impl MessageTracker {
         Some(m)
     }
 
-    fn candidate(&self, window_start_s: f64, out: &Outputs, i: usize) -> Option<Message> {
+    fn candidate(
+        &self,
+        window_start_s: f64,
+        out: &Outputs,
+        i: usize,
+        poses: Option<&[f32]>,
+    ) -> Option<Message> {
         let probs = softmax(out.class_logits(i));
         let c = argmax(&probs);
         if c == 0 || probs[c] < self.cfg.min_probability {
@@ -197,12 +244,19 @@ impl MessageTracker {
         if a < margin || b + margin >= labels.len() {
             return None;
         }
+        let model_normal = out.normal(i);
+        let normal = match (self.cfg.normal_from, poses) {
+            (NormalSource::Segment, Some(p)) => segment_normal(p, a, b, c as u8),
+            _ => None,
+        }
+        .unwrap_or(model_normal);
         Some(Message {
             class_id: c as u8,
             class_name: CLASS_NAMES[c].to_string(),
             probability: probs[c],
             size_m: out.size[i],
-            normal: out.normal(i),
+            normal,
+            model_normal,
             start_s: window_start_s + a as f64 / self.rate_hz,
             end_s: window_start_s + b as f64 / self.rate_hz,
             window_start_s,
@@ -240,5 +294,46 @@ mod tests {
         let p = softmax(&[1000.0, 0.0, 1000.0]);
         assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert_eq!(argmax(&p), 0);
+    }
+
+    #[test]
+    fn the_normal_comes_from_the_segmented_poses() {
+        // a circle (class 2) from pose 100 to 299 in the plane x = 1, traversed counter-clockwise
+        // about +x; the model's head says -y
+        let mut seg = vec![0f32; 360 * NUM_CLASSES];
+        let mut poses = vec![0f32; 360 * POSE_DIM];
+        for k in 0..360 {
+            let on = (100..300).contains(&k);
+            seg[k * NUM_CLASSES + if on { 2 } else { 0 }] = 5.0;
+            let th = (k as f32 - 100.0) / 200.0 * std::f32::consts::TAU;
+            let p = if on { [1.0, 0.3 * th.cos(), 3.0 + 0.3 * th.sin()] } else { [1.0, 0.3, 3.0] };
+            poses[k * POSE_DIM..k * POSE_DIM + 3].copy_from_slice(&p);
+        }
+        let mut cl = vec![0f32; NUM_CLASSES];
+        cl[2] = 10.0;
+        let out = Outputs {
+            batch: 1,
+            window: 360,
+            class_logits: cl,
+            seg_logits: seg,
+            size: vec![0.6],
+            normal: vec![0.0, -1.0, 0.0],
+        };
+        let m = MessageTracker::new(MessageConfig::default(), 30.0)
+            .push(0.0, &out, 0, Some(&poses))
+            .unwrap();
+        assert!((m.normal[0] - 1.0).abs() < 1e-4, "{m:?}");
+        assert_eq!(m.model_normal, [0.0, -1.0, 0.0]);
+        // without poses, or asked for the head's: the model's normal
+        let m = MessageTracker::new(MessageConfig::default(), 30.0)
+            .push(0.0, &out, 0, None)
+            .unwrap();
+        assert_eq!(m.normal, [0.0, -1.0, 0.0]);
+        let cfg = MessageConfig {
+            normal_from: NormalSource::Model,
+            ..MessageConfig::default()
+        };
+        let m = MessageTracker::new(cfg, 30.0).push(0.0, &out, 0, Some(&poses)).unwrap();
+        assert_eq!(m.normal, [0.0, -1.0, 0.0]);
     }
 }

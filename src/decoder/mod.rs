@@ -45,7 +45,7 @@ use ort::session::Session;
 use ort::value::TensorRef;
 
 pub use backend::{active_backend, BackendChoice, BackendError, BackendKind};
-pub use messages::{Message, MessageConfig, MessageTracker};
+pub use messages::{Message, MessageConfig, MessageTracker, NormalSource};
 pub use model::{ModelError, ModelExpectations, ModelInfo, NUM_CLASSES, POSE_DIM};
 pub use window::{read_pose_file, GapPolicy, PoseSample, ReadError, StreamStats, WindowConfig};
 
@@ -326,7 +326,7 @@ pub fn decode_stream(
         }
         let out = decoder.infer(&buf)?;
         for (i, &s) in chunk.iter().enumerate() {
-            tracker.push(grid.time(s), &out, i);
+            tracker.push(grid.time(s), &out, i, Some(&buf[i * per..(i + 1) * per]));
         }
     }
     Ok(Decoded {

@@ -90,7 +90,8 @@ impl LiveDecoder {
         grid.window_features(start, window, &mut self.features);
         let out = self.decoder.infer(&self.features)?;
         self.windows += 1;
-        self.tracker.push(grid.time(start), &out, 0);
+        self.tracker
+            .push(grid.time(start), &out, 0, Some(&self.features));
         Ok(())
     }
 }
