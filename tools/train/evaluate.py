@@ -77,6 +77,37 @@ def slices(ds) -> dict[str, np.ndarray]:
     }
 
 
+SIGN_FREE = (7, 8)  # lemniscate, lissajous: the traversal fixes no normal sign
+
+
+def segment_normals(poses: np.ndarray, class_pred: np.ndarray, seg_pred: np.ndarray,
+                    head: np.ndarray) -> np.ndarray:
+    """The receiver's default normal (src/decoder/messages.rs, NormalSource::Segment): PCA of the
+    positions the model segmented as its predicted class, signed by the swept area (sign-free
+    shapes: facing the camera); the head's normal where fewer than 3 poses are segmented."""
+    out = head.astype(np.float64).copy()
+    for i in np.flatnonzero(class_pred > 0):
+        p = poses[i, seg_pred[i] == class_pred[i], :3].astype(np.float64)
+        if len(p) < 3:
+            continue
+        c = p.mean(0)
+        w, v = np.linalg.eigh((p - c).T @ (p - c))
+        n = v[:, 0]
+        if class_pred[i] in SIGN_FREE:
+            n = -n if n @ c > 0 else n
+        else:
+            area = np.cross(p[:-1] - c, p[1:] - c).sum(0)
+            n = -n if n @ area < 0 else n
+        out[i] = n
+    return out
+
+
+def normal_metrics(normal_true: np.ndarray, normal_pred: np.ndarray) -> dict:
+    eg = metrics.geodesic_deg(normal_true, normal_pred)
+    return {"eg_mean_deg": float(eg.mean()), "eg_median_deg": float(np.median(eg)),
+            "acc_10deg": float((eg < 10).mean() * 100), "acc_30deg": float((eg < 30).mean() * 100)}
+
+
 def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int = 0) -> dict:
     from train import load_split
 
@@ -96,9 +127,14 @@ def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int =
                                                  if k in MAIN_KEYS} if m.any() else {})}
                    for name, m in slices(ds).items()},
         "paper": {"transformer": metrics.PAPER_TRANSFORMER, "per_class_f1": metrics.PAPER_PER_CLASS_F1},
+        "segment_normal": {},
         "inference_samples_per_s": len(ds) / max(elapsed, 1e-9),
     }
     report["gaps"] = metrics.gaps(report["metrics"])
+    comm = ds.cls > 0
+    seg_n = segment_normals(ds.poses, pred["class_logits"].argmax(-1), pred["seg_pred"], pred["normal"])
+    report["segment_normal"] = {"head": normal_metrics(ds.normal[comm], pred["normal"][comm]),
+                                "segment": normal_metrics(ds.normal[comm], seg_n[comm])}
     return report
 
 
@@ -131,6 +167,14 @@ def markdown(report: dict) -> str:
               "| --- | ---: | " + " | ".join("---:" for _ in MAIN_KEYS) + " |"]
     for name, s in report["slices"].items():
         lines.append(f"| {name} | {s['n']} | " + " | ".join(fmt(s.get(k), k) for k in MAIN_KEYS) + " |")
+    if report.get("segment_normal"):
+        keys = ("eg_mean_deg", "eg_median_deg", "acc_10deg", "acc_30deg")
+        lines += ["", "The normal the receiver reports (communicative windows): the model's normal head, and the PCA "
+                  "of the poses the model segmented, signed by the traversal (the receiver's default):", "",
+                  "| normal | " + " | ".join(LABELS[k] for k in keys) + " |", "| --- | " + " | ".join("---:" for _ in keys) + " |"]
+        for name, label in (("head", "normal head"), ("segment", "PCA of the segment")):
+            m = report["segment_normal"][name]
+            lines.append(f"| {label} | " + " | ".join(fmt(m[k], k) for k in keys) + " |")
     lines += ["", f"Inference: {report['inference_samples_per_s']:.0f} windows/s (ONNX Runtime or PyTorch, this machine)."]
     return "\n".join(lines) + "\n"
 
