@@ -730,14 +730,20 @@ pub fn format_summary(r: &DemoResult) -> String {
         let exact: usize = inside.iter().map(|rx| rx.correct()).sum();
         let mut lat: Vec<f64> = inside.iter().flat_map(|rx| rx.latencies()).collect();
         lat.sort_by(f64::total_cmp);
-        let q = |f: f64| lat.get(((lat.len() as f64 - 1.0) * f).round() as usize).copied();
+        let q = |f: f64| {
+            lat.get(((lat.len() as f64 - 1.0) * f).round() as usize)
+                .copied()
+        };
         let _ = write!(
             s,
             "within {DOMAIN_RANGE_M} m: {exact} of {readings} readings exact ({:.1} %)",
             100.0 * exact as f64 / readings as f64
         );
         if let (Some(p50), Some(max)) = (q(0.5), q(1.0)) {
-            let _ = write!(s, "; latency after the kineme's end: median {p50:.2} s, max {max:.2} s");
+            let _ = write!(
+                s,
+                "; latency after the kineme's end: median {p50:.2} s, max {max:.2} s"
+            );
         }
         s.push('\n');
     }

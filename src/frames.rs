@@ -3,6 +3,10 @@
 //! The decoder's observer frame is the receiver's camera: x right, y down, z forward. The camera
 //! is mounted level and looks along the body x axis, so from body FRD (x forward, y right,
 //! z down) the camera axes are x = body y, y = body z, z = body x.
+//!
+//! Orientations given to the decoder are those the dataset generates: body **FLU** (x forward,
+//! y left, z up) → camera. MAVLink attitudes and ODOMETRY are body FRD; [`flu_to_frd`] bridges
+//! the two (a half turn about x).
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 
@@ -13,6 +17,13 @@ pub fn camera_from_body() -> Rotation3<f64> {
         0.0, 0.0, 1.0, //
         1.0, 0.0, 0.0,
     ))
+}
+
+/// Body FLU → body FRD.
+pub fn flu_to_frd() -> Rotation3<f64> {
+    Rotation3::from_matrix_unchecked(Matrix3::from_diagonal(&nalgebra::Vector3::new(
+        1.0, -1.0, -1.0,
+    )))
 }
 
 /// NED → camera, for a vehicle with attitude `body_to_ned`.

@@ -261,6 +261,23 @@ impl Default for NoiseSection {
     }
 }
 
+impl NoiseSection {
+    /// A perfect estimator: no noise, no dropouts, no outliers (tests and noise-free references).
+    pub fn noiseless() -> Self {
+        Self {
+            lateral_sigma_m: 0.0,
+            lateral_sigma_per_m: 0.0,
+            depth_sigma_m: 0.0,
+            depth_sigma_per_m: 0.0,
+            rotation_sigma_deg: 0.0,
+            rotation_sigma_per_m_deg: 0.0,
+            dropout_prob: 0.0,
+            outlier_prob: 0.0,
+            ..Self::default()
+        }
+    }
+}
+
 impl DatasetConfig {
     /// Loads and validates a config file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, DatasetError> {

@@ -101,17 +101,7 @@ mod tests {
 
     #[test]
     fn noise_free_config_is_the_identity() {
-        let cfg = NoiseSection {
-            lateral_sigma_m: 0.0,
-            lateral_sigma_per_m: 0.0,
-            depth_sigma_m: 0.0,
-            depth_sigma_per_m: 0.0,
-            rotation_sigma_deg: 0.0,
-            rotation_sigma_per_m_deg: 0.0,
-            dropout_prob: 0.0,
-            outlier_prob: 0.0,
-            ..NoiseSection::default()
-        };
+        let cfg = NoiseSection::noiseless();
         let truth: Vec<Observed> = (0..10)
             .map(|i| Observed {
                 pos: Vector3::new(i as f64, 1.0, 3.0),

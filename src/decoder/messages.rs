@@ -16,10 +16,13 @@
 //!    [`crate::eval::pca`] computes it: on the operating-domain test set that is measured far more
 //!    accurate than the shipped model's normal head (models/trajdecoder.md). The head's normal is
 //!    kept in the message as `model_normal`, and is the normal when no poses are given;
-//! 5. overlapping windows see the same kineme many times: a segment that overlaps an already
-//!    reported one by more than `overlap_fraction` (default 0.5) of the shorter of the two is the
-//!    same kineme and is not reported again, whatever its class (one motion carries one message).
-//!    The first complete sighting wins: the lowest latency.
+//! 5. overlapping windows see the same kineme many times: a segment that overlaps another by
+//!    more than `overlap_fraction` (default 0.5) of the shorter of the two is the same kineme
+//!    (one motion carries one message). The first complete sighting is held for `hold_s`
+//!    (default 0.5 s of stream after its segment's end); later sightings of the same kineme in
+//!    that time replace it when their class probability is higher (the first windows to see a
+//!    kineme complete see it with the least margin and are the least sure). Then it is reported,
+//!    and later sightings of it are dropped. `hold_s = 0` reports the first sighting at once.
 //!
 //! A kineme longer than the window minus both margins can never be complete, and is not reported.
 
@@ -28,8 +31,8 @@ use serde::Serialize;
 use nalgebra::Vector3;
 
 use super::model::{NUM_CLASSES, POSE_DIM};
-use crate::eval::pca::pca_normal;
 use super::Outputs;
+use crate::eval::pca::pca_normal;
 use crate::kineme::CLASS_NAMES;
 
 /// Message extraction settings.
@@ -47,6 +50,9 @@ pub struct MessageConfig {
     pub overlap_fraction: f64,
     /// Where the reported normal comes from. Default [`NormalSource::Segment`].
     pub normal_from: NormalSource,
+    /// Stream time after a sighting's segment end during which a surer sighting replaces it (s).
+    /// Default 0.5.
+    pub hold_s: f64,
 }
 
 /// Where a message's plane normal comes from.
@@ -67,6 +73,7 @@ impl Default for MessageConfig {
             edge_margin_s: 0.1,
             overlap_fraction: 0.5,
             normal_from: NormalSource::Segment,
+            hold_s: 0.5,
         }
     }
 }
@@ -181,6 +188,7 @@ pub struct MessageTracker {
     rate_hz: f64,
     reported: Vec<Message>,
     new_from: usize,
+    held: Option<Message>,
 }
 
 impl MessageTracker {
@@ -191,7 +199,21 @@ impl MessageTracker {
             rate_hz,
             reported: Vec::new(),
             new_from: 0,
+            held: None,
         }
+    }
+
+    fn same_kineme(&self, a: &Message, b: &Message) -> bool {
+        let overlap = a.end_s.min(b.end_s) - a.start_s.max(b.start_s);
+        let shorter = (a.end_s - a.start_s).min(b.end_s - b.start_s);
+        overlap > self.cfg.overlap_fraction * shorter
+    }
+
+    /// Reports the sighting still held, if any (the stream ended).
+    pub fn report_held(&mut self) -> Option<Message> {
+        let m = self.held.take()?;
+        self.reported.push(m.clone());
+        Some(m)
     }
 
     /// What window `i` of `out`, starting at `window_start_s`, shows: a complete, new kineme, or
@@ -205,17 +227,34 @@ impl MessageTracker {
         i: usize,
         poses: Option<&[f32]>,
     ) -> Option<Message> {
-        let m = self.candidate(window_start_s, out, i, poses)?;
-        let dup = self.reported.iter().any(|r| {
-            let overlap = r.end_s.min(m.end_s) - r.start_s.max(m.start_s);
-            let shorter = (r.end_s - r.start_s).min(m.end_s - m.start_s);
-            overlap > self.cfg.overlap_fraction * shorter
-        });
-        if dup {
-            return None;
+        let window_end_s = window_start_s + (out.window as f64 - 1.0) / self.rate_hz;
+        let mut done = None;
+        if let Some(m) = self.candidate(window_start_s, out, i, poses) {
+            let seen = self.reported.iter().any(|r| self.same_kineme(r, &m));
+            match &self.held {
+                _ if seen => {}
+                Some(h) if self.same_kineme(h, &m) => {
+                    if m.probability > h.probability {
+                        self.held = Some(m);
+                    }
+                }
+                Some(_) => {
+                    // another kineme: the held one is over
+                    done = self.report_held();
+                    self.held = Some(m);
+                }
+                None => self.held = Some(m),
+            }
         }
-        self.reported.push(m.clone());
-        Some(m)
+        if self
+            .held
+            .as_ref()
+            .is_some_and(|h| window_end_s >= h.end_s + self.cfg.hold_s)
+        {
+            // at most one message per window: a replaced-and-due pair cannot both be due
+            done = done.or_else(|| self.report_held());
+        }
+        done
     }
 
     fn candidate(
@@ -270,8 +309,10 @@ impl MessageTracker {
         v
     }
 
-    /// All messages reported, in order of end time.
+    /// All messages reported, in order of end time, the one still held included (the stream
+    /// ended).
     pub fn into_messages(mut self) -> Vec<Message> {
+        self.report_held();
         self.reported.sort_by(|a, b| a.end_s.total_cmp(&b.end_s));
         self.reported
     }
@@ -306,7 +347,11 @@ mod tests {
             let on = (100..300).contains(&k);
             seg[k * NUM_CLASSES + if on { 2 } else { 0 }] = 5.0;
             let th = (k as f32 - 100.0) / 200.0 * std::f32::consts::TAU;
-            let p = if on { [1.0, 0.3 * th.cos(), 3.0 + 0.3 * th.sin()] } else { [1.0, 0.3, 3.0] };
+            let p = if on {
+                [1.0, 0.3 * th.cos(), 3.0 + 0.3 * th.sin()]
+            } else {
+                [1.0, 0.3, 3.0]
+            };
             poses[k * POSE_DIM..k * POSE_DIM + 3].copy_from_slice(&p);
         }
         let mut cl = vec![0f32; NUM_CLASSES];
@@ -333,7 +378,9 @@ mod tests {
             normal_from: NormalSource::Model,
             ..MessageConfig::default()
         };
-        let m = MessageTracker::new(cfg, 30.0).push(0.0, &out, 0, Some(&poses)).unwrap();
+        let m = MessageTracker::new(cfg, 30.0)
+            .push(0.0, &out, 0, Some(&poses))
+            .unwrap();
         assert_eq!(m.normal, [0.0, -1.0, 0.0]);
     }
 }

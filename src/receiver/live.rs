@@ -74,6 +74,11 @@ impl LiveDecoder {
         Ok(self.tracker.take_new())
     }
 
+    /// The message still held back for a surer sighting, reported now (the stream ended).
+    pub fn finish(&mut self) -> Option<Message> {
+        self.tracker.report_held()
+    }
+
     fn decode_newest(&mut self) -> Result<(), DecoderError> {
         let info = self.decoder.info();
         let (rate, window) = (info.rate_hz, info.window);

@@ -47,6 +47,23 @@ pub struct ListenSummary {
     pub reports: Vec<Report>,
 }
 
+async fn report(
+    message: crate::decoder::Message,
+    decoded_at_s: f64,
+    cfg: &ListenConfig,
+    sinks: &Sinks,
+    summary: &mut ListenSummary,
+) {
+    let meaning = cfg.codebook.decode_message(&message).ok();
+    let r = Report {
+        message,
+        meaning,
+        decoded_at_s,
+    };
+    sinks.emit(&r).await;
+    summary.reports.push(r);
+}
+
 /// Runs a listener on the events of a source until it ends, its channel closes, or `stop` is
 /// raised. Fails only if inference fails.
 pub async fn listen(
@@ -59,6 +76,7 @@ pub async fn listen(
     let mut live = LiveDecoder::new(decoder, cfg.decode.clone());
     let mut gate = Gate::new(cfg.max_delay_s);
     let mut summary = ListenSummary::default();
+    let mut last_t = f64::NAN;
     loop {
         let ev = tokio::select! {
             ev = events.recv() => ev,
@@ -78,15 +96,12 @@ pub async fn listen(
         }
         summary.input.accepted += 1;
         for message in live.push(sample)? {
-            let meaning = cfg.codebook.decode_message(&message).ok();
-            let r = Report {
-                message,
-                meaning,
-                decoded_at_s: sample.t_s,
-            };
-            sinks.emit(&r).await;
-            summary.reports.push(r);
+            report(message, sample.t_s, cfg, sinks, &mut summary).await;
         }
+        last_t = sample.t_s;
+    }
+    if let Some(message) = live.finish() {
+        report(message, last_t, cfg, sinks, &mut summary).await;
     }
     summary.windows = live.windows();
     Ok(summary)

@@ -7,7 +7,7 @@
 //!   senders' traffic on the link is ignored), in `MAV_FRAME_BODY_FRD` of the receiver: the
 //!   neighbour's position and attitude relative to our body (x forward, y right, z down). It is
 //!   turned into the camera frame of the decoder (x right, y down, z forward) for a camera that
-//!   looks along the body x axis. Another `frame_id` is bad input. Time: `time_usec`.
+//!   looks along the body x axis, and the attitude into the decoder's body FLU → camera. Another `frame_id` is bad input. Time: `time_usec`.
 //! - **UDP**: datagrams of JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, camera frame.
 //! - **Replay**: a CSV (`t,x,y,z,qw,qx,qy,qz`), JSON-lines or `.tlog` file (its ODOMETRY
 //!   frames, filtered as for MAVLink), as fast as it can be read or at its own pace.
@@ -24,7 +24,7 @@ use tokio::time::Instant;
 use super::input::BadInput;
 use crate::decoder::window::{parse_csv_line, parse_json_line, PoseFormat};
 use crate::decoder::PoseSample;
-use crate::frames::camera_from_body;
+use crate::frames::{camera_from_body, flu_to_frd};
 use crate::mav::dialect::{MavFrame, ODOMETRY_DATA};
 use crate::mav::frame::Decoder as FrameDecoder;
 use crate::mav::link::{Link, LinkAddress, LinkConfig, LinkError};
@@ -133,7 +133,8 @@ pub fn odometry_sample(o: &ODOMETRY_DATA) -> Result<PoseSample, (BadInput, Strin
     let raw = Quaternion::new(q[0], q[1], q[2], q[3]);
     let norm = raw.norm();
     let quat = if norm.is_finite() && norm > 1e-6 {
-        let r = c * UnitQuaternion::from_quaternion(raw).to_rotation_matrix();
+        // neighbour FRD -> our FRD -> camera, from the decoder's body FLU
+        let r = c * UnitQuaternion::from_quaternion(raw).to_rotation_matrix() * flu_to_frd();
         let u = UnitQuaternion::from_rotation_matrix(&r);
         [u.w, u.i, u.j, u.k]
     } else {
@@ -354,6 +355,9 @@ mod tests {
         ));
         let fwd = q * Vector3::x();
         assert!((fwd - Vector3::z()).norm() < 1e-9, "{fwd}");
+        // its body FLU left (the decoder's y axis) is our left: camera -x
+        let left = q * Vector3::y();
+        assert!((left + Vector3::x()).norm() < 1e-9, "{left}");
     }
 
     #[test]

@@ -26,7 +26,7 @@ use super::SimTruth;
 use crate::dataset::config::NoiseSection;
 use crate::dataset::noise::{observe_frame, Observed};
 use crate::decoder::PoseSample;
-use crate::frames::ned_to_camera;
+use crate::frames::{flu_to_frd, ned_to_camera};
 
 /// Settings of one observer.
 #[derive(Debug, Clone, PartialEq)]
@@ -71,14 +71,16 @@ impl WorldVehicle {
     }
 }
 
-/// The true pose of `transmitter` in the camera frame of `receiver`.
+/// The true pose of `transmitter` in the camera frame of `receiver` (orientation: its body FLU →
+/// camera, the decoder's convention).
 pub fn relative_pose(transmitter: &WorldVehicle, receiver: &WorldVehicle) -> Observed {
     let (p_t, q_t) = transmitter.pose();
     let (p_r, q_r) = receiver.pose();
     let r = ned_to_camera(&q_r);
     Observed {
         pos: r * (p_t - p_r),
-        rot: r * q_t.to_rotation_matrix(),
+        // the decoder's orientation is body FLU -> camera, as in the dataset
+        rot: r * q_t.to_rotation_matrix() * flu_to_frd(),
     }
 }
 

@@ -98,8 +98,8 @@ fi
 BEST="$OUT_DIR/best.pt"
 RUN_DIR="$OUT_DIR"
 if [[ -n "$FINETUNE" ]]; then
-    FT_DIR="$(config_value out_dir "$FINETUNE")"
     cd "$ROOT"
+    FT_DIR="$(config_value out_dir "$FINETUNE")"
     echo "== operating-domain data"
     if [[ "${SKIP_DATA:-0}" != 1 ]]; then
         generate "$(config_value train_dir "$FINETUNE")" "$DOMAIN_TOML" \
@@ -128,6 +128,16 @@ if [[ -n "$FINETUNE" ]]; then
     CARD_EXTRA=(--stage1-run "$OUT_DIR" --domain-eval "$RUN_DIR/eval_domain_test.json"
                 --domain-config "$DOMAIN_TOML" --domain-test-config "$DOMAIN_TEST_TOML")
 fi
+# The short runs of experiments.sh, where they have been run.
+for e in "embedding as is, train distribution, 3 x 10k=ab_scale_False" \
+         "embedding x sqrt(d_model), train distribution, 3 x 10k=ab_scale_True" \
+         "operating domain from scratch, 3 x 10k=ab_domain" \
+         "operating domain from scratch, lr 3e-3, 1 x 10k=ab_domain_lr3" \
+         "stage 1 fine-tuned on the operating domain, 1 x 10k=ab_finetune"; do
+    if [[ -f "$ROOT/out/${e#*=}/metrics.csv" ]]; then
+        CARD_EXTRA+=(--experiment "${e%%=*}=$ROOT/out/${e#*=}")
+    fi
+done
 "$PY" model_card.py --eval "$RUN_DIR/eval_test.json" --run "$RUN_DIR" --onnx "$ROOT/$MODEL" \
     --train-config "$TRAIN_TOML" --test-config "$TEST_TOML" "${CARD_EXTRA[@]}" \
     --command "$( [[ "$CONFIG" == config/default_cpu.py ]] && echo "bash tools/train/train_default.sh" || echo "CONFIG=$CONFIG bash tools/train/train_default.sh")" \
