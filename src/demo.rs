@@ -55,6 +55,9 @@ const ALTITUDE_M: f64 = 1.3;
 pub const DOMAIN_RANGE_M: f64 = 6.0;
 /// Longest kineme flown (s): the 12 s window must also hold non-kineme poses on both sides.
 const MAX_KINEME_S: f64 = 11.0;
+/// Hover after each kineme (s): the receiver decides on windows that end up to a second or so
+/// after the kineme, and those should see it end in stillness, not in the next transit.
+const AFTER_KINEME_HOVER_S: f64 = 1.5;
 
 /// Settings of a demo.
 #[derive(Debug, Clone)]
@@ -75,8 +78,12 @@ pub struct DemoConfig {
     pub observer: ObserverConfig,
     /// Firmware of the simulated autopilots.
     pub flavour: Flavour,
-    /// Hover between two kinemes (s): the decoder needs non-kineme motion on both sides.
+    /// Hover at each kineme's entry point before it is flown (s): the transmitter's preamble
+    /// (see [`transmitter_script`]).
     pub hover_s: f64,
+    /// Write what each receiver's estimator reported to `DIR/rx{i}.jsonl` (replayable by
+    /// `swarmsign listen --replay`; times share the summary's epoch).
+    pub record: Option<PathBuf>,
 }
 
 impl DemoConfig {
@@ -92,6 +99,7 @@ impl DemoConfig {
             observer: ObserverConfig::default(),
             flavour: Flavour::Px4,
             hover_s: 4.0,
+            record: None,
         }
     }
 
@@ -177,35 +185,49 @@ pub fn flyable_duration(
     (d <= MAX_KINEME_S).then_some(d)
 }
 
-/// The transmitter's flight script: take off, then per message a kineme at the centre and a
-/// hover; land. Normals: the message's direction in the receivers' camera frame (they all look
-/// north), turned into NED.
+/// The transmitter's flight script: take off; per message, a transit to the kineme's entry
+/// point, a hover of `hover_s` there, the kineme at the centre, a short hover; land. Normals: the
+/// message's direction in the receivers' camera frame (they all look north), turned into NED.
+///
+/// The hover before each kineme is a preamble: it keeps the transit out of the windows the
+/// receiver decides on (those end within a second or so of the kineme's end and start 12 s
+/// earlier). A transit straight into a kineme reads as part of it: in a recorded demo without
+/// the preamble, triangles with their lead-in chord were read as squares.
 pub fn transmitter_script(book: &Codebook, messages: &[Planned], hover_s: f64) -> String {
     let mut s = String::from(
         "[flight]\nname = \"demo transmitter\"\nframe = \"start\"\nstart = \"takeoff\"\n\
          end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n",
     );
     let _ = writeln!(s, "[[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n");
-    let _ = writeln!(s, "[[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n");
+    let centre = Point3::new(0.0, 0.0, -ALTITUDE_M);
     for p in messages {
         let m = &p.message;
         let shape = book
             .shape_of(&m.word)
             .expect("messages come from the codebook");
-        let n = normal_ned(m);
+        let (size, n) = (book.levels_m[m.level], normal_ned(m));
+        let entry = KinemeSpec::new(shape, size, n, 0.0, p.duration_s, centre)
+            .expect("flyable messages have valid specs")
+            .waypoints()[0];
         let _ = writeln!(
             s,
-            "[[step]]\ntype = \"kineme\"\nshape = \"{}\"\nsize_m = {}\nnormal = [{}, {}, {}]\n\
-             duration_s = {}\ncentre_m = [0.0, 0.0, {}]\n",
+            "[[step]]\ntype = \"goto\"\npos_m = [{}, {}, {}]\n\n\
+             [[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n\n\
+             [[step]]\ntype = \"kineme\"\nshape = \"{}\"\nsize_m = {size}\nnormal = [{}, {}, {}]\n\
+             duration_s = {}\ncentre_m = [{}, {}, {}]\n\n\
+             [[step]]\ntype = \"hover\"\nduration_s = {AFTER_KINEME_HOVER_S}\n",
+            entry.x,
+            entry.y,
+            entry.z,
             shape.name(),
-            book.levels_m[m.level],
             n.x,
             n.y,
             n.z,
             p.duration_s,
-            -ALTITUDE_M
+            centre.x,
+            centre.y,
+            centre.z
         );
-        let _ = writeln!(s, "[[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n");
     }
     s
 }
@@ -380,24 +402,43 @@ async fn drone(flavour: Flavour, seed: u64) -> Result<Drone, DemoError> {
     })
 }
 
-/// Sends observer samples to a UDP listener as JSON lines.
-fn udp_delivery(to: SocketAddr) -> std::io::Result<impl FnMut(crate::decoder::PoseSample) -> bool> {
+/// Sends observer samples to a UDP listener as JSON lines, and appends them to `record`.
+fn udp_delivery(
+    to: SocketAddr,
+    record: Option<&std::path::Path>,
+) -> std::io::Result<impl FnMut(crate::decoder::PoseSample) -> bool> {
+    use std::io::Write as _;
     let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
     sock.set_nonblocking(true)?;
+    let mut file = match record {
+        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p)?)),
+        None => None,
+    };
     Ok(move |s: crate::decoder::PoseSample| {
-        let line = serde_json::json!({"t": s.t_s, "p": s.position_m, "q": s.quat_wxyz});
+        let line = format!(
+            "{}\n",
+            serde_json::json!({"t": s.t_s, "p": s.position_m, "q": s.quat_wxyz})
+        );
         // A full socket buffer loses the frame, as a congested link would.
-        let _ = sock.send_to(format!("{line}\n").as_bytes(), to);
+        let _ = sock.send_to(line.as_bytes(), to);
+        // A failed write stops the recording, not the demo.
+        if file.as_mut().is_some_and(|f| f.write_all(line.as_bytes()).is_err()) {
+            file = None;
+        }
         true
     })
 }
 
-/// The sent kineme of a flown segment (message k is the script's step 3 + 2k), if it is one.
-fn kineme_sent(seg: &SegmentFlown, messages: &[Planned], epoch: Instant) -> Option<(usize, Sent)> {
+/// The sent kineme of a flown segment, if it is one; `k` kinemes were flown before it.
+fn kineme_sent(
+    seg: &SegmentFlown,
+    messages: &[Planned],
+    k: usize,
+    epoch: Instant,
+) -> Option<(usize, Sent)> {
     let SegmentKind::Kineme(_) = seg.kind else {
         return None;
     };
-    let k = (seg.step - 3) / 2;
     let secs = |t: Instant| t.saturating_duration_since(epoch).as_secs_f64();
     Some((
         k,
@@ -480,7 +521,8 @@ pub async fn run(
         };
         let mut ocfg = cfg.observer.clone();
         ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
-        let deliver = udp_delivery(to).map_err(setup("observer socket"))?;
+        let record = cfg.record.as_ref().map(|d| d.join(format!("rx{i}.jsonl")));
+        let deliver = udp_delivery(to, record.as_deref()).map_err(setup("observer output"))?;
         tasks.push(observer::spawn(
             transmitter.clone(),
             world,
@@ -537,7 +579,7 @@ pub async fn run(
         tokio::select! {
             res = &mut flight => break res,
             Some(seg) = progress_rx.recv() => {
-                if let Some((k, s)) = kineme_sent(&seg, &messages, epoch) {
+                if let Some((k, s)) = kineme_sent(&seg, &messages, sent.len(), epoch) {
                     on_live(Live::Sent(k, s.message.clone()));
                     sent.push(s);
                 }
@@ -550,7 +592,7 @@ pub async fn run(
         }
     };
     while let Ok(seg) = progress_rx.try_recv() {
-        if let Some((k, s)) = kineme_sent(&seg, &messages, epoch) {
+        if let Some((k, s)) = kineme_sent(&seg, &messages, sent.len(), epoch) {
             on_live(Live::Sent(k, s.message.clone()));
             sent.push(s);
         }
@@ -820,6 +862,7 @@ mod tests {
                 size_m: 0.6,
                 normal: [0.0, 0.0, 1.0],
                 model_normal: [0.0, 0.0, 1.0],
+                model_size_m: 0.6,
                 start_s: start,
                 end_s: end,
                 window_start_s: 0.0,

@@ -455,6 +455,37 @@ fn a_kineme_is_reported_once_when_complete() {
 }
 
 #[test]
+fn a_sighting_that_ended_early_gives_way_to_the_whole_kineme() {
+    // kineme from 20 s to 28 s. The window ending at 25.47 s loses it at 24.4 s (a sure, complete,
+    // premature sighting); the next ones see it run into their last poses; from the window that
+    // ends at 28.47 s on, it is seen whole, less surely.
+    let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
+    let mut reported = Vec::new();
+    for k in 0..=40 {
+        let w0 = 10.0 + 0.5 * k as f64;
+        let out = if w0 == 13.5 {
+            window_outputs(w0, 20.0, 24.4, 0.95)
+        } else {
+            window_outputs(w0, 20.0, 28.0, 0.8)
+        };
+        if let Some(m) = tr.push(w0, &out, 0, None) {
+            reported.push((w0, m));
+        }
+    }
+    assert_eq!(reported.len(), 1, "{reported:?}");
+    let (at, m) = &reported[0];
+    assert!((m.end_s - 28.0).abs() < 0.04, "{m:?}");
+    assert!((m.probability - 0.8).abs() < 1e-4);
+    // reported hold_s (0.5 s) after the whole kineme's end: by the window ending at 28.97 s
+    assert_eq!(*at, 17.0);
+
+    // the premature sighting alone (nothing follows) is reported at its hold, not lost
+    let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
+    tr.push(13.5, &window_outputs(13.5, 20.0, 24.4, 0.95), 0, None);
+    assert!((tr.into_messages()[0].end_s - 24.4).abs() < 0.04);
+}
+
+#[test]
 fn low_confidence_and_two_kinemes() {
     let cfg = MessageConfig {
         min_probability: 0.8,

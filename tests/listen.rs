@@ -265,6 +265,7 @@ async fn messages_reach_udp_and_the_autopilot() {
                 size_m: 0.74,
                 normal: [0.0, -1.0, 0.0],
                 model_normal: [0.0, -1.0, 0.0],
+                model_size_m: 0.71,
                 start_s: 3.0,
                 end_s: 11.0,
                 window_start_s: 0.5,

@@ -185,6 +185,10 @@ pub struct DemoArgs {
     /// Write the full result (every kineme, every reading, latencies) as JSON here.
     #[arg(long, default_value = "out/demo/summary.json")]
     pub summary: PathBuf,
+    /// Also record each receiver's observed poses to DIR/rx<i>.jsonl (replay them with
+    /// `swarmsign listen --replay`; times match the summary's kineme times).
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -214,6 +218,10 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.hover_s = args.hover;
     cfg.flavour = args.flavour;
     cfg.backend = args.backend.choice();
+    if let Some(dir) = &args.record {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    cfg.record = args.record.clone();
     println!(
         "demo: {} message(s), receivers at {} m; model {}",
         cfg.messages,

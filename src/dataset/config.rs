@@ -67,6 +67,11 @@ fn default_max_attempts() -> u32 {
     1_000
 }
 
+/// Serde: leave a zero share out, so configs without it serialise (and shard) as before.
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
 /// `[sampling]`: the observed stream and the window cut from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -79,6 +84,11 @@ pub struct SamplingSection {
     pub min_completeness: f64,
     /// Share of kineme windows centred on the kineme (default 0.2); the rest have a uniform offset.
     pub centred_share: f64,
+    /// Share of kineme windows that end 0.1 to 1.5 s after the kineme (default 0): the windows a
+    /// live decoder decides on, since it reports within a second of the kineme's end. Drawn
+    /// before `centred_share`; kinemes too long for such a window get a uniform offset.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub live_share: f64,
     /// Smallest depth z of a true window position [m] (default 0.2): a window that goes closer
     /// to the camera plane, or behind it (a 1 m kineme centred at 0.5 m can), is regenerated.
     pub min_depth_m: f64,
@@ -91,6 +101,7 @@ impl Default for SamplingSection {
             window_s: 12.0,
             min_completeness: 0.0,
             centred_share: 0.2,
+            live_share: 0.0,
             min_depth_m: 0.2,
         }
     }
@@ -133,6 +144,10 @@ pub struct KinemeSection {
     pub centre_z_m: Range,
     /// Hover before and after the kineme [s] (default 0.5).
     pub hover_s: f64,
+    /// When set, each side's hover is drawn uniformly from [hover_s, hover_max_s] (a flight
+    /// script hovers seconds between messages; the paper's streams hover 0.5 s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hover_max_s: Option<f64>,
     /// Controller noise: σ of the Gaussian added to each waypoint coordinate before optimisation,
     /// absolute part [m] (default 0).
     pub controller_sigma_m: f64,
@@ -149,6 +164,7 @@ impl Default for KinemeSection {
             centre_y_m: [-5.0, 5.0],
             centre_z_m: [0.5, 6.0],
             hover_s: 0.5,
+            hover_max_s: None,
             controller_sigma_m: 0.0,
             controller_sigma_rel: 0.02,
         }
@@ -344,6 +360,12 @@ impl DatasetConfig {
                 format!("must be in [0, 1], got {}", s.min_completeness),
             );
         }
+        if !(0.0..=1.0).contains(&s.live_share) {
+            return bad(
+                "sampling.live_share",
+                format!("must be in [0, 1], got {}", s.live_share),
+            );
+        }
         if !(0.0..=1.0).contains(&s.centred_share) {
             return bad(
                 "sampling.centred_share",
@@ -424,6 +446,14 @@ impl DatasetConfig {
         }
         if !(k.hover_s.is_finite() && k.hover_s >= 0.0) {
             return bad("kineme.hover_s", format!("must be ≥ 0, got {}", k.hover_s));
+        }
+        if let Some(m) = k.hover_max_s {
+            if !(m.is_finite() && m >= k.hover_s) {
+                return bad(
+                    "kineme.hover_max_s",
+                    format!("must be ≥ kineme.hover_s ({}), got {m}", k.hover_s),
+                );
+            }
         }
         for (key, v) in [
             ("kineme.controller_sigma_m", k.controller_sigma_m),

@@ -131,6 +131,10 @@ pub struct Sample {
     pub attempts: ClassCounts,
 }
 
+/// Gap between a live window's last sample and the kineme's last one, in samples (0.1 to 1.5 s
+/// at 30 Hz): a live decoder reports within about a second of the kineme's end.
+const LIVE_GAP_SAMPLES: (i64, i64) = (3, 45);
+
 /// Samples per piece for the pre-screen.
 const SCREEN_SAMPLES: usize = 12;
 
@@ -285,7 +289,13 @@ impl Generator {
         let cfg = &self.cfg;
         let f = cfg.sampling.rate_hz;
         let n = self.window as i64;
-        let h = cfg.kineme.hover_s;
+        let (hover_before, hover_after) = match cfg.kineme.hover_max_s {
+            Some(max) => {
+                let r = [cfg.kineme.hover_s, max];
+                (uniform(rng, r), uniform(rng, r))
+            }
+            None => (cfg.kineme.hover_s, cfg.kineme.hover_s),
+        };
         let limits = &cfg.vehicle;
         let yaw = match cfg.orientation.yaw {
             YawPolicy::RandomConstant => rng.random_range(-PI..PI),
@@ -328,17 +338,24 @@ impl Generator {
                     as i64)
                     .max(2)
                     .min(kineme_samples);
-                let offset = if rng.random::<f64>() < cfg.sampling.centred_share {
+                // Live windows: the kineme ends 3 to 45 samples (0.1 to 1.5 s) before the
+                // window does, all of it inside.
+                let live_gap_max = LIVE_GAP_SAMPLES.1.min(n - kineme_samples);
+                let live = cfg.sampling.live_share > 0.0
+                    && rng.random::<f64>() < cfg.sampling.live_share
+                    && live_gap_max >= LIVE_GAP_SAMPLES.0;
+                let offset = if live {
+                    kineme_samples - n + rng.random_range(LIVE_GAP_SAMPLES.0..=live_gap_max)
+                } else if rng.random::<f64>() < cfg.sampling.centred_share {
                     (kineme_samples - n).div_euclid(2)
                 } else {
                     rng.random_range((n_min - n)..=(kineme_samples - n_min))
                 };
                 (Some(traj), Some(spec), kineme_samples, offset)
             } else {
-                // Class 0: the window overlaps the double hover by at least one sample.
-                let hs = (h * f).round() as i64;
-                let lo = 1 - n - hs;
-                let hi = (hs - 1).max(lo);
+                // Class 0: the window overlaps the two hovers by at least one sample.
+                let lo = 1 - n - (hover_before * f).round() as i64;
+                let hi = ((hover_after * f).round() as i64 - 1).max(lo);
                 (None, None, 0, rng.random_range(lo..=hi))
             };
         let t_exec = kineme_samples as f64 / f;
@@ -353,7 +370,7 @@ impl Generator {
         // Random walks, only as long as the window needs (plus one sample of margin).
         let t_first = offset as f64 / f;
         let t_last = (offset + n - 1) as f64 / f;
-        let need_before = -h - t_first + 1.0 / f;
+        let need_before = -hover_before - t_first + 1.0 / f;
         let walk_before = if need_before > 0.0 {
             let w = random_walk(rng, start, need_before, &cfg.walk, true)?;
             if !feasible(&w, limits) {
@@ -363,7 +380,7 @@ impl Generator {
         } else {
             None
         };
-        let need_after = t_last - (t_exec + h) + 1.0 / f;
+        let need_after = t_last - (t_exec + hover_after) + 1.0 / f;
         let walk_after = if need_after > 0.0 {
             let w = random_walk(rng, end, need_after, &cfg.walk, false)?;
             if !feasible(&w, limits) {
@@ -379,7 +396,8 @@ impl Generator {
             start,
             end,
             t_exec_s: t_exec,
-            hover_s: h,
+            hover_before_s: hover_before,
+            hover_after_s: hover_after,
             walk_after,
         };
 

@@ -3,8 +3,8 @@
 //! Times are relative to the kineme's start (t = 0), in seconds, and positions are in the observer
 //! frame. Every piece is a rest-to-rest minimum-snap trajectory (the solver pins velocity,
 //! acceleration and jerk to zero at both ends), so velocity and acceleration are zero at every
-//! junction with a hover. A class-0 stream is the same with a kineme of zero duration: walk, a
-//! hover of twice `hover_s`, walk.
+//! junction with a hover. A class-0 stream is the same with a kineme of zero duration: walk, the
+//! two hovers back to back, walk.
 
 use nalgebra::{Point3, Vector3};
 use rand::Rng;
@@ -106,8 +106,10 @@ pub(crate) struct Stream {
     pub end: Point3<f64>,
     /// Kineme duration T [s] (0 for class 0).
     pub t_exec_s: f64,
-    /// Hover on each side [s].
-    pub hover_s: f64,
+    /// Hover before the kineme [s].
+    pub hover_before_s: f64,
+    /// Hover after the kineme [s].
+    pub hover_after_s: f64,
     /// Walk that starts, at rest, at the kineme's end point at t = T + hover.
     pub walk_after: Option<PiecewisePoly>,
 }
@@ -127,7 +129,7 @@ impl Stream {
                 acc: piece.eval(tau, 2),
             }
         };
-        let h = self.hover_s;
+        let h = self.hover_before_s;
         if t < -h {
             return match &self.walk_before {
                 Some(w) => poly(w, t + h + w.duration()),
@@ -142,7 +144,7 @@ impl Stream {
                 return poly(k, t);
             }
         }
-        let t_after = t - self.t_exec_s - h;
+        let t_after = t - self.t_exec_s - self.hover_after_s;
         if t_after < 0.0 {
             return rest(self.end);
         }

@@ -11,18 +11,28 @@
 //!    window's first pose and ends as long before its last: non-kineme poses are seen on both sides.
 //!    Only a complete segment is reported, with the window's class, probability and size; start
 //!    and end are the times of the segment's first and last poses;
-//! 4. the normal is, by default ([`NormalSource::Segment`]), the PCA normal of the positions in the
+//! 4. the size is, by default ([`SizeSource::Segment`]), measured on the segment's positions
+//!    ([`super::size`]); the head's size is kept as `model_size_m`;
+//! 5. the normal is, by default ([`NormalSource::Segment`]), the PCA normal of the positions in the
 //!    segment, signed by the traversal (or facing the camera for the sign-free shapes), as
 //!    [`crate::eval::pca`] computes it: on the operating-domain test set that is measured far more
 //!    accurate than the shipped model's normal head (models/trajdecoder.md). The head's normal is
 //!    kept in the message as `model_normal`, and is the normal when no poses are given;
-//! 5. overlapping windows see the same kineme many times: a segment that overlaps another by
+//! 6. overlapping windows see the same kineme many times: a segment that overlaps another by
 //!    more than `overlap_fraction` (default 0.5) of the shorter of the two is the same kineme
-//!    (one motion carries one message). The first complete sighting is held for `hold_s`
-//!    (default 0.5 s of stream after its segment's end); later sightings of the same kineme in
-//!    that time replace it when their class probability is higher (the first windows to see a
-//!    kineme complete see it with the least margin and are the least sure). Then it is reported,
-//!    and later sightings of it are dropped. `hold_s = 0` reports the first sighting at once.
+//!    (one motion carries one message). The first complete sighting is held until `hold_s`
+//!    (default 0.5 s of stream) after its segment's end, and at least `confirm_s` (default
+//!    0.25 s) past the window that saw it, so that one more window looks: a segment that ended
+//!    long before its window's end may be the model losing a kineme that goes on. A later sighting of the same kineme
+//!    replaces it when its segment ends more than `extend_s` (default 0.3 s) later: it saw more of
+//!    the kineme, which the held one only saw in part. Otherwise it replaces it when its class
+//!    probability is higher. Then it is reported, and later sightings of it are dropped;
+//!    `hold_s = 0` reports the first sighting at once;
+//! 7. a window whose segment of the predicted class runs into its last poses sees a kineme still
+//!    going on. When that overlaps the held sighting, the held one ended early (the model lost
+//!    the kineme's middle for a moment): it is held one more `hold_s` past that window, so the
+//!    complete sighting that follows can replace it, but never past `max_hold_s` (default 4 s)
+//!    after its own end.
 //!
 //! A kineme longer than the window minus both margins can never be complete, and is not reported.
 
@@ -32,6 +42,7 @@ use nalgebra::Vector3;
 
 use super::model::{NUM_CLASSES, POSE_DIM};
 use super::Outputs;
+use super::size::segment_size;
 use crate::eval::pca::pca_normal;
 use crate::kineme::CLASS_NAMES;
 
@@ -50,9 +61,28 @@ pub struct MessageConfig {
     pub overlap_fraction: f64,
     /// Where the reported normal comes from. Default [`NormalSource::Segment`].
     pub normal_from: NormalSource,
+    /// Where the reported size comes from. Default [`SizeSource::Segment`].
+    pub size_from: SizeSource,
     /// Stream time after a sighting's segment end during which a surer sighting replaces it (s).
     /// Default 0.5.
     pub hold_s: f64,
+    /// Least stream time between the window that first sees a kineme and its report (s).
+    /// Default 0.25.
+    pub confirm_s: f64,
+    /// A sighting of the held kineme that ends this much later replaces it (s). Default 0.3.
+    pub extend_s: f64,
+    /// Longest hold after the held segment's end, however long the kineme seems to go on (s).
+    /// Default 4.0.
+    pub max_hold_s: f64,
+}
+
+/// Where a message's size comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SizeSource {
+    /// Measured on the segmented positions ([`super::size::segment_size`]).
+    Segment,
+    /// The model's size head.
+    Model,
 }
 
 /// Where a message's plane normal comes from.
@@ -73,7 +103,11 @@ impl Default for MessageConfig {
             edge_margin_s: 0.1,
             overlap_fraction: 0.5,
             normal_from: NormalSource::Segment,
+            size_from: SizeSource::Segment,
             hold_s: 0.5,
+            confirm_s: 0.25,
+            extend_s: 0.3,
+            max_hold_s: 4.0,
         }
     }
 }
@@ -87,8 +121,10 @@ pub struct Message {
     pub class_name: String,
     /// Class probability (softmax of the class logits).
     pub probability: f32,
-    /// Size (largest distance between two points of the path; m).
+    /// Size (the kineme spec's size; m), see [`SizeSource`].
     pub size_m: f32,
+    /// The model's size head (m).
+    pub model_size_m: f32,
     /// Unit plane normal, observer frame (see [`NormalSource`]).
     pub normal: [f32; 3],
     /// The model's normal head, observer frame.
@@ -166,15 +202,14 @@ pub fn longest_run(labels: &[u8], class: u8, merge_gap: usize) -> Option<(usize,
         .max_by_key(|r| (r.1 - r.0, usize::MAX - r.0))
 }
 
-/// The PCA normal of the positions of poses `a..=b` (features of 9 per pose, position first).
-fn segment_normal(poses: &[f32], a: usize, b: usize, class: u8) -> Option<[f32; 3]> {
-    let pts: Vec<Vector3<f64>> = poses
+/// The positions of poses `a..=b` (features of 9 per pose, position first).
+fn segment_positions(poses: &[f32], a: usize, b: usize) -> Vec<Vector3<f64>> {
+    poses
         .chunks_exact(POSE_DIM)
         .skip(a)
         .take(b + 1 - a)
         .map(|f| Vector3::new(f64::from(f[0]), f64::from(f[1]), f64::from(f[2])))
-        .collect();
-    pca_normal(&pts, class).map(|n| n.map(|v| v as f32))
+        .collect()
 }
 
 /// Turns window outputs, pushed in time order, into messages (online: call [`push`] as windows
@@ -188,7 +223,22 @@ pub struct MessageTracker {
     rate_hz: f64,
     reported: Vec<Message>,
     new_from: usize,
-    held: Option<Message>,
+    held: Option<Held>,
+}
+
+/// The sighting waiting for a surer one, and the stream time it is reported at.
+#[derive(Debug, Clone)]
+struct Held {
+    message: Message,
+    due_s: f64,
+}
+
+/// What one window shows.
+enum Sighting {
+    /// A kineme with non-kineme poses on both sides.
+    Complete(Message),
+    /// A kineme that runs into the window's last poses: `(start_s, end_s)` of its segment.
+    Ongoing(f64, f64),
 }
 
 impl MessageTracker {
@@ -203,17 +253,43 @@ impl MessageTracker {
         }
     }
 
-    fn same_kineme(&self, a: &Message, b: &Message) -> bool {
-        let overlap = a.end_s.min(b.end_s) - a.start_s.max(b.start_s);
-        let shorter = (a.end_s - a.start_s).min(b.end_s - b.start_s);
+    fn same_span(&self, a: (f64, f64), b: (f64, f64)) -> bool {
+        let overlap = a.1.min(b.1) - a.0.max(b.0);
+        let shorter = (a.1 - a.0).min(b.1 - b.0);
         overlap > self.cfg.overlap_fraction * shorter
+    }
+
+    fn same_kineme(&self, a: &Message, b: &Message) -> bool {
+        self.same_span((a.start_s, a.end_s), (b.start_s, b.end_s))
     }
 
     /// Reports the sighting still held, if any (the stream ended).
     pub fn report_held(&mut self) -> Option<Message> {
-        let m = self.held.take()?;
+        let m = self.held.take()?.message;
         self.reported.push(m.clone());
         Some(m)
+    }
+
+    /// Holds `message`, seen in the window that ends at `window_end_s`.
+    fn hold(&self, message: Message, window_end_s: f64) -> Held {
+        Held {
+            due_s: (message.end_s + self.cfg.hold_s).max(window_end_s + self.cfg.confirm_s),
+            message,
+        }
+    }
+
+    /// The held sighting after a later complete sighting `m` of the same kineme.
+    fn merge(&self, held: Held, m: Message, window_end_s: f64) -> Held {
+        if m.end_s > held.message.end_s + self.cfg.extend_s {
+            self.hold(m, window_end_s)
+        } else if m.probability > held.message.probability {
+            Held {
+                message: m,
+                due_s: held.due_s,
+            }
+        } else {
+            held
+        }
     }
 
     /// What window `i` of `out`, starting at `window_start_s`, shows: a complete, new kineme, or
@@ -229,41 +305,52 @@ impl MessageTracker {
     ) -> Option<Message> {
         let window_end_s = window_start_s + (out.window as f64 - 1.0) / self.rate_hz;
         let mut done = None;
-        if let Some(m) = self.candidate(window_start_s, out, i, poses) {
-            let seen = self.reported.iter().any(|r| self.same_kineme(r, &m));
-            match &self.held {
-                _ if seen => {}
-                Some(h) if self.same_kineme(h, &m) => {
-                    if m.probability > h.probability {
-                        self.held = Some(m);
+        match self.sighting(window_start_s, out, i, poses) {
+            Some(Sighting::Complete(m)) => {
+                let seen = self.reported.iter().any(|r| self.same_kineme(r, &m));
+                match self.held.take() {
+                    _ if seen => {}
+                    Some(h) if self.same_kineme(&h.message, &m) => {
+                        self.held = Some(self.merge(h, m, window_end_s));
                     }
+                    Some(h) => {
+                        // another kineme: the held one is over
+                        self.held = Some(h);
+                        done = self.report_held();
+                        self.held = Some(self.hold(m, window_end_s));
+                    }
+                    None => self.held = Some(self.hold(m, window_end_s)),
                 }
-                Some(_) => {
-                    // another kineme: the held one is over
-                    done = self.report_held();
-                    self.held = Some(m);
-                }
-                None => self.held = Some(m),
             }
+            Some(Sighting::Ongoing(start_s, end_s)) => {
+                let (hold, max_hold) = (self.cfg.hold_s, self.cfg.max_hold_s);
+                let goes_on = self.held.as_ref().is_some_and(|h| {
+                    end_s > h.message.end_s
+                        && self.same_span((h.message.start_s, h.message.end_s), (start_s, end_s))
+                });
+                if let (true, Some(h)) = (goes_on, self.held.as_mut()) {
+                    h.due_s = h
+                        .due_s
+                        .max(window_end_s + hold)
+                        .min(h.message.end_s + max_hold.max(hold));
+                }
+            }
+            None => {}
         }
-        if self
-            .held
-            .as_ref()
-            .is_some_and(|h| window_end_s >= h.end_s + self.cfg.hold_s)
-        {
+        if self.held.as_ref().is_some_and(|h| window_end_s >= h.due_s) {
             // at most one message per window: a replaced-and-due pair cannot both be due
             done = done.or_else(|| self.report_held());
         }
         done
     }
 
-    fn candidate(
+    fn sighting(
         &self,
         window_start_s: f64,
         out: &Outputs,
         i: usize,
         poses: Option<&[f32]>,
-    ) -> Option<Message> {
+    ) -> Option<Sighting> {
         let probs = softmax(out.class_logits(i));
         let c = argmax(&probs);
         if c == 0 || probs[c] < self.cfg.min_probability {
@@ -280,26 +367,42 @@ impl MessageTracker {
             return None;
         }
         let margin = samples(self.cfg.edge_margin_s).max(1);
-        if a < margin || b + margin >= labels.len() {
+        let time = |k: usize| window_start_s + k as f64 / self.rate_hz;
+        if a < margin {
             return None;
         }
+        if b + margin >= labels.len() {
+            return Some(Sighting::Ongoing(time(a), time(b)));
+        }
         let model_normal = out.normal(i);
-        let normal = match (self.cfg.normal_from, poses) {
-            (NormalSource::Segment, Some(p)) => segment_normal(p, a, b, c as u8),
+        let model_size_m = out.size[i];
+        let segment = poses.map(|p| segment_positions(p, a, b));
+        let normal = match (self.cfg.normal_from, &segment) {
+            (NormalSource::Segment, Some(pts)) => {
+                pca_normal(pts, c as u8).map(|n| n.map(|v| v as f32))
+            }
             _ => None,
         }
         .unwrap_or(model_normal);
-        Some(Message {
+        let size_m = match (self.cfg.size_from, &segment) {
+            (SizeSource::Segment, Some(pts)) => {
+                segment_size(pts, c as u8, self.rate_hz).map(|s| s as f32)
+            }
+            _ => None,
+        }
+        .unwrap_or(model_size_m);
+        Some(Sighting::Complete(Message {
             class_id: c as u8,
             class_name: CLASS_NAMES[c].to_string(),
             probability: probs[c],
-            size_m: out.size[i],
+            size_m,
+            model_size_m,
             normal,
             model_normal,
-            start_s: window_start_s + a as f64 / self.rate_hz,
-            end_s: window_start_s + b as f64 / self.rate_hz,
+            start_s: time(a),
+            end_s: time(b),
             window_start_s,
-        })
+        }))
     }
 
     /// Messages reported since the last call.
@@ -338,7 +441,7 @@ mod tests {
     }
 
     #[test]
-    fn the_normal_comes_from_the_segmented_poses() {
+    fn normal_and_size_come_from_the_segmented_poses() {
         // a circle (class 2) from pose 100 to 299 in the plane x = 1, traversed counter-clockwise
         // about +x; the model's head says -y
         let mut seg = vec![0f32; 360 * NUM_CLASSES];
@@ -361,7 +464,7 @@ mod tests {
             window: 360,
             class_logits: cl,
             seg_logits: seg,
-            size: vec![0.6],
+            size: vec![0.45],
             normal: vec![0.0, -1.0, 0.0],
         };
         let m = MessageTracker::new(MessageConfig::default(), 30.0)
@@ -369,18 +472,24 @@ mod tests {
             .unwrap();
         assert!((m.normal[0] - 1.0).abs() < 1e-4, "{m:?}");
         assert_eq!(m.model_normal, [0.0, -1.0, 0.0]);
-        // without poses, or asked for the head's: the model's normal
+        // the size too: a circle 0.6 m across (the head says 0.45)
+        assert!((m.size_m - 0.6).abs() < 0.03, "{m:?}");
+        assert_eq!(m.model_size_m, 0.45);
+        // without poses, or asked for the head's: the model's normal and size
         let m = MessageTracker::new(MessageConfig::default(), 30.0)
             .push(0.0, &out, 0, None)
             .unwrap();
         assert_eq!(m.normal, [0.0, -1.0, 0.0]);
+        assert_eq!(m.size_m, 0.45);
         let cfg = MessageConfig {
             normal_from: NormalSource::Model,
+            size_from: SizeSource::Model,
             ..MessageConfig::default()
         };
         let m = MessageTracker::new(cfg, 30.0)
             .push(0.0, &out, 0, Some(&poses))
             .unwrap();
         assert_eq!(m.normal, [0.0, -1.0, 0.0]);
+        assert_eq!(m.size_m, 0.45);
     }
 }

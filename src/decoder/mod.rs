@@ -36,6 +36,7 @@
 pub mod backend;
 pub mod messages;
 pub mod model;
+pub mod size;
 pub mod window;
 
 use std::path::Path;
@@ -45,7 +46,7 @@ use ort::session::Session;
 use ort::value::TensorRef;
 
 pub use backend::{active_backend, BackendChoice, BackendError, BackendKind};
-pub use messages::{Message, MessageConfig, MessageTracker, NormalSource};
+pub use messages::{Message, MessageConfig, MessageTracker, NormalSource, SizeSource};
 pub use model::{ModelError, ModelExpectations, ModelInfo, NUM_CLASSES, POSE_DIM};
 pub use window::{read_pose_file, GapPolicy, PoseSample, ReadError, StreamStats, WindowConfig};
 
