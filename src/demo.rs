@@ -30,7 +30,7 @@ use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
-use crate::decoder::{BackendChoice, DecodeConfig, Decoder};
+use crate::decoder::{BackendChoice, Decoder};
 use crate::fence;
 use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
@@ -538,11 +538,7 @@ pub async fn run(
                 let _ = fwd.send((i, r));
             }
         }));
-        let lcfg = ListenConfig {
-            decode: DecodeConfig::default(),
-            max_delay_s: 1.0,
-            codebook: cfg.codebook.clone(),
-        };
+        let lcfg = ListenConfig::new(cfg.codebook.clone());
         let stop = stop.clone();
         let listener = tokio::spawn(async move {
             let sinks = Sinks {

@@ -86,6 +86,71 @@ fn domain_configs_are_the_train_set_restricted_to_the_operating_domain() {
 }
 
 #[test]
+fn live_configs_add_long_hovers_and_live_windows_to_the_domain() {
+    let domain = DatasetConfig::load(root().join("configs/dataset/domain.toml")).unwrap();
+    let live = DatasetConfig::load(root().join("configs/dataset/live.toml")).unwrap();
+    let test = DatasetConfig::load(root().join("configs/dataset/live_test.toml")).unwrap();
+    assert_ne!(live.dataset.seed, test.dataset.seed);
+    let mut t2 = test.clone();
+    t2.dataset = live.dataset.clone();
+    assert_eq!(t2, live);
+    let mut l2 = live.clone();
+    l2.dataset = domain.dataset.clone();
+    l2.kineme.hover_max_s = None;
+    l2.sampling.live_share = 0.0;
+    l2.sampling.centred_share = domain.sampling.centred_share;
+    assert_eq!(l2, domain);
+    // configs without the new keys serialise as before (their shards keep their bytes)
+    let json = serde_json::to_string(&domain).unwrap();
+    assert!(!json.contains("hover_max_s") && !json.contains("live_share"), "{json}");
+
+    let mut cfg = live.clone();
+    cfg.dataset.samples = 300;
+    let g = Generator::new(&cfg);
+    let (f, n) = (cfg.sampling.rate_hz, cfg.sampling.window_samples());
+    let (mut live_windows, mut kineme_windows, mut long_rest) = (0, 0, 0);
+    for i in 0..cfg.dataset.samples as u64 {
+        let s = g.sample(i).unwrap();
+        let true_pos = |k: usize| {
+            nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3])
+        };
+        // the longest stretch at rest (true position still to 1 mm over a frame)
+        let (mut run, mut best) = (0usize, 0usize);
+        for k in 1..n {
+            run = if (true_pos(k) - true_pos(k - 1)).norm() < 1e-3 { run + 1 } else { 0 };
+            best = best.max(run);
+        }
+        if best as f64 / f > 2.0 {
+            long_rest += 1;
+        }
+        if s.class == 0 {
+            continue;
+        }
+        kineme_windows += 1;
+        let last = s.seg.iter().rposition(|&c| c == s.class).unwrap();
+        let first = s.seg.iter().position(|&c| c == s.class).unwrap();
+        let gap = n - 1 - last;
+        if first > 0 && (3..=45).contains(&gap) {
+            live_windows += 1;
+        }
+    }
+    // 40 % of kineme windows are drawn live; uniform offsets add a few more
+    let share = live_windows as f64 / kineme_windows as f64;
+    assert!((0.35..0.6).contains(&share), "live share {share}");
+    // hovers of 0.5 to 4.5 s a side: many windows hold more than 2 s at rest
+    assert!(long_rest > 60, "{long_rest} of 300 windows rest over 2 s");
+    let g0 = Generator::new(&domain);
+    let long0 = (0..300u64)
+        .filter(|&i| {
+            let s = g0.sample(i).unwrap();
+            let p = |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
+            (1..n).filter(|&k| (p(k) - p(k - 1)).norm() < 1e-3).count() as f64 / f > 2.0
+        })
+        .count();
+    assert!(long0 < long_rest / 2, "domain.toml: {long0} windows with over 2 s at rest");
+}
+
+#[test]
 fn same_bytes_for_any_thread_count_and_sharding() {
     let mut cfg = tiny();
     cfg.dataset.samples = 150;

@@ -456,15 +456,15 @@ fn a_kineme_is_reported_once_when_complete() {
 
 #[test]
 fn a_sighting_that_ended_early_gives_way_to_the_whole_kineme() {
-    // kineme from 20 s to 28 s. The window ending at 25.47 s loses it at 24.4 s (a sure, complete,
-    // premature sighting); the next ones see it run into their last poses; from the window that
-    // ends at 28.47 s on, it is seen whole, less surely.
+    // kineme from 20 s to 28 s. The window ending at 25.47 s loses it at 25.07 s (a sure,
+    // complete, premature sighting, due at 25.57 s); the next ones see it run into their last
+    // poses; from the window that ends at 28.47 s on, it is seen whole, less surely.
     let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
     let mut reported = Vec::new();
     for k in 0..=40 {
         let w0 = 10.0 + 0.5 * k as f64;
         let out = if w0 == 13.5 {
-            window_outputs(w0, 20.0, 24.4, 0.95)
+            window_outputs(w0, 20.0, 25.07, 0.95)
         } else {
             window_outputs(w0, 20.0, 28.0, 0.8)
         };
@@ -481,8 +481,13 @@ fn a_sighting_that_ended_early_gives_way_to_the_whole_kineme() {
 
     // the premature sighting alone (nothing follows) is reported at its hold, not lost
     let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
-    tr.push(13.5, &window_outputs(13.5, 20.0, 24.4, 0.95), 0, None);
-    assert!((tr.into_messages()[0].end_s - 24.4).abs() < 0.04);
+    assert!(tr
+        .push(13.5, &window_outputs(13.5, 20.0, 25.07, 0.95), 0, None)
+        .is_none());
+    let m = tr
+        .push(14.0, &window_outputs(14.0, 0.0, 0.0, 0.95), 0, None)
+        .expect("due at 25.57 s");
+    assert!((m.end_s - 25.07).abs() < 0.04, "{m:?}");
 }
 
 #[test]

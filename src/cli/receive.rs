@@ -10,7 +10,7 @@ use clap::Args;
 use tokio::sync::{mpsc, watch};
 use tokio::time::Instant;
 
-use swarmsign::decoder::{DecodeConfig, Decoder};
+use swarmsign::decoder::Decoder;
 use swarmsign::demo::{self, DemoConfig, Live};
 use swarmsign::kineme::codebook::Codebook;
 use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
@@ -58,7 +58,7 @@ pub struct ListenArgs {
     #[arg(long)]
     pub quiet: bool,
     /// Seconds between two decoded windows.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = swarmsign::receiver::LIVE_STRIDE_S)]
     pub stride: f64,
     /// Live poses that arrive later than this many seconds are skipped as stale.
     #[arg(long, default_value_t = 1.0)]
@@ -140,13 +140,9 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
                 .with_context(|| format!("--notify {a}"))?,
         );
     }
-    let mut decode = DecodeConfig::default();
-    decode.window.stride_s = args.stride;
-    let cfg = ListenConfig {
-        decode,
-        max_delay_s: args.max_delay,
-        codebook,
-    };
+    let mut cfg = ListenConfig::new(codebook);
+    cfg.decode.window.stride_s = args.stride;
+    cfg.max_delay_s = args.max_delay;
     let summary = listen(decoder, rx, &sinks, &cfg, ctrl_c()).await?;
     running.task.abort();
     eprintln!(

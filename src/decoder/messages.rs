@@ -7,7 +7,7 @@
 //!    separated by holes of at most `merge_gap_s` (default 0.2 s) are merged, and the longest run is
 //!    the kineme's segment; it must last at least `min_segment_s` (default 2 s; the shortest kineme
 //!    is 3 s);
-//! 3. the segment is *complete* when it starts at least `edge_margin_s` (default 0.1 s) after the
+//! 3. the segment is *complete* when it starts at least `edge_margin_s` (default 0.3 s) after the
 //!    window's first pose and ends as long before its last: non-kineme poses are seen on both sides.
 //!    Only a complete segment is reported, with the window's class, probability and size; start
 //!    and end are the times of the segment's first and last poses;
@@ -21,9 +21,7 @@
 //! 6. overlapping windows see the same kineme many times: a segment that overlaps another by
 //!    more than `overlap_fraction` (default 0.5) of the shorter of the two is the same kineme
 //!    (one motion carries one message). The first complete sighting is held until `hold_s`
-//!    (default 0.5 s of stream) after its segment's end, and at least `confirm_s` (default
-//!    0.25 s) past the window that saw it, so that one more window looks: a segment that ended
-//!    long before its window's end may be the model losing a kineme that goes on. A later sighting of the same kineme
+//!    (default 0.5 s of stream) after its segment's end. A later sighting of the same kineme
 //!    replaces it when its segment ends more than `extend_s` (default 0.3 s) later: it saw more of
 //!    the kineme, which the held one only saw in part. Otherwise it replaces it when its class
 //!    probability is higher. Then it is reported, and later sightings of it are dropped;
@@ -55,7 +53,7 @@ pub struct MessageConfig {
     pub min_segment_s: f64,
     /// Holes in the segmentation bridged when finding the segment (s). Default 0.2.
     pub merge_gap_s: f64,
-    /// Non-kineme time required at both ends of the window for a complete segment (s). Default 0.1.
+    /// Non-kineme time required at both ends of the window for a complete segment (s). Default 0.3.
     pub edge_margin_s: f64,
     /// Overlap (fraction of the shorter segment) above which two sightings are one kineme. Default 0.5.
     pub overlap_fraction: f64,
@@ -66,9 +64,6 @@ pub struct MessageConfig {
     /// Stream time after a sighting's segment end during which a surer sighting replaces it (s).
     /// Default 0.5.
     pub hold_s: f64,
-    /// Least stream time between the window that first sees a kineme and its report (s).
-    /// Default 0.25.
-    pub confirm_s: f64,
     /// A sighting of the held kineme that ends this much later replaces it (s). Default 0.3.
     pub extend_s: f64,
     /// Longest hold after the held segment's end, however long the kineme seems to go on (s).
@@ -100,12 +95,11 @@ impl Default for MessageConfig {
             min_probability: 0.5,
             min_segment_s: 2.0,
             merge_gap_s: 0.2,
-            edge_margin_s: 0.1,
+            edge_margin_s: 0.3,
             overlap_fraction: 0.5,
             normal_from: NormalSource::Segment,
             size_from: SizeSource::Segment,
             hold_s: 0.5,
-            confirm_s: 0.25,
             extend_s: 0.3,
             max_hold_s: 4.0,
         }
@@ -270,18 +264,17 @@ impl MessageTracker {
         Some(m)
     }
 
-    /// Holds `message`, seen in the window that ends at `window_end_s`.
-    fn hold(&self, message: Message, window_end_s: f64) -> Held {
+    fn hold(&self, message: Message) -> Held {
         Held {
-            due_s: (message.end_s + self.cfg.hold_s).max(window_end_s + self.cfg.confirm_s),
+            due_s: message.end_s + self.cfg.hold_s,
             message,
         }
     }
 
     /// The held sighting after a later complete sighting `m` of the same kineme.
-    fn merge(&self, held: Held, m: Message, window_end_s: f64) -> Held {
+    fn merge(&self, held: Held, m: Message) -> Held {
         if m.end_s > held.message.end_s + self.cfg.extend_s {
-            self.hold(m, window_end_s)
+            self.hold(m)
         } else if m.probability > held.message.probability {
             Held {
                 message: m,
@@ -311,15 +304,15 @@ impl MessageTracker {
                 match self.held.take() {
                     _ if seen => {}
                     Some(h) if self.same_kineme(&h.message, &m) => {
-                        self.held = Some(self.merge(h, m, window_end_s));
+                        self.held = Some(self.merge(h, m));
                     }
                     Some(h) => {
                         // another kineme: the held one is over
                         self.held = Some(h);
                         done = self.report_held();
-                        self.held = Some(self.hold(m, window_end_s));
+                        self.held = Some(self.hold(m));
                     }
-                    None => self.held = Some(self.hold(m, window_end_s)),
+                    None => self.held = Some(self.hold(m)),
                 }
             }
             Some(Sighting::Ongoing(start_s, end_s)) => {
@@ -379,7 +372,7 @@ impl MessageTracker {
         let segment = poses.map(|p| segment_positions(p, a, b));
         let normal = match (self.cfg.normal_from, &segment) {
             (NormalSource::Segment, Some(pts)) => {
-                pca_normal(pts, c as u8).map(|n| n.map(|v| v as f32))
+                pca_normal(pts, c as u8, self.rate_hz).map(|n| n.map(|v| v as f32))
             }
             _ => None,
         }

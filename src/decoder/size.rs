@@ -8,15 +8,23 @@
 //!    (σ up to about 0.1 m along the line of sight at 6 m) would otherwise inflate the extent;
 //! 2. project them on their PCA plane, which drops the out-of-plane noise;
 //! 3. take the diameter, the largest distance between two projected points;
-//! 4. divide by the diameter of the shape's own plan at size 1 m, flown in the segment's duration
-//!    and put through steps 1 to 3. A spec's size and its flown path's diameter differ by a factor
-//!    of the shape (a square's path is √2 its size), and smoothing rounds the corners: both cancel
-//!    in the ratio. The plan's geometry does not depend on its duration; only the smoothing does.
+//! 4. divide by the diameter of the shape's plan at size 1 m, in the segment's duration, flown by
+//!    the reference vehicle ([`crate::sim::dynamics`] with PX4's default gains, fed 20 Hz
+//!    setpoints as the streamer sends them) and put through steps 1 to 3. A spec's size and its
+//!    path's diameter differ by a factor of the shape (a square's path is √2 its size); the
+//!    vehicle swings wide where the path turns fast (about +10 % for the star, the Lissajous
+//!    figure and the rose against their plans, in a recorded demo); smoothing rounds the corners.
+//!    All three cancel in the ratio.
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
+use crate::flight::stream::PERIOD;
 use crate::kineme::{KinemeSpec, Shape};
+use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::traj::plan_kineme;
+
+/// Physics steps per setpoint of the reference flight.
+const STEPS_PER_SETPOINT: usize = 5;
 
 /// Moving-average length (s).
 pub const SMOOTH_S: f64 = 0.5;
@@ -65,23 +73,54 @@ fn smoothed_diameter(points: &[Vector3<f64>], k: usize) -> Option<f64> {
     (d2 > 0.0).then(|| d2.sqrt())
 }
 
-/// [`smoothed_diameter`] of `shape`'s noiseless plan at size 1 m, `samples` long.
+/// [`smoothed_diameter`] of `shape`'s plan at size 1 m, `samples` long, as the reference vehicle
+/// flies it.
 fn reference_diameter(shape: Shape, samples: usize, rate_hz: f64, k: usize) -> Option<f64> {
     let duration = samples as f64 / rate_hz;
+    // A level plane: the flight stays clear of the vertical limits, which a 1 m kineme in a
+    // segment's time never reaches in any plane.
     let spec = KinemeSpec::new(
         shape,
         1.0,
         Vector3::z(),
         0.0,
         duration,
-        Point3::new(0.0, 0.0, 5.0),
+        Point3::new(0.0, 0.0, -5.0),
     )
     .ok()?;
     let traj = plan_kineme(&spec).ok()?;
-    let path: Vec<Vector3<f64>> = (0..samples)
-        .map(|i| traj.eval(i as f64 / rate_hz, 0))
-        .collect();
+    let path = fly(&traj, samples, rate_hz);
     smoothed_diameter(&path, k)
+}
+
+/// Positions of the reference vehicle flying `traj` (NED) from rest at its start, `samples` of
+/// them at `rate_hz`.
+fn fly(traj: &crate::traj::PiecewisePoly, samples: usize, rate_hz: f64) -> Vec<Vector3<f64>> {
+    let model = VehicleModel::default();
+    let period = PERIOD.as_secs_f64();
+    let dt = period / STEPS_PER_SETPOINT as f64;
+    let mut quad = Quad::new(100.0);
+    quad.p = Point3::from(traj.eval(0.0, 0));
+    quad.on_ground = false;
+    let mut path = Vec::with_capacity(samples);
+    let mut t = 0.0_f64;
+    while path.len() < samples {
+        let ts = t.min(traj.duration());
+        let target = Target {
+            position: Some(Point3::from(traj.eval(ts, 0))),
+            velocity: traj.eval(ts, 1),
+            acceleration: traj.eval(ts, 2),
+            ..Target::default()
+        };
+        for _ in 0..STEPS_PER_SETPOINT {
+            quad.step(&model, &target, dt, true, Vector3::zeros());
+            t += dt;
+            while path.len() < samples && path.len() as f64 / rate_hz <= t {
+                path.push(quad.p.coords);
+            }
+        }
+    }
+    path
 }
 
 #[cfg(test)]
@@ -91,7 +130,8 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
 
-    /// A kineme as the estimator sees it: planned, tilted, `depth` metres away, noisy.
+    /// A kineme as the estimator sees it: planned, tilted, `depth` metres away, flown by the
+    /// reference vehicle, noisy.
     fn observed(shape: Shape, size: f64, depth: f64, sigma: f64, seed: u64) -> Vec<Vector3<f64>> {
         let spec = KinemeSpec::new(
             shape,
@@ -105,11 +145,9 @@ mod tests {
         let traj = plan_kineme(&spec).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = Normal::new(0.0, sigma).unwrap();
-        (0..240)
-            .map(|i| {
-                traj.eval(i as f64 / 30.0, 0)
-                    + Vector3::from_fn(|_, _| noise.sample(&mut rng))
-            })
+        fly(&traj, 240, 30.0)
+            .into_iter()
+            .map(|p| p + Vector3::from_fn(|_, _| noise.sample(&mut rng)))
             .collect()
     }
 
@@ -118,8 +156,10 @@ mod tests {
         for class in 1..=9u8 {
             let shape = Shape::from_class_id(class).unwrap();
             for size in [0.45, 0.9] {
+                // the tilt is the only difference from the reference: the vehicle responds a
+                // little differently in vertical planes (its vertical limits), within 3 %
                 let s = segment_size(&observed(shape, size, 4.0, 0.0, 1), class, 30.0).unwrap();
-                assert!((s - size).abs() < 1e-6, "{shape}: {s} for {size}");
+                assert!((s - size).abs() < 0.03 * size, "{shape}: {s} for {size}");
             }
         }
     }
@@ -135,6 +175,20 @@ mod tests {
                 assert!((s - 0.6).abs() < 0.05, "{shape} seed {seed}: {s}");
             }
         }
+    }
+
+    #[test]
+    fn the_vehicle_swings_wide_of_sharp_plans() {
+        // why the reference is flown: the star's flight is wider than its plan
+        let spec =
+            KinemeSpec::new(Shape::Star, 0.6, Vector3::z(), 0.0, 8.0, Point3::origin()).unwrap();
+        let traj = plan_kineme(&spec).unwrap();
+        let planned: Vec<Vector3<f64>> = (0..240).map(|i| traj.eval(i as f64 / 30.0, 0)).collect();
+        let (p, f) = (
+            smoothed_diameter(&planned, 15).unwrap(),
+            smoothed_diameter(&fly(&traj, 240, 30.0), 15).unwrap(),
+        );
+        assert!(f > 1.03 * p, "flown {f} planned {p}");
     }
 
     #[test]

@@ -456,14 +456,14 @@ pub fn run_with(
             };
             if class != 0 {
                 let pos = positions(poses);
-                pca_whole.push(pca_normal_or_zero(&pos, class, &truth.normal));
+                pca_whole.push(pca_normal_or_zero(&pos, class, rate));
                 let part: Vec<Vector3<f64>> = pos
                     .iter()
                     .zip(&truth.seg)
                     .filter(|(_, s)| **s == class)
                     .map(|(p, _)| *p)
                     .collect();
-                pca_comm.push(pca_normal_or_zero(&part, class, &truth.normal));
+                pca_comm.push(pca_normal_or_zero(&part, class, rate));
                 let full = f64::from(data.completeness[i]) >= 1.0 - 1e-6;
                 if full && offset_sets.len() < cfg.offset_samples && !cfg.offsets_s.is_empty() {
                     if let Some((a, b)) = kineme_span(&truth.seg, class) {
@@ -546,9 +546,9 @@ pub fn run_with(
     Ok(report)
 }
 
-fn pca_normal_or_zero(pos: &[Vector3<f64>], class: u8, _truth: &[f64; 3]) -> [f64; 3] {
+fn pca_normal_or_zero(pos: &[Vector3<f64>], class: u8, rate_hz: f64) -> [f64; 3] {
     // a degenerate spread gives no normal: counted as 90° by the geodesic error
-    pca::pca_normal(pos, class).unwrap_or([0.0; 3])
+    pca::pca_normal(pos, class, rate_hz).unwrap_or([0.0; 3])
 }
 
 fn normal_of(est: &[[f64; 3]], truths: &[Sample]) -> NormalMetrics {

@@ -36,6 +36,33 @@ pub struct ListenConfig {
     pub codebook: Codebook,
 }
 
+/// Seconds between two live windows: a kineme is reported within a stride or so of the moment
+/// the model can see it ended (measured on recorded demos, tools/train/demo_eval.py: at 0.5 s the
+/// median report came 0.2 s later than at 0.25 s).
+pub const LIVE_STRIDE_S: f64 = 0.25;
+
+/// Share of the codebook's kineme duration below which a segment is a kineme seen in part.
+/// The windows that see a kineme begin see its first seconds, and the model reads those poorly:
+/// in a recorded demo (tools/train/demo_eval.py), segments of 3 to 6 s of an 8 s kineme were
+/// misread or reported before the kineme ended, while whole kinemes' segments covered 7.6 s or
+/// more.
+pub const MIN_SEGMENT_SHARE: f64 = 0.8;
+
+impl ListenConfig {
+    /// The live settings for `codebook`: windows every [`LIVE_STRIDE_S`], segments of at least
+    /// [`MIN_SEGMENT_SHARE`] of the codebook's kineme duration, stale after 1 s.
+    pub fn new(codebook: Codebook) -> Self {
+        let mut decode = DecodeConfig::default();
+        decode.window.stride_s = LIVE_STRIDE_S;
+        decode.messages.min_segment_s = MIN_SEGMENT_SHARE * codebook.duration_s;
+        Self {
+            decode,
+            max_delay_s: 1.0,
+            codebook,
+        }
+    }
+}
+
 /// What a listener did.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ListenSummary {

@@ -83,8 +83,9 @@ SIGN_FREE = (7, 8)  # lemniscate, lissajous: the traversal fixes no normal sign
 def segment_normals(poses: np.ndarray, class_pred: np.ndarray, seg_pred: np.ndarray,
                     head: np.ndarray) -> np.ndarray:
     """The receiver's default normal (src/decoder/messages.rs, NormalSource::Segment): PCA of the
-    positions the model segmented as its predicted class, signed by the swept area (sign-free
-    shapes: facing the camera); the head's normal where fewer than 3 poses are segmented."""
+    positions the model segmented as its predicted class, signed by the swept area of the path
+    smoothed over 1 s (src/eval/pca.rs; sign-free shapes: facing the camera); the head's normal
+    where fewer than 3 poses are segmented."""
     out = head.astype(np.float64).copy()
     for i in np.flatnonzero(class_pred > 0):
         p = poses[i, seg_pred[i] == class_pred[i], :3].astype(np.float64)
@@ -96,10 +97,20 @@ def segment_normals(poses: np.ndarray, class_pred: np.ndarray, seg_pred: np.ndar
         if class_pred[i] in SIGN_FREE:
             n = -n if n @ c > 0 else n
         else:
-            area = np.cross(p[:-1] - c, p[1:] - c).sum(0)
+            q = smooth(p, SIGN_SMOOTH)
+            area = np.cross(q[:-1] - c, q[1:] - c).sum(0)
             n = -n if n @ area < 0 else n
         out[i] = n
     return out
+
+
+SIGN_SMOOTH = 30  # samples (1 s at 30 Hz): src/eval/pca.rs, SIGN_SMOOTH_S
+
+
+def smooth(p: np.ndarray, k: int) -> np.ndarray:
+    """Moving average over k samples (fewer when p is short), as src/eval/pca.rs smooths."""
+    k = max(1, min(k, len(p) // 2))
+    return np.stack([np.convolve(p[:, j], np.ones(k) / k, mode="valid") for j in range(3)], 1)
 
 
 def normal_metrics(normal_true: np.ndarray, normal_pred: np.ndarray) -> dict:
