@@ -85,6 +85,27 @@ mod tests {
     }
 
     #[test]
+    fn loops_that_reverse_the_swept_area_do_not_flip_the_sign() {
+        // a circle traversed counter-clockwise about +z with fast clockwise epicycles whose own
+        // swept area (15 × π 0.3²) outweighs the circle's (π): the raw area points down
+        let pts: Vec<Vector3<f64>> = (0..240)
+            .map(|i| {
+                let t = i as f64 / 240.0 * std::f64::consts::TAU;
+                Vector3::new(
+                    t.cos() + 0.3 * (15.0 * t).cos(),
+                    t.sin() - 0.3 * (15.0 * t).sin(),
+                    4.0,
+                )
+            })
+            .collect();
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let raw: Vector3<f64> = pts.windows(2).map(|w| (w[0] - c).cross(&(w[1] - c))).sum();
+        assert!(raw.z < 0.0);
+        let est = pca_normal(&pts, Shape::Circle.class_id(), 30.0).unwrap();
+        assert!((Vector3::from(est) - Vector3::z()).norm() < 1e-6, "{est:?}");
+    }
+
+    #[test]
     fn planned_kinemes_get_their_own_normal() {
         use crate::kineme::KinemeSpec;
         use nalgebra::Point3;

@@ -128,24 +128,33 @@ def experiments_section(experiments: list[tuple[str, Path]]) -> list[str]:
     return lines + [""]
 
 
-def domain_section(domain: dict, config: Path, test_config: Path) -> list[str]:
-    return ["## Operating-domain test set", "",
-            f"`{test_config}` (the test split of `{config}`: size ≥ 0.4 m, T_exec 7.2–11 s, completeness ≥ 0.6; "
-            f"name {domain['dataset']['name']}, seed {domain['dataset']['seed']}, {domain['dataset']['samples']} samples). "
-            "This is where the demo and real flights decode; the paper reports F1 classif > "
-            f"{PAPER_OPERATING_DOMAIN['f1_classif']} %, mean E_G < {PAPER_OPERATING_DOMAIN['eg_mean_deg']}° and F1 seg > "
-            f"{PAPER_OPERATING_DOMAIN['f1_seg']} % in this domain.", "", markdown(domain), ""]
+def extra_eval_section(title: str, report: dict) -> list[str]:
+    d = report["dataset"]
+    return [f"## {title}", "", f"Test set {d['name']} (seed {d['seed']}, {d['samples']} samples). The paper reports "
+            f"F1 classif > {PAPER_OPERATING_DOMAIN['f1_classif']} %, mean E_G < {PAPER_OPERATING_DOMAIN['eg_mean_deg']}° "
+            f"and F1 seg > {PAPER_OPERATING_DOMAIN['f1_seg']} % in its operating domain.", "", markdown(report), ""]
 
 
 def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
-         stage1: Path | None = None, domain: dict | None = None, domain_config: Path | None = None,
-         domain_test_config: Path | None = None, experiments: list[tuple[str, Path]] = ()) -> str:
-    first = stage1 or run  # the run on the train distribution
+         stages: list[tuple[str, Path]] = (), run_label: str = "", extra_evals: list[tuple[str, dict]] = (),
+         experiments: list[tuple[str, Path]] = ()) -> str:
+    """`stages` are the training stages before `run` (the last one), in order, with their labels."""
+    all_stages = [*stages, (run_label, run)]
+    first = all_stages[0][1]  # the run on the train distribution
     info = json.loads((first / "train_info.json").read_text()) if (first / "train_info.json").exists() else {}
     cfg = info.get("config", {})
-    curve = read_curve(run)
     meta = json.loads(onnx.with_suffix(".json").read_text()) if onnx.with_suffix(".json").exists() else {}
     margs = meta.get("model_args", {})
+    staged = len(all_stages) > 1
+    training = []
+    for k, (label, stage_run) in enumerate(all_stages):
+        if staged:
+            training += [f"### Stage {k + 1}: {label}", ""]
+        training += [*run_summary(stage_run), ""]
+    curves = []
+    for k, (label, stage_run) in enumerate(all_stages):
+        title = f"## Validation curve, stage {k + 1} ({label})" if staged else "## Validation curve"
+        curves += [title, "", *curve_table(read_curve(stage_run)), ""]
     lines = [
         "# trajdecoder: the default 3DTrajDecoder", "",
         f"`{onnx.name}`: the paper's multi-task Transformer (3DTrajDecoder) trained by `tools/train` on the "
@@ -163,25 +172,19 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         f"{info.get('val_samples')} samples",
         f"- test: `{test_config}` (name {report['dataset']['name']}, seed {report['dataset']['seed']}): "
         f"{report['dataset']['samples']} samples, generator version {report['dataset']['generator_version']}",
-        *([f"- fine-tuning: `{domain_config}` (stage 2 below)"] if stage1 else []), "",
+        *[f"- stage {k + 1}: {label}" for k, (label, _) in enumerate(all_stages) if staged and k > 0], "",
         "## Training", "",
         f"- model: d_model {margs.get('d_model')}, {margs.get('n_layer')} layers, {margs.get('n_head')} heads, "
         f"d_ff {margs.get('d_ff')}, features {margs.get('features')}, k = {margs.get('k')}; "
         f"{info.get('parameters', 0):,} parameters", "",
-        *((["### Stage 1: the paper's train distribution", "", *run_summary(stage1), "",
-            "### Stage 2: fine-tuned on the operating domain", "", *run_summary(run), ""]) if stage1 else
-          [*run_summary(run), ""]),
+        *training,
         "## Test metrics beside the paper", "", markdown(report), "",
-        *(domain_section(domain, domain_config, domain_test_config) if domain else []),
-        "## Targets missed", "", *gap_section(report, read_curve(stage1) if stage1 else curve), "",
+        *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
+        "## Targets missed", "", *gap_section(report, read_curve(first)), "",
         *experiments_section(list(experiments)),
+        *curves,
     ]
-    if stage1:
-        lines += ["## Validation curve, stage 1 (train distribution)", "", *curve_table(read_curve(stage1)), "",
-                  "## Validation curve, stage 2 (operating domain)", "", *curve_table(curve)]
-    else:
-        lines += ["## Validation curve", "", *curve_table(curve)]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def main(argv=None) -> None:
@@ -193,20 +196,23 @@ def main(argv=None) -> None:
     ap.add_argument("--test-config", required=True)
     ap.add_argument("--command", required=True, help="the one command that reproduces the model")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--stage1-run", help="out_dir of the first stage, when --run is a fine-tuning run")
-    ap.add_argument("--domain-eval", help="evaluate.py JSON on the operating-domain test set")
-    ap.add_argument("--domain-config")
-    ap.add_argument("--domain-test-config")
+    ap.add_argument("--stage", action="append", default=[], metavar="LABEL=DIR",
+                    help="an earlier training stage (train.py out_dir), in order; --run is the last")
+    ap.add_argument("--run-label", default="", help="what the last stage (--run) trained on")
+    ap.add_argument("--extra-eval", action="append", default=[], metavar="TITLE=JSON",
+                    help="evaluate.py JSON on another test set, under its own section")
     ap.add_argument("--experiment", action="append", default=[], metavar="LABEL=DIR",
                     help="a short run (train.py out_dir) to list under the experiments")
     a = ap.parse_args(argv)
-    experiments = [(e.split("=", 1)[0], Path(e.split("=", 1)[1])) for e in a.experiment]
+
+    def pairs(items):
+        return [(e.split("=", 1)[0], e.split("=", 1)[1]) for e in items]
+
     text = card(json.loads(Path(a.eval).read_text()), Path(a.run), Path(a.onnx), Path(a.train_config),
-                Path(a.test_config), a.command, stage1=Path(a.stage1_run) if a.stage1_run else None,
-                domain=json.loads(Path(a.domain_eval).read_text()) if a.domain_eval else None,
-                domain_config=Path(a.domain_config) if a.domain_config else None,
-                domain_test_config=Path(a.domain_test_config) if a.domain_test_config else None,
-                experiments=experiments)
+                Path(a.test_config), a.command, stages=[(k, Path(v)) for k, v in pairs(a.stage)],
+                run_label=a.run_label,
+                extra_evals=[(k, json.loads(Path(v).read_text())) for k, v in pairs(a.extra_eval)],
+                experiments=[(k, Path(v)) for k, v in pairs(a.experiment)])
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 
