@@ -456,10 +456,15 @@ fn a_kineme_is_reported_once_when_complete() {
 
 #[test]
 fn a_sighting_that_ended_early_gives_way_to_the_whole_kineme() {
-    // kineme from 20 s to 28 s. The window ending at 25.47 s loses it at 25.07 s (a sure,
-    // complete, premature sighting, due at 25.57 s); the next ones see it run into their last
-    // poses; from the window that ends at 28.47 s on, it is seen whole, less surely.
-    let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
+    // kineme from 20 s to 28 s, sightings held 0.5 s. The window ending at 25.47 s loses it at
+    // 25.07 s (a sure, complete, premature sighting, due at 25.57 s); the next ones see it run
+    // into their last poses; from the window that ends at 28.47 s on, it is seen whole, less
+    // surely.
+    let held = MessageConfig {
+        hold_s: 0.5,
+        ..MessageConfig::default()
+    };
+    let mut tr = MessageTracker::new(held.clone(), 30.0);
     let mut reported = Vec::new();
     for k in 0..=40 {
         let w0 = 10.0 + 0.5 * k as f64;
@@ -480,7 +485,7 @@ fn a_sighting_that_ended_early_gives_way_to_the_whole_kineme() {
     assert_eq!(*at, 17.0);
 
     // the premature sighting alone (nothing follows) is reported at its hold, not lost
-    let mut tr = MessageTracker::new(MessageConfig::default(), 30.0);
+    let mut tr = MessageTracker::new(held, 30.0);
     assert!(tr
         .push(13.5, &window_outputs(13.5, 20.0, 25.07, 0.95), 0, None)
         .is_none());

@@ -173,14 +173,15 @@ async fn demo_decodes_messages_end_to_end() {
             "{} poses in {flight_s} s",
             rx.input.accepted
         );
-        // what was decoded: at least two of the three kinemes found where they were flown, each
-        // read as a codebook message and reported soon after the kineme's end. (Whether the reading
-        // is right is the model's accuracy, measured by `swarmsign demo --receivers N` and stated in
-        // models/trajdecoder.md, not asserted here.)
-        assert!(rx.decoded() >= 2, "{:?}", rx.outcomes);
-        for o in rx.outcomes.iter().filter(|o| o.decoded.is_some()) {
+        // what was decoded: every kineme found where it was flown, and at least two of the three
+        // read exactly (word, level, direction), each soon after the kineme's end. The shipped
+        // model reads 98 % of kinemes exactly at this range (the 50-message run in
+        // models/trajdecoder.md); the third is slack for a loaded test machine.
+        assert_eq!(rx.decoded(), 3, "{:?}", rx.outcomes);
+        assert!(rx.correct() >= 2, "{:?}", rx.outcomes);
+        for o in &rx.outcomes {
             let lat = o.latency_s.unwrap();
-            assert!(lat < 2.5, "latency {lat} s: {o:?}");
+            assert!(lat < 1.5, "latency {lat} s: {o:?}");
         }
     })
     .await;

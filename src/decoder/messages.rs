@@ -20,17 +20,17 @@
 //!    kept in the message as `model_normal`, and is the normal when no poses are given;
 //! 6. overlapping windows see the same kineme many times: a segment that overlaps another by
 //!    more than `overlap_fraction` (default 0.5) of the shorter of the two is the same kineme
-//!    (one motion carries one message). The first complete sighting is held until `hold_s`
-//!    (default 0.5 s of stream) after its segment's end. A later sighting of the same kineme
-//!    replaces it when its segment ends more than `extend_s` (default 0.3 s) later: it saw more of
-//!    the kineme, which the held one only saw in part. Otherwise it replaces it when its class
-//!    probability is higher. Then it is reported, and later sightings of it are dropped;
-//!    `hold_s = 0` reports the first sighting at once;
-//! 7. a window whose segment of the predicted class runs into its last poses sees a kineme still
-//!    going on. When that overlaps the held sighting, the held one ended early (the model lost
-//!    the kineme's middle for a moment): it is held one more `hold_s` past that window, so the
-//!    complete sighting that follows can replace it, but never past `max_hold_s` (default 4 s)
-//!    after its own end.
+//!    (one motion carries one message), reported once. By default (`hold_s = 0`) the first
+//!    complete sighting is reported at once. With `hold_s > 0` it is held until `hold_s` of
+//!    stream after its segment's end: a later sighting of the same kineme replaces it when its
+//!    segment ends more than `extend_s` (default 0.3 s) later (it saw more of the kineme, which
+//!    the held one saw in part), or else when its class probability is higher; and a window whose
+//!    segment runs into its last poses while overlapping the held one (the kineme goes on: the
+//!    held segment ended early) keeps it held one more `hold_s`, up to `max_hold_s` (default 4 s)
+//!    after its end. Measured on recorded demos (tools/train/demo_eval.py), waiting for 0.3 s of
+//!    stillness after the segment (`edge_margin_s`) and reading segments of at least 80 % of the
+//!    codebook's duration (`receiver::MIN_SEGMENT_SHARE`) made the first sighting as right as a
+//!    held one, 0.2 s sooner: a hold shorter than `edge_margin_s` never holds anything.
 //!
 //! A kineme longer than the window minus both margins can never be complete, and is not reported.
 
@@ -62,7 +62,7 @@ pub struct MessageConfig {
     /// Where the reported size comes from. Default [`SizeSource::Segment`].
     pub size_from: SizeSource,
     /// Stream time after a sighting's segment end during which a surer sighting replaces it (s).
-    /// Default 0.5.
+    /// Default 0: report the first complete sighting (see the module docs).
     pub hold_s: f64,
     /// A sighting of the held kineme that ends this much later replaces it (s). Default 0.3.
     pub extend_s: f64,
@@ -99,7 +99,7 @@ impl Default for MessageConfig {
             overlap_fraction: 0.5,
             normal_from: NormalSource::Segment,
             size_from: SizeSource::Segment,
-            hold_s: 0.5,
+            hold_s: 0.0,
             extend_s: 0.3,
             max_hold_s: 4.0,
         }

@@ -7,11 +7,14 @@
 //! 1. smooth the positions with a moving average over [`SMOOTH_S`]: the estimator's white noise
 //!    (σ up to about 0.1 m along the line of sight at 6 m) would otherwise inflate the extent;
 //! 2. project them on their PCA plane, which drops the out-of-plane noise;
-//! 3. take the diameter, the largest distance between two projected points;
-//! 4. divide by the diameter of the shape's plan at size 1 m, in the segment's duration, flown by
+//! 3. take the width: over 90 directions in the plane, the largest spread between the 2nd and
+//!    98th percentiles of the projected points. The largest distance between two points, tried
+//!    first, lets the noise's tails and the estimator's outliers decide: replayed on a recorded
+//!    50-message demo, exact readings within 6 m went from 238 to 246 of 250 with the width;
+//! 4. divide by the width of the shape's plan at size 1 m, in the segment's duration, flown by
 //!    the reference vehicle ([`crate::sim::dynamics`] with PX4's default gains, fed 20 Hz
 //!    setpoints as the streamer sends them) and put through steps 1 to 3. A spec's size and its
-//!    path's diameter differ by a factor of the shape (a square's path is √2 its size); the
+//!    path's width differ by a factor of the shape (a square's path is √2 its size); the
 //!    vehicle swings wide where the path turns fast (about +10 % for the star, the Lissajous
 //!    figure and the rose against their plans, in a recorded demo); smoothing rounds the corners.
 //!    All three cancel in the ratio.
@@ -22,6 +25,11 @@ use crate::flight::stream::PERIOD;
 use crate::kineme::{KinemeSpec, Shape};
 use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::traj::plan_kineme;
+
+/// Directions (over half a turn) whose widths are compared.
+const WIDTH_DIRECTIONS: usize = 90;
+/// Share of the points left out at each end of a width.
+const WIDTH_QUANTILE: f64 = 0.02;
 
 /// Physics steps per setpoint of the reference flight.
 const STEPS_PER_SETPOINT: usize = 5;
@@ -34,13 +42,13 @@ pub const SMOOTH_S: f64 = 0.5;
 pub fn segment_size(positions: &[Vector3<f64>], class: u8, rate_hz: f64) -> Option<f64> {
     let shape = Shape::from_class_id(class)?;
     let k = ((SMOOTH_S * rate_hz).round() as usize).max(1);
-    let measured = smoothed_diameter(positions, k)?;
-    let reference = reference_diameter(shape, positions.len(), rate_hz, k)?;
+    let measured = smoothed_width(positions, k)?;
+    let reference = reference_width(shape, positions.len(), rate_hz, k)?;
     Some(measured / reference)
 }
 
-/// Diameter of the moving average (`k` samples) of `points` in their PCA plane.
-fn smoothed_diameter(points: &[Vector3<f64>], k: usize) -> Option<f64> {
+/// Width of the moving average (`k` samples) of `points` in their PCA plane.
+fn smoothed_width(points: &[Vector3<f64>], k: usize) -> Option<f64> {
     if points.len() < k + 2 {
         return None;
     }
@@ -64,18 +72,24 @@ fn smoothed_diameter(points: &[Vector3<f64>], k: usize) -> Option<f64> {
         .iter()
         .map(|p| ((p - c).dot(&u), (p - c).dot(&v)))
         .collect();
-    let mut d2: f64 = 0.0;
-    for (i, a) in plane.iter().enumerate() {
-        for b in &plane[i + 1..] {
-            d2 = d2.max((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2));
-        }
+    // The widest of WIDTH_DIRECTIONS directions, each between two quantiles: the extreme points
+    // are where the estimator's outliers and the noise's tails land.
+    let mut widest: f64 = 0.0;
+    let mut proj = Vec::with_capacity(plane.len());
+    for k in 0..WIDTH_DIRECTIONS {
+        let (s, co) = (std::f64::consts::PI * k as f64 / WIDTH_DIRECTIONS as f64).sin_cos();
+        proj.clear();
+        proj.extend(plane.iter().map(|(x, y)| x * co + y * s));
+        proj.sort_by(f64::total_cmp);
+        let at = |q: f64| proj[((proj.len() - 1) as f64 * q).round() as usize];
+        widest = widest.max(at(1.0 - WIDTH_QUANTILE) - at(WIDTH_QUANTILE));
     }
-    (d2 > 0.0).then(|| d2.sqrt())
+    (widest > 0.0).then_some(widest)
 }
 
-/// [`smoothed_diameter`] of `shape`'s plan at size 1 m, `samples` long, as the reference vehicle
+/// [`smoothed_width`] of `shape`'s plan at size 1 m, `samples` long, as the reference vehicle
 /// flies it.
-fn reference_diameter(shape: Shape, samples: usize, rate_hz: f64, k: usize) -> Option<f64> {
+fn reference_width(shape: Shape, samples: usize, rate_hz: f64, k: usize) -> Option<f64> {
     let duration = samples as f64 / rate_hz;
     // A level plane: the flight stays clear of the vertical limits, which a 1 m kineme in a
     // segment's time never reaches in any plane.
@@ -90,7 +104,7 @@ fn reference_diameter(shape: Shape, samples: usize, rate_hz: f64, k: usize) -> O
     .ok()?;
     let traj = plan_kineme(&spec).ok()?;
     let path = fly(&traj, samples, rate_hz);
-    smoothed_diameter(&path, k)
+    smoothed_width(&path, k)
 }
 
 /// Positions of the reference vehicle flying `traj` (NED) from rest at its start, `samples` of
@@ -185,8 +199,8 @@ mod tests {
         let traj = plan_kineme(&spec).unwrap();
         let planned: Vec<Vector3<f64>> = (0..240).map(|i| traj.eval(i as f64 / 30.0, 0)).collect();
         let (p, f) = (
-            smoothed_diameter(&planned, 15).unwrap(),
-            smoothed_diameter(&fly(&traj, 240, 30.0), 15).unwrap(),
+            smoothed_width(&planned, 15).unwrap(),
+            smoothed_width(&fly(&traj, 240, 30.0), 15).unwrap(),
         );
         assert!(f > 1.03 * p, "flown {f} planned {p}");
     }

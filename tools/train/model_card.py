@@ -135,9 +135,44 @@ def extra_eval_section(title: str, report: dict) -> list[str]:
             f"and F1 seg > {PAPER_OPERATING_DOMAIN['f1_seg']} % in its operating domain.", "", markdown(report), ""]
 
 
+def demo_section(summary: dict, command: str) -> list[str]:
+    """Per-range decoding of a `swarmsign demo --summary` run: the model in the live receiver."""
+    sent = summary["sent"]
+    lines = ["## Live decoding: `swarmsign demo`", "",
+             f"    {command}", "",
+             f"{len(sent)} messages flown by the simulated transmitter, observed through the camera model and decoded "
+             "by `listen` (exact: word, size level and direction all right; latency: from the kineme's end to the "
+             "report).", "",
+             "| range (m) | bearing (°) | exact | exact % | word % | level % | direction % | spurious | "
+             "latency median (s) | latency p90 (s) | under 1 s |",
+             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for rx in summary["receivers"]:
+        out = rx["outcomes"]
+        n = len(out)
+
+        def share(part: str) -> float:
+            return 100 * sum(1 for o in out if o["decoded"] and o["decoded"][part] == sent[o["sent"]]["message"][part]) / n
+
+        lat = sorted(o["latency_s"] for o in out if o["latency_s"] is not None)
+        exact = sum(o["correct"] for o in out)
+        q = (lambda f: lat[round((len(lat) - 1) * f)]) if lat else (lambda f: float("nan"))
+        under = 100 * sum(1 for v in lat if v < 1.0) / max(len(lat), 1)
+        p = rx["placement"]
+        lines.append(f"| {p['range_m']:.1f} | {p['bearing_deg']:.0f} | {exact}/{n} | {100 * exact / n:.1f} | "
+                     f"{share('word'):.0f} | {share('level'):.0f} | {share('direction'):.0f} | {rx['spurious']} | "
+                     f"{q(0.5):.2f} | {q(0.9):.2f} | {under:.0f} % |")
+    inside = [rx for rx in summary["receivers"] if rx["placement"]["range_m"] <= 6.0]
+    if inside:
+        readings = sum(len(rx["outcomes"]) for rx in inside)
+        exact = sum(o["correct"] for rx in inside for o in rx["outcomes"])
+        lines += ["", f"Within 6 m (the paper's operating domain): {exact} of {readings} readings exact "
+                  f"({100 * exact / readings:.1f} %)."]
+    return lines + [""]
+
+
 def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
          stages: list[tuple[str, Path]] = (), run_label: str = "", extra_evals: list[tuple[str, dict]] = (),
-         experiments: list[tuple[str, Path]] = ()) -> str:
+         experiments: list[tuple[str, Path]] = (), demo: tuple[dict, str] | None = None) -> str:
     """`stages` are the training stages before `run` (the last one), in order, with their labels."""
     all_stages = [*stages, (run_label, run)]
     first = all_stages[0][1]  # the run on the train distribution
@@ -180,6 +215,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         *training,
         "## Test metrics beside the paper", "", markdown(report), "",
         *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
+        *(demo_section(*demo) if demo else []),
         "## Targets missed", "", *gap_section(report, read_curve(first)), "",
         *experiments_section(list(experiments)),
         *curves,
@@ -203,6 +239,8 @@ def main(argv=None) -> None:
                     help="evaluate.py JSON on another test set, under its own section")
     ap.add_argument("--experiment", action="append", default=[], metavar="LABEL=DIR",
                     help="a short run (train.py out_dir) to list under the experiments")
+    ap.add_argument("--demo-summary", help="`swarmsign demo --summary` JSON of a run with this model")
+    ap.add_argument("--demo-command", default="", help="the command that made --demo-summary")
     a = ap.parse_args(argv)
 
     def pairs(items):
@@ -212,7 +250,8 @@ def main(argv=None) -> None:
                 Path(a.test_config), a.command, stages=[(k, Path(v)) for k, v in pairs(a.stage)],
                 run_label=a.run_label,
                 extra_evals=[(k, json.loads(Path(v).read_text())) for k, v in pairs(a.extra_eval)],
-                experiments=[(k, Path(v)) for k, v in pairs(a.experiment)])
+                experiments=[(k, Path(v)) for k, v in pairs(a.experiment)],
+                demo=(json.loads(Path(a.demo_summary).read_text()), a.demo_command) if a.demo_summary else None)
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 

@@ -163,6 +163,11 @@ for e in "embedding as is, train distribution, 3 x 10k=ab_scale_False" \
         CARD_EXTRA+=(--experiment "${e%%=*}=$ROOT/out/${e#*=}")
     fi
 done
+# The live measurement, where it has been run with this model (it takes about 15 minutes):
+DEMO_COMMAND="swarmsign demo --messages 50 --ranges 2,3,4,5,6,8 --seed 8 --summary out/demo/validation50.json"
+if [[ -f "$ROOT/out/demo/validation50.json" ]]; then
+    CARD_EXTRA+=(--demo-summary "$ROOT/out/demo/validation50.json" --demo-command "$DEMO_COMMAND")
+fi
 "$PY" model_card.py --eval "$RUN_DIR/eval_test.json" --run "$RUN_DIR" --run-label "$RUN_LABEL" --onnx "$ROOT/$MODEL" \
     --train-config "$TRAIN_TOML" --test-config "$TEST_TOML" "${CARD_EXTRA[@]}" \
     --command "$( [[ "$CONFIG" == config/default_cpu.py ]] && echo "bash tools/train/train_default.sh" || echo "CONFIG=$CONFIG bash tools/train/train_default.sh")" \
