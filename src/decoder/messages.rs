@@ -300,9 +300,10 @@ impl MessageTracker {
         let mut done = None;
         match self.sighting(window_start_s, out, i, poses) {
             Some(Sighting::Complete(m)) => {
+                // a kineme already reported is dropped; the held one stays held
                 let seen = self.reported.iter().any(|r| self.same_kineme(r, &m));
                 match self.held.take() {
-                    _ if seen => {}
+                    held if seen => self.held = held,
                     Some(h) if self.same_kineme(&h.message, &m) => {
                         self.held = Some(self.merge(h, m));
                     }
