@@ -422,7 +422,10 @@ fn udp_delivery(
         // A full socket buffer loses the frame, as a congested link would.
         let _ = sock.send_to(line.as_bytes(), to);
         // A failed write stops the recording, not the demo.
-        if file.as_mut().is_some_and(|f| f.write_all(line.as_bytes()).is_err()) {
+        if file
+            .as_mut()
+            .is_some_and(|f| f.write_all(line.as_bytes()).is_err())
+        {
             file = None;
         }
         true

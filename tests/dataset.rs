@@ -102,7 +102,10 @@ fn live_configs_add_long_hovers_and_live_windows_to_the_domain() {
     assert_eq!(l2, domain);
     // configs without the new keys serialise as before (their shards keep their bytes)
     let json = serde_json::to_string(&domain).unwrap();
-    assert!(!json.contains("hover_max_s") && !json.contains("live_share"), "{json}");
+    assert!(
+        !json.contains("hover_max_s") && !json.contains("live_share"),
+        "{json}"
+    );
 
     let mut cfg = live.clone();
     cfg.dataset.samples = 300;
@@ -111,13 +114,16 @@ fn live_configs_add_long_hovers_and_live_windows_to_the_domain() {
     let (mut live_windows, mut kineme_windows, mut long_rest) = (0, 0, 0);
     for i in 0..cfg.dataset.samples as u64 {
         let s = g.sample(i).unwrap();
-        let true_pos = |k: usize| {
-            nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3])
-        };
+        let true_pos =
+            |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
         // the longest stretch at rest (true position still to 1 mm over a frame)
         let (mut run, mut best) = (0usize, 0usize);
         for k in 1..n {
-            run = if (true_pos(k) - true_pos(k - 1)).norm() < 1e-3 { run + 1 } else { 0 };
+            run = if (true_pos(k) - true_pos(k - 1)).norm() < 1e-3 {
+                run + 1
+            } else {
+                0
+            };
             best = best.max(run);
         }
         if best as f64 / f > 2.0 {
@@ -143,11 +149,16 @@ fn live_configs_add_long_hovers_and_live_windows_to_the_domain() {
     let long0 = (0..300u64)
         .filter(|&i| {
             let s = g0.sample(i).unwrap();
-            let p = |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
+            let p = |k: usize| {
+                nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3])
+            };
             (1..n).filter(|&k| (p(k) - p(k - 1)).norm() < 1e-3).count() as f64 / f > 2.0
         })
         .count();
-    assert!(long0 < long_rest / 2, "domain.toml: {long0} windows with over 2 s at rest");
+    assert!(
+        long0 < long_rest / 2,
+        "domain.toml: {long0} windows with over 2 s at rest"
+    );
 }
 
 #[test]

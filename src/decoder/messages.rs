@@ -39,8 +39,8 @@ use serde::Serialize;
 use nalgebra::Vector3;
 
 use super::model::{NUM_CLASSES, POSE_DIM};
-use super::Outputs;
 use super::size::segment_size;
+use super::Outputs;
 use crate::eval::pca::pca_normal;
 use crate::kineme::CLASS_NAMES;
 

@@ -66,7 +66,9 @@ fn smoothed_width(points: &[Vector3<f64>], k: usize) -> Option<f64> {
     }
     let eig = SymmetricEigen::new(cov);
     let normal = eig.eigenvalues.imin();
-    let mut axes = (0..3).filter(|&i| i != normal).map(|i| eig.eigenvectors.column(i));
+    let mut axes = (0..3)
+        .filter(|&i| i != normal)
+        .map(|i| eig.eigenvectors.column(i));
     let (u, v) = (axes.next()?.into_owned(), axes.next()?.into_owned());
     let plane: Vec<(f64, f64)> = smooth
         .iter()
@@ -209,6 +211,9 @@ mod tests {
     fn too_little_is_nothing() {
         let pts = vec![Vector3::new(0.0, 0.0, 3.0); 5];
         assert_eq!(segment_size(&pts, 1, 30.0), None);
-        assert_eq!(segment_size(&observed(Shape::Circle, 0.5, 3.0, 0.0, 0), 0, 30.0), None);
+        assert_eq!(
+            segment_size(&observed(Shape::Circle, 0.5, 3.0, 0.0, 0), 0, 30.0),
+            None
+        );
     }
 }
