@@ -23,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
+from paths import repo_path  # noqa: E402
 from swarmsign_data import CLASS_NAMES  # noqa: E402
 
 MAIN_KEYS = ("f1_classif", "f1_seg", "size_mae_m", "size_mse_m2", "eg_mean_deg", "eg_median_deg",
@@ -128,8 +129,8 @@ def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int =
     pred = predict_fn(model_path, ds.poses, batch_size)
     elapsed = time.time() - t0
     report = {
-        "model": str(model_path),
-        "data": str(data_dir),
+        "model": repo_path(model_path),
+        "data": repo_path(data_dir),
         "dataset": {"name": ds.metadata["manifest"].get("name"), "seed": ds.metadata["manifest"].get("seed"),
                     "samples": len(ds), "generator_version": ds.metadata["manifest"].get("generator_version")},
         "metrics": metrics.compute(ds.cls, pred["class_logits"].argmax(-1), ds.seg, pred["seg_pred"],

@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
 from configurator import configure  # noqa: E402
 from model import DecoderConfig, LossWeights, TrajDecoder, losses  # noqa: E402
+from paths import repo_config  # noqa: E402
 from swarmsign_data import load_dataset  # noqa: E402
 
 DEFAULTS = dict(
@@ -197,6 +198,7 @@ def main(argv: list[str]) -> dict:
     cfg = dict(DEFAULTS)
     cfg["config_files"] = configure(cfg, argv)
     out_dir = Path(cfg["out_dir"])
+    recorded_cfg = repo_config(cfg)  # what checkpoints and train_info.json say: repository paths
     out_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg["device"] == "auto" else cfg["device"])
     if cfg["num_threads"]:
@@ -277,20 +279,20 @@ def main(argv: list[str]) -> dict:
               f"MAE {m['size_mae_m']:.4f} E_G {m['eg_mean_deg']:.2f} | score {m['score']:.4f}"
               f"{' *' if improved else ''} | {tr['samples_per_s']:.0f} samples/s, {state['wall_s'] / 60:.1f} min")
         ckpt = dict(model=model.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
-                    model_args=margs.to_dict(), config=cfg, state=dict(state), rng=torch.get_rng_state(),
+                    model_args=margs.to_dict(), config=recorded_cfg, state=dict(state), rng=torch.get_rng_state(),
                     dataset_config=dataset_config, val_metrics=m, train_info=info)
         save(out_dir / "ckpt.pt", **ckpt)
         if improved:
             save(out_dir / "best.pt", **ckpt)
         # The run's record after every epoch, so that a stopped run still says what it did.
-        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": cfg}, indent=2))
+        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg}, indent=2))
         if state["bad_epochs"] >= cfg["early_stop_patience"]:
             print(f"early stop: no better score for {state['bad_epochs']} epochs")
             break
         if cfg["max_minutes"] and state["wall_s"] >= 60 * cfg["max_minutes"]:
             print(f"stop: wall-time cap of {cfg['max_minutes']} min reached")
             break
-    info.update(state=state, config=cfg)
+    info.update(state=state, config=recorded_cfg)
     (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))
     return info
 

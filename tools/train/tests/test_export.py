@@ -81,5 +81,6 @@ def test_export_cli_and_evaluate_agree_with_the_checkpoint(synthetic_dir, tmp_pa
         assert a["metrics"][k] == pytest.approx(b["metrics"][k], abs=1e-3)
     assert a["dataset"]["samples"] == 120 and set(a["gaps"]) == {"f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg",
                                                                  "eg_median_deg", "acc_30deg"}
+    assert b["model"] == "tools/train/fixtures/tiny_model.pt", "reports name files from the repository root"
     text = evaluate.markdown(a)
     assert "91.13" in text and "| 7 | lemniscate |" in text
