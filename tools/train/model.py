@@ -47,6 +47,10 @@ class DecoderConfig:
     # Vaswani et al. do. Tried against slow early learning; no measurable effect over 3 epochs
     # (model card), so off by default.
     scale_embed: bool = False
+    # LayerNorm placement in the encoder layers: True = pre-LN (x + f(LN(x)), the layers every
+    # shipped checkpoint was trained with, so checkpoints without the field load as True);
+    # False = post-LN (LN(x + f(x)), Vaswani et al. and PyTorch's default), for the ablation.
+    norm_first: bool = True
 
     def __post_init__(self):
         self.features = tuple(self.features)
@@ -127,10 +131,12 @@ class SelfAttention(nn.Module):
 
 
 class EncoderLayer(nn.Module):
-    """Pre-norm Transformer encoder layer (pre-norm trains stably without warm-up)."""
+    """Transformer encoder layer, pre-norm by default (pre-norm trains stably without warm-up);
+    `cfg.norm_first = False` gives the post-norm layer with the same parameters."""
 
     def __init__(self, cfg: DecoderConfig):
         super().__init__()
+        self.norm_first = cfg.norm_first
         self.ln1 = nn.LayerNorm(cfg.d_model)
         self.attn = SelfAttention(cfg)
         self.ln2 = nn.LayerNorm(cfg.d_model)
@@ -139,8 +145,11 @@ class EncoderLayer(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, C) -> (B, T, C)
-        x = x + self.attn(self.ln1(x))
-        return x + self.ff(self.ln2(x))
+        if self.norm_first:
+            x = x + self.attn(self.ln1(x))
+            return x + self.ff(self.ln2(x))
+        x = self.ln1(x + self.attn(x))
+        return self.ln2(x + self.ff(x))
 
 
 def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
@@ -202,14 +211,17 @@ class LossWeights:
     normal: float = 1.0
 
 
-def losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], w: LossWeights) -> dict[str, torch.Tensor]:
+def losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], w: LossWeights,
+           label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
     """The paper's multi-task loss: CE (class, seg), L1 (size), 1 - n_hat . n (normal); size and
-    normal only on communicative samples (class > 0). Returns each term and the weighted `total`."""
+    normal only on communicative samples (class > 0). Returns each term and the weighted `total`.
+    `label_smoothing` > 0 smooths both cross-entropies' targets (0 = the paper's plain CE)."""
     cls = batch["class"].long()                                    # (B,)
     seg = batch["seg"].long()                                      # (B, L)
     comm = cls > 0                                                 # (B,)
-    l_cls = F.cross_entropy(out["class_logits"], cls)
-    l_seg = F.cross_entropy(out["seg_logits"].reshape(-1, out["seg_logits"].shape[-1]), seg.reshape(-1))
+    l_cls = F.cross_entropy(out["class_logits"], cls, label_smoothing=label_smoothing)
+    l_seg = F.cross_entropy(out["seg_logits"].reshape(-1, out["seg_logits"].shape[-1]), seg.reshape(-1),
+                            label_smoothing=label_smoothing)
     n_comm = comm.sum().clamp_min(1)
     l_size = ((out["size"] - batch["size"]).abs() * comm).sum() / n_comm
     dot = (out["normal"] * batch["normal"]).sum(dim=-1)            # (B,)

@@ -73,6 +73,23 @@ def gap_section(report: dict, curve: list[dict]) -> list[str]:
     return lines
 
 
+def optimiser_line(cfg: dict) -> str:
+    """The optimiser, schedule and stopping rule of a training config (train.py's defaults where a
+    config predates an option)."""
+    if cfg.get("optimizer", "adam") == "adamw":
+        opt = f"AdamW (weight decay {cfg.get('weight_decay')})"
+    else:
+        opt = "Adam"
+    if cfg.get("schedule", "plateau") == "cosine":
+        sched = f"linear warm-up over {cfg.get('warmup_steps')} steps to lr, then cosine decay to {cfg.get('min_lr')}"
+    else:
+        sched = f"ReduceLROnPlateau (factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')})"
+    smoothing = f", label smoothing {cfg['label_smoothing']}" if cfg.get("label_smoothing") else ""
+    return (f"- optimiser: {opt}, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, {sched}{smoothing} "
+            f"and early stopping (patience {cfg.get('early_stop_patience')}) on the validation score; "
+            f"seed {cfg.get('seed')}")
+
+
 def run_summary(run: Path) -> list[str]:
     """Data, config and timing lines of one training run (train.py's out_dir)."""
     info = json.loads((run / "train_info.json").read_text()) if (run / "train_info.json").exists() else {}
@@ -85,9 +102,7 @@ def run_summary(run: Path) -> list[str]:
         f"validation `{cfg.get('val_dir') or cfg.get('train_dir')}` shards {cfg.get('val_shards') or '(tail)'} "
         f"({info.get('val_samples')} samples)",
         f"- config files: {', '.join(cfg.get('config_files', [])) or '–'}{start}",
-        f"- optimiser: Adam, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, ReduceLROnPlateau "
-        f"(factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')}) and early stopping (patience "
-        f"{cfg.get('early_stop_patience')}) on the validation score; seed {cfg.get('seed')}",
+        optimiser_line(cfg),
         f"- ran {state.get('epoch')} epochs, best at epoch {state.get('best_epoch')} (validation score "
         f"{state.get('best_score', float('nan')):.4f})",
         f"- wall time {wall / 60:.1f} min on {info.get('hardware')}, torch {info.get('torch')}; training "

@@ -7,7 +7,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 
 # Training-config keys that hold paths (relative to the directory train.py runs in).
-PATH_KEYS = ("train_dir", "val_dir", "out_dir", "init_ckpt", "config_files")
+PATH_KEYS = ("train_dir", "val_dir", "out_dir", "init_ckpt", "config_files", "online_config", "swarmsign_bin")
 
 
 def repo_path(p: str | Path, cwd: str | Path | None = None) -> str:

@@ -6,13 +6,17 @@
     ../../.venv/bin/python train.py config/full_gpu.py                 # paper size, on a GPU
     ../../.venv/bin/python train.py config/default_cpu.py --init_from=resume   # go on after a stop
     ../../.venv/bin/python train.py config/smoke.py --batch_size=16 --features="('relpos','orient')"
+    ../../.venv/bin/python train.py config/default_cpu.py --online_config=../../configs/dataset/train.toml \
+        --optimizer=adamw --weight_decay=0.05 --schedule=cosine --max_minutes=60   # fresh data, cosine to the cap
 
 Config files and --key=value overrides change the DEFAULTS below (configurator.py). Paths are
 relative to the current directory. Each epoch: one pass over the train split, then the paper's
-metrics on the validation split; ReduceLROnPlateau and early stopping follow the paper's score.
-Writes to out_dir: ckpt.pt (last epoch, for --init_from=resume), best.pt (best score; export.py
-reads it), metrics.csv (one row per epoch) and train_info.json (wall time, hardware, throughput).
-CUDA is used when present (device='auto'), with bf16 autocast; the CPU otherwise.
+metrics on the validation split; ReduceLROnPlateau (or the cosine schedule) and early stopping
+follow the paper's score. With online_config, every epoch trains on a freshly generated set
+(online.py). Writes to out_dir: ckpt.pt (last epoch, for --init_from=resume), best.pt (best score;
+export.py reads it), metrics.csv (one row per epoch) and train_info.json (wall time, hardware,
+throughput, why it stopped). CUDA is used when present (device='auto'), with bf16 autocast; the CPU
+otherwise.
 """
 
 from __future__ import annotations
@@ -34,6 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
 from configurator import configure  # noqa: E402
 from model import DecoderConfig, LossWeights, TrajDecoder, losses  # noqa: E402
+from online import OnlineData  # noqa: E402
+from optimisation import OPTIMIZERS, SCHEDULES, WarmupCosine, make_optimizer, make_schedule  # noqa: E402
 from paths import repo_config  # noqa: E402
 from swarmsign_data import load_dataset  # noqa: E402
 
@@ -43,13 +49,25 @@ DEFAULTS = dict(
     val_dir="", val_shards="", val_samples=0,                   # val_dir '' = split off the train set
     val_fraction=0.1,                                           # used only when val_dir is ''
     pos_min=(), pos_max=(),                                     # () = derived from the dataset config
+    # online data (the paper's pipeline): a fresh set of online_samples every epoch, generated from the
+    # dataset TOML online_config with seed online_seed_base + epoch index; '' = train on train_dir.
+    # Needs val_dir (validation stays a fixed folder). swarmsign_bin '' = target/release/swarmsign if
+    # built, else target/debug/swarmsign. The base stays clear of the committed configs' seeds.
+    online_config="", online_samples=30000, online_seed_base=1_000_000, swarmsign_bin="",
     # model (model.DecoderConfig)
     features=("pos", "relpos", "orient"), k=4, d_model=64, n_head=4, n_layer=3, d_ff=256, d_head=64,
     dropout=0.1, scale_embed=False,
+    norm_first=True,                                            # pre-LN layers; False = post-LN (ablation)
     # loss weights per head (0 = head off: the paper's head ablation)
     w_cls=1.0, w_seg=1.0, w_size=1.0, w_normal=1.0,
-    # optimisation: Adam + ReduceLROnPlateau on the validation score, early stopping on it
-    batch_size=128, learning_rate=1e-3, weight_decay=0.0, grad_clip=1.0,
+    label_smoothing=0.0,                                        # on both cross-entropies; 0 = the paper's CE
+    # optimisation: Adam + ReduceLROnPlateau on the validation score (the paper's), early stopping on it
+    optimizer="adam",                                           # or 'adamw': decoupled weight_decay
+    # schedule 'cosine': warm-up, then a cosine to min_lr that ends at max_epochs x steps per epoch, or,
+    # with max_minutes, sooner: where the first epoch's pace (steps per wall second) reaches the cap
+    schedule="plateau",
+    warmup_steps=200,                                           # cosine only: optimiser steps of linear warm-up
+    batch_size=128, learning_rate=1e-3, weight_decay=0.0, grad_clip=1.0,  # learning_rate: cosine's peak
     max_epochs=30, max_minutes=0.0,                             # 0 = no wall-time cap
     lr_factor=0.5, lr_patience=2, min_lr=1e-5, early_stop_patience=6,
     eval_batch_size=512,
@@ -57,6 +75,7 @@ DEFAULTS = dict(
     out_dir="out/default", init_from="scratch",                 # or 'resume' (out_dir/ckpt.pt), or
     init_ckpt="",                                               # 'finetune': weights of init_ckpt, fresh optimiser
     seed=1337, device="auto", num_threads=0, amp=True, progress=True,
+    amp_cpu=False,  # bf16 autocast on the CPU too (AMX / AVX512-BF16 here: 1.3-1.5x, shared/NOTES.md); off keeps old runs exact
 )
 
 
@@ -119,7 +138,7 @@ def predict(model: TrajDecoder, poses, batch_size: int = 512, device="cpu", amp:
     parts: dict[str, list] = {"class_logits": [], "seg_pred": [], "size": [], "normal": []}
     for i in range(0, len(poses), batch_size):
         x = torch.as_tensor(poses[i:i + batch_size]).to(device)
-        with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=amp):
+        with torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16, enabled=amp):
             out = model(x)
         parts["class_logits"].append(out["class_logits"].float().cpu().numpy())
         parts["seg_pred"].append(out["seg_logits"].argmax(dim=-1).to(torch.uint8).cpu().numpy())
@@ -148,8 +167,9 @@ def hardware(device: torch.device) -> str:
     return f"{cpu}, {torch.get_num_threads()} threads (CPU)"
 
 
-def train_epoch(model, opt, data, cfg, weights, device, epoch, amp) -> dict:
-    """One pass in an order fixed by (seed, epoch); returns mean losses and samples/s."""
+def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, on_step=None) -> dict:
+    """One pass in an order fixed by (seed, epoch), calling `on_step` after every optimiser step;
+    returns mean losses and samples/s."""
     model.train()
     n = data["poses"].shape[0]
     order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg["seed"] * 1000 + epoch))
@@ -160,15 +180,17 @@ def train_epoch(model, opt, data, cfg, weights, device, epoch, amp) -> dict:
     for i in bar:
         idx = order[i:i + cfg["batch_size"]].to(device)
         batch = {k: v[idx] for k, v in data.items()}                 # poses (B, L, 9) ...
-        with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=amp):
+        with torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch["poses"])
         out = {k: v.float() for k, v in out.items()}
-        loss = losses(out, batch, weights)
+        loss = losses(out, batch, weights, cfg["label_smoothing"])
         opt.zero_grad(set_to_none=True)
         loss["total"].backward()
         if cfg["grad_clip"] > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg["grad_clip"])
         opt.step()
+        if on_step:
+            on_step()
         b = idx.numel()
         seen += b
         for k, v in loss.items():
@@ -194,79 +216,140 @@ def log_row(path: Path, row: dict) -> None:
         w.writerow(row)
 
 
+CHOICES = {"init_from": ("scratch", "resume", "finetune"), "optimizer": OPTIMIZERS, "schedule": SCHEDULES}
+
+
+def check_config(cfg: dict) -> None:
+    """Fails before any data is loaded on a value that would fail later."""
+    for key, allowed in CHOICES.items():
+        if cfg[key] not in allowed:
+            raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
+    if cfg["init_from"] == "finetune" and not cfg["init_ckpt"]:
+        raise ValueError("init_from='finetune' needs init_ckpt, the checkpoint to start from")
+    if cfg["online_config"] and not cfg["val_dir"]:
+        raise ValueError("online data needs val_dir: validation stays a fixed folder")
+
+
+def model_from(ckpt: dict, device) -> TrajDecoder:
+    """The checkpoint's model, rebuilt from its model_args alone."""
+    model = TrajDecoder(DecoderConfig(**ckpt["model_args"])).to(device)
+    model.load_state_dict(ckpt["model"])
+    return model
+
+
+def check_resumable(ckpt: dict, cfg: dict) -> None:
+    """An optimiser or scheduler state only loads into the kind that wrote it."""
+    for key in ("optimizer", "schedule"):
+        was = ckpt["config"].get(key, DEFAULTS[key])  # checkpoints older than the option: the default
+        if was != cfg[key]:
+            raise ValueError(f"cannot resume a run trained with {key}={was!r} as {key}={cfg[key]!r}")
+
+
+def stop_reason(state: dict, cfg: dict) -> str:
+    """Why training ends after this epoch ('' = it goes on)."""
+    if state["bad_epochs"] >= cfg["early_stop_patience"]:
+        return f"early stop, no better score for {state['bad_epochs']} epochs"
+    if cfg["max_minutes"] and state["wall_s"] >= 60 * cfg["max_minutes"]:
+        return f"wall-time cap of {cfg['max_minutes']} min reached"
+    if state["epoch"] >= cfg["max_epochs"]:
+        return f"max_epochs {cfg['max_epochs']} reached"
+    return ""
+
+
 def main(argv: list[str]) -> dict:
     cfg = dict(DEFAULTS)
     cfg["config_files"] = configure(cfg, argv)
+    check_config(cfg)
+    online = None
+    if cfg["online_config"]:
+        online = OnlineData(cfg["online_config"], cfg["online_samples"], cfg["online_seed_base"], cfg["swarmsign_bin"],
+                            Path(cfg["out_dir"]) / "online")
+    try:
+        return run(cfg, online)
+    finally:
+        if online:
+            online.close()  # also on errors: no generator left running, no set left on disk
+
+
+def run(cfg: dict, online: OnlineData | None) -> dict:
     out_dir = Path(cfg["out_dir"])
     recorded_cfg = repo_config(cfg)  # what checkpoints and train_info.json say: repository paths
     out_dir.mkdir(parents=True, exist_ok=True)
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg["device"] == "auto" else cfg["device"])
     if cfg["num_threads"]:
         torch.set_num_threads(cfg["num_threads"])
-    amp = bool(cfg["amp"]) and device.type == "cuda"
+    amp = bool(cfg["amp"]) and (device.type == "cuda" or bool(cfg["amp_cpu"]))
     torch.manual_seed(cfg["seed"])
     np.random.seed(cfg["seed"])
+    state = {"epoch": 0, "best_score": -math.inf, "best_epoch": 0, "bad_epochs": 0, "wall_s": 0.0}
+    resumed = None
+    if cfg["init_from"] == "resume":
+        resumed = torch.load(out_dir / "ckpt.pt", map_location=device, weights_only=False)
+        check_resumable(resumed, cfg)
+        state = resumed["state"]
+    if online:
+        state.setdefault("data_cursor", 0)  # the online epoch index: the next set's seed offset
 
     # data: train split, validation split (a separate folder or shard list, else the tail of train)
-    train = load_split(cfg["train_dir"], cfg["train_shards"], cfg["train_samples"])
+    t0 = time.time()
+    if online:
+        train = online.take(state["data_cursor"], prefetch=state["epoch"] + 1 < cfg["max_epochs"])
+    else:
+        train = load_split(cfg["train_dir"], cfg["train_shards"], cfg["train_samples"])
+    waited_s = time.time() - t0 if online else 0.0  # generation is part of an online run's wall time
     if cfg["val_dir"] or cfg["val_shards"]:
         val = load_split(cfg["val_dir"] or cfg["train_dir"], cfg["val_shards"], cfg["val_samples"])
     else:
         n_val = max(1, int(round(len(train) * cfg["val_fraction"])))
         train, val = subset(train, slice(0, len(train) - n_val)), subset(train, slice(len(train) - n_val, None))
     dataset_config = train.config()
-    print(f"train {len(train)} samples, val {len(val)} samples, device {device}")
+    print(f"train {len(train)} samples{' (a fresh set each epoch)' if online else ''}, val {len(val)} samples, "
+          f"device {device}")
 
     lo, hi = position_extrema(dataset_config)
     margs = DecoderConfig(
         window=train.window, features=cfg["features"], pos_min=cfg["pos_min"] or lo, pos_max=cfg["pos_max"] or hi,
         k=cfg["k"], d_model=cfg["d_model"], n_head=cfg["n_head"], n_layer=cfg["n_layer"], d_ff=cfg["d_ff"],
-        d_head=cfg["d_head"], dropout=cfg["dropout"], scale_embed=cfg["scale_embed"],
+        d_head=cfg["d_head"], dropout=cfg["dropout"], scale_embed=cfg["scale_embed"], norm_first=cfg["norm_first"],
     )
-    model = TrajDecoder(margs).to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg["learning_rate"], weight_decay=cfg["weight_decay"])
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="max", factor=cfg["lr_factor"],
-                                                       patience=cfg["lr_patience"], min_lr=cfg["min_lr"])
-    state = {"epoch": 0, "best_score": -math.inf, "best_epoch": 0, "bad_epochs": 0, "wall_s": 0.0}
-    if cfg["init_from"] == "resume":
-        ckpt = torch.load(out_dir / "ckpt.pt", map_location=device, weights_only=False)
-        model = TrajDecoder(DecoderConfig(**ckpt["model_args"])).to(device)
-        model.load_state_dict(ckpt["model"])
-        opt = torch.optim.Adam(model.parameters(), lr=cfg["learning_rate"], weight_decay=cfg["weight_decay"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.optimizer = opt
-        sched.load_state_dict(ckpt["scheduler"])
-        state = ckpt["state"]
-        torch.set_rng_state(ckpt["rng"])
-        margs = model.cfg
+    model = TrajDecoder(margs).to(device)  # built even when replaced below: the seeded RNG stream stays as it was
+    if resumed:
+        model = model_from(resumed, device)
+    if cfg["init_from"] == "finetune":
+        start = torch.load(cfg["init_ckpt"], map_location=device, weights_only=False)
+        model = model_from(start, device)
+        print(f"fine-tuning {cfg['init_ckpt']} (trained {start['state']['epoch']} epochs)")
+    opt = make_optimizer(model, cfg)
+    sched = make_schedule(opt, cfg, math.ceil(len(train) / cfg["batch_size"]))
+    if resumed:
+        opt.load_state_dict(resumed["optimizer"])
+        sched.load_state_dict(resumed["scheduler"])
+        torch.set_rng_state(resumed["rng"])
         print(f"resumed from {out_dir / 'ckpt.pt'} after epoch {state['epoch']}")
-    elif cfg["init_from"] == "finetune":
-        if not cfg["init_ckpt"]:
-            raise ValueError("init_from='finetune' needs init_ckpt, the checkpoint to start from")
-        ckpt = torch.load(cfg["init_ckpt"], map_location=device, weights_only=False)
-        model = TrajDecoder(DecoderConfig(**ckpt["model_args"])).to(device)
-        model.load_state_dict(ckpt["model"])
-        opt = torch.optim.Adam(model.parameters(), lr=cfg["learning_rate"], weight_decay=cfg["weight_decay"])
-        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="max", factor=cfg["lr_factor"],
-                                                           patience=cfg["lr_patience"], min_lr=cfg["min_lr"])
-        margs = model.cfg
-        print(f"fine-tuning {cfg['init_ckpt']} (trained {ckpt['state']['epoch']} epochs)")
-    elif cfg["init_from"] != "scratch":
-        raise ValueError(f"init_from must be 'scratch', 'resume' or 'finetune', got {cfg['init_from']!r}")
+    margs = model.cfg
     print(f"model: {model.num_params():,} parameters, features {margs.features}")
 
+    cosine = isinstance(sched, WarmupCosine)
     weights = LossWeights(cfg["w_cls"], cfg["w_seg"], cfg["w_size"], cfg["w_normal"])
-    data = to_tensors(train, device)
     info = {"hardware": hardware(device), "torch": torch.__version__, "train_samples": len(train),
             "val_samples": len(val), "parameters": model.num_params()}
-    started = time.time() - state["wall_s"]
+    data = to_tensors(train, device)
+    del train  # online, the next sets replace it: no reference may keep the first one in memory
+    started = time.time() - state["wall_s"] - waited_s
+    first_epoch = state["epoch"] + 1
     while state["epoch"] < cfg["max_epochs"]:
         epoch = state["epoch"] + 1
-        tr = train_epoch(model, opt, data, cfg, weights, device, epoch, amp)
+        if online and epoch > first_epoch:
+            data = None  # frees the last set before the next one loads
+            data = to_tensors(online.take(state["data_cursor"], prefetch=epoch < cfg["max_epochs"]), device)
+        tr = train_epoch(model, opt, data, cfg, weights, device, epoch, amp, sched.step if cosine else None)
         m = evaluate_split(model, val, cfg, device, amp)
-        sched.step(m["score"])
-        improved = m["score"] > state["best_score"]
         state.update(epoch=epoch, wall_s=time.time() - started, train_samples_per_s=tr["samples_per_s"])
+        if not cosine:
+            sched.step(m["score"])
+        elif epoch == 1 and cfg["max_minutes"]:
+            sched.fit_budget(60 * cfg["max_minutes"], state["wall_s"])
+        improved = m["score"] > state["best_score"]
         if improved:
             state.update(best_score=m["score"], best_epoch=epoch, bad_epochs=0)
         else:
@@ -274,6 +357,9 @@ def main(argv: list[str]) -> dict:
         row = {"epoch": epoch, "lr": opt.param_groups[0]["lr"], "wall_s": round(state["wall_s"], 1), **tr,
                **{k: m[k] for k in ("f1_classif", "f1_seg", "size_mae_m", "size_mse_m2", "eg_mean_deg",
                                     "eg_median_deg", "acc_10deg", "acc_30deg", "score")}, "best": improved}
+        if online:
+            row["data_seed"] = online.seed(state["data_cursor"])
+            state["data_cursor"] += 1
         log_row(out_dir / "metrics.csv", row)
         print(f"epoch {epoch}: loss {tr['loss_total']:.4f} | val F1 {m['f1_classif']:.2f} seg {m['f1_seg']:.2f} "
               f"MAE {m['size_mae_m']:.4f} E_G {m['eg_mean_deg']:.2f} | score {m['score']:.4f}"
@@ -285,12 +371,12 @@ def main(argv: list[str]) -> dict:
         if improved:
             save(out_dir / "best.pt", **ckpt)
         # The run's record after every epoch, so that a stopped run still says what it did.
-        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg}, indent=2))
-        if state["bad_epochs"] >= cfg["early_stop_patience"]:
-            print(f"early stop: no better score for {state['bad_epochs']} epochs")
-            break
-        if cfg["max_minutes"] and state["wall_s"] >= 60 * cfg["max_minutes"]:
-            print(f"stop: wall-time cap of {cfg['max_minutes']} min reached")
+        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg},
+                                                            indent=2))
+        reason = stop_reason(state, cfg)
+        if reason:
+            print(f"stop: {reason}")
+            info["stopped"] = reason
             break
     info.update(state=state, config=recorded_cfg)
     (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))

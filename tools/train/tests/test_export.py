@@ -1,5 +1,5 @@
-"""ONNX export: parity with PyTorch (<= 1e-4), dynamic batch, metadata, the committed fixtures,
-and the evaluate.py path on an exported model."""
+"""ONNX export: parity with PyTorch (<= 1e-4, pre-LN and post-LN layers), dynamic batch, metadata,
+the committed fixtures, and the evaluate.py path on an exported model."""
 
 from __future__ import annotations
 
@@ -19,10 +19,10 @@ FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 TINY = dict(d_model=16, n_head=2, n_layer=1, d_ff=32, d_head=16, dropout=0.0)
 
 
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+@pytest.fixture(scope="module", params=[True, False], ids=["pre-LN", "post-LN"])
+def exported(tmp_path_factory, request):
     torch.manual_seed(11)
-    model = TrajDecoder(DecoderConfig(features=("pos", "relpos", "orient"), **TINY)).eval()
+    model = TrajDecoder(DecoderConfig(features=("pos", "relpos", "orient"), norm_first=request.param, **TINY)).eval()
     path = tmp_path_factory.mktemp("onnx") / "m.onnx"
     export.export(model, path, export.build_metadata(model))
     return model, path
