@@ -90,3 +90,41 @@ pub fn time_minsnap(repeats: usize) -> Vec<MinSnapTiming> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    /// A bench file that Cargo.toml does not declare with `harness = false` runs under libtest
+    /// and prints "running 0 tests": `cargo bench` would then measure nothing.
+    #[test]
+    fn every_bench_file_is_declared_without_the_libtest_harness() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let manifest: toml::Table = std::fs::read_to_string(root.join("Cargo.toml"))
+            .unwrap()
+            .parse()
+            .unwrap();
+        let mut declared: Vec<String> = manifest["bench"]
+            .as_array()
+            .expect("[[bench]] entries")
+            .iter()
+            .map(|b| {
+                let name = b["name"].as_str().unwrap().to_string();
+                assert_eq!(
+                    b.get("harness").and_then(|h| h.as_bool()),
+                    Some(false),
+                    "{name}"
+                );
+                name
+            })
+            .collect();
+        let mut files: Vec<String> = std::fs::read_dir(root.join("benches"))
+            .unwrap()
+            .filter_map(|e| {
+                let p = e.unwrap().path();
+                (p.extension()? == "rs").then(|| p.file_stem().unwrap().to_string_lossy().into())
+            })
+            .collect();
+        declared.sort();
+        files.sort();
+        assert_eq!(declared, files);
+    }
+}

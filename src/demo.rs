@@ -34,7 +34,7 @@ use crate::decoder::{BackendChoice, Decoder};
 use crate::fence;
 use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
-use crate::flight::{fly, FlyOptions, Outcome, SegmentFlown};
+use crate::flight::{fly, FlyOptions, SegmentFlown};
 use crate::frames::ned_to_camera;
 use crate::kineme::codebook::{Codebook, CodebookMessage};
 use crate::kineme::KinemeSpec;
@@ -458,10 +458,44 @@ fn kineme_sent(
 pub async fn run(
     cfg: &DemoConfig,
     interrupt: watch::Receiver<bool>,
-    mut on_live: impl FnMut(Live) + Send,
+    on_live: impl FnMut(Live) + Send,
 ) -> Result<DemoResult, DemoError> {
     let limits = VehicleLimits::default_quad();
-    let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, &limits);
+    let (messages, script) = plan_transmission(cfg, &limits)?;
+    let places = placements(&cfg.ranges_m);
+    let decoders = load_decoders(cfg, places.len())?;
+    let epoch = Instant::now();
+    let tx = drone(cfg.flavour, cfg.seed).await?;
+    let mut rig = ReceiverRig::new(receiver_hover_s(cfg, &messages))?;
+    for (i, (place, decoder)) in places.iter().zip(decoders).enumerate() {
+        rig.spawn(cfg, i, place, decoder, &tx, epoch, &limits)
+            .await?;
+    }
+    let mut tally = Tally {
+        epoch,
+        sent: Vec::new(),
+        arrivals: Vec::new(),
+        on_live,
+    };
+    let flight = transmit(
+        &tx, &script, &limits, interrupt, &messages, &mut rig, &mut tally,
+    )
+    .await?;
+    let receivers = rig.finish(cfg, &places, &mut tally).await?;
+    Ok(DemoResult {
+        sent: tally.sent,
+        planned: messages.len(),
+        flight,
+        receivers,
+    })
+}
+
+/// The messages to send, and the transmitter's script that flies them.
+fn plan_transmission(
+    cfg: &DemoConfig,
+    limits: &VehicleLimits,
+) -> Result<(Vec<Planned>, FlightScript), DemoError> {
+    let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, limits);
     if messages.is_empty() {
         return Err(DemoError::Setup(
             "no codebook message is flyable within the vehicle limits".into(),
@@ -473,39 +507,109 @@ pub async fn run(
         PathBuf::from("."),
     )
     .map_err(setup("transmitter script"))?;
-    let lab = fence::lab();
-    let places = placements(&cfg.ranges_m);
-    let mut decoders = Vec::new();
-    for _ in &places {
-        decoders.push(
+    Ok((messages, script))
+}
+
+/// One decoder per receiver, loaded before anything flies so that a bad model fails at once.
+fn load_decoders(cfg: &DemoConfig, n: usize) -> Result<Vec<Decoder>, DemoError> {
+    (0..n)
+        .map(|_| {
             Decoder::load(&cfg.model, cfg.backend.clone()).map_err(|source| DemoError::Model {
                 path: cfg.model.display().to_string(),
                 source,
-            })?,
-        );
+            })
+        })
+        .collect()
+}
+
+/// How long the receivers hover: the whole transmission, with room to spare (they are stopped
+/// when it is over).
+fn receiver_hover_s(cfg: &DemoConfig, messages: &[Planned]) -> f64 {
+    30.0 + messages
+        .iter()
+        .map(|p| p.duration_s + cfg.hover_s + 10.0)
+        .sum::<f64>()
+}
+
+/// What the demo saw, in order, passed on to `on_live` as it happens.
+struct Tally<F> {
+    epoch: Instant,
+    sent: Vec<Sent>,
+    arrivals: Vec<(usize, Report, f64)>,
+    on_live: F,
+}
+
+impl<F: FnMut(Live)> Tally<F> {
+    fn segment_flown(&mut self, seg: &SegmentFlown, messages: &[Planned]) {
+        if let Some((k, s)) = kineme_sent(seg, messages, self.sent.len(), self.epoch) {
+            (self.on_live)(Live::Sent(k, s.message.clone()));
+            self.sent.push(s);
+        }
     }
 
-    let epoch = Instant::now();
-    let tx = drone(cfg.flavour, cfg.seed).await?;
-    let transmitter = WorldVehicle {
-        truth: tx.sim.truth(),
-        origin_m: Vector3::zeros(),
-    };
-    let (stop_tx, stop) = watch::channel(false);
-    let (reports_tx, mut reports_rx) = mpsc::unbounded_channel::<(usize, Report)>();
-    let mut receivers = Vec::new();
-    let mut tasks = Vec::new();
-    // The receivers hover for the whole transmission and are stopped when it is over.
-    let hover_s = 30.0
-        + messages
-            .iter()
-            .map(|p| p.duration_s + cfg.hover_s + 10.0)
-            .sum::<f64>();
-    let rx_script =
-        FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
-            .map_err(setup("receiver script"))?;
-    let (rx_interrupt_tx, rx_interrupt) = watch::channel(false);
-    for (i, (place, decoder)) in places.iter().zip(decoders).enumerate() {
+    fn report(&mut self, receiver: usize, report: Report) {
+        let at_s = self.epoch.elapsed().as_secs_f64();
+        (self.on_live)(Live::Decoded {
+            receiver,
+            report: Box::new(report.clone()),
+            at_s,
+        });
+        self.arrivals.push((receiver, report, at_s));
+    }
+}
+
+/// The receiving drones: each hovers, watches the transmitter through its camera model and
+/// decodes live; their reports come in on one channel.
+struct ReceiverRig {
+    script: FlightScript,
+    stop_tx: watch::Sender<bool>,
+    interrupt_tx: watch::Sender<bool>,
+    reports_tx: Option<mpsc::UnboundedSender<(usize, Report)>>,
+    reports: mpsc::UnboundedReceiver<(usize, Report)>,
+    receivers: Vec<Receiver>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+/// One receiving drone and its tasks.
+struct Receiver {
+    drone: Drone,
+    listener: tokio::task::JoinHandle<
+        Result<crate::receiver::ListenSummary, crate::decoder::DecoderError>,
+    >,
+    flight:
+        tokio::task::JoinHandle<Result<crate::flight::FlightSummary, crate::flight::FlightError>>,
+}
+
+impl ReceiverRig {
+    fn new(hover_s: f64) -> Result<Self, DemoError> {
+        let script =
+            FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
+                .map_err(setup("receiver script"))?;
+        let (reports_tx, reports) = mpsc::unbounded_channel();
+        Ok(Self {
+            script,
+            stop_tx: watch::channel(false).0,
+            interrupt_tx: watch::channel(false).0,
+            reports_tx: Some(reports_tx),
+            reports,
+            receivers: Vec::new(),
+            tasks: Vec::new(),
+        })
+    }
+
+    /// Starts receiver `i` at `place`: its drone and hover flight, its observer of the
+    /// transmitter, its pose input and its live decoder.
+    #[allow(clippy::too_many_arguments)]
+    async fn spawn(
+        &mut self,
+        cfg: &DemoConfig,
+        i: usize,
+        place: &Placement,
+        decoder: Decoder,
+        tx: &Drone,
+        epoch: Instant,
+        limits: &VehicleLimits,
+    ) -> Result<(), DemoError> {
         let d = drone(cfg.flavour, cfg.seed + 1 + i as u64).await?;
         let (ev_tx, ev_rx) = mpsc::channel(1024);
         let src = sources::start(
@@ -518,6 +622,10 @@ pub async fn run(
         .await
         .map_err(setup("receiver pose input"))?;
         let to = src.local_addr.expect("a UDP source has an address");
+        let transmitter = WorldVehicle {
+            truth: tx.sim.truth(),
+            origin_m: Vector3::zeros(),
+        };
         let world = WorldVehicle {
             truth: d.sim.truth(),
             origin_m: Vector3::from(place.origin_m),
@@ -526,23 +634,21 @@ pub async fn run(
         ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
         let record = cfg.record.as_ref().map(|d| d.join(format!("rx{i}.jsonl")));
         let deliver = udp_delivery(to, record.as_deref()).map_err(setup("observer output"))?;
-        tasks.push(observer::spawn(
-            transmitter.clone(),
-            world,
-            ocfg,
-            epoch,
-            deliver,
-        ));
-        tasks.push(src.task);
+        self.tasks
+            .push(observer::spawn(transmitter, world, ocfg, epoch, deliver));
+        self.tasks.push(src.task);
         let (chan_tx, mut chan_rx) = mpsc::unbounded_channel();
-        let fwd = reports_tx.clone();
-        tasks.push(tokio::spawn(async move {
+        let fwd = self
+            .reports_tx
+            .clone()
+            .expect("receivers start before the transmission");
+        self.tasks.push(tokio::spawn(async move {
             while let Some(r) = chan_rx.recv().await {
                 let _ = fwd.send((i, r));
             }
         }));
         let lcfg = ListenConfig::new(cfg.codebook.clone());
-        let stop = stop.clone();
+        let stop = self.stop_tx.subscribe();
         let listener = tokio::spawn(async move {
             let sinks = Sinks {
                 channel: Some(chan_tx),
@@ -551,98 +657,101 @@ pub async fn run(
             listen(decoder, ev_rx, &sinks, &lcfg, stop).await
         });
         let vehicle = d.vehicle.clone();
-        let (script, limits, lab) = (rx_script.clone(), limits.clone(), lab.clone());
+        let (script, limits) = (self.script.clone(), limits.clone());
         let opts = FlyOptions {
-            interrupt: rx_interrupt.clone(),
+            interrupt: self.interrupt_tx.subscribe(),
             takeoff_timeout: Duration::from_secs(30),
             progress: None,
+            preflight: None,
         };
-        let flight = tokio::spawn(async move { fly(vehicle, &script, &limits, &lab, opts).await });
-        receivers.push((d, listener, flight));
+        let flight =
+            tokio::spawn(async move { fly(vehicle, &script, &limits, &fence::lab(), opts).await });
+        self.receivers.push(Receiver {
+            drone: d,
+            listener,
+            flight,
+        });
+        Ok(())
     }
-    drop(reports_tx);
 
+    /// Stops every receiver, collects its last reports and scores it against what was sent.
+    async fn finish<F: FnMut(Live)>(
+        mut self,
+        cfg: &DemoConfig,
+        places: &[Placement],
+        tally: &mut Tally<F>,
+    ) -> Result<Vec<ReceiverResult>, DemoError> {
+        // The last kineme's decode comes within a second of its end; the landing gave it time.
+        let _ = self.stop_tx.send(true);
+        let _ = self.interrupt_tx.send(true);
+        let mut results = Vec::new();
+        for (i, r) in std::mem::take(&mut self.receivers).into_iter().enumerate() {
+            let summary = r
+                .listener
+                .await
+                .map_err(|e| DemoError::Setup(format!("listener task: {e}")))?
+                .map_err(|source| DemoError::Model {
+                    path: cfg.model.display().to_string(),
+                    source,
+                })?;
+            r.flight.abort();
+            drop(r.drone);
+            while let Ok((j, report)) = self.reports.try_recv() {
+                tally.report(j, report);
+            }
+            let mine: Vec<(Report, f64)> = tally
+                .arrivals
+                .iter()
+                .filter(|(j, _, _)| *j == i)
+                .map(|(_, r, at)| (r.clone(), *at))
+                .collect();
+            results.push(score_receiver(places[i], &tally.sent, &mine, summary.input));
+        }
+        for t in self.tasks {
+            t.abort();
+        }
+        Ok(results)
+    }
+}
+
+/// Flies the transmitter's script through the real `fly` path, tallying each kineme flown and
+/// each receiver's report as they come; returns the flight's outcome.
+async fn transmit<F: FnMut(Live)>(
+    tx: &Drone,
+    script: &FlightScript,
+    limits: &VehicleLimits,
+    interrupt: watch::Receiver<bool>,
+    messages: &[Planned],
+    rig: &mut ReceiverRig,
+    tally: &mut Tally<F>,
+) -> Result<String, DemoError> {
+    // Only the receivers' own forwarders hold senders now: the channel closes with them.
+    rig.reports_tx = None;
     let (progress_tx, mut progress_rx) = mpsc::unbounded_channel::<SegmentFlown>();
     let opts = FlyOptions {
         interrupt,
         takeoff_timeout: Duration::from_secs(30),
         progress: Some(progress_tx),
+        preflight: None,
     };
     let vehicle = tx.vehicle.clone();
-    let (s2, l2, f2) = (script.clone(), limits.clone(), lab.clone());
-    let mut flight = tokio::spawn(async move { fly(vehicle, &s2, &l2, &f2, opts).await });
-
-    let mut sent: Vec<Sent> = Vec::new();
-    let mut arrivals: Vec<(usize, Report, f64)> = Vec::new();
+    let (s2, l2) = (script.clone(), limits.clone());
+    let mut flight = tokio::spawn(async move { fly(vehicle, &s2, &l2, &fence::lab(), opts).await });
     let summary = loop {
         tokio::select! {
             res = &mut flight => break res,
-            Some(seg) = progress_rx.recv() => {
-                if let Some((k, s)) = kineme_sent(&seg, &messages, sent.len(), epoch) {
-                    on_live(Live::Sent(k, s.message.clone()));
-                    sent.push(s);
-                }
-            }
-            Some((i, r)) = reports_rx.recv() => {
-                let at_s = epoch.elapsed().as_secs_f64();
-                on_live(Live::Decoded { receiver: i, report: Box::new(r.clone()), at_s });
-                arrivals.push((i, r, at_s));
-            }
+            Some(seg) = progress_rx.recv() => tally.segment_flown(&seg, messages),
+            Some((i, r)) = rig.reports.recv() => tally.report(i, r),
         }
     };
     while let Ok(seg) = progress_rx.try_recv() {
-        if let Some((k, s)) = kineme_sent(&seg, &messages, sent.len(), epoch) {
-            on_live(Live::Sent(k, s.message.clone()));
-            sent.push(s);
-        }
+        tally.segment_flown(&seg, messages);
     }
-    let flight_outcome = match summary {
-        Ok(Ok(s)) => match s.outcome {
-            Outcome::Completed => "completed".to_string(),
-            o => format!("{o:?}"),
-        },
-        Ok(Err(e)) => return Err(DemoError::Flight(e)),
-        Err(e) => return Err(DemoError::Setup(format!("transmitter task: {e}"))),
-    };
-    // The last kineme's decode comes within a second of its end; the landing gives it time.
-    let _ = stop_tx.send(true);
-    let _ = rx_interrupt_tx.send(true);
-    let mut results = Vec::new();
-    for (i, (d, listener, flight)) in receivers.into_iter().enumerate() {
-        let summary = listener
-            .await
-            .map_err(|e| DemoError::Setup(format!("listener task: {e}")))?
-            .map_err(|source| DemoError::Model {
-                path: cfg.model.display().to_string(),
-                source,
-            })?;
-        flight.abort();
-        drop(d);
-        while let Ok((j, r)) = reports_rx.try_recv() {
-            let at_s = epoch.elapsed().as_secs_f64();
-            on_live(Live::Decoded {
-                receiver: j,
-                report: Box::new(r.clone()),
-                at_s,
-            });
-            arrivals.push((j, r, at_s));
-        }
-        let mine: Vec<(Report, f64)> = arrivals
-            .iter()
-            .filter(|(j, _, _)| *j == i)
-            .map(|(_, r, at)| (r.clone(), *at))
-            .collect();
-        results.push(score_receiver(places[i], &sent, &mine, summary.input));
+    match summary {
+        Ok(Ok(s)) => Ok(s.outcome.to_string()),
+        Ok(Err(e)) => Err(DemoError::Flight(e)),
+        Err(e) => Err(DemoError::Setup(format!("transmitter task: {e}"))),
     }
-    for t in tasks {
-        t.abort();
-    }
-    Ok(DemoResult {
-        sent,
-        planned: messages.len(),
-        flight: flight_outcome,
-        receivers: results,
-    })
 }
 
 /// Overlap of two intervals over the shorter one's length.

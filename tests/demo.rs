@@ -83,6 +83,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             interrupt,
             takeoff_timeout: Duration::from_secs(20),
             progress: Some(progress_tx),
+            preflight: None,
         };
         let summary = fly(Arc::new(tx), &script, &limits, &fence::lab(), opts)
             .await

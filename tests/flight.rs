@@ -58,16 +58,26 @@ struct Run {
 }
 
 async fn start(flavour: Flavour, faults: Faults) -> Run {
-    // A lossy link needs more attempts per command, as a user of such a link would configure.
-    let attempts = if faults.link.loss_pct > 0.0 { 8 } else { 3 };
-    let dir = tempfile::tempdir().unwrap();
-    let tlog = dir.path().join("companion.tlog");
     let mut cfg = SimConfig::new(flavour);
     cfg.faults = faults;
+    start_sim(cfg).await
+}
+
+async fn start_sim(cfg: SimConfig) -> Run {
+    // A lossy link needs more attempts per command, as a user of such a link would configure.
+    let lossy = cfg.faults.link.loss_pct > 0.0;
+    let attempts = if lossy { 8 } else { 3 };
+    let dir = tempfile::tempdir().unwrap();
+    let tlog = dir.path().join("companion.tlog");
     let sim = sim::spawn(cfg).await.unwrap();
     let mut vc = companion_config(&sim);
     vc.link.tlog = Some(tlog.clone());
     vc.command.attempts = attempts;
+    if lossy {
+        // On a lossy link two lost heartbeats in a row are common; a 3 s limit then trips on
+        // scheduling jitter alone. Such a link's user allows several lost heartbeats.
+        vc.link_lost_after = Duration::from_secs(5);
+    }
     let vehicle = Arc::new(Vehicle::connect(vc).await.unwrap());
     let (interrupt, _) = watch::channel(false);
     Run {
@@ -88,6 +98,7 @@ async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError>
         interrupt: run.interrupt.subscribe(),
         takeoff_timeout: Duration::from_secs(20),
         progress: None,
+        preflight: None,
     };
     fly(
         run.vehicle.clone(),
@@ -184,7 +195,52 @@ async fn full_script_flies_to_the_end_on_px4_and_ardupilot() {
             let truth = run.sim.truth().borrow().clone();
             assert!(truth.mode != FlightMode::Offboard, "not left in offboard");
             assert_all_setpoints_inside(&run.tlog, &fence::lab());
+            // The flight leaves the autopilot's parameters as it found them, and says what it
+            // changed: PX4's takeoff height (default 2.5 m) is the one it needs.
+            // The estimate was judged before arming: the sim's is mocap-grade; ArduPilot has
+            // no figure in metres.
+            let estimate = summary.estimate.to_string();
+            match flavour {
+                Flavour::Px4 => assert!(estimate.ends_with(": ok"), "{estimate}"),
+                Flavour::ArduPilot => assert!(estimate.contains("not reported"), "{estimate}"),
+            }
+            if flavour == Flavour::Px4 {
+                let restored: Vec<_> = summary
+                    .params_restored
+                    .iter()
+                    .map(|(c, ok)| (c.name.as_str(), c.was, c.set_to, *ok))
+                    .collect();
+                assert_eq!(restored, [("MIS_TAKEOFF_ALT", 2.5, 1.0, true)], "{summary}");
+                assert!(summary
+                    .to_string()
+                    .contains("MIS_TAKEOFF_ALT set to 1 (was 2.5)"));
+                let now = run.vehicle.params().read("MIS_TAKEOFF_ALT").await.unwrap();
+                assert_eq!(now.value, 2.5, "restored after the flight");
+            } else {
+                assert!(summary.params_restored.is_empty(), "{summary}");
+            }
         }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gnss_grade_estimate_refuses_a_kineme_flight_before_arming() {
+    limited(async {
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.estimate_wander_m = 0.5;
+        let run = start_sim(cfg).await;
+        let err = fly_script(&run, SHORT).await.unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
+        // The figures: ~0.5 m reported against the 0.25 m that a 0.5 m threshold allows.
+        assert!(
+            msg.contains("ESTIMATOR_STATUS") && msg.contains("<= 0.250 m"),
+            "{msg}"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!run.sim.truth().borrow().armed, "never armed");
+        assert!(sent_setpoints(&run.tlog).is_empty());
     })
     .await;
 }
@@ -217,6 +273,12 @@ async fn a_kineme_that_would_cross_the_fence_is_refused_before_arming() {
         let msg = err.to_string();
         assert!(matches!(err, FlightError::Refused { .. }), "{msg}");
         assert!(msg.contains("leaves the fence"), "{msg}");
+        assert!(msg.contains("step 3 (transit)"), "{msg}");
+        // A kineme too fast to fly is named as `check` prints it, never as Rust debug text.
+        let fast = SHORT.replace("duration_s = 5\n", "duration_s = 0.8\n");
+        let msg = fly_script(&run, &fast).await.unwrap_err().to_string();
+        assert!(msg.contains("step 3 (kineme circle 0.50 m): "), "{msg}");
+        assert!(!msg.contains("KinemeSpec") && !msg.contains('{'), "{msg}");
         tokio::time::sleep(Duration::from_millis(300)).await;
         assert!(!run.sim.truth().borrow().armed, "never armed");
         assert!(sent_setpoints(&run.tlog).is_empty());
@@ -332,11 +394,11 @@ async fn twenty_percent_loss_and_fifty_ms_latency_still_fly_the_script() {
         for link in [
             Impairment {
                 loss_pct: 20.0,
-                latency: Duration::ZERO,
+                ..Impairment::default()
             },
             Impairment {
-                loss_pct: 0.0,
                 latency: Duration::from_millis(50),
+                ..Impairment::default()
             },
         ] {
             let run = start(

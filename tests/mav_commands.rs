@@ -250,7 +250,7 @@ async fn retries_get_through_heavy_loss() {
         cfg.faults = Faults {
             link: Impairment {
                 loss_pct: 30.0,
-                latency: Duration::ZERO,
+                ..Impairment::default()
             },
             ..Faults::default()
         };

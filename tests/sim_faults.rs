@@ -193,8 +193,8 @@ async fn added_latency_delays_every_ack() {
         let mut cfg = SimConfig::new(Flavour::Px4);
         cfg.faults = Faults {
             link: Impairment {
-                loss_pct: 0.0,
                 latency: Duration::from_millis(120),
+                ..Impairment::default()
             },
             ..Faults::default()
         };

@@ -134,10 +134,18 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
             let _ = interrupt_tx.send(true);
         }
     });
+    // What the flight checks before arming is printed as it happens, not after the flight.
+    let (preflight, mut preflight_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    tokio::spawn(async move {
+        while let Some(line) = preflight_rx.recv().await {
+            println!("preflight: {line}");
+        }
+    });
     let opts = FlyOptions {
         interrupt,
         takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
         progress: None,
+        preflight: Some(preflight),
     };
     let summary = flight_lib::fly(vehicle, &script, &limits, &fence, opts).await?;
     print!("{}", summary.route);
@@ -148,8 +156,12 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
     ))?;
     let svg = args.log_dir.join("flight.svg");
     std::fs::write(&svg, summary.log.svg(&script.flight.name))?;
+    // The summary as printed, parameters changed and restored included, beside the tlog.
+    let txt = args.log_dir.join("flight.txt");
+    std::fs::write(&txt, format!("{}{summary}", summary.route))
+        .with_context(|| format!("cannot write {}", txt.display()))?;
     println!(
-        "  log          {} (.tlog, .csv, .svg)",
+        "  log          {} (.tlog, .csv, .svg, .txt)",
         args.log_dir.display()
     );
     Ok(match summary.outcome {

@@ -66,9 +66,13 @@ pub struct SimArgs {
     /// Stop after this many seconds (default: run until interrupted).
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Seed of the sensor noise.
+    /// Seed of the sensor noise and of the link's loss pattern.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// How far the reported position wanders from the truth, 1-sigma metres: 0 is a mocap-grade
+    /// estimate, about 0.5 a GNSS-grade EKF (PX4's ESTIMATOR_STATUS reports it).
+    #[arg(long, default_value_t = 0.0)]
+    pub estimate_wander_m: f64,
     /// Whom a udpin sim answers: first (PX4's habit, the PX4 default) or last (ArduPilot's).
     #[arg(long)]
     pub udp_peer: Option<UdpPeer>,
@@ -203,6 +207,7 @@ impl SimArgs {
             link: Impairment {
                 loss_pct: self.loss_pct,
                 latency: Duration::from_millis(self.latency_ms),
+                seed: self.seed,
             },
             pilot_mode_switch: self.pilot_mode_switch_at.map(|t| (t, self.pilot_mode)),
             deny_arm: self.deny_arm,
@@ -212,6 +217,10 @@ impl SimArgs {
         c.origin_set = !self.no_origin;
         c.params = self.params.clone();
         c.seed = self.seed;
+        if !(self.estimate_wander_m >= 0.0 && self.estimate_wander_m.is_finite()) {
+            bail!("--estimate-wander-m must be a distance of 0 or more");
+        }
+        c.estimate_wander_m = self.estimate_wander_m;
         c.udp_peer = self.udp_peer;
         Ok(c)
     }
@@ -250,12 +259,7 @@ pub async fn run_params(a: ParamsArgs) -> anyhow::Result<ExitCode> {
     let mut vc = VehicleConfig::new(link);
     vc.connect_timeout = Duration::from_secs_f64(f.timeout);
     // A parameter tool must not change the vehicle's telemetry rates.
-    vc.rates = TelemetryRates {
-        local_position_hz: 0.0,
-        attitude_hz: 0.0,
-        extended_sys_state_hz: 0.0,
-        sys_status_hz: 0.0,
-    };
+    vc.rates = TelemetryRates::unchanged();
     let v = Vehicle::connect(vc)
         .await
         .with_context(|| format!("connecting to {}", f.connect))?;

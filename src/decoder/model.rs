@@ -182,146 +182,18 @@ pub fn inspect_bytes(
     name: &str,
     expect: &ModelExpectations,
 ) -> Result<ModelInfo, ModelError> {
-    let path = name.to_string();
+    let check = Contract {
+        path: name.to_string(),
+    };
     let proto = parse_model(bytes).map_err(|problem| ModelError::NotOnnx {
-        path: path.clone(),
+        path: check.path.clone(),
         problem,
     })?;
-    // Inputs (initialisers may be listed among old-IR inputs: they are not looked at).
-    let find = |list: &[ValueInfo], kind: &'static str, want: &'static str| {
-        list.iter()
-            .find(|v| v.name == want)
-            .cloned()
-            .ok_or_else(|| ModelError::MissingTensor {
-                path: path.clone(),
-                kind,
-                name: want,
-                found: list.iter().map(|v| v.name.clone()).collect(),
-            })
-    };
-    let poses = find(&proto.inputs, "input", "poses")?;
-    let check = |v: &ValueInfo, expected: &[Option<usize>]| -> Result<(), ModelError> {
-        let want = format!("f32 {}", fmt_dims(expected));
-        let found = v.describe();
-        let bad = || ModelError::BadTensor {
-            path: path.clone(),
-            name: v.name.clone(),
-            expected: want.clone(),
-            found: found.clone(),
-        };
-        if v.elem_type != Some(ELEM_FLOAT) {
-            return Err(bad());
-        }
-        let Some(dims) = &v.dims else { return Ok(()) };
-        if dims.len() != expected.len() {
-            return Err(bad());
-        }
-        for (d, e) in dims.iter().zip(expected) {
-            if let (Dim::Value(d), Some(e)) = (d, e) {
-                if *d != *e as i64 {
-                    return Err(bad());
-                }
-            }
-        }
-        Ok(())
-    };
-    check(&poses, &[None, None, Some(POSE_DIM)])?;
-    let input_window = match poses.dims.as_deref() {
-        Some([_, Dim::Value(w), _]) if *w > 0 => Some(*w as usize),
-        _ => None,
-    };
-    check(
-        &find(&proto.outputs, "output", "class_logits")?,
-        &[None, Some(NUM_CLASSES)],
-    )?;
-    check(
-        &find(&proto.outputs, "output", "seg_logits")?,
-        &[None, input_window, Some(NUM_CLASSES)],
-    )?;
-    check(&find(&proto.outputs, "output", "size")?, &[None])?;
-    check(&find(&proto.outputs, "output", "normal")?, &[None, Some(3)])?;
-
+    let input_window = check.tensors(&proto)?;
     let metadata: BTreeMap<String, String> = proto.metadata.into_iter().collect();
-    let get = |key: &'static str, aliases: &[&str]| -> Result<String, ModelError> {
-        std::iter::once(key)
-            .chain(aliases.iter().copied())
-            .flat_map(|k| [k.to_string(), format!("swarmsign.{k}")])
-            .find_map(|k| metadata.get(&k).cloned())
-            .ok_or_else(|| ModelError::MissingMetadata {
-                path: path.clone(),
-                key,
-                present: metadata.keys().cloned().collect(),
-            })
-    };
-    let bad_meta = |key: &'static str, value: &str, problem: String| ModelError::BadMetadata {
-        path: path.clone(),
-        key,
-        value: value.to_string(),
-        problem,
-    };
-    let names_raw = get("class_names", &[])?;
-    let class_names: Vec<String> = match serde_json::from_str::<Vec<String>>(&names_raw) {
-        Ok(v) => v,
-        Err(_) => names_raw.split(',').map(|s| s.trim().to_string()).collect(),
-    };
-    if class_names != CLASS_NAMES {
-        return Err(bad_meta(
-            "class_names",
-            &names_raw,
-            format!("class ids are fixed: expected {CLASS_NAMES:?}"),
-        ));
-    }
-    let rate_raw = get("rate_hz", &["rate"])?;
-    let rate_hz: f64 = rate_raw
-        .trim()
-        .parse()
-        .ok()
-        .filter(|r: &f64| r.is_finite() && *r > 0.0)
-        .ok_or_else(|| bad_meta("rate_hz", &rate_raw, "not a positive number".into()))?;
-    let window_raw = get("window", &["window_samples"])?;
-    let window: usize = window_raw
-        .trim()
-        .parse()
-        .ok()
-        .filter(|w| *w > 0)
-        .ok_or_else(|| bad_meta("window", &window_raw, "not a positive integer".into()))?;
-    let mismatch = |what, found: String, expected: String, why| ModelError::Mismatch {
-        path: path.clone(),
-        what,
-        found,
-        expected,
-        why,
-    };
-    if let Some(w) = input_window {
-        if w != window {
-            return Err(mismatch(
-                "metadata window",
-                window.to_string(),
-                w.to_string(),
-                "the `poses` input's window dimension",
-            ));
-        }
-    }
-    if let Some(w) = expect.window {
-        if w != window {
-            return Err(mismatch(
-                "window",
-                window.to_string(),
-                w.to_string(),
-                "the decoder's expected window",
-            ));
-        }
-    }
-    if let Some(r) = expect.rate_hz {
-        if (r - rate_hz).abs() > 1e-9 * r.max(1.0) {
-            return Err(mismatch(
-                "rate",
-                format!("{rate_hz} Hz"),
-                format!("{r} Hz"),
-                "the decoder's expected pose rate",
-            ));
-        }
-    }
+    let class_names = check.class_names(&metadata)?;
+    let (rate_hz, window) = check.timing(&metadata)?;
+    check.expectations(window, rate_hz, input_window, expect)?;
     Ok(ModelInfo {
         window,
         rate_hz,
@@ -330,6 +202,182 @@ pub fn inspect_bytes(
         opset: proto.opset,
         metadata,
     })
+}
+
+/// The contract's checks of one model file, each naming the file in its error.
+struct Contract {
+    path: String,
+}
+
+impl Contract {
+    /// The `poses` input and the four outputs, with their element types and fixed dimensions;
+    /// returns the input's window dimension when it is fixed.
+    fn tensors(&self, proto: &ModelProto) -> Result<Option<usize>, ModelError> {
+        // Initialisers may be listed among old-IR inputs: they are not looked at.
+        let poses = self.find(&proto.inputs, "input", "poses")?;
+        self.shape(poses, &[None, None, Some(POSE_DIM)])?;
+        let input_window = match poses.dims.as_deref() {
+            Some([_, Dim::Value(w), _]) if *w > 0 => Some(*w as usize),
+            _ => None,
+        };
+        let outputs: [(&'static str, &[Option<usize>]); 4] = [
+            ("class_logits", &[None, Some(NUM_CLASSES)]),
+            ("seg_logits", &[None, input_window, Some(NUM_CLASSES)]),
+            ("size", &[None]),
+            ("normal", &[None, Some(3)]),
+        ];
+        for (name, dims) in outputs {
+            self.shape(self.find(&proto.outputs, "output", name)?, dims)?;
+        }
+        Ok(input_window)
+    }
+
+    fn find<'a>(
+        &self,
+        list: &'a [ValueInfo],
+        kind: &'static str,
+        want: &'static str,
+    ) -> Result<&'a ValueInfo, ModelError> {
+        list.iter()
+            .find(|v| v.name == want)
+            .ok_or_else(|| ModelError::MissingTensor {
+                path: self.path.clone(),
+                kind,
+                name: want,
+                found: list.iter().map(|v| v.name.clone()).collect(),
+            })
+    }
+
+    /// f32 with `expected` dimensions (`None`: any); a tensor without a shape passes.
+    fn shape(&self, v: &ValueInfo, expected: &[Option<usize>]) -> Result<(), ModelError> {
+        let bad = || ModelError::BadTensor {
+            path: self.path.clone(),
+            name: v.name.clone(),
+            expected: format!("f32 {}", fmt_dims(expected)),
+            found: v.describe(),
+        };
+        if v.elem_type != Some(ELEM_FLOAT) {
+            return Err(bad());
+        }
+        let Some(dims) = &v.dims else { return Ok(()) };
+        let fits = dims.len() == expected.len()
+            && dims.iter().zip(expected).all(|(d, e)| match (d, e) {
+                (Dim::Value(d), Some(e)) => *d == *e as i64,
+                _ => true,
+            });
+        if fits {
+            Ok(())
+        } else {
+            Err(bad())
+        }
+    }
+
+    /// A metadata value by key or alias, bare or with the `swarmsign.` prefix.
+    fn meta(
+        &self,
+        metadata: &BTreeMap<String, String>,
+        key: &'static str,
+        aliases: &[&str],
+    ) -> Result<String, ModelError> {
+        std::iter::once(key)
+            .chain(aliases.iter().copied())
+            .flat_map(|k| [k.to_string(), format!("swarmsign.{k}")])
+            .find_map(|k| metadata.get(&k).cloned())
+            .ok_or_else(|| ModelError::MissingMetadata {
+                path: self.path.clone(),
+                key,
+                present: metadata.keys().cloned().collect(),
+            })
+    }
+
+    fn bad_meta(&self, key: &'static str, value: &str, problem: String) -> ModelError {
+        ModelError::BadMetadata {
+            path: self.path.clone(),
+            key,
+            value: value.to_string(),
+            problem,
+        }
+    }
+
+    /// The class names, which must be the fixed ids (a JSON list or a comma list).
+    fn class_names(&self, metadata: &BTreeMap<String, String>) -> Result<Vec<String>, ModelError> {
+        let raw = self.meta(metadata, "class_names", &[])?;
+        let names: Vec<String> = match serde_json::from_str::<Vec<String>>(&raw) {
+            Ok(v) => v,
+            Err(_) => raw.split(',').map(|s| s.trim().to_string()).collect(),
+        };
+        if names != CLASS_NAMES {
+            return Err(self.bad_meta(
+                "class_names",
+                &raw,
+                format!("class ids are fixed: expected {CLASS_NAMES:?}"),
+            ));
+        }
+        Ok(names)
+    }
+
+    /// The pose rate (Hz) and the window (samples) the metadata declares.
+    fn timing(&self, metadata: &BTreeMap<String, String>) -> Result<(f64, usize), ModelError> {
+        let rate_raw = self.meta(metadata, "rate_hz", &["rate"])?;
+        let rate_hz: f64 = rate_raw
+            .trim()
+            .parse()
+            .ok()
+            .filter(|r: &f64| r.is_finite() && *r > 0.0)
+            .ok_or_else(|| self.bad_meta("rate_hz", &rate_raw, "not a positive number".into()))?;
+        let window_raw = self.meta(metadata, "window", &["window_samples"])?;
+        let window: usize = window_raw
+            .trim()
+            .parse()
+            .ok()
+            .filter(|w| *w > 0)
+            .ok_or_else(|| self.bad_meta("window", &window_raw, "not a positive integer".into()))?;
+        Ok((rate_hz, window))
+    }
+
+    /// The declared window agrees with the input's, and both with what the caller expects.
+    fn expectations(
+        &self,
+        window: usize,
+        rate_hz: f64,
+        input_window: Option<usize>,
+        expect: &ModelExpectations,
+    ) -> Result<(), ModelError> {
+        let mismatch = |what, found: String, expected: String, why| ModelError::Mismatch {
+            path: self.path.clone(),
+            what,
+            found,
+            expected,
+            why,
+        };
+        if let Some(w) = input_window.filter(|w| *w != window) {
+            return Err(mismatch(
+                "metadata window",
+                window.to_string(),
+                w.to_string(),
+                "the `poses` input's window dimension",
+            ));
+        }
+        if let Some(w) = expect.window.filter(|w| *w != window) {
+            return Err(mismatch(
+                "window",
+                window.to_string(),
+                w.to_string(),
+                "the decoder's expected window",
+            ));
+        }
+        if let Some(r) = expect.rate_hz {
+            if (r - rate_hz).abs() > 1e-9 * r.max(1.0) {
+                return Err(mismatch(
+                    "rate",
+                    format!("{rate_hz} Hz"),
+                    format!("{r} Hz"),
+                    "the decoder's expected pose rate",
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 fn fmt_dims(d: &[Option<usize>]) -> String {

@@ -4,7 +4,9 @@
 //! The order of a flight, and why:
 //! 1. Plan every segment from the vehicle's real start point and refuse before arming if any
 //!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors.
-//! 2. Check the autopilot's parameters against the firmware file (refuse or warn by policy).
+//! 2. Check the autopilot's parameters against the firmware file (refuse or warn by policy), and
+//!    its position estimate against the tracking threshold ([`estimate`]): a kineme flight on an
+//!    estimate that wanders as much as the threshold is refused.
 //! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
 //! 4. Stream hold setpoints for 2 s, then request OFFBOARD / GUIDED and confirm it from the
 //!    heartbeat (PX4 refuses offboard without a setpoint stream); one retry after 2 s more.
@@ -13,6 +15,7 @@
 //! 6. End in a hold or a landing. An abort hovers, then runs the configured action; a pilot who
 //!    takes over gets the vehicle at once and is never fought.
 
+pub mod estimate;
 pub mod log;
 pub mod monitor;
 pub mod route;
@@ -30,9 +33,10 @@ use tokio::time::{timeout, Instant};
 use crate::fence::Geofence;
 use crate::mav::params::{self, ParamEntry};
 use crate::mav::telemetry::Landed;
-use crate::mav::vehicle::{Vehicle, VehicleError};
+use crate::mav::vehicle::{ParamChange, Vehicle, VehicleError};
 use crate::mav::{Flavour, FlightMode};
 use crate::traj::feasibility::VehicleLimits;
+use crate::traj::poly::PiecewisePoly;
 use monitor::{Abort, MonitorConfig};
 use route::{plan_route, Route, SegmentKind};
 use script::{AbortAction, FlightScript, ParamPolicy, Start};
@@ -66,6 +70,9 @@ pub enum FlightError {
         /// Why.
         reasons: String,
     },
+    /// The position estimate is too coarse for the script's kinemes: nothing was armed.
+    #[error("flight refused before arming: {0}")]
+    EstimateTooCoarse(String),
     /// Parameters differ from the firmware file and the policy is to refuse.
     #[error("flight refused before arming: {0} parameter(s) differ from the firmware file: {1}")]
     Params(usize, String),
@@ -96,6 +103,17 @@ pub enum Outcome {
     HandedOff(Abort),
 }
 
+/// "completed", "aborted: WHY" or "handed off: WHY".
+impl fmt::Display for Outcome {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Outcome::Completed => write!(f, "completed"),
+            Outcome::Aborted(a) => write!(f, "aborted: {a}"),
+            Outcome::HandedOff(a) => write!(f, "handed off: {a}"),
+        }
+    }
+}
+
 /// What `fly` reports.
 #[derive(Debug)]
 pub struct FlightSummary {
@@ -113,6 +131,11 @@ pub struct FlightSummary {
     pub log: log::FlightLog,
     /// The action run at the end or on abort, and whether the autopilot confirmed it.
     pub end_action: Option<(String, bool)>,
+    /// Parameters the flight changed for its own use (the takeoff's), each with whether it was
+    /// put back: a flight leaves the autopilot's settings as it found them.
+    pub params_restored: Vec<(ParamChange, bool)>,
+    /// The position estimate as judged before arming.
+    pub estimate: estimate::EstimateVerdict,
 }
 
 impl fmt::Display for FlightSummary {
@@ -153,6 +176,11 @@ impl fmt::Display for FlightSummary {
             "  tracking     max error {:.3} m",
             self.log.max_error_m()
         )?;
+        writeln!(f, "  estimate     {}", self.estimate)?;
+        for (change, ok) in &self.params_restored {
+            let how = if *ok { "restored" } else { "NOT restored" };
+            writeln!(f, "  parameter    {change} for the takeoff, {how}")?;
+        }
         if let Some((action, confirmed)) = &self.end_action {
             writeln!(
                 f,
@@ -176,6 +204,9 @@ pub struct FlyOptions {
     pub takeoff_timeout: Duration,
     /// Where to report each segment flown to its end (the demo times its kinemes with it).
     pub progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
+    /// Where to report what a person should read before the vehicle arms (the estimate's
+    /// accuracy against the script's thresholds).
+    pub preflight: Option<mpsc::UnboundedSender<String>>,
 }
 
 /// A segment streamed to its end.
@@ -232,14 +263,35 @@ async fn check_params(vehicle: &Vehicle, policy: ParamPolicy) -> Result<(), Flig
     Ok(())
 }
 
+/// Reports the estimate's accuracy against the tracking threshold; refuses a kineme flight that
+/// the estimate cannot meet.
+async fn check_estimate(
+    vehicle: &Vehicle,
+    script: &FlightScript,
+    opts: &FlyOptions,
+) -> Result<estimate::EstimateVerdict, FlightError> {
+    let verdict = estimate::survey(vehicle, script).await;
+    tracing::info!("{verdict}");
+    if let Some(tx) = &opts.preflight {
+        let _ = tx.send(verdict.to_string());
+    }
+    match verdict {
+        estimate::EstimateVerdict::TooCoarse { .. } => {
+            Err(FlightError::EstimateTooCoarse(verdict.to_string()))
+        }
+        _ => Ok(verdict),
+    }
+}
+
 /// Arms and takes off (script start = takeoff) or checks the pilot's hover; returns the point to
-/// start streaming from.
+/// start streaming from, and the parameters the takeoff changed and put back.
 async fn start_flight(
     vehicle: &Vehicle,
     script: &FlightScript,
     route: &Route,
     wait: Duration,
-) -> Result<Point3<f64>, FlightError> {
+) -> Result<(Point3<f64>, Vec<(ParamChange, bool)>), FlightError> {
+    let mut restored = Vec::new();
     let state = vehicle.state().borrow().clone();
     match script.flight.start {
         Start::Hover => {
@@ -272,6 +324,15 @@ async fn start_flight(
                     })
                 })
                 .await;
+            // Climbed or timed out, the firmware has read the takeoff's parameters: put the
+            // pilot's values back before anything else can go wrong.
+            if let Ok(changed) = &takeoff {
+                restored = vehicle.restore_params(changed).await;
+                for (c, ok) in &restored {
+                    let how = if *ok { "restored" } else { "NOT restored" };
+                    tracing::info!("takeoff: {c}, {how}");
+                }
+            }
             match (arrived, takeoff) {
                 (Some(_), _) => {}
                 (None, Err(source)) => {
@@ -280,7 +341,7 @@ async fn start_flight(
                         source,
                     })
                 }
-                (None, Ok(())) => {
+                (None, Ok(_)) => {
                     return Err(FlightError::BadStart(format!(
                         "takeoff did not reach {alt:.2} m within {wait:?}"
                     )));
@@ -288,7 +349,10 @@ async fn start_flight(
             }
         }
     }
-    wait_position(vehicle, Duration::from_secs(1)).await
+    Ok((
+        wait_position(vehicle, Duration::from_secs(1)).await?,
+        restored,
+    ))
 }
 
 /// Waits for the streamer to report `id` done, an abort, or its end.
@@ -323,9 +387,9 @@ async fn run_action(vehicle: &Vehicle, action: AbortAction) -> (String, bool) {
         },
     };
     if let Err(e) = &result {
-        tracing::error!("{action:?} failed: {e}");
+        tracing::error!("{action} failed: {e}");
     }
-    (format!("{action:?}").to_lowercase(), result.is_ok())
+    (action.to_string(), result.is_ok())
 }
 
 /// Flies a script: see the module docs for the order. Returns `Err` only when the flight did not
@@ -338,18 +402,60 @@ pub async fn fly(
     opts: FlyOptions,
 ) -> Result<FlightSummary, FlightError> {
     let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
+    let route = plan_checked(script, ground, limits, fence)?;
+    check_params(&vehicle, script.flight.params).await?;
+    let estimate = check_estimate(&vehicle, script, &opts).await?;
+    let (hover_point, params_restored) =
+        start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
+    let mut streamer = spawn_streamer(&vehicle, script, limits, fence, &opts, hover_point);
+    enter_offboard(&vehicle, &mut streamer).await?;
+    let offboard_at = Instant::now();
+    let (flown, outcome) = fly_segments(&vehicle, &route, fence, &mut streamer, &opts).await;
+    let offboard_s = offboard_at.elapsed().as_secs_f64();
+    let end_action = finish(&vehicle, script, &route, &outcome, &mut streamer).await;
+    let _ = streamer.target.send(Target::Stop);
+    let (ticks, log) = streamer.join.await.unwrap_or_default();
+    Ok(FlightSummary {
+        route,
+        outcome,
+        segments_flown: flown,
+        offboard_s,
+        ticks,
+        log,
+        end_action,
+        params_restored,
+        estimate,
+    })
+}
+
+/// Plans every segment from the vehicle's real start point; refuses before arming if any fails.
+fn plan_checked(
+    script: &FlightScript,
+    ground: Point3<f64>,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> Result<Route, FlightError> {
     let route = plan_route(script, ground, limits, fence);
     if let Some((seg, reasons)) = route.first_failure() {
         return Err(FlightError::Refused {
             step: seg.step,
-            segment: format!("{:?}", seg.kind).chars().take(40).collect(),
+            segment: seg.kind.to_string(),
             reasons: reasons.join("; "),
         });
     }
-    check_params(&vehicle, script.flight.params).await?;
-    let hover_point = start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
+    Ok(route)
+}
 
-    let mut streamer = stream::spawn(
+/// Starts the 20 Hz streamer holding `hover_point`, with the script's monitors.
+fn spawn_streamer(
+    vehicle: &Arc<Vehicle>,
+    script: &FlightScript,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+    opts: &FlyOptions,
+    hover_point: Point3<f64>,
+) -> StreamerHandle {
+    stream::spawn(
         StreamerConfig {
             vehicle: vehicle.clone(),
             fence: fence.clone(),
@@ -363,9 +469,17 @@ pub async fn fly(
             yaw_rad: 0.0,
         },
         hover_point,
-    );
-    // PX4 accepts OFFBOARD only after about a second of setpoints: stream 2 s first, and on a
-    // refusal once more (a loaded link or CPU can starve the first second).
+    )
+}
+
+/// Switches to OFFBOARD / GUIDED once setpoints flow, and hands the monitors control. PX4
+/// accepts OFFBOARD only after about a second of setpoints: stream 2 s first, and on a refusal
+/// once more (a loaded link or CPU can starve the first second). On failure the streamer is
+/// stopped and nothing flew.
+async fn enter_offboard(
+    vehicle: &Vehicle,
+    streamer: &mut StreamerHandle,
+) -> Result<(), FlightError> {
     let mut offboard = Ok(Ok(()));
     for _attempt in 0..2 {
         tokio::time::sleep(Duration::from_secs(2)).await;
@@ -379,56 +493,42 @@ pub async fn fly(
             break;
         }
     }
-    match offboard {
-        Ok(Ok(())) => {}
-        Ok(Err(source)) => {
-            let _ = streamer.target.send(Target::Stop);
-            let _ = streamer.join.await;
-            return Err(FlightError::Vehicle {
-                action: "switch to offboard",
-                source,
-            });
+    let failure = match offboard {
+        Ok(Ok(())) => {
+            let _ = streamer.in_control.send(true);
+            return Ok(());
         }
-        Err(abort) => {
-            let _ = streamer.target.send(Target::Stop);
-            let _ = streamer.join.await;
-            return Err(FlightError::BadStart(format!("before offboard: {abort}")));
-        }
-    }
-    let _ = streamer.in_control.send(true);
-    let offboard_at = Instant::now();
+        Ok(Err(source)) => FlightError::Vehicle {
+            action: "switch to offboard",
+            source,
+        },
+        Err(abort) => FlightError::BadStart(format!("before offboard: {abort}")),
+    };
+    let _ = streamer.target.send(Target::Stop);
+    let _ = (&mut streamer.join).await;
+    Err(failure)
+}
 
+/// Flies the route's segments in order until the end or the first abort; returns how many
+/// were flown to their end and how the flight ended.
+async fn fly_segments(
+    vehicle: &Vehicle,
+    route: &Route,
+    fence: &Geofence,
+    streamer: &mut StreamerHandle,
+    opts: &FlyOptions,
+) -> (usize, Outcome) {
     let mut flown = 0;
-    let mut outcome = Outcome::Completed;
     for (id, seg) in route.segments.iter().enumerate() {
         if seg.kind == SegmentKind::Takeoff {
             continue;
         }
-        // Re-anchor on where the vehicle really is, so the setpoint never jumps away from it; the
-        // shifted segment must still be proved inside the fence.
-        let here = vehicle
-            .state()
-            .borrow()
-            .position
-            .map(|p| p.value.position_m);
-        let planned_start = seg.trajectory.eval(0.0, 0);
-        let shift = here.map_or(nalgebra::Vector3::zeros(), |p| p.coords - planned_start);
-        let shifted = seg.trajectory.translated(shift);
-        let trajectory = if fence.check_trajectory(&shifted, 0.0).is_inside() {
-            shifted
-        } else {
-            tracing::warn!(
-                "segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned",
-                shift.norm()
-            );
-            seg.trajectory.clone()
-        };
         let started = Instant::now();
         let _ = streamer.target.send(Target::Follow {
             id: id as u64,
-            trajectory: Arc::new(trajectory),
+            trajectory: Arc::new(re_anchored(vehicle, &seg.trajectory, fence, id)),
         });
-        match wait_segment(&mut streamer, id as u64).await {
+        match wait_segment(streamer, id as u64).await {
             Ok(()) => {
                 flown += 1;
                 if let Some(tx) = &opts.progress {
@@ -441,24 +541,56 @@ pub async fn fly(
                     });
                 }
             }
-            Err(abort) if abort.hands_off() => {
-                outcome = Outcome::HandedOff(abort);
-                break;
-            }
-            Err(abort) => {
-                outcome = Outcome::Aborted(abort);
-                break;
-            }
+            Err(abort) if abort.hands_off() => return (flown, Outcome::HandedOff(abort)),
+            Err(abort) => return (flown, Outcome::Aborted(abort)),
         }
     }
-    let offboard_s = offboard_at.elapsed().as_secs_f64();
+    (flown, Outcome::Completed)
+}
 
-    let end_action = match &outcome {
+/// The planned segment moved to start where the vehicle really is, so the setpoint never jumps
+/// away from it; if the shifted segment would leave the fence, the plan as it was.
+fn re_anchored(
+    vehicle: &Vehicle,
+    planned: &PiecewisePoly,
+    fence: &Geofence,
+    id: usize,
+) -> PiecewisePoly {
+    let here = vehicle
+        .state()
+        .borrow()
+        .position
+        .map(|p| p.value.position_m);
+    let shift = here.map_or(nalgebra::Vector3::zeros(), |p| {
+        p.coords - planned.eval(0.0, 0)
+    });
+    let shifted = planned.translated(shift);
+    if fence.check_trajectory(&shifted, 0.0).is_inside() {
+        return shifted;
+    }
+    tracing::warn!(
+        "segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned",
+        shift.norm()
+    );
+    planned.clone()
+}
+
+/// Runs the end of the flight: nothing after a hand-off, the script's abort action after an
+/// abort, a hold or a landing after a completed route. Returns the action and whether the
+/// autopilot confirmed it.
+async fn finish(
+    vehicle: &Vehicle,
+    script: &FlightScript,
+    route: &Route,
+    outcome: &Outcome,
+    streamer: &mut StreamerHandle,
+) -> Option<(String, bool)> {
+    match outcome {
         Outcome::HandedOff(_) => None,
         Outcome::Aborted(_) => {
             // The streamer hovers at the last good setpoint while the action takes over; it ends
             // itself once the heartbeat shows the new mode.
-            let action = run_action(&vehicle, script.flight.abort).await;
+            let action = run_action(vehicle, script.flight.abort).await;
             let _ = timeout(Duration::from_secs(5), async {
                 while !streamer.status.borrow().stopped {
                     if streamer.status.changed().await.is_err() {
@@ -470,12 +602,9 @@ pub async fn fly(
             Some(action)
         }
         Outcome::Completed => {
-            let end_point = route
-                .segments
-                .last()
-                .map(|s| s.trajectory.eval(f64::INFINITY, 0));
-            if let Some(p) = end_point {
-                let _ = streamer.target.send(Target::Hold(Point3::from(p)));
+            if let Some(last) = route.segments.last() {
+                let end_point = last.trajectory.eval(f64::INFINITY, 0);
+                let _ = streamer.target.send(Target::Hold(Point3::from(end_point)));
             }
             // The end action leaves offboard on purpose: no longer a reason to abort.
             let _ = streamer.in_control.send(false);
@@ -484,7 +613,7 @@ pub async fn fly(
             } else {
                 AbortAction::Hold
             };
-            let result = run_action(&vehicle, action).await;
+            let result = run_action(vehicle, action).await;
             if action == AbortAction::Land {
                 vehicle
                     .wait_for(Duration::from_secs(30), |s| {
@@ -494,16 +623,5 @@ pub async fn fly(
             }
             Some(result)
         }
-    };
-    let _ = streamer.target.send(Target::Stop);
-    let (ticks, log) = streamer.join.await.unwrap_or_default();
-    Ok(FlightSummary {
-        route,
-        outcome,
-        segments_flown: flown,
-        offboard_s,
-        ticks,
-        log,
-        end_action,
-    })
+    }
 }

@@ -107,7 +107,8 @@ impl fmt::Display for Abort {
                 write!(f, "tracking error {error_m:.2} m exceeds {max_m:.2} m")
             }
             Abort::ModeChanged { mode } => {
-                write!(f, "the autopilot left offboard control (now {mode:?}): hands off")
+                let now = mode.map_or("unknown".to_string(), |m| m.to_string());
+                write!(f, "the autopilot left offboard control (now {now}): hands off")
             }
             Abort::LinkLost => write!(f, "autopilot heartbeat lost: its own failsafe takes over"),
             Abort::TelemetryStale { age: Some(a) } => write!(f, "no position telemetry for {:.2} s", a.as_secs_f64()),

@@ -27,13 +27,14 @@ pub enum SegmentKind {
     Kineme(Box<KinemeSpec>),
 }
 
-impl SegmentKind {
-    fn label(&self) -> String {
+/// Names a segment the way `check` prints it ("kineme circle 0.90 m"), padded as asked.
+impl fmt::Display for SegmentKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SegmentKind::Takeoff => "takeoff".into(),
-            SegmentKind::Transit => "transit".into(),
-            SegmentKind::Hover => "hover".into(),
-            SegmentKind::Kineme(s) => format!("kineme {} {:.2} m", s.shape, s.size_m),
+            SegmentKind::Takeoff => f.pad("takeoff"),
+            SegmentKind::Transit => f.pad("transit"),
+            SegmentKind::Hover => f.pad("hover"),
+            SegmentKind::Kineme(s) => f.pad(&format!("kineme {} {:.2} m", s.shape, s.size_m)),
         }
     }
 }
@@ -145,7 +146,7 @@ impl fmt::Display for Route {
                 f,
                 "  {:>4}  {:<22} {:>8.2} {:>9.2} {:>9.2} {:>9.1} {:>10}  {}",
                 s.step,
-                s.kind.label(),
+                s.kind,
                 s.trajectory.duration(),
                 r.get(Limit::Speed).peak,
                 r.get(Limit::ThrustMax).peak,

@@ -73,6 +73,17 @@ pub enum AbortAction {
     Rtl,
 }
 
+/// The action's name as scripts write it.
+impl std::fmt::Display for AbortAction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(match self {
+            AbortAction::Hold => "hold",
+            AbortAction::Land => "land",
+            AbortAction::Rtl => "rtl",
+        })
+    }
+}
+
 /// What to do when the autopilot's parameters differ from the firmware file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]

@@ -27,6 +27,8 @@ use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::frame::{encode_v2, DecodeStats, Decoder, Frame};
+pub use super::impair::Impairment;
+use super::impair::{raw_msg_id, Direction, LossPattern};
 use super::signing::{Signer, SigningKey, Verifier};
 use super::tlog::{TlogError, TlogSink};
 use super::MavMessage;
@@ -161,15 +163,6 @@ impl FromStr for UdpPeer {
             _ => Err(format!("expected first or last, got {s:?}")),
         }
     }
-}
-
-/// Network impairment applied inside the link (used by the sim's fault flags and by tests).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Impairment {
-    /// Probability in percent (0-100) that a frame is lost, each way.
-    pub loss_pct: f64,
-    /// Extra one-way delay added to every frame, each way.
-    pub latency: Duration,
 }
 
 /// Everything needed to open a link.
@@ -394,10 +387,6 @@ async fn open_transport(a: &LinkAddress) -> Result<(Transport, Option<SocketAddr
     })
 }
 
-fn lose(pct: f64) -> bool {
-    pct > 0.0 && fastrand::f64() * 100.0 < pct
-}
-
 impl Link {
     /// Open the transport and start the reader and writer tasks. Must run inside a tokio runtime.
     pub async fn open(cfg: LinkConfig) -> Result<Self, LinkError> {
@@ -433,6 +422,7 @@ impl Link {
             let tlog = tlog.clone();
             tokio::spawn(async move {
                 let mut delay: VecDeque<(Instant, Arc<Received>)> = VecDeque::new();
+                let mut loss = LossPattern::new(&imp, Direction::Incoming);
                 let mut buf = vec![0u8; 65536];
                 loop {
                     let next_due = delay.front().map(|(t, _)| *t);
@@ -455,7 +445,7 @@ impl Link {
                     let _ = stats_tx.send(decoder.stats());
                     for frame in decoded {
                         // Impairment acts "on the wire": a lost frame never reaches the log.
-                        if lose(imp.loss_pct) {
+                        if loss.lose(raw_msg_id(&frame.raw)) {
                             counters.impaired_dropped.fetch_add(1, Ordering::Relaxed);
                             continue;
                         }
@@ -657,6 +647,7 @@ async fn writer_task(
 ) {
     let mut seq: u8 = 0;
     let mut delay: VecDeque<(Instant, Vec<u8>)> = VecDeque::new();
+    let mut loss = LossPattern::new(&imp, Direction::Outgoing);
     loop {
         let next_due = delay.front().map(|(t, _)| *t);
         let item = tokio::select! {
@@ -682,7 +673,7 @@ async fn writer_task(
             }
             Outgoing::Raw(b) => b,
         };
-        if lose(imp.loss_pct) {
+        if loss.lose(raw_msg_id(&bytes)) {
             counters.impaired_dropped.fetch_add(1, Ordering::Relaxed);
             continue;
         }

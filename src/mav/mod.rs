@@ -53,6 +53,7 @@
 pub mod ardupilot;
 pub mod command;
 pub mod frame;
+pub mod impair;
 pub mod link;
 pub mod params;
 pub mod px4;
@@ -107,6 +108,15 @@ impl std::str::FromStr for Flavour {
     }
 }
 
+impl std::fmt::Display for Flavour {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(match self {
+            Flavour::Px4 => "PX4",
+            Flavour::ArduPilot => "ArduPilot",
+        })
+    }
+}
+
 /// A flight mode, named across flavours. Each adapter maps these to and from its custom_mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FlightMode {
@@ -154,6 +164,25 @@ impl std::str::FromStr for FlightMode {
             "mission" | "auto" => Self::Mission,
             _ => return Err(format!("unknown mode {s:?}: manual, altitude, position, offboard, hold, land, rtl, mission")),
         })
+    }
+}
+
+/// The mode's name as `--pilot-mode` and the logs write it (`other(N)` with the raw custom_mode).
+impl std::fmt::Display for FlightMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = match self {
+            Self::Manual => "manual",
+            Self::Altitude => "altitude",
+            Self::Position => "position",
+            Self::Offboard => "offboard",
+            Self::Hold => "hold",
+            Self::Takeoff => "takeoff",
+            Self::Land => "land",
+            Self::ReturnToLaunch => "rtl",
+            Self::Mission => "mission",
+            Self::Other(raw) => return f.pad(&format!("other({raw})")),
+        };
+        f.pad(name)
     }
 }
 

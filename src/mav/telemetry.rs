@@ -52,6 +52,20 @@ pub struct Battery {
     pub remaining_pct: Option<f64>,
 }
 
+/// The autopilot's own figure for how well it knows its position: 1-sigma, metres, relative to
+/// its local origin. PX4 sends it in ESTIMATOR_STATUS; any firmware that streams ODOMETRY with a
+/// pose covariance gives it there. ArduPilot's EKF_STATUS_REPORT holds only normalised
+/// innovation ratios, which are not a distance, so it is not read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimateAccuracy {
+    /// Horizontal position, 1-sigma, m.
+    pub horizontal_m: f64,
+    /// Vertical position, 1-sigma, m.
+    pub vertical_m: f64,
+    /// The message it came from.
+    pub source: &'static str,
+}
+
 /// LANDED state (EXTENDED_SYS_STATE).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Landed {
@@ -101,6 +115,8 @@ pub struct VehicleState {
     pub landed: Option<Landed>,
     /// Last battery report.
     pub battery: Option<Stamped<Battery>>,
+    /// Last position-accuracy report of the autopilot's estimator.
+    pub estimate_accuracy: Option<Stamped<EstimateAccuracy>>,
     /// Last autopilot HEARTBEAT.
     pub last_heartbeat: Option<Instant>,
     /// No autopilot heartbeat for longer than the link-lost timeout (3 s by default).
@@ -122,6 +138,7 @@ impl VehicleState {
             attitude: None,
             landed: None,
             battery: None,
+            estimate_accuracy: None,
             last_heartbeat: None,
             link_lost: false,
             last_status_text: None,
@@ -197,6 +214,38 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
                 at,
                 time_boot_ms: None,
             })
+        }
+        MavMessage::ESTIMATOR_STATUS(e) => {
+            let (h, v) = (e.pos_horiz_accuracy as f64, e.pos_vert_accuracy as f64);
+            if !(h.is_finite() && h > 0.0) {
+                return false;
+            }
+            s.estimate_accuracy = Some(Stamped {
+                value: EstimateAccuracy {
+                    horizontal_m: h,
+                    vertical_m: if v.is_finite() { v } else { f64::NAN },
+                    source: "ESTIMATOR_STATUS",
+                },
+                at,
+                time_boot_ms: None,
+            });
+        }
+        MavMessage::ODOMETRY(o) => {
+            // Upper triangle of the 6x6 pose covariance, row-major: xx at 0, yy at 6, zz at 11.
+            let c = &o.pose_covariance;
+            let (xx, yy, zz) = (c[0] as f64, c[6] as f64, c[11] as f64);
+            if !(xx.is_finite() && yy.is_finite() && xx >= 0.0 && yy >= 0.0) {
+                return false;
+            }
+            s.estimate_accuracy = Some(Stamped {
+                value: EstimateAccuracy {
+                    horizontal_m: xx.max(yy).sqrt(),
+                    vertical_m: zz.max(0.0).sqrt(),
+                    source: "ODOMETRY",
+                },
+                at,
+                time_boot_ms: None,
+            });
         }
         MavMessage::STATUSTEXT(t) => {
             s.last_status_text = Some(super::params::id_to_string(&t.text[..]));

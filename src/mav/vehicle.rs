@@ -13,7 +13,7 @@ use super::dialect::{
     HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use super::link::{Link, LinkConfig, LinkError};
-use super::params::{ParamClient, ParamError};
+use super::params::{self, ParamClient, ParamError};
 use super::telemetry::{AutopilotInfo, VehicleState};
 use super::{adapter, arm_command, Autopilot, CommandSpec, Flavour, FlightMode, MavMessage, Step};
 
@@ -28,6 +28,22 @@ pub struct TelemetryRates {
     pub extended_sys_state_hz: f32,
     /// SYS_STATUS, the battery (default 2 Hz).
     pub sys_status_hz: f32,
+    /// ESTIMATOR_STATUS, the estimate's accuracy (default 1 Hz; PX4 only, ArduPilot has none).
+    pub estimator_status_hz: f32,
+}
+
+impl TelemetryRates {
+    /// Request no rate: the autopilot keeps the ones it has (a parameter tool must not change
+    /// the vehicle's telemetry).
+    pub fn unchanged() -> Self {
+        Self {
+            local_position_hz: 0.0,
+            attitude_hz: 0.0,
+            extended_sys_state_hz: 0.0,
+            sys_status_hz: 0.0,
+            estimator_status_hz: 0.0,
+        }
+    }
 }
 
 impl Default for TelemetryRates {
@@ -37,7 +53,25 @@ impl Default for TelemetryRates {
             attitude_hz: 30.0,
             extended_sys_state_hz: 2.0,
             sys_status_hz: 2.0,
+            estimator_status_hz: 1.0,
         }
+    }
+}
+
+/// A parameter that an action set for its own use, and the value to put back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamChange {
+    /// Parameter name.
+    pub name: String,
+    /// Its value before.
+    pub was: f64,
+    /// The value set for the action.
+    pub set_to: f64,
+}
+
+impl std::fmt::Display for ParamChange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} set to {} (was {})", self.name, self.set_to, self.was)
     }
 }
 
@@ -255,11 +289,13 @@ impl Vehicle {
             boot: tokio::time::Instant::now(),
         };
         let r = cfg.rates;
+        let px4 = v.autopilot.flavour() == Flavour::Px4;
         for (id, hz) in [
             (32u32, r.local_position_hz),   // LOCAL_POSITION_NED
             (31, r.attitude_hz),            // ATTITUDE_QUATERNION
             (245, r.extended_sys_state_hz), // EXTENDED_SYS_STATE
             (1, r.sys_status_hz),           // SYS_STATUS
+            (230, if px4 { r.estimator_status_hz } else { 0.0 }), // ESTIMATOR_STATUS
         ] {
             // A refused or lost rate request is not fatal: the autopilot keeps its default rates,
             // and the flight monitors judge telemetry by its age, not by the rate asked for.
@@ -372,16 +408,55 @@ impl Vehicle {
     }
 
     /// Take off to `alt_m` above the ground, through the flavour's steps (armed first).
-    pub async fn takeoff(&self, alt_m: f32) -> Result<(), VehicleError> {
+    ///
+    /// Returns the parameters it changed for the takeoff (PX4: MIS_TAKEOFF_ALT), which the
+    /// caller puts back with [`Vehicle::restore_params`] once the climb is over: the firmware
+    /// reads them when the takeoff starts, and the pilot's own settings must not stay changed.
+    /// If the takeoff command fails, they are put back before the error is returned.
+    pub async fn takeoff(&self, alt_m: f32) -> Result<Vec<ParamChange>, VehicleError> {
+        let mut changed = Vec::new();
         for step in self.autopilot.takeoff_steps(alt_m) {
             match step {
                 Step::SetParam(name, v) => {
-                    self.params().set(&name, v as f64, None).await?;
+                    let client = self.params();
+                    let was = client.read(&name).await?;
+                    if params::same_value(was.value, v as f64) {
+                        continue;
+                    }
+                    let set = client.set(&name, v as f64, Some(was.param_type)).await?;
+                    changed.push(ParamChange {
+                        name,
+                        was: was.value,
+                        set_to: set.value,
+                    });
                 }
-                Step::Command(c) => self.command_long(c).await?,
+                Step::Command(c) => {
+                    if let Err(e) = self.command_long(c).await {
+                        self.restore_params(&changed).await;
+                        return Err(e.into());
+                    }
+                }
             }
         }
-        Ok(())
+        Ok(changed)
+    }
+
+    /// Put back parameters that an action changed; returns each with whether it was restored
+    /// (a failure is logged, and the next ones are still tried).
+    pub async fn restore_params(&self, changed: &[ParamChange]) -> Vec<(ParamChange, bool)> {
+        let client = self.params();
+        let mut out = Vec::with_capacity(changed.len());
+        for c in changed {
+            let ok = match client.set(&c.name, c.was, None).await {
+                Ok(_) => true,
+                Err(e) => {
+                    tracing::error!("could not restore {} to {}: {e}", c.name, c.was);
+                    false
+                }
+            };
+            out.push((c.clone(), ok));
+        }
+        out
     }
 
     /// Wait until the state satisfies `f`, at most `timeout`; returns the state that did.

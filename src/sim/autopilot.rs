@@ -27,6 +27,21 @@ pub const STREAMS: [(u32, f64); 5] = [
     (31, 30.0), // ATTITUDE_QUATERNION
     (30, 10.0), // ATTITUDE
 ];
+/// PX4's own streams beside [`STREAMS`]: ESTIMATOR_STATUS (ArduPilot has no such message).
+const PX4_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
+/// White noise on the reported position, 1-sigma, m (a mocap-grade estimate).
+const POSITION_NOISE_M: f64 = 0.01;
+/// Correlation time of the estimate's wander, s (a GNSS-aided EKF drifts over seconds).
+const WANDER_TAU_S: f64 = 5.0;
+
+/// The streams a flavour sends, with their default rates (Hz).
+fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
+    let own: &[(u32, f64)] = match flavour {
+        Flavour::Px4 => &PX4_STREAMS,
+        Flavour::ArduPilot => &[],
+    };
+    STREAMS.into_iter().chain(own.iter().copied())
+}
 /// Setpoints must keep coming at least this often to count as a stream (PX4: > 2 Hz).
 const STREAM_GAP_S: f64 = 0.5;
 /// PX4 accepts OFFBOARD after setpoints have streamed this long.
@@ -109,6 +124,9 @@ pub struct SimAutopilot {
     next_due: HashMap<u32, f64>,
     next_heartbeat: f64,
     noise: Noise,
+    wander_std_m: f64,
+    /// The estimate's current offset from the truth (a Gauss-Markov process).
+    wander_m: Vector3<f64>,
     events: Arc<Vec<String>>,
     boot_ms_offset: f64,
 }
@@ -138,7 +156,9 @@ impl SimAutopilot {
             Flavour::Px4 => FlightMode::Position,
             Flavour::ArduPilot => FlightMode::Manual,
         };
-        let intervals = STREAMS.iter().map(|&(id, hz)| (id, 1.0 / hz)).collect();
+        let intervals = streams(cfg.flavour)
+            .map(|(id, hz)| (id, 1.0 / hz))
+            .collect();
         Self {
             ap,
             system_id: cfg.system_id,
@@ -167,6 +187,8 @@ impl SimAutopilot {
             next_due: HashMap::new(),
             next_heartbeat: 0.0,
             noise: Noise::new(cfg.seed),
+            wander_std_m: cfg.estimate_wander_m,
+            wander_m: Vector3::zeros(),
             events: Arc::new(Vec::new()),
             boot_ms_offset: 0.0,
         }
@@ -250,7 +272,7 @@ impl SimAutopilot {
         }
         match (self.flavour(), self.mode) {
             (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission) => {
-                Some(format!("PreArm: mode {:?} not armable", self.mode))
+                Some(format!("PreArm: mode {} not armable", self.mode))
             }
             (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(0.0) => {
                 Some("PreArm: offboard without setpoints".into())
@@ -333,7 +355,7 @@ impl SimAutopilot {
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = c.param1 as u32;
-                let Some(&(_, default_hz)) = STREAMS.iter().find(|(i, _)| *i == id) else {
+                let Some((_, default_hz)) = streams(self.flavour()).find(|(i, _)| *i == id) else {
                     return MAV_RESULT_DENIED;
                 };
                 let us = c.param2;
@@ -630,7 +652,7 @@ impl SimAutopilot {
                 },
             }),
             32 => {
-                let p = self.quad.p.coords + self.noise.vec3(0.01);
+                let p = self.quad.p.coords + self.wander_m + self.noise.vec3(POSITION_NOISE_M);
                 let v = self.quad.v + self.noise.vec3(0.02);
                 MavMessage::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
                     time_boot_ms: t,
@@ -655,6 +677,15 @@ impl SimAutopilot {
                     rollspeed: r.x as f32,
                     pitchspeed: r.y as f32,
                     yawspeed: r.z as f32,
+                    ..Default::default()
+                })
+            }
+            230 if self.flavour() == Flavour::Px4 => {
+                let sigma = (POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt() as f32;
+                MavMessage::ESTIMATOR_STATUS(dialect::ESTIMATOR_STATUS_DATA {
+                    time_usec: t as u64 * 1000,
+                    pos_horiz_accuracy: sigma,
+                    pos_vert_accuracy: sigma,
                     ..Default::default()
                 })
             }
@@ -736,9 +767,25 @@ impl SimAutopilot {
         }
     }
 
+    /// The firmware's own reactions, in the order it runs them each cycle.
     fn failsafes(&mut self, out: &mut Vec<MavMessage>) {
+        self.offboard_loss(out);
+        self.guided_timeout(out);
+        self.geofence(out);
+        self.takeoff_progress(out);
+        self.landing_and_auto_disarm(out);
+        // RTL: over home, land.
+        if self.mode == FlightMode::ReturnToLaunch
+            && (self.quad.p - self.home).xy().norm() < 0.3
+            && self.quad.v.norm() < 0.3
+        {
+            self.enter_mode(FlightMode::Land);
+        }
+    }
+
+    /// PX4 offboard loss: no setpoint for COM_OF_LOSS_T, then COM_OBL_RC_ACT.
+    fn offboard_loss(&mut self, out: &mut Vec<MavMessage>) {
         let now = self.now;
-        // PX4 offboard loss: COM_OF_LOSS_T, then COM_OBL_RC_ACT.
         if self.flavour() == Flavour::Px4 && self.mode == FlightMode::Offboard {
             let age = self.setpoint.map_or(f64::INFINITY, |s| now - s.at);
             if age > self.params.get_or("COM_OF_LOSS_T", 1.0) {
@@ -754,11 +801,15 @@ impl SimAutopilot {
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    format!("Failsafe: offboard lost, {next:?}"),
+                    format!("Failsafe: offboard lost, {next}"),
                 );
             }
         }
-        // ArduPilot GUIDED: no target for GUID_TIMEOUT -> stop and hold position (stays GUIDED).
+    }
+
+    /// ArduPilot GUIDED: no target for GUID_TIMEOUT -> stop and hold position (stays GUIDED).
+    fn guided_timeout(&mut self, out: &mut Vec<MavMessage>) {
+        let now = self.now;
         if self.flavour() == Flavour::ArduPilot
             && self.mode == FlightMode::Offboard
             && !self.guided_timed_out
@@ -775,7 +826,10 @@ impl SimAutopilot {
                 }
             }
         }
-        // Geofence.
+    }
+
+    /// The firmware's own geofence (PX4 GF_*, ArduPilot FENCE_*): one event per breach.
+    fn geofence(&mut self, out: &mut Vec<MavMessage>) {
         if self.armed && !self.quad.on_ground {
             let d = self.quad.p - self.home;
             let hor = d.xy().norm();
@@ -830,7 +884,10 @@ impl SimAutopilot {
                 _ => {}
             }
         }
-        // Takeoff done.
+    }
+
+    /// The autopilot's takeoff: done at the target height (PX4 then holds in AUTO.LOITER).
+    fn takeoff_progress(&mut self, out: &mut Vec<MavMessage>) {
         if let Some(z) = self.takeoff_z {
             if (self.quad.p.z - z).abs() < 0.15 && self.armed {
                 self.takeoff_z = None;
@@ -846,7 +903,11 @@ impl SimAutopilot {
                 );
             }
         }
-        // Landing and auto-disarm.
+    }
+
+    /// Auto-disarm after landing, and when armed on the ground without taking off.
+    fn landing_and_auto_disarm(&mut self, out: &mut Vec<MavMessage>) {
+        let now = self.now;
         if self.quad.on_ground && self.armed {
             if !self.took_off && self.takeoff_z.is_none() && self.quad.p.z >= self.home.z - 1e-6 {
                 // Armed on the ground without taking off: PX4 COM_DISARM_PRFLT / ArduPilot DISARM_DELAY.
@@ -883,13 +944,6 @@ impl SimAutopilot {
             self.landed_since = None;
             self.took_off = true;
         }
-        // RTL: over home, land.
-        if self.mode == FlightMode::ReturnToLaunch
-            && (self.quad.p - self.home).xy().norm() < 0.3
-            && self.quad.v.norm() < 0.3
-        {
-            self.enter_mode(FlightMode::Land);
-        }
     }
 
     fn apply_faults(&mut self, out: &mut Vec<MavMessage>) {
@@ -901,7 +955,7 @@ impl SimAutopilot {
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_WARNING,
-                    format!("Pilot took over: {mode:?}"),
+                    format!("Pilot took over: {mode}"),
                 );
             }
         }
@@ -924,6 +978,14 @@ impl SimAutopilot {
         self.now += dt;
         self.apply_faults(&mut out);
         self.failsafes(&mut out);
+        self.physics(dt);
+        self.telemetry_due(&mut out);
+        out
+    }
+
+    /// The vehicle flies `dt` towards the mode's target, with the firmware's speed and tilt
+    /// limits, and the battery drains.
+    fn physics(&mut self, dt: f64) {
         let target = self.target();
         let ext = if self.now < self.external.1 {
             self.external.0
@@ -952,6 +1014,16 @@ impl SimAutopilot {
             // About 20 minutes of hover on a full pack.
             self.battery_pct = (self.battery_pct - dt * 100.0 / 1200.0).max(0.0);
         }
+        if self.wander_std_m > 0.0 {
+            // First-order Gauss-Markov: stationary 1-sigma wander_std_m, correlation WANDER_TAU_S.
+            let a = dt / WANDER_TAU_S;
+            let kick = self.noise.vec3(self.wander_std_m * (2.0 * a).sqrt());
+            self.wander_m = self.wander_m * (1.0 - a) + kick;
+        }
+    }
+
+    /// The heartbeat (1 Hz) and the streams whose interval has come round.
+    fn telemetry_due(&mut self, out: &mut Vec<MavMessage>) {
         // Heartbeat at 1 Hz unless the fault stops it.
         let hb_stopped = self.faults.heartbeat_stop_at.is_some_and(|t| self.now >= t);
         if self.now >= self.next_heartbeat {
@@ -971,7 +1043,6 @@ impl SimAutopilot {
                 }
             }
         }
-        out
     }
 
     fn target_keeps_on_ground(&self, t: &Target) -> bool {

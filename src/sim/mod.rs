@@ -39,7 +39,9 @@
 //!   gains and limits, 20 ms dead time, a 0.1 s attitude lag, drag, ground contact at a ground
 //!   height that is not 0 (as real EKFs report), Gaussian sensor noise on the telemetry only.
 //! - Telemetry: LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 30 Hz by default (up to the 100 Hz
-//!   physics rate on request), ATTITUDE, SYS_STATUS (battery) and EXTENDED_SYS_STATE at 1 Hz.
+//!   physics rate on request), ATTITUDE, SYS_STATUS (battery) and EXTENDED_SYS_STATE at 1 Hz;
+//!   PX4 also ESTIMATOR_STATUS at 1 Hz with the estimate's accuracy
+//!   ([`SimConfig::estimate_wander_m`]: mocap-grade by default, GNSS-grade on request).
 //! - Faults ([`Faults`]): packet loss and added latency each way, a pilot mode switch, a denied
 //!   arm, a heartbeat stop, a battery drop at a given time; at run time through [`SimHandle`] also
 //!   a push (external acceleration, e.g. a gust) for a duration.
@@ -119,6 +121,10 @@ pub struct SimConfig {
     /// Whom a `udpin` sim answers; `None` (default) is the flavour's habit: PX4 keeps the first
     /// peer, ArduPilot follows the last sender.
     pub udp_peer: Option<UdpPeer>,
+    /// How far the position estimate wanders from the truth, 1-sigma, m (default 0: a mocap-grade
+    /// estimate, white noise of 1 cm only). About 0.5 is a GNSS-grade EKF: a slow random walk
+    /// (correlation time 5 s) in the reported position, and PX4's ESTIMATOR_STATUS says so.
+    pub estimate_wander_m: f64,
 }
 
 impl SimConfig {
@@ -138,6 +144,7 @@ impl SimConfig {
             params: Vec::new(),
             seed: 1,
             udp_peer: None,
+            estimate_wander_m: 0.0,
         }
     }
 }

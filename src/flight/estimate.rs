@@ -1,0 +1,171 @@
+//! Before arming: can the autopilot's position estimate meet the script's tracking threshold?
+//!
+//! The tracking monitor compares the setpoint with the *estimated* position, so an estimate that
+//! wanders as much as the threshold aborts a kineme in its first seconds (PX4 on a GNSS-grade
+//! EKF hovers with about 0.5 m of wander, shared/NOTES.md). A kineme flight therefore needs the
+//! estimate's 1-sigma horizontal accuracy to be at most [`SIGMAS_INSIDE`] times smaller than
+//! `tracking_error_max_m`: mocap or VIO fused by the autopilot, as the paper's flights had.
+
+use std::fmt;
+use std::time::Duration;
+
+use crate::flight::script::{FlightScript, StepSpec};
+use crate::mav::telemetry::EstimateAccuracy;
+use crate::mav::vehicle::Vehicle;
+use crate::mav::Flavour;
+
+/// A 2-sigma excursion of the estimate must stay inside the tracking threshold.
+pub const SIGMAS_INSIDE: f64 = 2.0;
+/// How long to wait for the first accuracy report (PX4 sends ESTIMATOR_STATUS at 1 Hz).
+pub const REPORT_WAIT: Duration = Duration::from_millis(2500);
+
+/// The estimate judged against a script's tracking threshold.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EstimateVerdict {
+    /// The estimate is fine enough (or the script flies no kineme).
+    Fits {
+        /// What the autopilot reported.
+        accuracy: EstimateAccuracy,
+        /// The largest 1-sigma accuracy the threshold allows, m.
+        needed_m: f64,
+        /// The script's tracking threshold, m.
+        threshold_m: f64,
+    },
+    /// Too coarse for the kinemes of this script.
+    TooCoarse {
+        /// What the autopilot reported.
+        accuracy: EstimateAccuracy,
+        /// The largest 1-sigma accuracy the threshold allows, m.
+        needed_m: f64,
+        /// The script's tracking threshold, m.
+        threshold_m: f64,
+    },
+    /// The autopilot reports no accuracy in metres (ArduPilot): not checked.
+    NotReported {
+        /// The script's tracking threshold, m.
+        threshold_m: f64,
+    },
+}
+
+/// Judges an accuracy report against a script's threshold; `kinemes` says whether the script
+/// flies any (a script of transits and hovers tolerates a coarse estimate).
+pub fn judge(
+    accuracy: Option<EstimateAccuracy>,
+    threshold_m: f64,
+    kinemes: bool,
+) -> EstimateVerdict {
+    let needed_m = threshold_m / SIGMAS_INSIDE;
+    match accuracy {
+        None => EstimateVerdict::NotReported { threshold_m },
+        Some(accuracy) if kinemes && accuracy.horizontal_m > needed_m => {
+            EstimateVerdict::TooCoarse {
+                accuracy,
+                needed_m,
+                threshold_m,
+            }
+        }
+        Some(accuracy) => EstimateVerdict::Fits {
+            accuracy,
+            needed_m,
+            threshold_m,
+        },
+    }
+}
+
+impl fmt::Display for EstimateVerdict {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let reported = |a: &EstimateAccuracy| {
+            format!(
+                "position estimate 1-sigma {:.3} m horizontal, {:.3} m vertical ({})",
+                a.horizontal_m, a.vertical_m, a.source
+            )
+        };
+        match self {
+            EstimateVerdict::Fits {
+                accuracy,
+                needed_m,
+                threshold_m,
+            } => write!(
+                f,
+                "{}; tracking_error_max_m {threshold_m:.2} m needs <= {needed_m:.3} m: ok",
+                reported(accuracy)
+            ),
+            EstimateVerdict::TooCoarse {
+                accuracy,
+                needed_m,
+                threshold_m,
+            } => write!(
+                f,
+                "{} is {:.3} m coarser than tracking_error_max_m {threshold_m:.2} m allows \
+                 (<= {needed_m:.3} m): a kineme would abort on the estimate's wander; fuse \
+                 mocap or VIO (README: mocap / VIO fusion), or raise the threshold knowingly",
+                reported(accuracy),
+                accuracy.horizontal_m - needed_m
+            ),
+            EstimateVerdict::NotReported { threshold_m } => write!(
+                f,
+                "position estimate accuracy: not reported by the autopilot (ArduPilot gives no \
+                 metres); tracking_error_max_m {threshold_m:.2} m assumes a mocap or VIO estimate"
+            ),
+        }
+    }
+}
+
+/// Judges the autopilot's accuracy report; on PX4, which sends one, waits up to [`REPORT_WAIT`]
+/// for it.
+pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict {
+    let wait = match vehicle.autopilot().flavour() {
+        Flavour::Px4 => REPORT_WAIT,
+        Flavour::ArduPilot => Duration::ZERO,
+    };
+    let report = vehicle
+        .wait_for(wait, |s| s.estimate_accuracy.is_some())
+        .await
+        .and_then(|s| s.estimate_accuracy)
+        .map(|a| a.value);
+    let kinemes = script
+        .steps
+        .iter()
+        .any(|s| matches!(s, StepSpec::Kineme { .. }));
+    judge(report, script.flight.tracking_error_max_m, kinemes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn acc(h: f64) -> EstimateAccuracy {
+        EstimateAccuracy {
+            horizontal_m: h,
+            vertical_m: h,
+            source: "ESTIMATOR_STATUS",
+        }
+    }
+
+    #[test]
+    fn a_gnss_grade_estimate_cannot_fly_kinemes_on_a_half_metre_threshold() {
+        let v = judge(Some(acc(0.5)), 0.5, true);
+        assert!(matches!(v, EstimateVerdict::TooCoarse { .. }), "{v}");
+        let text = v.to_string();
+        assert!(text.contains("0.250 m coarser"), "{text}");
+        assert!(text.contains("<= 0.250 m"), "{text}");
+        // Mocap grade fits; so does GNSS for a script without kinemes.
+        assert!(matches!(
+            judge(Some(acc(0.01)), 0.5, true),
+            EstimateVerdict::Fits { .. }
+        ));
+        assert!(matches!(
+            judge(Some(acc(0.5)), 0.5, false),
+            EstimateVerdict::Fits { .. }
+        ));
+        assert!(matches!(
+            judge(None, 0.5, true),
+            EstimateVerdict::NotReported { .. }
+        ));
+        // The limit itself is allowed.
+        assert!(matches!(
+            judge(Some(acc(0.25)), 0.5, true),
+            EstimateVerdict::Fits { .. }
+        ));
+    }
+}
