@@ -117,8 +117,8 @@ async fn unsupported_and_unknown_modes() {
             "{r:?}"
         );
         assert!(r.unwrap_err().is_refusal());
-        // An ArduCopter mode number the sim does not fly (BRAKE = 17) is refused.
-        let r = v.set_mode(FlightMode::Other(17)).await;
+        // An ArduCopter mode number the sim does not fly (SPORT = 13) is refused.
+        let r = v.set_mode(FlightMode::Other(13)).await;
         assert!(
             matches!(r, Err(VehicleError::Command(CommandError::Failed(_)))),
             "{r:?}"

@@ -9,7 +9,9 @@ use std::sync::Arc;
 use nalgebra::{Point3, Vector3};
 
 use super::dynamics::{Quad, Target, VehicleModel};
+use super::geo::{self, GeoOrigin};
 use super::params::ParamTable;
+use super::version::autopilot_version;
 use super::{Faults, SimConfig, SimTruth};
 use crate::mav::dialect::{
     self, MavAutopilot, MavCmd, MavLandedState, MavModeFlag, MavParamType, MavResult, MavSeverity,
@@ -20,13 +22,18 @@ use crate::mav::telemetry::Landed;
 use crate::mav::{adapter, Autopilot, Flavour, FlightMode, MavMessage};
 
 /// Message ids the sim can stream, with their default rates (Hz).
-pub const STREAMS: [(u32, f64); 5] = [
+pub const STREAMS: [(u32, f64); 8] = [
     (1, 1.0),   // SYS_STATUS
     (245, 1.0), // EXTENDED_SYS_STATE
     (32, 30.0), // LOCAL_POSITION_NED
     (31, 30.0), // ATTITUDE_QUATERNION
     (30, 10.0), // ATTITUDE
+    (33, 5.0),  // GLOBAL_POSITION_INT
+    (24, 1.0),  // GPS_RAW_INT
+    (242, 0.5), // HOME_POSITION
 ];
+/// ArduCopter's BRAKE mode (MAVSDK's `hold()` and `offboard.stop()` ask for it).
+const ARDUCOPTER_BRAKE: u32 = 17;
 /// PX4's own streams beside [`STREAMS`]: ESTIMATOR_STATUS (ArduPilot has no such message).
 const PX4_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
 /// White noise on the reported position, 1-sigma, m (a mocap-grade estimate).
@@ -44,8 +51,6 @@ fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
 }
 /// Setpoints must keep coming at least this often to count as a stream (PX4: > 2 Hz).
 const STREAM_GAP_S: f64 = 0.5;
-/// PX4 accepts OFFBOARD after setpoints have streamed this long.
-const OFFBOARD_PROOF_S: f64 = 1.0;
 
 /// A deterministic Gaussian source (Box-Muller over fastrand).
 #[derive(Debug, Clone)]
@@ -127,6 +132,11 @@ pub struct SimAutopilot {
     wander_std_m: f64,
     /// The estimate's current offset from the truth (a Gauss-Markov process).
     wander_m: Vector3<f64>,
+    geo: GeoOrigin,
+    /// DO_CHANGE_SPEED's horizontal speed for the automatic modes, m/s.
+    auto_speed_m_s: Option<f64>,
+    /// RTL has reached home and descends (the mode stays RTL, as on both firmwares).
+    rtl_descending: bool,
     events: Arc<Vec<String>>,
     boot_ms_offset: f64,
 }
@@ -189,6 +199,9 @@ impl SimAutopilot {
             noise: Noise::new(cfg.seed),
             wander_std_m: cfg.estimate_wander_m,
             wander_m: Vector3::zeros(),
+            geo: cfg.geo_origin,
+            auto_speed_m_s: None,
+            rtl_descending: false,
             events: Arc::new(Vec::new()),
             boot_ms_offset: 0.0,
         }
@@ -213,6 +226,7 @@ impl SimAutopilot {
         self.mode = mode;
         self.hold_point = self.quad.p;
         self.guided_timed_out = false;
+        self.rtl_descending = false;
         if mode == FlightMode::Offboard && previous != mode && self.flavour() == Flavour::ArduPilot
         {
             // GUIDED starts by holding where it is until a target arrives.
@@ -223,6 +237,11 @@ impl SimAutopilot {
         if mode != previous && mode != FlightMode::Takeoff {
             self.takeoff_z = None;
         }
+    }
+
+    fn setpoint_recent(&self) -> bool {
+        let limit = self.params.get_or("COM_OF_LOSS_T", 1.0);
+        self.setpoint.is_some_and(|sp| self.now - sp.at <= limit)
     }
 
     fn setpoint_stream_ok(&self, for_s: f64) -> bool {
@@ -240,7 +259,7 @@ impl SimAutopilot {
             Landed::Takeoff
         } else if self.quad.on_ground {
             Landed::OnGround
-        } else if self.mode == FlightMode::Land {
+        } else if self.mode == FlightMode::Land || self.rtl_descending {
             Landed::Landing
         } else {
             Landed::InAir
@@ -274,6 +293,9 @@ impl SimAutopilot {
             (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission) => {
                 Some(format!("PreArm: mode {} not armable", self.mode))
             }
+            (Flavour::ArduPilot, FlightMode::Other(ARDUCOPTER_BRAKE)) => {
+                Some("PreArm: Mode BRAKE not armable".into())
+            }
             (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(0.0) => {
                 Some("PreArm: offboard without setpoints".into())
             }
@@ -284,6 +306,8 @@ impl SimAutopilot {
         }
     }
 
+    // REQUEST_AUTOPILOT_CAPABILITIES is deprecated, but MAVSDK still sends it as a fallback.
+    #[allow(deprecated)]
     fn handle_command(
         &mut self,
         c: &dialect::COMMAND_LONG_DATA,
@@ -369,15 +393,16 @@ impl SimAutopilot {
                 self.next_due.remove(&id);
                 MAV_RESULT_ACCEPTED
             }
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED => self.change_speed(c.param1, c.param2),
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                out.push(self.version());
+                MAV_RESULT_ACCEPTED
+            }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.param1 as u32;
-                match self.stream_message(id) {
+                match self.requested_message(id) {
                     Some(m) => {
                         out.push(m);
-                        MAV_RESULT_ACCEPTED
-                    }
-                    None if id == 0 => {
-                        out.push(self.heartbeat());
                         MAV_RESULT_ACCEPTED
                     }
                     None => MAV_RESULT_DENIED,
@@ -391,6 +416,75 @@ impl SimAutopilot {
         }
     }
 
+    /// DO_CHANGE_SPEED: type 0 / 1 (air / ground speed) sets the automatic modes' horizontal
+    /// speed; -1 keeps it; other types (climb / descent) are not modelled.
+    fn change_speed(&mut self, speed_type: f32, m_s: f32) -> MavResult {
+        if !(speed_type.round() == 0.0 || speed_type.round() == 1.0) {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        if m_s > 0.0 {
+            self.auto_speed_m_s = Some(m_s as f64);
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// DO_REPOSITION (COMMAND_INT, as MAVSDK's goto_location sends it): fly to a global point.
+    /// PX4 holds there in AUTO.LOITER; ArduPilot flies there in GUIDED (param2 bit 0 asks for the
+    /// mode change).
+    // The *_INT frames are deprecated synonyms that older clients still send.
+    #[allow(deprecated)]
+    fn reposition(&mut self, c: &dialect::COMMAND_INT_DATA) -> MavResult {
+        use dialect::MavFrame::*;
+        if !self.armed || self.quad.on_ground {
+            return self.refusal();
+        }
+        let (lat, lon) = (c.x as f64 / 1e7, c.y as f64 / 1e7);
+        let home_amsl = self.geo.to_global(&self.home).2;
+        let alt_amsl = match c.frame {
+            MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT => c.z as f64,
+            MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
+                home_amsl + c.z as f64
+            }
+            _ => return MavResult::MAV_RESULT_UNSUPPORTED,
+        };
+        let target = self.geo.to_local(lat, lon, alt_amsl);
+        if c.param1 > 0.0 {
+            self.auto_speed_m_s = Some(c.param1 as f64);
+        }
+        match self.flavour() {
+            Flavour::Px4 => self.enter_mode(FlightMode::Hold),
+            Flavour::ArduPilot => {
+                if self.mode != FlightMode::Offboard && (c.param2 as u32) & 1 == 0 {
+                    return self.refusal();
+                }
+                self.enter_mode(FlightMode::Offboard);
+                self.setpoint = None; // the new target replaces the companion's
+            }
+        }
+        self.hold_point = target;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn version(&self) -> MavMessage {
+        autopilot_version(
+            self.flavour(),
+            0x5357_0000_0000_0000 | self.system_id as u64,
+        )
+    }
+
+    /// What MAV_CMD_REQUEST_MESSAGE answers: any stream, the heartbeat, AUTOPILOT_VERSION, and
+    /// ArduPilot's GPS_GLOBAL_ORIGIN once the origin is set.
+    fn requested_message(&mut self, id: u32) -> Option<MavMessage> {
+        match id {
+            0 => Some(self.heartbeat()),
+            148 => Some(self.version()),
+            49 if self.flavour() == Flavour::ArduPilot && self.origin_set => Some(
+                geo::gps_global_origin(&self.geo, self.time_boot_ms() as u64 * 1000),
+            ),
+            _ => self.stream_message(id),
+        }
+    }
+
     /// A mode change by command (preconditions checked).
     fn request_mode(&mut self, mode: FlightMode, out: &mut Vec<MavMessage>) -> MavResult {
         use MavResult::*;
@@ -398,8 +492,12 @@ impl SimAutopilot {
             // PX4 acks an unknown custom mode as accepted and changes nothing (the mode must be
             // confirmed from the heartbeat); ArduPilot refuses it.
             (Flavour::Px4, FlightMode::Other(_)) => return MAV_RESULT_ACCEPTED,
+            // BRAKE stops and holds; like GUIDED it needs a position estimate.
+            (Flavour::ArduPilot, FlightMode::Other(ARDUCOPTER_BRAKE)) if self.origin_set => {}
             (Flavour::ArduPilot, FlightMode::Other(_)) => return self.refusal(),
-            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(OFFBOARD_PROOF_S) => {
+            // PX4's offboard check: the newest setpoint is younger than COM_OF_LOSS_T (one
+            // setpoint is enough, as MAVSDK sends before offboard.start()).
+            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_recent() => {
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -440,8 +538,8 @@ impl SimAutopilot {
             return self.refusal();
         }
         let alt = match self.flavour() {
-            // PX4 param7 is AMSL; the sim's home is at 0 m AMSL, so it equals height above home.
-            Flavour::Px4 if param7.is_finite() => param7 as f64,
+            // PX4 param7 is AMSL: the height above home is what lies above home's altitude.
+            Flavour::Px4 if param7.is_finite() => param7 as f64 - self.geo.to_global(&self.home).2,
             Flavour::Px4 => self.params.get_or("MIS_TAKEOFF_ALT", 2.5),
             Flavour::ArduPilot => {
                 if self.mode != FlightMode::Offboard {
@@ -538,7 +636,22 @@ impl SimAutopilot {
                 out.insert(0, ack(c.command, r, from));
             }
             MavMessage::COMMAND_INT(c) if for_us(c.target_system) => {
-                out.push(ack(c.command, MavResult::MAV_RESULT_UNSUPPORTED, from));
+                let r = match c.command {
+                    MavCmd::MAV_CMD_DO_REPOSITION => self.reposition(c),
+                    MavCmd::MAV_CMD_DO_CHANGE_SPEED => self.change_speed(c.param1, c.param2),
+                    _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                };
+                out.insert(0, ack(c.command, r, from));
+            }
+            // PX4 answers a PING request (target 0/0) addressed back to its sender; ArduPilot
+            // ignores PING.
+            MavMessage::PING(p) if p.target_system == 0 && self.flavour() == Flavour::Px4 => {
+                out.push(MavMessage::PING(dialect::PING_DATA {
+                    time_usec: p.time_usec,
+                    seq: p.seq,
+                    target_system: from.0,
+                    target_component: from.1,
+                }));
             }
             MavMessage::SET_MODE(m) if for_us(m.target_system) => {
                 let mode = self.ap.decode_mode(m.custom_mode);
@@ -549,11 +662,20 @@ impl SimAutopilot {
             }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
                 self.origin_set = true;
+                self.geo = GeoOrigin {
+                    lat_deg: o.latitude as f64 / 1e7,
+                    lon_deg: o.longitude as f64 / 1e7,
+                    alt_amsl_m: o.altitude as f64 / 1000.0,
+                };
                 self.event(
                     &mut out,
                     MavSeverity::MAV_SEVERITY_INFO,
                     "EKF origin set".into(),
                 );
+                // ArduPilot confirms the new origin.
+                if self.flavour() == Flavour::ArduPilot {
+                    out.push(geo::gps_global_origin(&self.geo, o.time_usec));
+                }
             }
             MavMessage::PARAM_REQUEST_READ(r) if for_us(r.target_system) => {
                 let idx = if r.param_index >= 0 {
@@ -628,12 +750,11 @@ impl SimAutopilot {
         Some(match id {
             1 => {
                 let volts = 14.0 + 2.8 * self.battery_pct / 100.0; // 4S LiPo, 3.5 .. 4.2 V/cell
-                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+                let (sensors, health) = self.sensor_bits();
                 MavMessage::SYS_STATUS(dialect::SYS_STATUS_DATA {
                     onboard_control_sensors_present: sensors,
                     onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
+                    onboard_control_sensors_health: health,
                     load: 300,
                     voltage_battery: (volts * 1000.0) as u16,
                     current_battery: if self.armed { 1200 } else { 50 },
@@ -680,6 +801,24 @@ impl SimAutopilot {
                     ..Default::default()
                 })
             }
+            33 if self.has_global_position() => geo::global_position_int(
+                &self.geo,
+                &self.quad.p,
+                &self.quad.v,
+                self.quad.q.euler_angles().2,
+                self.home.z,
+                t,
+            ),
+            24 if self.has_global_position() => geo::gps_raw_int(
+                &self.geo,
+                &self.quad.p,
+                &self.quad.v,
+                (POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt(),
+                t as u64 * 1000,
+            ),
+            242 if self.has_global_position() => {
+                geo::home_position(&self.geo, &self.home, t as u64 * 1000)
+            }
             230 if self.flavour() == Flavour::Px4 => {
                 let sigma = (POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt() as f32;
                 MavMessage::ESTIMATOR_STATUS(dialect::ESTIMATOR_STATUS_DATA {
@@ -704,6 +843,35 @@ impl SimAutopilot {
             }
             _ => return None,
         })
+    }
+
+    /// A geodetic fix exists: always on PX4 (the sim has GNSS), on ArduPilot once the EKF origin
+    /// is set (indoors it waits for SET_GPS_GLOBAL_ORIGIN).
+    fn has_global_position(&self) -> bool {
+        self.flavour() == Flavour::Px4 || self.origin_set
+    }
+
+    /// SYS_STATUS sensor bits: (present = enabled, health). Health carries PREARM_CHECK while
+    /// arming would pass, which MAVSDK reads as `is_armable`; PX4 sets it in health only,
+    /// ArduPilot in all three fields.
+    fn sensor_bits(&self) -> (MavSysStatusSensor, MavSysStatusSensor) {
+        use MavSysStatusSensor as S;
+        let mut present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S::MAV_SYS_STATUS_AHRS
+            | S::MAV_SYS_STATUS_SENSOR_BATTERY;
+        if self.has_global_position() {
+            present |= S::MAV_SYS_STATUS_SENSOR_GPS;
+        }
+        let armable = self.armed || self.pre_arm_failure().is_none();
+        if self.flavour() == Flavour::ArduPilot {
+            present |= S::MAV_SYS_STATUS_PREARM_CHECK;
+        }
+        let mut health = present;
+        health.set(S::MAV_SYS_STATUS_PREARM_CHECK, armable);
+        (present, health)
     }
 
     /// The target of the current mode.
@@ -740,21 +908,21 @@ impl SimAutopilot {
                 ));
                 t
             }
-            FlightMode::Land => {
-                let speed = match self.flavour() {
-                    Flavour::Px4 => self.params.get_or("MPC_LAND_SPEED", 0.7),
-                    Flavour::ArduPilot => self.params.get_or("LAND_SPEED", 50.0) / 100.0,
-                };
-                Target {
-                    position: Some(Point3::new(
-                        self.hold_point.x,
-                        self.hold_point.y,
-                        self.quad.p.z,
-                    )),
-                    vz_override: Some(speed),
-                    ..Default::default()
-                }
-            }
+            FlightMode::Land => Target {
+                position: Some(Point3::new(
+                    self.hold_point.x,
+                    self.hold_point.y,
+                    self.quad.p.z,
+                )),
+                vz_override: Some(self.land_speed()),
+                ..Default::default()
+            },
+            // Over home the descent stays in RTL (both firmwares land inside the mode).
+            FlightMode::ReturnToLaunch if self.rtl_descending => Target {
+                position: Some(Point3::new(self.home.x, self.home.y, self.quad.p.z)),
+                vz_override: Some(self.land_speed()),
+                ..Default::default()
+            },
             FlightMode::ReturnToLaunch => Target {
                 position: Some(Point3::new(
                     self.home.x,
@@ -767,6 +935,13 @@ impl SimAutopilot {
         }
     }
 
+    fn land_speed(&self) -> f64 {
+        match self.flavour() {
+            Flavour::Px4 => self.params.get_or("MPC_LAND_SPEED", 0.7),
+            Flavour::ArduPilot => self.params.get_or("LAND_SPEED", 50.0) / 100.0,
+        }
+    }
+
     /// The firmware's own reactions, in the order it runs them each cycle.
     fn failsafes(&mut self, out: &mut Vec<MavMessage>) {
         self.offboard_loss(out);
@@ -774,12 +949,13 @@ impl SimAutopilot {
         self.geofence(out);
         self.takeoff_progress(out);
         self.landing_and_auto_disarm(out);
-        // RTL: over home, land.
+        // RTL: over home, descend (still in RTL).
         if self.mode == FlightMode::ReturnToLaunch
+            && !self.rtl_descending
             && (self.quad.p - self.home).xy().norm() < 0.3
             && self.quad.v.norm() < 0.3
         {
-            self.enter_mode(FlightMode::Land);
+            self.rtl_descending = true;
         }
     }
 
@@ -1002,6 +1178,13 @@ impl SimAutopilot {
         } else {
             model.tilt_max_rad = (self.params.get_or("ANGLE_MAX", 3000.0) / 100.0).to_radians();
         }
+        // DO_CHANGE_SPEED applies to the automatic modes, not to the companion's setpoints.
+        if let Some(v) = self
+            .auto_speed_m_s
+            .filter(|_| self.mode != FlightMode::Offboard)
+        {
+            model.vel_hor_max = model.vel_hor_max.min(v);
+        }
         let thrust = self.armed && !(self.quad.on_ground && self.target_keeps_on_ground(&target));
         self.quad.step(
             &model,
@@ -1081,5 +1264,243 @@ impl SimAutopilot {
     /// Parameter type by name (for the handle's direct set).
     pub fn param_type(&self, name: &str) -> Option<MavParamType> {
         self.params.find(name).map(|(_, p)| p.param_type)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The firmware behaviours that third-party clients (MAVSDK, QGroundControl) rely on, driven
+    //! in-process: no sockets, the sim clock stepped by hand.
+    use super::*;
+
+    const GCS: (u8, u8) = (245, 190);
+
+    fn sim(flavour: Flavour) -> SimAutopilot {
+        SimAutopilot::new(&SimConfig::new(flavour))
+    }
+
+    fn run(ap: &mut SimAutopilot, seconds: f64) -> Vec<MavMessage> {
+        (0..(seconds * 100.0).round() as usize)
+            .flat_map(|_| ap.tick(0.01))
+            .collect()
+    }
+
+    fn command(
+        ap: &mut SimAutopilot,
+        command: MavCmd,
+        p: [f32; 7],
+    ) -> (MavResult, Vec<MavMessage>) {
+        let c = dialect::COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        };
+        let mut out = ap.handle(GCS, &MavMessage::COMMAND_LONG(c));
+        let MavMessage::COMMAND_ACK(a) = out.remove(0) else {
+            panic!("the ack comes first")
+        };
+        (a.result, out)
+    }
+
+    fn setpoint(ap: &mut SimAutopilot, x: f32, y: f32, z: f32) {
+        ap.handle(
+            GCS,
+            &MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                dialect::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    x,
+                    y,
+                    z,
+                    coordinate_frame: dialect::MavFrame::MAV_FRAME_LOCAL_NED,
+                    type_mask: dialect::PositionTargetTypemask::from_bits_truncate(0x0DF8),
+                    target_system: 1,
+                    target_component: 1,
+                    ..Default::default()
+                },
+            ),
+        );
+    }
+
+    fn airborne(flavour: Flavour) -> SimAutopilot {
+        let mut ap = sim(flavour);
+        if flavour == Flavour::ArduPilot {
+            ap.enter_mode(FlightMode::Offboard);
+        }
+        assert_eq!(
+            command(
+                &mut ap,
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.]
+            )
+            .0,
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let nan = f32::NAN;
+        let p7 = if flavour == Flavour::Px4 { nan } else { 2.5 };
+        assert_eq!(
+            command(
+                &mut ap,
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0., 0., 0., nan, nan, nan, p7]
+            )
+            .0,
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        run(&mut ap, 6.0);
+        assert!(!ap.quad.on_ground && ap.takeoff_z.is_none(), "took off");
+        ap
+    }
+
+    #[test]
+    fn px4_accepts_offboard_after_one_recent_setpoint_and_refuses_a_stale_one() {
+        let mut ap = airborne(Flavour::Px4);
+        let p = ap.quad.p;
+        setpoint(&mut ap, p.x as f32, p.y as f32, p.z as f32);
+        run(&mut ap, 1.5); // older than COM_OF_LOSS_T (1 s)
+        let offboard = [1.0, 6.0, 0., 0., 0., 0., 0.];
+        let (r, _) = command(&mut ap, MavCmd::MAV_CMD_DO_SET_MODE, offboard);
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        setpoint(&mut ap, p.x as f32, p.y as f32, p.z as f32);
+        let (r, _) = command(&mut ap, MavCmd::MAV_CMD_DO_SET_MODE, offboard);
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(ap.mode, FlightMode::Offboard);
+    }
+
+    #[test]
+    fn version_home_and_global_position_answer_requests_on_both_flavours() {
+        for (flavour, major) in [(Flavour::Px4, 1), (Flavour::ArduPilot, 4)] {
+            let mut ap = sim(flavour);
+            let (r, out) = command(
+                &mut ap,
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [148., 0., 0., 0., 0., 0., 0.],
+            );
+            assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+            let Some(MavMessage::AUTOPILOT_VERSION(v)) = out.first() else {
+                panic!("{out:?}")
+            };
+            assert_eq!(v.flight_sw_version >> 24, major);
+            let (r, out) = command(
+                &mut ap,
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [242., 0., 0., 0., 0., 0., 0.],
+            );
+            assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+            let Some(MavMessage::HOME_POSITION(h)) = out.first() else {
+                panic!("{out:?}")
+            };
+            // Home is on the ground, 0.2 m below the local origin at 488 m AMSL.
+            assert_eq!(h.altitude, 487_800);
+            assert_eq!(h.latitude, 473_977_420);
+            let streamed = run(&mut ap, 1.0);
+            let sys = streamed.iter().find_map(|m| match m {
+                MavMessage::SYS_STATUS(s) => Some(s.clone()),
+                _ => None,
+            });
+            let sys = sys.expect("SYS_STATUS at 1 Hz");
+            let gps = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS;
+            assert!(sys
+                .onboard_control_sensors_health
+                .contains(gps | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
+            assert!(streamed
+                .iter()
+                .any(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_))));
+        }
+    }
+
+    #[test]
+    fn a_denied_arm_clears_the_armable_bit() {
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.faults.deny_arm = true;
+        let ap = SimAutopilot::new(&cfg);
+        let (_, health) = ap.sensor_bits();
+        assert!(!health.contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
+    }
+
+    #[test]
+    fn rtl_descends_inside_rtl_on_both_flavours() {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let mut ap = airborne(flavour);
+            let (r, _) = command(&mut ap, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.; 7]);
+            assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+            run(&mut ap, 2.0);
+            assert_eq!(
+                (ap.mode, ap.landed()),
+                (FlightMode::ReturnToLaunch, Landed::Landing)
+            );
+            run(&mut ap, 10.0);
+            assert!(
+                ap.quad.on_ground && !ap.armed,
+                "{flavour:?}: landed and disarmed"
+            );
+        }
+    }
+
+    #[test]
+    fn arducopter_brake_holds_but_is_not_armable_and_the_origin_is_confirmed() {
+        let mut ap = sim(Flavour::ArduPilot);
+        let brake = [1.0, ARDUCOPTER_BRAKE as f32, 0., 0., 0., 0., 0.];
+        assert_eq!(
+            command(&mut ap, MavCmd::MAV_CMD_DO_SET_MODE, brake).0,
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let (r, _) = command(
+            &mut ap,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_FAILED);
+        #[allow(deprecated)]
+        let out = ap.handle(
+            GCS,
+            &MavMessage::SET_GPS_GLOBAL_ORIGIN(dialect::SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: 515_000_000,
+                longitude: -1_000_000,
+                altitude: 30_000,
+                target_system: 1,
+                time_usec: 7,
+            }),
+        );
+        assert!(out
+            .iter()
+            .any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(o) if o.latitude == 515_000_000)));
+    }
+
+    #[test]
+    fn reposition_flies_to_a_global_point() {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let mut ap = airborne(flavour);
+            let (lat, lon, _) = ap.geo.to_global(&Point3::new(4.0, -2.0, 0.0));
+            let home_amsl = ap.geo.to_global(&ap.home).2;
+            let c = dialect::COMMAND_INT_DATA {
+                param2: 1.0, // change mode
+                x: (lat * 1e7).round() as i32,
+                y: (lon * 1e7).round() as i32,
+                z: (home_amsl + 3.0) as f32,
+                command: MavCmd::MAV_CMD_DO_REPOSITION,
+                frame: dialect::MavFrame::MAV_FRAME_GLOBAL,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            };
+            let out = ap.handle(GCS, &MavMessage::COMMAND_INT(c));
+            assert!(
+                matches!(&out[0], MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+            );
+            run(&mut ap, 8.0);
+            let want = Point3::new(4.0, -2.0, ap.home.z - 3.0);
+            assert!(
+                (ap.quad.p - want).norm() < 0.2,
+                "{flavour:?}: {}",
+                ap.quad.p
+            );
+        }
     }
 }

@@ -18,11 +18,14 @@
 //!   `mav::ardupilot`, so PX4 OFFBOARD is main mode 6 in bits 16-23 and ArduCopter GUIDED is 4),
 //!   `MAV_TYPE_QUADROTOR`, armed flag in base_mode.
 //! - COMMAND_LONG with COMMAND_ACK: arm/disarm with pre-arm checks (battery, mode, the deny-arm
-//!   fault; disarm refused in the air unless forced), DO_SET_MODE (OFFBOARD refused unless
-//!   setpoints have streamed >= 1 s; GUIDED refused until the EKF origin is set when configured so),
-//!   NAV_TAKEOFF (PX4: MIS_TAKEOFF_ALT or param7, then AUTO.LOITER; ArduPilot: only in GUIDED,
-//!   param7 above home), NAV_LAND, NAV_RETURN_TO_LAUNCH, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE;
-//!   anything else is UNSUPPORTED. Refusals come with a STATUSTEXT and the firmware's result code:
+//!   fault; disarm refused in the air unless forced), DO_SET_MODE (PX4 OFFBOARD refused unless the
+//!   newest setpoint is younger than COM_OF_LOSS_T, PX4's offboard check, so one setpoint is
+//!   enough; GUIDED and ArduCopter BRAKE refused until the EKF origin is set when configured so),
+//!   NAV_TAKEOFF (PX4: MIS_TAKEOFF_ALT or param7 AMSL, then AUTO.LOITER; ArduPilot: only in
+//!   GUIDED, param7 above home), NAV_LAND, NAV_RETURN_TO_LAUNCH (both firmwares descend inside
+//!   RTL), DO_CHANGE_SPEED, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE (any stream, AUTOPILOT_VERSION,
+//!   ArduPilot's GPS_GLOBAL_ORIGIN), REQUEST_AUTOPILOT_CAPABILITIES; COMMAND_INT DO_REPOSITION
+//!   (MAVSDK's goto) and DO_CHANGE_SPEED; anything else is UNSUPPORTED. PX4 answers PING. Refusals come with a STATUSTEXT and the firmware's result code:
 //!   PX4 TEMPORARILY_REJECTED, ArduPilot FAILED. PX4 acks an unknown custom mode as ACCEPTED and
 //!   changes nothing, and takes a NAV_TAKEOFF while disarmed (it climbs once armed), as the real
 //!   Commander does.
@@ -39,7 +42,10 @@
 //!   gains and limits, 20 ms dead time, a 0.1 s attitude lag, drag, ground contact at a ground
 //!   height that is not 0 (as real EKFs report), Gaussian sensor noise on the telemetry only.
 //! - Telemetry: LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 30 Hz by default (up to the 100 Hz
-//!   physics rate on request), ATTITUDE, SYS_STATUS (battery) and EXTENDED_SYS_STATE at 1 Hz;
+//!   physics rate on request), ATTITUDE, SYS_STATUS (battery; sensor bits with PREARM_CHECK in
+//!   health while arming would pass) and EXTENDED_SYS_STATE at 1 Hz; GLOBAL_POSITION_INT (5 Hz),
+//!   GPS_RAW_INT (1 Hz) and HOME_POSITION (0.5 Hz) around a geodetic origin
+//!   ([`SimConfig::geo_origin`], [`geo`]; ArduPilot only once its EKF origin is set);
 //!   PX4 also ESTIMATOR_STATUS at 1 Hz with the estimate's accuracy
 //!   ([`SimConfig::estimate_wander_m`]: mocap-grade by default, GNSS-grade on request).
 //! - Faults ([`Faults`]): packet loss and added latency each way, a pilot mode switch, a denied
@@ -49,15 +55,18 @@
 //!
 //! # What it does not model
 //! Attitude and rate control loops, motor saturation and thrust curves, wind fields beyond the
-//! push, the EKF (no drift, no resets, no innovation checks), GPS and global position, RC input and
-//! RC-loss failsafes, GCS-loss and low-battery failsafes, missions, the parameters outside its small
-//! table, MAVLink routing to other components, COMMAND_INT, BODY_NED / offset frames, yaw-rate
+//! push, the EKF (no resets, no innovation checks; the estimate's wander is only in what it
+//! reports), GPS outages, RC input and RC-loss failsafes, GCS-loss and low-battery failsafes,
+//! missions, the parameters outside its small table, MAVLink routing to other components,
+//! COMMAND_INT beyond DO_REPOSITION and DO_CHANGE_SPEED, BODY_NED / offset frames, yaw-rate
 //! setpoints, and exact firmware timing of acks and STATUSTEXT wording.
 
 pub mod autopilot;
 pub mod dynamics;
+pub mod geo;
 pub mod observer;
 pub mod params;
+pub mod version;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -125,6 +134,8 @@ pub struct SimConfig {
     /// estimate, white noise of 1 cm only). About 0.5 is a GNSS-grade EKF: a slow random walk
     /// (correlation time 5 s) in the reported position, and PX4's ESTIMATOR_STATUS says so.
     pub estimate_wander_m: f64,
+    /// The geodetic point of the local origin (default PX4 SITL's home, 488 m AMSL).
+    pub geo_origin: geo::GeoOrigin,
 }
 
 impl SimConfig {
@@ -145,6 +156,7 @@ impl SimConfig {
             seed: 1,
             udp_peer: None,
             estimate_wander_m: 0.0,
+            geo_origin: geo::GeoOrigin::default(),
         }
     }
 }
