@@ -98,7 +98,7 @@ impl fmt::Display for EstimateVerdict {
                 f,
                 "{} is {:.3} m coarser than tracking_error_max_m {threshold_m:.2} m allows \
                  (<= {needed_m:.3} m): a kineme would abort on the estimate's wander; fuse \
-                 mocap or VIO (README: mocap / VIO fusion), or raise the threshold knowingly",
+                 mocap or VIO (README: \"Tracking threshold and the estimator\"), or raise the threshold knowingly",
                 reported(accuracy),
                 accuracy.horizontal_m - needed_m
             ),

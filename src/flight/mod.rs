@@ -2,11 +2,11 @@
 //! monitors, wired together by [`fly`].
 //!
 //! The order of a flight, and why:
-//! 1. Plan every segment from the vehicle's real start point and refuse before arming if any
-//!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors.
-//! 2. Check the autopilot's parameters against the firmware file (refuse or warn by policy), and
-//!    its position estimate against the tracking threshold ([`estimate`]): a kineme flight on an
-//!    estimate that wanders as much as the threshold is refused.
+//! 1. Judge the autopilot's position estimate against the tracking threshold ([`estimate`]): a
+//!    kineme flight on an estimate that wanders as much as the threshold is refused.
+//! 2. Plan every segment from the vehicle's real start point and refuse before arming if any
+//!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors. Then check
+//!    the autopilot's parameters against the firmware file (refuse or warn by policy).
 //! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
 //! 4. Stream hold setpoints for 2 s, then request OFFBOARD / GUIDED and confirm it from the
 //!    heartbeat (PX4 refuses offboard without a setpoint stream); one retry after 2 s more.
@@ -402,9 +402,10 @@ pub async fn fly(
     opts: FlyOptions,
 ) -> Result<FlightSummary, FlightError> {
     let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
+    // The estimate first: a coarse one also misplaces the start point the route is planned from.
+    let estimate = check_estimate(&vehicle, script, &opts).await?;
     let route = plan_checked(script, ground, limits, fence)?;
     check_params(&vehicle, script.flight.params).await?;
-    let estimate = check_estimate(&vehicle, script, &opts).await?;
     let (hover_point, params_restored) =
         start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
     let mut streamer = spawn_streamer(&vehicle, script, limits, fence, &opts, hover_point);

@@ -71,7 +71,12 @@ pub struct ParamChange {
 
 impl std::fmt::Display for ParamChange {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} set to {} (was {})", self.name, self.set_to, self.was)
+        // Parameters travel as f32: print them as the autopilot holds them (1.2, not 1.2000000476).
+        write!(
+            f,
+            "{} set to {} (was {})",
+            self.name, self.set_to as f32, self.was as f32
+        )
     }
 }
 
