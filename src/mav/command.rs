@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use super::dialect::{MavCmd, MavResult, COMMAND_LONG_DATA};
+use super::dialect::{MavCmd, MavResult};
 use super::link::{Link, LinkError};
 use super::{CommandSpec, MavMessage};
 
@@ -94,24 +94,11 @@ pub async fn command_long(
     cfg: &CommandConfig,
 ) -> Result<(), CommandError> {
     let mut sub = link.subscribe(); // before sending, so the ack cannot slip past
-    let p = spec.params;
     let mut in_progress = Duration::ZERO;
     let mut attempt = 0u32;
     while attempt < cfg.attempts.max(1) {
-        link.send(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command: spec.command,
-            target_system: target.0,
-            target_component: target.1,
-            confirmation: attempt.min(255) as u8,
-        }))
-        .await?;
+        link.send(spec.command_long(target, attempt.min(255) as u8))
+            .await?;
         attempt += 1;
         loop {
             let got = sub

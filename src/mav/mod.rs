@@ -200,6 +200,24 @@ impl CommandSpec {
     pub fn new(command: MavCmd, params: [f32; 7]) -> Self {
         Self { command, params }
     }
+
+    /// The COMMAND_LONG that sends it to (system, component); `confirmation` counts retries.
+    pub fn command_long(&self, target: (u8, u8), confirmation: u8) -> MavMessage {
+        let p = self.params;
+        MavMessage::COMMAND_LONG(dialect::COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command: self.command,
+            target_system: target.0,
+            target_component: target.1,
+            confirmation,
+        })
+    }
 }
 
 /// One step of a multi-step action (such as takeoff).

@@ -1290,20 +1290,8 @@ mod tests {
         command: MavCmd,
         p: [f32; 7],
     ) -> (MavResult, Vec<MavMessage>) {
-        let c = dialect::COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        };
-        let mut out = ap.handle(GCS, &MavMessage::COMMAND_LONG(c));
+        let c = crate::mav::CommandSpec::new(command, p).command_long((1, 1), 0);
+        let mut out = ap.handle(GCS, &c);
         let MavMessage::COMMAND_ACK(a) = out.remove(0) else {
             panic!("the ack comes first")
         };
