@@ -6,6 +6,11 @@ seed `seed_base + cursor` from the dataset TOML, by the Rust binary:
 
     SWARMSIGN dataset --config WORK/epoch-C.toml --out WORK/epoch-C --quiet
 
+A mix of configs (`online_config` a comma list, `online_shares` their shares of the samples)
+generates every part each epoch, part j of n with seed `seed_base + n * cursor + j`, and trains on
+them concatenated. The parts must see positions in the same box (walk bounds, kineme centres and
+sizes, window): the model's position scaling is set once, from the first part.
+
 `swarmsign dataset` has no flags for the seed or the sample count, so WORK/epoch-C.toml is a copy of
 the TOML with `[dataset] seed` and `samples` replaced. The set is loaded into memory and its folder
 deleted at once; while an epoch trains, the next one is generated (one set on disk at a time).
@@ -17,7 +22,10 @@ import re
 import shutil
 import subprocess
 import tomllib
+from dataclasses import fields
 from pathlib import Path
+
+import numpy as np
 
 from paths import REPO
 from swarmsign_data import Dataset, load_dataset
@@ -55,45 +63,89 @@ def command(binary: Path, config: Path, out: Path) -> list[str]:
     return [str(binary), "dataset", "--config", str(config), "--out", str(out), "--quiet"]
 
 
+def split_samples(samples: int, shares: list[float]) -> list[int]:
+    """`samples` split by `shares` (rounded; the last part takes the remainder)."""
+    total = sum(shares)
+    counts = [int(round(samples * w / total)) for w in shares[:-1]]
+    return counts + [samples - sum(counts)]
+
+
+def position_frame(config: dict) -> dict:
+    """What fixes a set's position scaling: the window, the walk box, the kineme centres and sizes
+    (the dataset TOML as parsed, keys absent taking the generator's defaults alike)."""
+    walk, kin, smp = config.get("walk", {}), config.get("kineme", {}), config.get("sampling", {})
+    return {"walk": {k: walk.get(k) for k in ("bounds_x_m", "bounds_y_m", "bounds_z_m")},
+            "kineme": {k: kin.get(k) for k in ("centre_x_m", "centre_y_m", "centre_z_m", "size_m")},
+            "sampling": {k: smp.get(k) for k in ("rate_hz", "window_s")}}
+
+
+def concatenate(parts: list[Dataset]) -> Dataset:
+    """The parts' samples one after the other (training shuffles them); the first part's metadata."""
+    if len(parts) == 1:
+        return parts[0]
+    if len({p.window for p in parts}) > 1:
+        raise ValueError(f"online parts with different windows: {[p.window for p in parts]}")
+    columns = [f.name for f in fields(Dataset) if f.name != "metadata"]
+    return Dataset(**{c: np.concatenate([getattr(p, c) for p in parts]) for c in columns},
+                   metadata=parts[0].metadata)
+
+
 class OnlineData:
     """Generates, loads and deletes one training set per epoch under `work`, one epoch ahead."""
 
-    def __init__(self, config: str | Path, samples: int, seed_base: int, binary: str | Path, work: Path):
+    def __init__(self, config: str | Path, samples: int, seed_base: int, binary: str | Path, work: Path,
+                 shares: tuple[float, ...] = ()):
         if samples <= 0:
             raise ValueError("online data needs online_samples > 0 (samples per epoch)")
-        self.template = Path(config).read_text()
-        self.samples, self.seed_base = samples, seed_base
+        paths = [Path(p.strip()) for p in str(config).split(",") if p.strip()]
+        shares = [float(w) for w in shares] or [1.0] * len(paths)
+        if len(shares) != len(paths) or min(shares) <= 0:
+            raise ValueError(f"online_shares needs one positive share per online_config part: "
+                             f"{len(paths)} parts, shares {shares}")
+        self.templates = [p.read_text() for p in paths]
+        frames = [position_frame(tomllib.loads(t)) for t in self.templates]
+        if any(f != frames[0] for f in frames):
+            raise ValueError(f"online parts must share the position box (walk bounds, kineme centres and "
+                             f"sizes, window): {frames}")
+        self.counts = split_samples(samples, shares)
+        if min(self.counts) <= 0:
+            raise ValueError(f"online_samples {samples} leaves a part empty: {self.counts}")
+        self.seed_base = seed_base
         self.binary = Path(binary) if str(binary) else default_binary()
         self.work = work
         shutil.rmtree(work, ignore_errors=True)  # a stopped run's half-written prefetch
         work.mkdir(parents=True)
-        self.pending: tuple[int, subprocess.Popen] | None = None
+        self.pending: tuple[int, list[subprocess.Popen]] | None = None
 
-    def seed(self, cursor: int) -> int:
-        return self.seed_base + cursor
+    def seed(self, cursor: int, part: int = 0) -> int:
+        return self.seed_base + len(self.templates) * cursor + part
 
-    def _files(self, cursor: int) -> tuple[Path, Path, Path]:
-        stem = self.work / f"epoch-{cursor}"
+    def _files(self, cursor: int, part: int) -> tuple[Path, Path, Path]:
+        stem = self.work / (f"epoch-{cursor}" if len(self.templates) == 1 else f"epoch-{cursor}-part-{part}")
         return stem.with_suffix(".toml"), stem, stem.with_suffix(".log")
 
     def _start(self, cursor: int) -> None:
-        toml, out, log = self._files(cursor)
-        toml.write_text(with_seed_and_samples(self.template, self.seed(cursor), self.samples))
-        with log.open("w") as f:  # a file, not a pipe: nobody reads the output while training runs
-            proc = subprocess.Popen(command(self.binary, toml, out), stdout=f, stderr=subprocess.STDOUT)
-        self.pending = (cursor, proc)
+        procs = []
+        for j, (template, count) in enumerate(zip(self.templates, self.counts)):
+            toml, out, log = self._files(cursor, j)
+            toml.write_text(with_seed_and_samples(template, self.seed(cursor, j), count))
+            with log.open("w") as f:  # a file, not a pipe: nobody reads the output while training runs
+                procs.append(subprocess.Popen(command(self.binary, toml, out), stdout=f, stderr=subprocess.STDOUT))
+        self.pending = (cursor, procs)
 
     def _discard(self, cursor: int) -> None:
-        toml, out, log = self._files(cursor)
-        shutil.rmtree(out, ignore_errors=True)
-        toml.unlink(missing_ok=True)
-        log.unlink(missing_ok=True)
+        for j in range(len(self.templates)):
+            toml, out, log = self._files(cursor, j)
+            shutil.rmtree(out, ignore_errors=True)
+            toml.unlink(missing_ok=True)
+            log.unlink(missing_ok=True)
 
     def _cancel(self) -> None:
         if self.pending:
-            cursor, proc = self.pending
-            proc.kill()
-            proc.wait()
+            cursor, procs = self.pending
+            for proc in procs:
+                proc.kill()
+                proc.wait()
             self._discard(cursor)
             self.pending = None
 
@@ -102,17 +154,21 @@ class OnlineData:
         if self.pending is None or self.pending[0] != cursor:
             self._cancel()
             self._start(cursor)
-        _, proc = self.pending
-        code = proc.wait()
+        _, procs = self.pending
+        codes = [proc.wait() for proc in procs]
         self.pending = None
-        _, out, log = self._files(cursor)
-        if code:
-            raise RuntimeError(f"online data generation failed (exit {code}): {log.read_text()[-2000:]}")
-        ds = load_dataset(out)  # reads the arrays into memory, so the folder can go
+        parts = []
+        for j, code in enumerate(codes):
+            _, out, log = self._files(cursor, j)
+            if code:
+                failure = f"online data generation failed (exit {code}): {log.read_text()[-2000:]}"
+                self._discard(cursor)
+                raise RuntimeError(failure)
+            parts.append(load_dataset(out))  # reads the arrays into memory, so the folder can go
         self._discard(cursor)
         if prefetch:
             self._start(cursor + 1)
-        return ds
+        return concatenate(parts)
 
     def close(self) -> None:
         """Stops a generation still running and removes the work folder."""

@@ -30,6 +30,8 @@ def repo_config(cfg: dict, cwd: str | Path | None = None) -> dict:
         v = out.get(k)
         if isinstance(v, (list, tuple)):
             out[k] = [repo_path(x, cwd) for x in v]
+        elif k == "online_config" and "," in str(v):  # a mix: a comma list of TOMLs
+            out[k] = ",".join(repo_path(x.strip(), cwd) for x in str(v).split(","))
         elif isinstance(v, (str, Path)):
             out[k] = repo_path(v, cwd)
     return out

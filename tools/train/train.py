@@ -53,7 +53,9 @@ DEFAULTS = dict(
     # dataset TOML online_config with seed online_seed_base + epoch index; '' = train on train_dir.
     # Needs val_dir (validation stays a fixed folder). swarmsign_bin '' = target/release/swarmsign if
     # built, else target/debug/swarmsign. The base stays clear of the committed configs' seeds.
-    online_config="", online_samples=30000, online_seed_base=1_000_000, swarmsign_bin="",
+    # A mix: online_config a comma list of TOMLs, online_shares their shares of online_samples
+    # (() = equal), every part fresh each epoch (online.py).
+    online_config="", online_samples=30000, online_seed_base=1_000_000, swarmsign_bin="", online_shares=(),
     # model (model.DecoderConfig)
     features=("pos", "relpos", "orient"), k=4, d_model=64, n_head=4, n_layer=3, d_ff=256, d_head=64,
     dropout=0.1, scale_embed=False,
@@ -69,6 +71,9 @@ DEFAULTS = dict(
     warmup_steps=200,                                           # cosine only: optimiser steps of linear warm-up
     batch_size=128, learning_rate=1e-3, weight_decay=0.0, grad_clip=1.0,  # learning_rate: cosine's peak
     max_epochs=30, max_minutes=0.0,                             # 0 = no wall-time cap
+    # this process's share of a campaign (min, 0 = none): no epoch starts that would end past it, at
+    # the last epoch's pace; unlike max_minutes it leaves the schedule alone (a resumed cosine keeps its end)
+    session_minutes=0.0,
     lr_factor=0.5, lr_patience=2, min_lr=1e-5, early_stop_patience=6,
     eval_batch_size=512,
     # system
@@ -245,12 +250,15 @@ def check_resumable(ckpt: dict, cfg: dict) -> None:
             raise ValueError(f"cannot resume a run trained with {key}={was!r} as {key}={cfg[key]!r}")
 
 
-def stop_reason(state: dict, cfg: dict) -> str:
-    """Why training ends after this epoch ('' = it goes on)."""
+def stop_reason(state: dict, cfg: dict, session_s: float = 0.0, epoch_s: float = 0.0) -> str:
+    """Why training ends after this epoch ('' = it goes on). `session_s`: seconds this process has
+    run; `epoch_s`: how long the last epoch took."""
     if state["bad_epochs"] >= cfg["early_stop_patience"]:
         return f"early stop, no better score for {state['bad_epochs']} epochs"
     if cfg["max_minutes"] and state["wall_s"] >= 60 * cfg["max_minutes"]:
         return f"wall-time cap of {cfg['max_minutes']} min reached"
+    if cfg["session_minutes"] and session_s + epoch_s > 60 * cfg["session_minutes"]:
+        return f"session budget of {cfg['session_minutes']} min: the next epoch would end past it"
     if state["epoch"] >= cfg["max_epochs"]:
         return f"max_epochs {cfg['max_epochs']} reached"
     return ""
@@ -263,7 +271,7 @@ def main(argv: list[str]) -> dict:
     online = None
     if cfg["online_config"]:
         online = OnlineData(cfg["online_config"], cfg["online_samples"], cfg["online_seed_base"], cfg["swarmsign_bin"],
-                            Path(cfg["out_dir"]) / "online")
+                            Path(cfg["out_dir"]) / "online", shares=cfg["online_shares"])
     try:
         return run(cfg, online)
     finally:
@@ -336,9 +344,11 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     data = to_tensors(train, device)
     del train  # online, the next sets replace it: no reference may keep the first one in memory
     started = time.time() - state["wall_s"] - waited_s
+    session_started = time.time() - waited_s
     first_epoch = state["epoch"] + 1
     while state["epoch"] < cfg["max_epochs"]:
         epoch = state["epoch"] + 1
+        epoch_started = time.time()
         if online and epoch > first_epoch:
             data = None  # frees the last set before the next one loads
             data = to_tensors(online.take(state["data_cursor"], prefetch=epoch < cfg["max_epochs"]), device)
@@ -373,7 +383,8 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
         # The run's record after every epoch, so that a stopped run still says what it did.
         (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg},
                                                             indent=2))
-        reason = stop_reason(state, cfg)
+        now = time.time()
+        reason = stop_reason(state, cfg, now - session_started, now - epoch_started)
         if reason:
             print(f"stop: {reason}")
             info["stopped"] = reason

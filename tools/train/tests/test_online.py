@@ -62,7 +62,7 @@ def test_a_fresh_seed_every_epoch_and_resume_goes_on_with_the_next(synthetic_dir
               f"--val_dir={synthetic_dir}", "--val_shards=3"]
     # stopped after epoch 1 while epoch 2's set is being generated: the generator is stopped, the set removed
     stop_reason = train.stop_reason
-    monkeypatch.setattr(train, "stop_reason", lambda state, cfg: "test stop" if state["epoch"] == 1 else "")
+    monkeypatch.setattr(train, "stop_reason", lambda state, cfg, *_: "test stop" if state["epoch"] == 1 else "")
     info = train.main(common)
     assert info["train_samples"] == 120 and not (out / "online").exists()
     monkeypatch.setattr(train, "stop_reason", stop_reason)
@@ -72,3 +72,40 @@ def test_a_fresh_seed_every_epoch_and_resume_goes_on_with_the_next(synthetic_dir
         assert [int(r["data_seed"]) for r in csv.DictReader(f)] == [500, 501, 502]
     assert loaded == [500, 501, 502]
     assert not (out / "online").exists(), "no set left on disk"
+
+
+def test_a_mix_generates_every_part_each_epoch_with_its_own_seed(synthetic_dir, tmp_path, monkeypatch):
+    calls = []  # (seed, samples) of every generation, as the TOML copies say
+
+    def fake(binary, config, out):
+        d = tomllib.loads(Path(config).read_text())["dataset"]
+        calls.append((d["seed"], d["samples"]))
+        return [sys.executable, "-c", FAKE_GENERATOR, str(synthetic_dir), str(config), str(out)]
+
+    monkeypatch.setattr(online, "command", fake)
+    tiny = REPO / "configs" / "dataset" / "tiny.toml"
+    transits = tmp_path / "transits.toml"
+    transits.write_text(tiny.read_text() + "\n[walk]\ntransit_share = 0.5\n")
+    data = online.OnlineData(f"{tiny},{transits}", 1000, 70, "", tmp_path / "work", shares=(3, 1))
+    assert data.counts == [750, 250]
+    one = len(online.load_dataset(synthetic_dir))
+    first = data.take(0, prefetch=True)
+    second = data.take(1, prefetch=False)
+    data.close()
+    # epoch c, part j: seed 70 + 2c + j; both parts of an epoch in its set
+    assert calls == [(70, 750), (71, 250), (72, 750), (73, 250)]
+    assert len(first) == len(second) == 2 * one
+    assert first.poses.shape[1:] == (first.window, 9)
+    assert not (tmp_path / "work").exists()
+
+
+def test_a_mix_refuses_parts_in_different_boxes_and_bad_shares(tmp_path):
+    tiny = REPO / "configs" / "dataset" / "tiny.toml"
+    narrow = tmp_path / "narrow.toml"
+    narrow.write_text(tiny.read_text() + "\n[walk]\nbounds_x_m = [-3.0, 3.0]\n")
+    with pytest.raises(ValueError, match="position box"):
+        online.OnlineData(f"{tiny},{narrow}", 100, 0, "", tmp_path / "w1")
+    with pytest.raises(ValueError, match="one positive share per"):
+        online.OnlineData(f"{tiny},{tiny}", 100, 0, "", tmp_path / "w2", shares=(1,))
+    assert online.split_samples(30000, [0.7, 0.3]) == [21000, 9000]
+    assert sum(online.split_samples(1001, [1, 1, 1])) == 1001

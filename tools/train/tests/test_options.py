@@ -103,7 +103,7 @@ def test_recipe_options_train_and_a_stopped_cosine_run_resumes_where_it_was(synt
     assert ckpt["model_args"]["norm_first"] is False and ckpt["scheduler"]["total"] == 18
     # the same run stopped after epoch 1 (as a kill after the checkpoint would) and resumed
     stop_reason = train.stop_reason
-    monkeypatch.setattr(train, "stop_reason", lambda state, cfg: "test stop" if state["epoch"] == 1 else "")
+    monkeypatch.setattr(train, "stop_reason", lambda state, cfg, *_: "test stop" if state["epoch"] == 1 else "")
     train.main(common + [f"--out_dir={tmp_path / 'stopped'}"])
     monkeypatch.setattr(train, "stop_reason", stop_reason)
     train.main(common + [f"--out_dir={tmp_path / 'stopped'}", "--init_from=resume"])
@@ -140,3 +140,12 @@ def test_bf16_autocast_on_the_cpu_trains_when_asked(synthetic_dir, tmp_path, mon
     train.main([str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--batch_size=16",
                 "--max_epochs=1", "--device=cpu", f"--out_dir={tmp_path / 'fp32'}"])
     assert seen and all(not enabled for _, enabled in seen), "off by default: old runs stay exact"
+
+
+def test_a_session_budget_stops_before_an_epoch_that_would_overrun_it():
+    cfg = {**train.DEFAULTS, "session_minutes": 10.0}
+    state = {"bad_epochs": 0, "wall_s": 5000.0, "epoch": 3}
+    assert train.stop_reason(state, cfg, session_s=500.0, epoch_s=90.0) == ""
+    assert "session budget" in train.stop_reason(state, cfg, session_s=520.0, epoch_s=90.0)
+    # without a session budget only the run's own caps count
+    assert train.stop_reason(state, {**cfg, "session_minutes": 0.0}, session_s=1e6, epoch_s=90.0) == ""
