@@ -185,9 +185,27 @@ def demo_section(summary: dict, command: str) -> list[str]:
     return lines + [""]
 
 
+def duration_section(eval_report: dict) -> list[str]:
+    """The duration sweep of `swarmsign eval` (its report.json): how short a kineme may be."""
+    rows = eval_report.get("durations") or []
+    if not rows:
+        return []
+    lines = ["## Duration sweep", "",
+             "Centred complete kinemes of the codebook's sizes, 4 m ahead, drawn afresh at each kineme duration "
+             "(`swarmsign eval`, src/eval/sweep.rs). Targets: class accuracy >= 90 % from 3 to 5 s, >= 97 % from 6 s.",
+             "", "| T_exec (s) | windows | class accuracy % | size MAE (m) | median E_G (°) |",
+             "| ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        eg = "–" if r["eg_median_deg"] is None else f"{r['eg_median_deg']:.1f}"
+        lines.append(f"| {r['t_exec_s']:g} | {r['samples']} | {r['class_accuracy_pct']:.1f} | "
+                     f"{r['size_mae_m']:.3f} | {eg} |")
+    return lines + [""]
+
+
 def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
          stages: list[tuple[str, Path]] = (), run_label: str = "", extra_evals: list[tuple[str, dict]] = (),
-         experiments: list[tuple[str, Path]] = (), demo: tuple[dict, str] | None = None) -> str:
+         experiments: list[tuple[str, Path]] = (), demo: tuple[dict, str] | None = None,
+         sweep: dict | None = None) -> str:
     """`stages` are the training stages before `run` (the last one), in order, with their labels."""
     all_stages = [*stages, (run_label, run)]
     first = all_stages[0][1]  # the run on the train distribution
@@ -231,6 +249,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         "## Test metrics beside the paper", "", markdown(report), "",
         *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
         *(demo_section(*demo) if demo else []),
+        *(duration_section(sweep) if sweep else []),
         "## Targets missed", "", *gap_section(report, read_curve(first)), "",
         *experiments_section(list(experiments)),
         *curves,
@@ -256,6 +275,7 @@ def main(argv=None) -> None:
                     help="a short run (train.py out_dir) to list under the experiments")
     ap.add_argument("--demo-summary", help="`swarmsign demo --summary` JSON of a run with this model")
     ap.add_argument("--demo-command", default="", help="the command that made --demo-summary")
+    ap.add_argument("--sweep", help="`swarmsign eval` report.json of this model: its duration sweep")
     a = ap.parse_args(argv)
 
     def pairs(items):
@@ -266,7 +286,8 @@ def main(argv=None) -> None:
                 run_label=a.run_label,
                 extra_evals=[(k, json.loads(Path(v).read_text())) for k, v in pairs(a.extra_eval)],
                 experiments=[(k, Path(v)) for k, v in pairs(a.experiment)],
-                demo=(json.loads(Path(a.demo_summary).read_text()), a.demo_command) if a.demo_summary else None)
+                demo=(json.loads(Path(a.demo_summary).read_text()), a.demo_command) if a.demo_summary else None,
+                sweep=json.loads(Path(a.sweep).read_text()) if a.sweep else None)
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 
