@@ -24,6 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
 from paths import repo_path  # noqa: E402
+from plane import signed_normal  # noqa: E402
 from swarmsign_data import CLASS_NAMES  # noqa: E402
 
 MAIN_KEYS = ("f1_classif", "f1_seg", "size_mae_m", "size_mse_m2", "eg_mean_deg", "eg_median_deg",
@@ -78,46 +79,31 @@ def slices(ds) -> dict[str, np.ndarray]:
     }
 
 
-SIGN_FREE = (7, 8)  # lemniscate, lissajous: the traversal fixes no normal sign
-
-
 def segment_normals(poses: np.ndarray, class_pred: np.ndarray, seg_pred: np.ndarray,
                     head: np.ndarray) -> np.ndarray:
     """The receiver's default normal (src/decoder/messages.rs, NormalSource::Segment): PCA of the
     positions the model segmented as its predicted class, signed by the swept area of the path
-    smoothed over 1 s (src/eval/pca.rs; sign-free shapes: facing the camera); the head's normal
-    where fewer than 3 poses are segmented."""
+    smoothed over 1 s (plane.py, src/eval/pca.rs; sign-free shapes: facing the camera); the head's
+    normal where fewer than 3 poses are segmented."""
     out = head.astype(np.float64).copy()
     for i in np.flatnonzero(class_pred > 0):
-        p = poses[i, seg_pred[i] == class_pred[i], :3].astype(np.float64)
-        if len(p) < 3:
-            continue
-        c = p.mean(0)
-        w, v = np.linalg.eigh((p - c).T @ (p - c))
-        n = v[:, 0]
-        if class_pred[i] in SIGN_FREE:
-            n = -n if n @ c > 0 else n
-        else:
-            q = smooth(p, SIGN_SMOOTH)
-            area = np.cross(q[:-1] - c, q[1:] - c).sum(0)
-            n = -n if n @ area < 0 else n
-        out[i] = n
+        p = poses[i, seg_pred[i] == class_pred[i], :3]
+        if len(p) >= 3:
+            out[i] = signed_normal(p, class_pred[i])
     return out
-
-
-SIGN_SMOOTH = 30  # samples (1 s at 30 Hz): src/eval/pca.rs, SIGN_SMOOTH_S
-
-
-def smooth(p: np.ndarray, k: int) -> np.ndarray:
-    """Moving average over k samples (fewer when p is short), as src/eval/pca.rs smooths."""
-    k = max(1, min(k, len(p) // 2))
-    return np.stack([np.convolve(p[:, j], np.ones(k) / k, mode="valid") for j in range(3)], 1)
 
 
 def normal_metrics(normal_true: np.ndarray, normal_pred: np.ndarray) -> dict:
     eg = metrics.geodesic_deg(normal_true, normal_pred)
     return {"eg_mean_deg": float(eg.mean()), "eg_median_deg": float(np.median(eg)),
             "acc_10deg": float((eg < 10).mean() * 100), "acc_30deg": float((eg < 30).mean() * 100)}
+
+
+def dataset_summary(ds) -> dict:
+    """What a report says of the set it measured."""
+    manifest = ds.metadata["manifest"]
+    return {"name": manifest.get("name"), "seed": manifest.get("seed"), "samples": len(ds),
+            "generator_version": manifest.get("generator_version")}
 
 
 def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int = 0) -> dict:
@@ -131,8 +117,7 @@ def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int =
     report = {
         "model": repo_path(model_path),
         "data": repo_path(data_dir),
-        "dataset": {"name": ds.metadata["manifest"].get("name"), "seed": ds.metadata["manifest"].get("seed"),
-                    "samples": len(ds), "generator_version": ds.metadata["manifest"].get("generator_version")},
+        "dataset": dataset_summary(ds),
         "metrics": metrics.compute(ds.cls, pred["class_logits"].argmax(-1), ds.seg, pred["seg_pred"],
                                    ds.size, pred["size"], ds.normal, pred["normal"]),
         "slices": {name: {"n": int(m.sum()), **({k: v for k, v in slice_metrics(ds, pred, m).items()

@@ -6,11 +6,12 @@
 Graph: input `poses` f32 [batch, L, 9] (batch dynamic); outputs `class_logits` [batch, C],
 `seg_logits` [batch, L, C], `size` [batch] (m), `normal` [batch, 3] (unit). Feature building is part
 of the graph. Opset 17 through the TorchScript exporter (plain MatMul / Softmax / LayerNormalization;
-ONNX Runtime and tract both run it). Metadata (all strings, JSON where structured): class_names,
-rate_hz, window, window_s, features, inputs, outputs, model_args, training_config, dataset_config,
-dataset_name, dataset_seed, generator_version, val_metrics, exporter. Next to the .onnx file goes a
-.json with model_args and config (STYLE.md section 9). After writing, the export runs ONNX Runtime on
-fixture-like inputs and fails if any output differs from PyTorch by more than 1e-4.
+ONNX Runtime and tract both run it); an LSTM decoder (arch 'lstm') exports under the same contract as
+an unrolled cell of plain ops (lstm_decoder.py). Metadata (all strings, JSON where structured):
+class_names, rate_hz, window, window_s, features, inputs, outputs, model_args, training_config,
+dataset_config, dataset_name, dataset_seed, generator_version, val_metrics, exporter. Next to the
+.onnx file goes a .json with model_args and config (STYLE.md section 9). After writing, the export
+runs ONNX Runtime on fixture-like inputs and fails if any output differs from PyTorch by more than 1e-4.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from model import DecoderConfig, TrajDecoder  # noqa: E402
+from model import DecoderConfig, MultiTaskDecoder, build_decoder  # noqa: E402
 from swarmsign_data import CLASS_NAMES  # noqa: E402
 
 OUTPUTS = ("class_logits", "seg_logits", "size", "normal")
@@ -36,7 +37,7 @@ PARITY_TOL = 1e-4
 class _Graph(torch.nn.Module):
     """The model with outputs as a tuple in the contract's order."""
 
-    def __init__(self, model: TrajDecoder):
+    def __init__(self, model: MultiTaskDecoder):
         super().__init__()
         self.model = model
 
@@ -45,15 +46,16 @@ class _Graph(torch.nn.Module):
         return tuple(out[k] for k in OUTPUTS)
 
 
-def load_checkpoint(path: str | Path, device="cpu") -> tuple[TrajDecoder, dict]:
-    """A TrajDecoder rebuilt from a checkpoint's model_args, with its weights, in eval mode."""
+def load_checkpoint(path: str | Path, device="cpu") -> tuple[MultiTaskDecoder, dict]:
+    """The decoder (Transformer or LSTM, as model_args say) rebuilt from a checkpoint, with its
+    weights, in eval mode."""
     ckpt = torch.load(path, map_location=device, weights_only=False)
-    model = TrajDecoder(DecoderConfig(**ckpt["model_args"]))
+    model = build_decoder(DecoderConfig(**ckpt["model_args"]))
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval(), ckpt
 
 
-def build_metadata(model: TrajDecoder, ckpt: dict | None = None) -> dict[str, str]:
+def build_metadata(model: MultiTaskDecoder, ckpt: dict | None = None) -> dict[str, str]:
     """The ONNX metadata DESIGN.md lists; `ckpt` adds the training and dataset configs."""
     ckpt = ckpt or {}
     dcfg = ckpt.get("dataset_config") or {}
@@ -82,7 +84,7 @@ def build_metadata(model: TrajDecoder, ckpt: dict | None = None) -> dict[str, st
     return meta
 
 
-def export(model: TrajDecoder, path: str | Path, metadata: dict[str, str], batch: int = 2) -> None:
+def export(model: MultiTaskDecoder, path: str | Path, metadata: dict[str, str], batch: int = 2) -> None:
     """Writes the ONNX graph of `model` with dynamic batch and the given metadata."""
     import onnx
 
@@ -117,13 +119,13 @@ def run_onnx(path: str | Path, poses: np.ndarray) -> dict[str, np.ndarray]:
 
 
 @torch.no_grad()
-def run_torch(model: TrajDecoder, poses: np.ndarray) -> dict[str, np.ndarray]:
+def run_torch(model: MultiTaskDecoder, poses: np.ndarray) -> dict[str, np.ndarray]:
     model = model.cpu().eval()
     out = model(torch.from_numpy(np.ascontiguousarray(poses, dtype=np.float32)))
     return {k: out[k].numpy() for k in OUTPUTS}
 
 
-def parity(model: TrajDecoder, path: str | Path, poses: np.ndarray) -> dict[str, float]:
+def parity(model: MultiTaskDecoder, path: str | Path, poses: np.ndarray) -> dict[str, float]:
     """Max abs difference per output between PyTorch and ONNX Runtime."""
     a, b = run_torch(model, poses), run_onnx(path, poses)
     return {k: float(np.max(np.abs(a[k] - b[k]))) for k in OUTPUTS}

@@ -8,6 +8,9 @@ exported ONNX graph takes the raw window (DESIGN.md, decoder contract):
     relpos  position minus the window's first position (m)
     orient  R6D as given
 
+`arch` picks the sequence encoder: "transformer" (below, the paper's model) or "lstm" (lstm_decoder.py,
+the paper's LSTM baseline); both share the features and the four heads (MultiTaskDecoder).
+
 Pipeline ("Architecture"): features (B, L, D_i) -> Conv1d(k, stride k) -> (B, L/k, d) -> prepend a
 learnable [CLS] -> + sinusoidal positional encoding -> N encoder layers -> heads:
     class   MLP on the final [CLS] state          -> (B, n_classes) logits
@@ -27,6 +30,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 FEATURE_DIMS = {"pos": 3, "relpos": 3, "orient": 6}
+ARCHS = ("transformer", "lstm")
 
 
 @dataclass
@@ -51,6 +55,10 @@ class DecoderConfig:
     # shipped checkpoint was trained with, so checkpoints without the field load as True);
     # False = post-LN (LN(x + f(x)), Vaswani et al. and PyTorch's default), for the ablation.
     norm_first: bool = True
+    # The sequence encoder: "transformer" (every shipped checkpoint; checkpoints without the field
+    # load as it) or "lstm" (lstm_decoder.py: n_layer LSTM layers of width d_model; n_head, d_ff,
+    # norm_first unused).
+    arch: str = "transformer"
 
     def __post_init__(self):
         self.features = tuple(self.features)
@@ -59,6 +67,8 @@ class DecoderConfig:
         unknown = [f for f in self.features if f not in FEATURE_DIMS]
         if unknown or not self.features:
             raise ValueError(f"features must be a non-empty subset of {list(FEATURE_DIMS)}, got {self.features}")
+        if self.arch not in ARCHS:
+            raise ValueError(f"arch must be one of {ARCHS}, got {self.arch!r}")
         if self.window % self.k:
             raise ValueError(f"window {self.window} must be a multiple of k = {self.k}")
         if self.d_model % self.n_head:
@@ -156,7 +166,36 @@ def mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Linear(d_hidden, d_out))
 
 
-class TrajDecoder(nn.Module):
+class MultiTaskDecoder(nn.Module):
+    """What the decoders share: the four heads over an encoder's output, and the output dict of the
+    decoder contract. A subclass builds its features and encoder, calls `build_heads` (where it
+    calls it fixes the seeded initialisation order) and ends its forward with `head_outputs`."""
+
+    def build_heads(self, cfg: DecoderConfig) -> None:
+        self.class_head = mlp(cfg.d_model, cfg.d_head, cfg.n_classes)
+        self.size_head = mlp(cfg.d_model, cfg.d_head, 1)
+        self.normal_head = mlp(cfg.d_model, cfg.d_head, 3)
+        self.seg_up = nn.ConvTranspose1d(cfg.d_model, cfg.d_model, kernel_size=cfg.k, stride=cfg.k)
+        self.seg_out = nn.Conv1d(cfg.d_model, cfg.n_classes, kernel_size=1)
+
+    def head_outputs(self, g: torch.Tensor, tokens: torch.Tensor) -> dict[str, torch.Tensor]:
+        """g (B, C): the global state; tokens (B, T, C): one state per k poses."""
+        n = self.normal_head(g)                                   # (B, 3)
+        n = n / torch.sqrt((n * n).sum(dim=-1, keepdim=True) + 1e-12)
+        s = F.gelu(self.seg_up(tokens.transpose(1, 2)))           # (B, C, L)
+        seg = self.seg_out(s).transpose(1, 2)                     # (B, L, n_classes)
+        return {
+            "class_logits": self.class_head(g),                   # (B, n_classes)
+            "seg_logits": seg,                                    # (B, L, n_classes)
+            "size": self.size_head(g).squeeze(-1),                # (B,) m
+            "normal": n,                                          # (B, 3) unit
+        }
+
+    def num_params(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+class TrajDecoder(MultiTaskDecoder):
     def __init__(self, cfg: DecoderConfig):
         super().__init__()
         self.cfg = cfg
@@ -169,15 +208,8 @@ class TrajDecoder(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.layers = nn.ModuleList(EncoderLayer(cfg) for _ in range(cfg.n_layer))
         self.ln_f = nn.LayerNorm(cfg.d_model)
-        self.class_head = mlp(cfg.d_model, cfg.d_head, cfg.n_classes)
-        self.size_head = mlp(cfg.d_model, cfg.d_head, 1)
-        self.normal_head = mlp(cfg.d_model, cfg.d_head, 3)
-        self.seg_up = nn.ConvTranspose1d(cfg.d_model, cfg.d_model, kernel_size=cfg.k, stride=cfg.k)
-        self.seg_out = nn.Conv1d(cfg.d_model, cfg.n_classes, kernel_size=1)
+        self.build_heads(cfg)
         nn.init.normal_(self.cls_token, std=0.02)
-
-    def num_params(self) -> int:
-        return sum(p.numel() for p in self.parameters())
 
     def forward(self, poses: torch.Tensor) -> dict[str, torch.Tensor]:
         B = poses.shape[0]
@@ -188,17 +220,15 @@ class TrajDecoder(nn.Module):
         for layer in self.layers:
             x = layer(x)
         x = self.ln_f(x)                                          # (B, T+1, C)
-        g = x[:, 0]                                               # (B, C) the [CLS] state
-        n = self.normal_head(g)                                   # (B, 3)
-        n = n / torch.sqrt((n * n).sum(dim=-1, keepdim=True) + 1e-12)
-        s = F.gelu(self.seg_up(x[:, 1:].transpose(1, 2)))        # (B, C, L)
-        seg = self.seg_out(s).transpose(1, 2)                     # (B, L, n_classes)
-        return {
-            "class_logits": self.class_head(g),                   # (B, n_classes)
-            "seg_logits": seg,                                    # (B, L, n_classes)
-            "size": self.size_head(g).squeeze(-1),                # (B,) m
-            "normal": n,                                          # (B, 3) unit
-        }
+        return self.head_outputs(x[:, 0], x[:, 1:])               # the [CLS] state, the sequence tokens
+
+
+def build_decoder(cfg: DecoderConfig) -> MultiTaskDecoder:
+    """The decoder `cfg.arch` names."""
+    if cfg.arch == "lstm":
+        from lstm_decoder import LstmDecoder  # imported here: lstm_decoder.py builds on this module
+        return LstmDecoder(cfg)
+    return TrajDecoder(cfg)
 
 
 @dataclass

@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import subprocess
 import sys
 from pathlib import Path
 
+import budget
+from budget import KIT, reached
 from paths import REPO
 
-KIT = Path(__file__).resolve().parent
 # What the recipes change; everything else is the base config (default: config/default_cpu.py).
 ONLINE = dict(online_config=str(REPO / "configs" / "dataset" / "train.toml"), online_samples=30000)
 # LayerNorm before each sub-layer (the kit's layers already are: stated so the recipe reads whole), AdamW,
@@ -45,8 +45,6 @@ RECIPES = {
     "bf16_cpu": {"amp_cpu": True},                            # bf16 autocast on this CPU (AMX): its gain
     "headweights": {**IMPROVED, "w_seg": 0.5, "w_size": 2.0, "w_normal": 2.0},
 }
-# The budget alone ends every run: no epoch cap, no early stop.
-COMMON = dict(max_epochs=1_000_000, early_stop_patience=1_000_000, progress=False)
 TIMES = (5, 10, 15, 20)
 METRICS = ("score", "f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg")
 LABELS = {"score": "score", "f1_classif": "F1 classif %", "f1_seg": "F1 seg %", "size_mae_m": "size MAE m",
@@ -57,16 +55,7 @@ LABELS = {"score": "score", "f1_classif": "F1 classif %", "f1_seg": "F1 seg %", 
 
 def command(base: str, overrides: dict, run: Path, minutes: float) -> list[str]:
     """train.py's command line for one recipe (resuming when the run has a checkpoint)."""
-    args = {**COMMON, **overrides, "out_dir": str(run), "max_minutes": float(minutes)}
-    if (run / "ckpt.pt").exists():
-        args["init_from"] = "resume"
-    return [sys.executable, str(KIT / "train.py"), base, *(f"--{k}={v}" for k, v in args.items())]
-
-
-def reached(run: Path, minutes: float) -> bool:
-    """Whether the run's last saved epoch ended at or past the budget."""
-    info = run / "train_info.json"
-    return info.exists() and json.loads(info.read_text())["state"]["wall_s"] >= 60 * minutes
+    return budget.command([base], overrides, run, minutes)
 
 
 # ------------------------------------------------------------------------------------------- table

@@ -37,7 +37,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
 from configurator import configure  # noqa: E402
-from model import DecoderConfig, LossWeights, TrajDecoder, losses  # noqa: E402
+from model import ARCHS, DecoderConfig, LossWeights, MultiTaskDecoder, build_decoder, losses  # noqa: E402
 from online import OnlineData  # noqa: E402
 from optimisation import OPTIMIZERS, SCHEDULES, WarmupCosine, make_optimizer, make_schedule  # noqa: E402
 from paths import repo_config  # noqa: E402
@@ -56,7 +56,8 @@ DEFAULTS = dict(
     # A mix: online_config a comma list of TOMLs, online_shares their shares of online_samples
     # (() = equal), every part fresh each epoch (online.py).
     online_config="", online_samples=30000, online_seed_base=1_000_000, swarmsign_bin="", online_shares=(),
-    # model (model.DecoderConfig)
+    # model (model.DecoderConfig); arch 'lstm' = the paper's LSTM baseline (lstm_decoder.py)
+    arch="transformer",
     features=("pos", "relpos", "orient"), k=4, d_model=64, n_head=4, n_layer=3, d_ff=256, d_head=64,
     dropout=0.1, scale_embed=False,
     norm_first=True,                                            # pre-LN layers; False = post-LN (ablation)
@@ -109,6 +110,15 @@ def subset(ds, index):
                    t_exec_s=ds.t_exec_s[index], metadata=ds.metadata)
 
 
+def split_validation(train, cfg: dict):
+    """(train, val): val from its own folder or shard list (val_dir, val_shards, val_samples), else
+    the last val_fraction of train, split off."""
+    if cfg["val_dir"] or cfg["val_shards"]:
+        return train, load_split(cfg["val_dir"] or cfg["train_dir"], cfg["val_shards"], cfg["val_samples"])
+    n_val = max(1, int(round(len(train) * cfg["val_fraction"])))
+    return subset(train, slice(0, len(train) - n_val)), subset(train, slice(len(train) - n_val, None))
+
+
 def position_extrema(dataset_config: dict) -> tuple[tuple, tuple]:
     """Per-axis extrema of the sampled positions (m): the random walk's box united with the kineme
     centres' range widened by the largest kineme size (conservative: no kineme point lies farther
@@ -136,7 +146,7 @@ def to_tensors(ds, device) -> dict[str, torch.Tensor]:
 # --------------------------------------------------------------------------------------- evaluation
 
 @torch.no_grad()
-def predict(model: TrajDecoder, poses, batch_size: int = 512, device="cpu", amp: bool = False) -> dict:
+def predict(model: MultiTaskDecoder, poses, batch_size: int = 512, device="cpu", amp: bool = False) -> dict:
     """Model outputs over (N, L, 9) poses (numpy or tensor) as numpy: class_logits (N, C),
     seg_pred (N, L) argmax ids, size (N,), normal (N, 3)."""
     model.eval()
@@ -170,6 +180,15 @@ def hardware(device: torch.device) -> str:
     except OSError:
         pass
     return f"{cpu}, {torch.get_num_threads()} threads (CPU)"
+
+
+def setup_device(cfg: dict) -> tuple[torch.device, bool]:
+    """The device (CUDA when present for 'auto'), the CPU thread count, and whether to autocast to bf16."""
+    auto = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(auto if cfg["device"] == "auto" else cfg["device"])
+    if cfg["num_threads"]:
+        torch.set_num_threads(cfg["num_threads"])
+    return device, bool(cfg["amp"]) and (device.type == "cuda" or bool(cfg["amp_cpu"]))
 
 
 def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, on_step=None) -> dict:
@@ -221,7 +240,8 @@ def log_row(path: Path, row: dict) -> None:
         w.writerow(row)
 
 
-CHOICES = {"init_from": ("scratch", "resume", "finetune"), "optimizer": OPTIMIZERS, "schedule": SCHEDULES}
+CHOICES = {"init_from": ("scratch", "resume", "finetune"), "optimizer": OPTIMIZERS, "schedule": SCHEDULES,
+           "arch": ARCHS}
 
 
 def check_config(cfg: dict) -> None:
@@ -235,9 +255,9 @@ def check_config(cfg: dict) -> None:
         raise ValueError("online data needs val_dir: validation stays a fixed folder")
 
 
-def model_from(ckpt: dict, device) -> TrajDecoder:
+def model_from(ckpt: dict, device) -> MultiTaskDecoder:
     """The checkpoint's model, rebuilt from its model_args alone."""
-    model = TrajDecoder(DecoderConfig(**ckpt["model_args"])).to(device)
+    model = build_decoder(DecoderConfig(**ckpt["model_args"])).to(device)
     model.load_state_dict(ckpt["model"])
     return model
 
@@ -283,10 +303,7 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     out_dir = Path(cfg["out_dir"])
     recorded_cfg = repo_config(cfg)  # what checkpoints and train_info.json say: repository paths
     out_dir.mkdir(parents=True, exist_ok=True)
-    device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if cfg["device"] == "auto" else cfg["device"])
-    if cfg["num_threads"]:
-        torch.set_num_threads(cfg["num_threads"])
-    amp = bool(cfg["amp"]) and (device.type == "cuda" or bool(cfg["amp_cpu"]))
+    device, amp = setup_device(cfg)
     torch.manual_seed(cfg["seed"])
     np.random.seed(cfg["seed"])
     state = {"epoch": 0, "best_score": -math.inf, "best_epoch": 0, "bad_epochs": 0, "wall_s": 0.0}
@@ -298,18 +315,14 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     if online:
         state.setdefault("data_cursor", 0)  # the online epoch index: the next set's seed offset
 
-    # data: train split, validation split (a separate folder or shard list, else the tail of train)
+    # data: train split, validation split
     t0 = time.time()
     if online:
         train = online.take(state["data_cursor"], prefetch=state["epoch"] + 1 < cfg["max_epochs"])
     else:
         train = load_split(cfg["train_dir"], cfg["train_shards"], cfg["train_samples"])
     waited_s = time.time() - t0 if online else 0.0  # generation is part of an online run's wall time
-    if cfg["val_dir"] or cfg["val_shards"]:
-        val = load_split(cfg["val_dir"] or cfg["train_dir"], cfg["val_shards"], cfg["val_samples"])
-    else:
-        n_val = max(1, int(round(len(train) * cfg["val_fraction"])))
-        train, val = subset(train, slice(0, len(train) - n_val)), subset(train, slice(len(train) - n_val, None))
+    train, val = split_validation(train, cfg)
     dataset_config = train.config()
     print(f"train {len(train)} samples{' (a fresh set each epoch)' if online else ''}, val {len(val)} samples, "
           f"device {device}")
@@ -319,8 +332,9 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
         window=train.window, features=cfg["features"], pos_min=cfg["pos_min"] or lo, pos_max=cfg["pos_max"] or hi,
         k=cfg["k"], d_model=cfg["d_model"], n_head=cfg["n_head"], n_layer=cfg["n_layer"], d_ff=cfg["d_ff"],
         d_head=cfg["d_head"], dropout=cfg["dropout"], scale_embed=cfg["scale_embed"], norm_first=cfg["norm_first"],
+        arch=cfg["arch"],
     )
-    model = TrajDecoder(margs).to(device)  # built even when replaced below: the seeded RNG stream stays as it was
+    model = build_decoder(margs).to(device)  # built even when replaced below: the seeded RNG stream stays as it was
     if resumed:
         model = model_from(resumed, device)
     if cfg["init_from"] == "finetune":

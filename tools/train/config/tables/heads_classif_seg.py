@@ -1,0 +1,3 @@
+# The head ablation's Classif + Seg column.
+w_size = 0.0
+w_normal = 0.0

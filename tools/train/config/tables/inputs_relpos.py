@@ -1,0 +1,2 @@
+# The input ablation's RelPos column: the Transformer with only these features (model.FeatureBuilder).
+features = ('relpos',)
