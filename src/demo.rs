@@ -11,6 +11,11 @@
 //!   and sends it as UDP JSON lines to the receiver's listener;
 //! - each **listener** is [`crate::receiver::listen`] on a UDP source with the shipped model.
 //!
+//! Run on a current-thread runtime with a paused clock (`swarmsign demo` does, unless
+//! `--realtime`), every part steps on one simulated clock: time moves only when every task
+//! waits, loopback datagrams arrive before it moves, and the observers draw their noise per frame.
+//! A seed then gives the same readings on every run, whatever else the machine does.
+//!
 //! A kineme counts as decoded by a receiver when a report's segment overlaps the kineme's flight
 //! time by more than half of the shorter of the two; it is correct when word, size level and
 //! direction all match what was sent. Latency: from the end of the kineme's trajectory to the
@@ -739,6 +744,7 @@ async fn transmit<F: FnMut(Live)>(
     let mut flight = tokio::spawn(async move { fly(vehicle, &s2, &l2, &fence::lab(), opts).await });
     let summary = loop {
         tokio::select! {
+            biased; // fixed order: a lockstep run is repeatable
             res = &mut flight => break res,
             Some(seg) = progress_rx.recv() => tally.segment_flown(&seg, messages),
             Some((i, r)) = rig.reports.recv() => tally.report(i, r),

@@ -187,3 +187,51 @@ async fn demo_decodes_messages_end_to_end() {
     })
     .await;
 }
+
+/// One demo on its own lockstep runtime (a current-thread runtime with a paused clock, as
+/// `swarmsign demo` runs it), serialised as summary.json is.
+fn lockstep_demo(seed: u64) -> (demo::DemoResult, String) {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .expect("a runtime");
+    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+    cfg.messages = 2;
+    cfg.seed = seed;
+    cfg.backend = BackendChoice::Tract;
+    let result = rt
+        .block_on(demo::run(&cfg, watch::channel(false).1, |_| {}))
+        .expect("the demo runs");
+    let json = serde_json::to_string_pretty(&result).expect("serialisable");
+    (result, json)
+}
+
+/// Issue 16 item 8: a seeded demo gives the same summary on every run. Two runs go side by side
+/// on two threads, so they compete for the cores and are scheduled differently.
+#[test]
+fn a_seeded_lockstep_demo_gives_the_same_summary_every_run() {
+    let (done_tx, done_rx) = std::sync::mpsc::channel();
+    for _ in 0..2 {
+        let done_tx = done_tx.clone();
+        std::thread::spawn(move || {
+            let _ = done_tx.send(lockstep_demo(7));
+        });
+    }
+    // Wall clock, not the paused one: a hung run fails the test instead of hanging it.
+    let mut runs: Vec<(demo::DemoResult, String)> = (0..2)
+        .map(|_| {
+            done_rx
+                .recv_timeout(Duration::from_secs(900))
+                .expect("a lockstep demo finished (or panicked: see its output)")
+        })
+        .collect();
+    let (second, first) = (runs.pop().unwrap(), runs.pop().unwrap());
+    assert_eq!(first.1, second.1, "two runs of seed 7 differ");
+    // what was compared is a real flight with readings, not two empty results
+    let r = &first.0;
+    assert_eq!(r.flight, "completed");
+    assert_eq!(r.sent.len(), 2);
+    assert!(r.receivers[0].input.accepted > 300, "{}", r.receivers[0].input);
+    assert!(r.receivers[0].decoded() >= 1, "{:?}", r.receivers[0].outcomes);
+}

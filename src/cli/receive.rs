@@ -185,6 +185,11 @@ pub struct DemoArgs {
     /// `swarmsign listen --replay`; times match the summary's kineme times).
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
+    /// Fly at the pace of the wall clock, as real vehicles would (a 50-message run takes about
+    /// 12 min). Default: lockstep on a simulated clock, as fast as the CPU allows, with the same
+    /// readings on every run of a seed; inference then takes no simulated time.
+    #[arg(long)]
+    pub realtime: bool,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -228,6 +233,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
             .join(", "),
         cfg.model.display()
     );
+    let (wall, simulated) = (std::time::Instant::now(), Instant::now());
     let result = demo::run(&cfg, ctrl_c(), |ev| match ev {
         Live::Sent(k, m) => println!(
             "sent     #{:<3} {} L{} {}",
@@ -249,6 +255,15 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     })
     .await?;
     print!("{}", demo::format_summary(&result));
+    let (wall_s, sim_s) = (wall.elapsed().as_secs_f64(), simulated.elapsed().as_secs_f64());
+    if args.realtime {
+        println!("real time: {wall_s:.0} s");
+    } else {
+        println!(
+            "lockstep: {sim_s:.0} s of flight simulated in {wall_s:.0} s ({:.1}x real time)",
+            sim_s / wall_s.max(1e-3)
+        );
+    }
     if let Some(dir) = args.summary.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

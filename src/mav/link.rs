@@ -426,7 +426,9 @@ impl Link {
                 let mut buf = vec![0u8; 65536];
                 loop {
                     let next_due = delay.front().map(|(t, _)| *t);
+                    // biased: a fixed branch order, so that a seeded lockstep run is repeatable
                     let got = tokio::select! {
+                        biased;
                         r = read_half.read(&mut buf, &peer_tx) => r,
                         _ = sleep_until_opt(next_due) => {
                             while let Some((t, _)) = delay.front() {
@@ -651,6 +653,7 @@ async fn writer_task(
     loop {
         let next_due = delay.front().map(|(t, _)| *t);
         let item = tokio::select! {
+            biased; // fixed order: a lockstep run is repeatable
             m = rx.recv() => match m { Some(m) => m, None => return },
             _ = sleep_until_opt(next_due) => {
                 while let Some((t, _)) = delay.front() {

@@ -106,6 +106,7 @@ pub async fn listen(
     let mut last_t = f64::NAN;
     loop {
         let ev = tokio::select! {
+            biased; // fixed order: a lockstep run is repeatable
             ev = events.recv() => ev,
             _ = stop.wait_for(|s| *s) => None,
         };

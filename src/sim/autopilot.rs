@@ -3,7 +3,7 @@
 //! intervals, and the telemetry it streams. Pure logic over sim time in seconds: the I/O loop in
 //! `sim::mod` feeds it frames and ticks and sends what it returns.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use nalgebra::{Point3, Vector3};
@@ -125,8 +125,9 @@ pub struct SimAutopilot {
     armed_at: Option<f64>,
     took_off: bool,
     fence_breached: bool,
-    intervals: HashMap<u32, f64>,
-    next_due: HashMap<u32, f64>,
+    // Ordered maps: the streams go out in the same order every run (a seeded run is repeatable).
+    intervals: BTreeMap<u32, f64>,
+    next_due: BTreeMap<u32, f64>,
     next_heartbeat: f64,
     noise: Noise,
     wander_std_m: f64,
@@ -194,7 +195,7 @@ impl SimAutopilot {
             took_off: false,
             fence_breached: false,
             intervals,
-            next_due: HashMap::new(),
+            next_due: BTreeMap::new(),
             next_heartbeat: 0.0,
             noise: Noise::new(cfg.seed),
             wander_std_m: cfg.estimate_wander_m,

@@ -383,7 +383,9 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
         let mut last = tokio::time::Instant::now();
         let mut ctrl_open = true;
         loop {
+            // biased: a fixed branch order, so that a seeded lockstep run is repeatable
             let out = tokio::select! {
+                biased;
                 r = sub.recv(Duration::from_secs(3600)) => match r {
                     Ok(r) => ap.handle((r.frame.header.system_id as u8, r.frame.header.component_id), &r.frame.msg),
                     Err(LinkError::Timeout(_)) => continue,

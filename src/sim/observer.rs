@@ -12,6 +12,10 @@
 //! 3. a frame is lost outright with probability `loss_prob` (nothing is delivered);
 //! 4. the estimate is delivered `latency_s` after its capture, stamped with the capture time.
 //!
+//! The noise and the loss of frame k are drawn from a generator keyed by (seed, k), not from one
+//! stream in arrival order: a frame the scheduler skips (a late tick at real-time pace) changes
+//! nothing about the frames after it.
+//!
 //! Times are seconds since a shared `epoch` instant, so that the demo can compare them with the
 //! flight's own timing.
 
@@ -88,26 +92,31 @@ pub fn relative_pose(transmitter: &WorldVehicle, receiver: &WorldVehicle) -> Obs
 #[derive(Debug)]
 pub struct Observer {
     cfg: ObserverConfig,
-    rng: ChaCha8Rng,
     last: Option<Observed>,
+}
+
+/// The random source of frame `frame`: ChaCha keyed by the seed and the frame index, so that
+/// every frame's draws are fixed whatever happened to the frames before it.
+fn frame_rng(seed: u64, frame: u64) -> ChaCha8Rng {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&frame.to_le_bytes());
+    ChaCha8Rng::from_seed(key)
 }
 
 impl Observer {
     /// A seeded observer.
     pub fn new(cfg: ObserverConfig) -> Self {
-        let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        Self {
-            cfg,
-            rng,
-            last: None,
-        }
+        Self { cfg, last: None }
     }
 
-    /// The estimate of a true relative pose captured at `t_s`, or `None` for a lost frame.
-    pub fn observe(&mut self, t_s: f64, truth: &Observed) -> Option<PoseSample> {
-        let o = observe_frame(&mut self.rng, &self.cfg.noise, truth, self.last.as_ref());
+    /// The estimate of frame `frame` (the k-th frame period of the observer's clock), captured at
+    /// `t_s`, of a true relative pose; `None` for a lost frame.
+    pub fn observe(&mut self, frame: u64, t_s: f64, truth: &Observed) -> Option<PoseSample> {
+        let mut rng = frame_rng(self.cfg.seed, frame);
+        let o = observe_frame(&mut rng, &self.cfg.noise, truth, self.last.as_ref());
         self.last = Some(o);
-        if self.rng.random::<f64>() < self.cfg.loss_prob {
+        if rng.random::<f64>() < self.cfg.loss_prob {
             return None;
         }
         let q = UnitQuaternion::from_rotation_matrix(&o.rot);
@@ -131,9 +140,11 @@ pub fn spawn(
     tokio::spawn(async move {
         let period = std::time::Duration::from_secs_f64(1.0 / cfg.rate_hz);
         let latency = std::time::Duration::from_secs_f64(cfg.latency_s.max(0.0));
+        let rate_hz = cfg.rate_hz;
         let mut observer = Observer::new(cfg);
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+        let mut first: Option<Instant> = None;
         // Estimates in flight: (delivery time, sample), in capture order.
         let mut pending: std::collections::VecDeque<(Instant, PoseSample)> = Default::default();
         loop {
@@ -142,7 +153,10 @@ pub fn spawn(
                 return;
             }
             let truth = relative_pose(&transmitter, &receiver);
-            if let Some(s) = observer.observe((now - epoch).as_secs_f64(), &truth) {
+            // Skipped ticks keep the grid: the index counts periods, not ticks seen.
+            let start = *first.get_or_insert(now);
+            let frame = ((now - start).as_secs_f64() * rate_hz).round() as u64;
+            if let Some(s) = observer.observe(frame, (now - epoch).as_secs_f64(), &truth) {
                 pending.push_back((now + latency, s));
             }
             while pending.front().is_some_and(|(due, _)| *due <= now) {
@@ -173,7 +187,7 @@ mod tests {
                 rot: Rotation3::identity(),
             };
             let got: Vec<PoseSample> = (0..3000)
-                .filter_map(|k| o.observe(k as f64 / 30.0, &truth))
+                .filter_map(|k| o.observe(k, k as f64 / 30.0, &truth))
                 .collect();
             let n = got.len() as f64;
             let var = got
@@ -190,5 +204,38 @@ mod tests {
         // depth σ = 0.005 + 0.015 d (outliers add a little): ~0.035 m at 2 m, ~0.095 m at 6 m
         assert!((0.025..0.05).contains(&s2), "{s2}");
         assert!((0.08..0.13).contains(&s6), "{s6}");
+    }
+
+    #[test]
+    fn a_frame_draws_the_same_noise_whatever_frames_came_before() {
+        let mut cfg = ObserverConfig {
+            loss_prob: 0.2,
+            ..ObserverConfig::default()
+        };
+        // a dropout repeats the previous estimate, which a skipped frame changes: off here
+        cfg.noise.dropout_prob = 0.0;
+        let truth = Observed {
+            pos: Vector3::new(0.3, -0.2, 4.0),
+            rot: Rotation3::identity(),
+        };
+        let run = |skip: &dyn Fn(u64) -> bool| {
+            let mut o = Observer::new(cfg.clone());
+            (0..200u64)
+                .filter(|k| !skip(*k))
+                .map(|k| (k, o.observe(k, k as f64 / 30.0, &truth)))
+                .collect::<Vec<_>>()
+        };
+        let all = run(&|_| false);
+        let skipping = run(&|k| (50..60).contains(&k) || k % 7 == 3);
+        for (k, got) in &skipping {
+            assert_eq!(got, &all[*k as usize].1, "frame {k}");
+        }
+        // and frames differ from each other: the key is the frame, not a constant
+        let distinct: std::collections::BTreeSet<String> =
+            all.iter().flat_map(|(_, s)| s.map(|s| format!("{:?}", s.position_m))).collect();
+        assert!(distinct.len() > 100, "{}", distinct.len());
+        // about 20 % lost, the same frames in both runs
+        let lost = all.iter().filter(|(_, s)| s.is_none()).count();
+        assert!((20..60).contains(&lost), "{lost}");
     }
 }
