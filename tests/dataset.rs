@@ -460,3 +460,42 @@ fn train_set() {
     report.write_svg(out.join("samples.svg")).unwrap();
     println!("{report}");
 }
+
+/// The campaign's live part: train.toml's kinemes, with flight-script transits (straight legs
+/// from rest, some vertical), long hovers and live windows.
+#[test]
+fn live_wide_is_the_train_range_seen_as_a_live_receiver_sees_it() {
+    let train = DatasetConfig::load(root().join("configs/dataset/train.toml")).unwrap();
+    let wide = DatasetConfig::load(root().join("configs/dataset/live_wide.toml")).unwrap();
+    let mut w2 = wide.clone();
+    w2.dataset = train.dataset.clone();
+    w2.classes = train.classes.clone();
+    w2.sampling.live_share = 0.0;
+    w2.kineme.hover_max_s = None;
+    w2.walk.transit_share = 0.0;
+    assert_eq!(w2, train, "only the live keys differ");
+
+    let mut cfg = wide.clone();
+    cfg.dataset.samples = 200;
+    let g = Generator::new(&cfg);
+    let n = cfg.sampling.window_samples();
+    let (mut vertical_runs, mut none) = (0, 0);
+    for i in 0..cfg.dataset.samples as u64 {
+        let s = g.sample(i).unwrap();
+        none += usize::from(s.class == 0);
+        let p = |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
+        // a vertical leg: 1 s or more moving in y (down in the camera) with x and z still
+        let mut run = 0;
+        for k in 1..n {
+            let d = p(k) - p(k - 1);
+            let vertical = d.y.abs() > 1e-3 && d.x.abs() < 1e-9 && d.z.abs() < 1e-9;
+            run = if vertical { run + 1 } else { 0 };
+            if run == 30 {
+                vertical_runs += 1;
+            }
+        }
+    }
+    // "none" drawn 3 in 12
+    assert!((25..80).contains(&none), "{none} of 200 windows without a kineme");
+    assert!(vertical_runs > 10, "{vertical_runs} vertical legs of 1 s or more");
+}

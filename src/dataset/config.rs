@@ -72,6 +72,19 @@ fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+/// The transit keys' defaults, left out when serialising: configs without transits serialise
+/// (and their shards keep their bytes) as before the keys existed.
+const TRANSIT_HOVER_S: Range = [0.0, 3.0];
+const VERTICAL_SHARE: f64 = 0.25;
+
+fn is_default_transit_hover(r: &Range) -> bool {
+    *r == TRANSIT_HOVER_S
+}
+
+fn is_default_vertical_share(x: &f64) -> bool {
+    *x == VERTICAL_SHARE
+}
+
 /// `[sampling]`: the observed stream and the window cut from it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -189,6 +202,18 @@ pub struct WalkSection {
     /// `sqrt(7.5 L / acc)`, the time at which a rest-to-rest minimum-snap move peaks at `acc`, so
     /// that short fast steps do not make nearly every walk infeasible.
     pub acc_m_s2: f64,
+    /// Share of walks flown as a flight script flies them (default 0: the paper's smooth walk
+    /// only): straight legs from rest to rest, each followed by a hover, as goto and hover steps
+    /// are; the non-communicative motion a live receiver sees between messages.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub transit_share: f64,
+    /// Hover after each transit leg [s], uniform (default [0, 3]).
+    #[serde(skip_serializing_if = "is_default_transit_hover")]
+    pub transit_hover_s: Range,
+    /// Share of transit legs that are vertical (default 0.25): take-offs, landings and altitude
+    /// changes, straight up or down in the world (the observer's camera is level).
+    #[serde(skip_serializing_if = "is_default_vertical_share")]
+    pub vertical_share: f64,
 }
 
 impl Default for WalkSection {
@@ -200,6 +225,9 @@ impl Default for WalkSection {
             step_m: [0.2, 1.5],
             speed_m_s: [0.2, 1.2],
             acc_m_s2: 2.0,
+            transit_share: 0.0,
+            transit_hover_s: TRANSIT_HOVER_S,
+            vertical_share: VERTICAL_SHARE,
         }
     }
 }
@@ -474,6 +502,15 @@ impl DatasetConfig {
                 "walk.acc_m_s2",
                 format!("must be positive, got {}", wk.acc_m_s2),
             );
+        }
+        range("walk.transit_hover_s", wk.transit_hover_s, 0.0, false)?;
+        for (key, v) in [
+            ("walk.transit_share", wk.transit_share),
+            ("walk.vertical_share", wk.vertical_share),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(key, format!("must be in [0, 1], got {v}"));
+            }
         }
         // Walks start at the kineme's ends, so the kineme centres must lie inside the walk bounds.
         for (key, c, b) in [

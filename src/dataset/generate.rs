@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{DatasetConfig, YawPolicy};
 use super::labels;
-use super::motion::{random_walk, uniform, Stream};
+use super::motion::{uniform, walk, Stream};
 use super::noise::{observe, Observed};
 use super::orientation::{attitude, gravity_observer, r6d};
 use super::shard::{self, Manifest, ShardData};
@@ -372,7 +372,7 @@ impl Generator {
         let t_last = (offset + n - 1) as f64 / f;
         let need_before = -hover_before - t_first + 1.0 / f;
         let walk_before = if need_before > 0.0 {
-            let w = random_walk(rng, start, need_before, &cfg.walk, true)?;
+            let w = walk(rng, start, need_before, &cfg.walk, true)?;
             if !feasible(&w, limits) {
                 return Err(Reject::WalkInfeasible);
             }
@@ -382,7 +382,7 @@ impl Generator {
         };
         let need_after = t_last - (t_exec + hover_after) + 1.0 / f;
         let walk_after = if need_after > 0.0 {
-            let w = random_walk(rng, end, need_after, &cfg.walk, false)?;
+            let w = walk(rng, end, need_after, &cfg.walk, false)?;
             if !feasible(&w, limits) {
                 return Err(Reject::WalkInfeasible);
             }

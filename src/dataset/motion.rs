@@ -12,7 +12,8 @@ use rand_distr::{Distribution, UnitSphere};
 
 use super::config::WalkSection;
 use crate::traj::minsnap::{self, MinSnapError};
-use crate::traj::PiecewisePoly;
+use crate::traj::poly::NCOEF;
+use crate::traj::{Piece, PiecewisePoly};
 
 /// Shortest walk segment time [s]: a reflection at the bounds can shorten a step to almost nothing,
 /// and a near-zero segment time makes the min-snap system ill-conditioned.
@@ -39,6 +40,106 @@ fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
     y.clamp(lo, hi)
 }
 
+/// One step of a walk from `cur` along the unit vector `dir`: the next waypoint (a random
+/// length, reflected into the bounds) and the segment's time (its length over a random mean
+/// speed, no shorter than the acceleration budget allows).
+fn step<R: Rng>(
+    rng: &mut R,
+    cur: Point3<f64>,
+    dir: Vector3<f64>,
+    cfg: &WalkSection,
+) -> (Point3<f64>, f64) {
+    let len = uniform(rng, cfg.step_m);
+    let speed = uniform(rng, cfg.speed_m_s);
+    let raw = cur + dir * len;
+    let next = Point3::new(
+        reflect(raw.x, cfg.bounds_x_m[0], cfg.bounds_x_m[1]),
+        reflect(raw.y, cfg.bounds_y_m[0], cfg.bounds_y_m[1]),
+        reflect(raw.z, cfg.bounds_z_m[0], cfg.bounds_z_m[1]),
+    );
+    let len = (next - cur).norm();
+    // Rest-to-rest minimum snap over L in T peaks at 7.5 L / T² (s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷).
+    let t = (len / speed)
+        .max((7.5 * len / cfg.acc_m_s2).sqrt())
+        .max(MIN_SEGMENT_S);
+    (next, t)
+}
+
+/// The non-communicative motion on one side of a kineme: with probability `transit_share` a
+/// [`transit_walk`], else the paper's smooth [`random_walk`]. Draws nothing extra when the share
+/// is 0, so configs without transits keep their bytes.
+pub(crate) fn walk<R: Rng>(
+    rng: &mut R,
+    anchor: Point3<f64>,
+    min_duration_s: f64,
+    cfg: &WalkSection,
+    reverse: bool,
+) -> Result<PiecewisePoly, MinSnapError> {
+    if cfg.transit_share > 0.0 && rng.random::<f64>() < cfg.transit_share {
+        transit_walk(rng, anchor, min_duration_s, cfg, reverse)
+    } else {
+        random_walk(rng, anchor, min_duration_s, cfg, reverse)
+    }
+}
+
+/// A walk as a flight script flies it, from `anchor`, at least `min_duration_s` long: straight
+/// legs from rest to rest (a share of them vertical), each followed by a hover. With `reverse`
+/// it ends at `anchor`: drawn outward, then flown back (each hover before the leg home from it).
+pub(crate) fn transit_walk<R: Rng>(
+    rng: &mut R,
+    anchor: Point3<f64>,
+    min_duration_s: f64,
+    cfg: &WalkSection,
+    reverse: bool,
+) -> Result<PiecewisePoly, MinSnapError> {
+    // (from, to, leg time, hover at `to`), outward from the anchor
+    let mut legs = Vec::new();
+    let (mut total, mut cur) = (0.0, anchor);
+    while total < min_duration_s || legs.is_empty() {
+        let dir = if rng.random::<f64>() < cfg.vertical_share {
+            Vector3::new(0.0, if rng.random::<bool>() { 1.0 } else { -1.0 }, 0.0)
+        } else {
+            let d: [f64; 3] = UnitSphere.sample(rng);
+            Vector3::from(d)
+        };
+        let (next, t) = step(rng, cur, dir, cfg);
+        let hover = uniform(rng, cfg.transit_hover_s);
+        legs.push((cur, next, t, hover));
+        total += t + hover;
+        cur = next;
+    }
+    let mut pieces = Vec::new();
+    let leg = |pieces: &mut Vec<Piece>, a: Point3<f64>, b: Point3<f64>, t: f64| {
+        minsnap::solve(&[a, b], &[t]).map(|p| pieces.extend_from_slice(p.pieces()))
+    };
+    if reverse {
+        for &(from, to, t, hover) in legs.iter().rev() {
+            pieces.extend(hover_piece(to, hover));
+            leg(&mut pieces, to, from, t)?;
+        }
+    } else {
+        for &(from, to, t, hover) in &legs {
+            leg(&mut pieces, from, to, t)?;
+            pieces.extend(hover_piece(to, hover));
+        }
+    }
+    Ok(PiecewisePoly::new(pieces))
+}
+
+/// A piece that holds `p` for `duration_s` (none for a zero hover).
+fn hover_piece(p: Point3<f64>, duration_s: f64) -> Option<Piece> {
+    (duration_s > 0.0).then(|| {
+        let mut coeffs = [[0.0; NCOEF]; 3];
+        for (axis, c) in coeffs.iter_mut().enumerate() {
+            c[0] = p[axis];
+        }
+        Piece {
+            duration: duration_s,
+            coeffs,
+        }
+    })
+}
+
 /// A bounded 3-D random walk from `anchor`, at least `min_duration_s` long: waypoints are steps of
 /// random direction (uniform on the sphere) and length, reflected into the bounds; each segment's
 /// time is its length over a random mean speed. Rest at both ends.
@@ -58,19 +159,7 @@ pub(crate) fn random_walk<R: Rng>(
     let mut cur = anchor;
     while total < min_duration_s || times.is_empty() {
         let dir: [f64; 3] = UnitSphere.sample(rng);
-        let len = uniform(rng, cfg.step_m);
-        let speed = uniform(rng, cfg.speed_m_s);
-        let raw = cur + Vector3::from(dir) * len;
-        let next = Point3::new(
-            reflect(raw.x, cfg.bounds_x_m[0], cfg.bounds_x_m[1]),
-            reflect(raw.y, cfg.bounds_y_m[0], cfg.bounds_y_m[1]),
-            reflect(raw.z, cfg.bounds_z_m[0], cfg.bounds_z_m[1]),
-        );
-        let len = (next - cur).norm();
-        // Rest-to-rest minimum snap over L in T peaks at 7.5 L / T² (s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷).
-        let t = (len / speed)
-            .max((7.5 * len / cfg.acc_m_s2).sqrt())
-            .max(MIN_SEGMENT_S);
+        let (next, t) = step(rng, cur, Vector3::from(dir), cfg);
         waypoints.push(next);
         times.push(t);
         total += t;
@@ -186,6 +275,61 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn transits_are_straight_legs_from_rest_to_rest_with_hovers_between() {
+        let cfg = WalkSection {
+            vertical_share: 0.5,
+            ..WalkSection::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let anchor = Point3::new(0.5, 1.0, 4.0);
+        let (mut vertical, mut hovers) = (0, 0);
+        for reverse in [false, true] {
+            for _ in 0..20 {
+                let w = transit_walk(&mut rng, anchor, 8.0, &cfg, reverse).unwrap();
+                assert!(w.duration() >= 8.0);
+                let t_anchor = if reverse { w.duration() } else { 0.0 };
+                assert!((w.eval(t_anchor, 0) - anchor.coords).norm() < 1e-9);
+                for (i, piece) in w.pieces().iter().enumerate() {
+                    let (a, b) = (piece.eval(0.0, 0), piece.eval(piece.duration, 0));
+                    // every piece starts and ends at rest
+                    for tau in [0.0, piece.duration] {
+                        assert!(piece.eval(tau, 1).norm() < 1e-9, "piece {i} moves at its end");
+                    }
+                    if (b - a).norm() < 1e-12 {
+                        hovers += 1;
+                        let mid = piece.eval(piece.duration / 2.0, 0);
+                        assert!((mid - a).norm() < 1e-12, "a hover that moves");
+                        continue;
+                    }
+                    // a leg: every point on the chord between its ends
+                    let u = (b - a).normalize();
+                    for k in 1..10 {
+                        let p = piece.eval(piece.duration * k as f64 / 10.0, 0) - a;
+                        assert!((p - u * p.dot(&u)).norm() < 1e-9, "leg {i} leaves its line");
+                    }
+                    if (b - a).x.abs() < 1e-12 && (b - a).z.abs() < 1e-12 {
+                        vertical += 1;
+                    }
+                }
+            }
+        }
+        // about half the legs vertical, and hovers between them
+        assert!(vertical > 20 && hovers > 20, "{vertical} vertical legs, {hovers} hovers");
+    }
+
+    #[test]
+    fn walk_draws_nothing_extra_without_transits() {
+        let cfg = WalkSection::default();
+        let anchor = Point3::new(0.0, 0.0, 3.0);
+        let mut a = ChaCha8Rng::seed_from_u64(3);
+        let mut b = ChaCha8Rng::seed_from_u64(3);
+        let w1 = walk(&mut a, anchor, 4.0, &cfg, false).unwrap();
+        let w2 = random_walk(&mut b, anchor, 4.0, &cfg, false).unwrap();
+        assert_eq!(w1, w2);
+        assert_eq!(a.random::<u64>(), b.random::<u64>());
     }
 
     #[test]
