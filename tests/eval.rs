@@ -106,6 +106,7 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
     let ecfg = EvalConfig {
         offsets_s: vec![-6.0, 0.0, 6.0],
         offset_samples: 6,
+        sweep_per_size: 2,
         ..EvalConfig::default()
     };
     let out = tmp.path().join("report");
@@ -149,6 +150,14 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
         .iter()
         .all(|o| o.metrics.n == r.offsets[0].metrics.n));
     assert!(r.offsets[0].metrics.n > 0);
+    // duration sweep: every duration, two windows per codebook size (drawn or given up on)
+    let sizes = EvalConfig::default().sweep_sizes_m.len();
+    let durations: Vec<f64> = r.durations.iter().map(|d| d.t_exec_s).collect();
+    assert_eq!(durations, swarmsign::eval::sweep::DURATIONS_S.to_vec());
+    for d in &r.durations {
+        assert_eq!(d.samples + d.not_drawn, 2 * sizes, "{d:?}");
+        assert!((0.0..=100.0).contains(&d.class_accuracy_pct) && d.size_mae_m >= 0.0, "{d:?}");
+    }
     // files
     for name in [
         "report.md",
@@ -165,6 +174,7 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
         "Time offsets",
         "Confusion",
         "lemniscate",
+        "Duration sweep",
     ] {
         assert!(md.contains(s), "report.md lacks {s}");
     }
@@ -187,6 +197,7 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
     std::fs::write(data2.join("b.safetensors"), b"not a shard").unwrap();
     let no_offsets = EvalConfig {
         offsets_s: vec![],
+        sweep_per_size: 0,
         ..EvalConfig::default()
     };
     let r = run_with(
@@ -198,6 +209,7 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
     )
     .unwrap();
     assert_eq!(r.shards, 1);
+    assert!(r.durations.is_empty(), "no sweep asked for");
     assert_eq!(r.model.n, 20);
     assert_eq!(r.failures.len(), 1);
     assert!(r.failures[0].contains("b.safetensors"), "{:?}", r.failures);

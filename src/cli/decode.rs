@@ -64,6 +64,10 @@ pub struct EvalArgs {
     /// Folder for report.md, report.json and the heatmap SVGs.
     #[arg(long, default_value = "out/eval")]
     pub out: PathBuf,
+    /// Windows per kineme duration and codebook size in the duration sweep (centred complete
+    /// kinemes at 4 m, T_exec 3 to 12 s); 0 skips it.
+    #[arg(long, default_value_t = 30)]
+    pub sweep_per_size: usize,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -102,7 +106,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<ExitCode> {
             .progress_chars("=> "),
     );
     bar.set_message("eval");
-    let report = eval::run(&mut model, &args.data, &args.out, &bar)?;
+    let cfg = eval::EvalConfig {
+        sweep_per_size: args.sweep_per_size,
+        ..eval::EvalConfig::default()
+    };
+    let report = eval::run_with(&mut model, &args.data, &args.out, &bar, &cfg)?;
     bar.finish_and_clear();
     let md = args.out.join("report.md");
     print!(

@@ -20,6 +20,10 @@
 //! is class 0. At most `offset_samples` kinemes are used (default 500, the first ones in file
 //! order).
 //!
+//! **Duration sweep** ([`sweep`]): centred complete kinemes of the codebook's sizes at 4 m, drawn
+//! afresh at each kineme duration from 3 to 12 s; class accuracy, size MAE, median E_G per
+//! duration (how short the codebook's kinemes may be).
+//!
 //! A shard that cannot be read, or whose window differs from the model's, is reported in
 //! `failures` and skipped; the evaluation goes on (the caller sets the exit code).
 //!
@@ -36,6 +40,7 @@
 pub mod metrics;
 pub mod pca;
 pub mod report;
+pub mod sweep;
 
 use std::path::{Path, PathBuf};
 
@@ -99,6 +104,10 @@ pub struct EvalConfig {
     pub completeness_edges: Vec<f64>,
     /// Size bin edges of the heatmaps (m). Default 0, 0.2, …, 1.
     pub size_edges_m: Vec<f64>,
+    /// Kineme sizes of the duration sweep (m). Default: the embedded codebook's levels.
+    pub sweep_sizes_m: Vec<f64>,
+    /// Windows per duration and size in the sweep; 0 = no sweep. Default 30.
+    pub sweep_per_size: usize,
 }
 
 impl Default for EvalConfig {
@@ -109,6 +118,8 @@ impl Default for EvalConfig {
             offset_samples: 500,
             completeness_edges: vec![0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
             size_edges_m: vec![0.0, 0.2, 0.4, 0.6, 0.8, 1.0],
+            sweep_sizes_m: crate::kineme::codebook::Codebook::embedded().levels_m,
+            sweep_per_size: 30,
         }
     }
 }
@@ -177,6 +188,8 @@ pub struct EvalReport {
     pub heatmaps: Vec<HeatmapData>,
     /// The time-offset table.
     pub offsets: Vec<OffsetRow>,
+    /// The duration sweep (empty when not run).
+    pub durations: Vec<sweep::DurationRow>,
     /// Files written.
     pub files: Vec<String>,
 }
@@ -525,6 +538,11 @@ pub fn run_with(
             metrics: metrics::compute(&pred, &truth),
         });
     }
+    let durations = if cfg.sweep_per_size > 0 {
+        sweep::duration_sweep(decoder, &cfg.sweep_sizes_m, cfg.sweep_per_size, cfg.batch)?
+    } else {
+        Vec::new()
+    };
     let mut report = EvalReport {
         model_path: decoder.path().to_string(),
         backend: decoder.backend().to_string(),
@@ -539,6 +557,7 @@ pub fn run_with(
         confusion,
         heatmaps: heat,
         offsets,
+        durations,
         files: Vec::new(),
     };
     report::write(&mut report, out_dir)?;

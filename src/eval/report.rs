@@ -142,6 +142,9 @@ pub fn markdown(r: &EvalReport) -> String {
             s.push('\n');
         }
     }
+    if !r.durations.is_empty() {
+        durations_table(&mut s, &r.durations);
+    }
     let _ = writeln!(
         s,
         "\n## Heatmaps (communicative samples; completeness × size)\n"
@@ -150,6 +153,31 @@ pub fn markdown(r: &EvalReport) -> String {
         let _ = writeln!(s, "![{0}](heatmap_{0}.svg)", h.metric);
     }
     s
+}
+
+/// The duration sweep's table (see [`super::sweep`]).
+fn durations_table(s: &mut String, rows: &[super::sweep::DurationRow]) {
+    let _ = writeln!(
+        s,
+        "\n## Duration sweep\n\nCentred complete kinemes of the codebook's sizes, {} m ahead, by kineme duration T_exec.\n",
+        super::sweep::RANGE_M
+    );
+    let _ = writeln!(
+        s,
+        "| T_exec (s) | windows | class accuracy % | size MAE (m) | median E_G (°) | not drawn |\n| ---: | ---: | ---: | ---: | ---: | ---: |"
+    );
+    for d in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.1} | {:.3} | {} | {} |",
+            d.t_exec_s,
+            d.samples,
+            d.class_accuracy_pct,
+            d.size_mae_m,
+            d.eg_median_deg.map_or("–".into(), |v| format!("{v:.1}")),
+            d.not_drawn
+        );
+    }
 }
 
 /// The SVG of one heatmap.
