@@ -391,18 +391,30 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
         ckpt = dict(model=model.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
                     model_args=margs.to_dict(), config=recorded_cfg, state=dict(state), rng=torch.get_rng_state(),
                     dataset_config=dataset_config, val_metrics=m, train_info=info)
-        save(out_dir / "ckpt.pt", **ckpt)
-        if improved:
-            save(out_dir / "best.pt", **ckpt)
-        # The run's record after every epoch, so that a stopped run still says what it did.
-        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg},
-                                                            indent=2))
         now = time.time()
-        reason = stop_reason(state, cfg, now - session_started, now - epoch_started)
-        if reason:
-            print(f"stop: {reason}")
-            info["stopped"] = reason
+        if end_epoch(out_dir, ckpt, improved, info, cfg, now - session_started, now - epoch_started):
             break
+    return finish_run(out_dir, info, state, recorded_cfg)
+
+
+def end_epoch(out_dir: Path, ckpt: dict, improved: bool, info: dict, cfg: dict, session_s: float,
+              epoch_s: float) -> str:
+    """After an epoch: ckpt.pt (and best.pt when the score improved) and the run's record, so that a
+    stopped run still says what it did; returns why training stops ('' = it goes on), noted in `info`."""
+    save(out_dir / "ckpt.pt", **ckpt)
+    if improved:
+        save(out_dir / "best.pt", **ckpt)
+    state, recorded_cfg = ckpt["state"], ckpt["config"]
+    (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg}, indent=2))
+    reason = stop_reason(state, cfg, session_s, epoch_s)
+    if reason:
+        print(f"stop: {reason}")
+        info["stopped"] = reason
+    return reason
+
+
+def finish_run(out_dir: Path, info: dict, state: dict, recorded_cfg: dict) -> dict:
+    """The run's final train_info.json (state, config, why it stopped); returns it."""
     info.update(state=state, config=recorded_cfg)
     (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))
     return info

@@ -16,7 +16,6 @@ out_dir as train.py does: ckpt.pt, best.pt (best validation F1), metrics.csv, tr
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -36,8 +35,8 @@ from images import NORMAL_SOURCES, render_windows, window_normals  # noqa: E402
 from optimisation import OPTIMIZERS, make_optimizer, make_schedule  # noqa: E402
 from paths import repo_config, repo_path  # noqa: E402
 from plane import signed_normal  # noqa: E402
-from train import (hardware, load_split, log_row, save, setup_device, split_validation,  # noqa: E402
-                   stop_reason)
+from train import (end_epoch, finish_run, hardware, load_split, log_row, setup_device,  # noqa: E402
+                   split_validation)
 
 DEFAULTS = dict(
     # data: as train.py
@@ -182,19 +181,10 @@ def main(argv: list[str]) -> dict:
         ckpt = dict(model=model.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(),
                     model_args=icfg.to_dict(), config=recorded_cfg, state=dict(state), rng=torch.get_rng_state(),
                     dataset_config=dataset_config, val_metrics=m, train_info=info)
-        save(out_dir / "ckpt.pt", **ckpt)
-        if improved:
-            save(out_dir / "best.pt", **ckpt)
-        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg}, indent=2))
         now = time.time()
-        reason = stop_reason(state, cfg, now - session_started, now - epoch_started)
-        if reason:
-            print(f"stop: {reason}")
-            info["stopped"] = reason
+        if end_epoch(out_dir, ckpt, improved, info, cfg, now - session_started, now - epoch_started):
             break
-    info.update(state=state, config=recorded_cfg)
-    (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))
-    return info
+    return finish_run(out_dir, info, state, recorded_cfg)
 
 
 def evaluate(ckpt_path: str | Path, data_dir: str | Path, limit: int = 0) -> dict:
