@@ -483,7 +483,8 @@ fn live_wide_is_the_train_range_seen_as_a_live_receiver_sees_it() {
     for i in 0..cfg.dataset.samples as u64 {
         let s = g.sample(i).unwrap();
         none += usize::from(s.class == 0);
-        let p = |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
+        let p =
+            |k: usize| nalgebra::Vector3::from_column_slice(&s.true_positions[3 * k..3 * k + 3]);
         // a vertical leg: 1 s or more moving in y (down in the camera) with x and z still
         let mut run = 0;
         for k in 1..n {
@@ -496,6 +497,12 @@ fn live_wide_is_the_train_range_seen_as_a_live_receiver_sees_it() {
         }
     }
     // "none" drawn 3 in 12
-    assert!((25..80).contains(&none), "{none} of 200 windows without a kineme");
-    assert!(vertical_runs > 10, "{vertical_runs} vertical legs of 1 s or more");
+    assert!(
+        (25..80).contains(&none),
+        "{none} of 200 windows without a kineme"
+    );
+    assert!(
+        vertical_runs > 10,
+        "{vertical_runs} vertical legs of 1 s or more"
+    );
 }

@@ -232,6 +232,14 @@ fn a_seeded_lockstep_demo_gives_the_same_summary_every_run() {
     let r = &first.0;
     assert_eq!(r.flight, "completed");
     assert_eq!(r.sent.len(), 2);
-    assert!(r.receivers[0].input.accepted > 300, "{}", r.receivers[0].input);
-    assert!(r.receivers[0].decoded() >= 1, "{:?}", r.receivers[0].outcomes);
+    assert!(
+        r.receivers[0].input.accepted > 300,
+        "{}",
+        r.receivers[0].input
+    );
+    assert!(
+        r.receivers[0].decoded() >= 1,
+        "{:?}",
+        r.receivers[0].outcomes
+    );
 }

@@ -156,7 +156,10 @@ fn full_evaluation_writes_the_report_and_survives_a_bad_shard() {
     assert_eq!(durations, swarmsign::eval::sweep::DURATIONS_S.to_vec());
     for d in &r.durations {
         assert_eq!(d.samples + d.not_drawn, 2 * sizes, "{d:?}");
-        assert!((0.0..=100.0).contains(&d.class_accuracy_pct) && d.size_mae_m >= 0.0, "{d:?}");
+        assert!(
+            (0.0..=100.0).contains(&d.class_accuracy_pct) && d.size_mae_m >= 0.0,
+            "{d:?}"
+        );
     }
     // files
     for name in [

@@ -255,7 +255,10 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     })
     .await?;
     print!("{}", demo::format_summary(&result));
-    let (wall_s, sim_s) = (wall.elapsed().as_secs_f64(), simulated.elapsed().as_secs_f64());
+    let (wall_s, sim_s) = (
+        wall.elapsed().as_secs_f64(),
+        simulated.elapsed().as_secs_f64(),
+    );
     if args.realtime {
         println!("real time: {wall_s:.0} s");
     } else {

@@ -296,7 +296,10 @@ mod tests {
                     let (a, b) = (piece.eval(0.0, 0), piece.eval(piece.duration, 0));
                     // every piece starts and ends at rest
                     for tau in [0.0, piece.duration] {
-                        assert!(piece.eval(tau, 1).norm() < 1e-9, "piece {i} moves at its end");
+                        assert!(
+                            piece.eval(tau, 1).norm() < 1e-9,
+                            "piece {i} moves at its end"
+                        );
                     }
                     if (b - a).norm() < 1e-12 {
                         hovers += 1;
@@ -317,7 +320,10 @@ mod tests {
             }
         }
         // about half the legs vertical, and hovers between them
-        assert!(vertical > 20 && hovers > 20, "{vertical} vertical legs, {hovers} hovers");
+        assert!(
+            vertical > 20 && hovers > 20,
+            "{vertical} vertical legs, {hovers} hovers"
+        );
     }
 
     #[test]

@@ -102,8 +102,16 @@ pub fn duration_sweep(
 
 fn row(t_exec_s: f64, pred: &[Sample], truth: &[Sample], not_drawn: usize) -> DurationRow {
     let n = truth.len();
-    let right = pred.iter().zip(truth).filter(|(p, t)| p.class == t.class).count();
-    let size_err: f64 = pred.iter().zip(truth).map(|(p, t)| (p.size_m - t.size_m).abs()).sum();
+    let right = pred
+        .iter()
+        .zip(truth)
+        .filter(|(p, t)| p.class == t.class)
+        .count();
+    let size_err: f64 = pred
+        .iter()
+        .zip(truth)
+        .map(|(p, t)| (p.size_m - t.size_m).abs())
+        .sum();
     let eg: Vec<f64> = pred
         .iter()
         .zip(truth)
@@ -137,9 +145,19 @@ mod tests {
             let first = s.seg.iter().position(|&c| c != 0).unwrap();
             let last = s.seg.iter().rposition(|&c| c != 0).unwrap();
             assert_eq!(last - first + 1, 240);
-            assert!((first as i64 - (359 - last) as i64).abs() <= 1, "{first} {last}");
+            assert!(
+                (first as i64 - (359 - last) as i64).abs() <= 1,
+                "{first} {last}"
+            );
             // about 4 m ahead
-            let z: f32 = s.poses.chunks(9).skip(first).take(240).map(|p| p[2]).sum::<f32>() / 240.0;
+            let z: f32 = s
+                .poses
+                .chunks(9)
+                .skip(first)
+                .take(240)
+                .map(|p| p[2])
+                .sum::<f32>()
+                / 240.0;
             assert!((z - 4.0).abs() < 0.3, "depth {z}");
         }
     }

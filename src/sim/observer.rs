@@ -231,8 +231,10 @@ mod tests {
             assert_eq!(got, &all[*k as usize].1, "frame {k}");
         }
         // and frames differ from each other: the key is the frame, not a constant
-        let distinct: std::collections::BTreeSet<String> =
-            all.iter().flat_map(|(_, s)| s.map(|s| format!("{:?}", s.position_m))).collect();
+        let distinct: std::collections::BTreeSet<String> = all
+            .iter()
+            .flat_map(|(_, s)| s.map(|s| format!("{:?}", s.position_m)))
+            .collect();
         assert!(distinct.len() > 100, "{}", distinct.len());
         // about 20 % lost, the same frames in both runs
         let lost = all.iter().filter(|(_, s)| s.is_none()).count();
