@@ -60,9 +60,9 @@ const ALTITUDE_M: f64 = 1.3;
 pub const DOMAIN_RANGE_M: f64 = 6.0;
 /// Longest kineme flown (s): the 12 s window must also hold non-kineme poses on both sides.
 const MAX_KINEME_S: f64 = 11.0;
-/// Hover after each kineme (s): the receiver decides on windows that end up to a second or so
-/// after the kineme, and those should see it end in stillness, not in the next transit.
-const AFTER_KINEME_HOVER_S: f64 = 1.5;
+/// Distance of the receiver the messages are addressed to (m): it sets no direction (only its
+/// bearing does), but it must lie in the codebook's operating range.
+const NOMINAL_RECEIVER_RANGE_M: f64 = 4.0;
 
 /// Settings of a demo.
 #[derive(Debug, Clone)]
@@ -190,48 +190,32 @@ pub fn flyable_duration(
     (d <= MAX_KINEME_S).then_some(d)
 }
 
-/// The transmitter's flight script: take off; per message, a transit to the kineme's entry
-/// point, a hover of `hover_s` there, the kineme at the centre, a short hover; land. Normals: the
-/// message's direction in the receivers' camera frame (they all look north), turned into NED.
+/// The transmitter's flight script: take off, then one message step per message (transit to
+/// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a short hover; see
+/// [`crate::flight::message`]); land. The receivers all look north, so every message is
+/// addressed to a receiver due south of the kinemes' centre, at their height.
 ///
-/// The hover before each kineme is a preamble: it keeps the transit out of the windows the
-/// receiver decides on (those end within a second or so of the kineme's end and start 12 s
-/// earlier). A transit straight into a kineme reads as part of it: in a recorded demo without
-/// the preamble, triangles with their lead-in chord were read as squares.
-pub fn transmitter_script(book: &Codebook, messages: &[Planned], hover_s: f64) -> String {
+/// Without the preamble a transit straight into a kineme reads as part of it: in a recorded
+/// demo, triangles with their lead-in chord were read as squares.
+pub fn transmitter_script(messages: &[Planned], hover_s: f64) -> String {
     let mut s = String::from(
         "[flight]\nname = \"demo transmitter\"\nframe = \"start\"\nstart = \"takeoff\"\n\
          end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n",
     );
     let _ = writeln!(s, "[[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n");
-    let centre = Point3::new(0.0, 0.0, -ALTITUDE_M);
     for p in messages {
         let m = &p.message;
-        let shape = book
-            .shape_of(&m.word)
-            .expect("messages come from the codebook");
-        let (size, n) = (book.levels_m[m.level], normal_ned(m));
-        let entry = KinemeSpec::new(shape, size, n, 0.0, p.duration_s, centre)
-            .expect("flyable messages have valid specs")
-            .waypoints()[0];
         let _ = writeln!(
             s,
-            "[[step]]\ntype = \"goto\"\npos_m = [{}, {}, {}]\n\n\
-             [[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n\n\
-             [[step]]\ntype = \"kineme\"\nshape = \"{}\"\nsize_m = {size}\nnormal = [{}, {}, {}]\n\
-             duration_s = {}\ncentre_m = [{}, {}, {}]\n\n\
-             [[step]]\ntype = \"hover\"\nduration_s = {AFTER_KINEME_HOVER_S}\n",
-            entry.x,
-            entry.y,
-            entry.z,
-            shape.name(),
-            n.x,
-            n.y,
-            n.z,
+            "[[step]]\ntype = \"message\"\nword = \"{}\"\nlevel = {}\ndirection = \"{}\"\n\
+             receiver_m = [{}, 0, {}]\ncentre_m = [0, 0, {}]\nhover_s = {hover_s}\nduration_s = {}\n",
+            m.word,
+            m.level,
+            m.direction.name(),
+            -NOMINAL_RECEIVER_RANGE_M,
+            -ALTITUDE_M,
+            -ALTITUDE_M,
             p.duration_s,
-            centre.x,
-            centre.y,
-            centre.z
         );
     }
     s
@@ -374,8 +358,8 @@ pub enum DemoError {
     Model {
         /// The file.
         path: String,
-        /// The cause.
-        source: crate::decoder::DecoderError,
+        /// The cause (boxed: it is large, and errors travel in every Result).
+        source: Box<crate::decoder::DecoderError>,
     },
     /// A sim, link or script failed before anything flew.
     #[error("{0}")]
@@ -506,10 +490,11 @@ fn plan_transmission(
             "no codebook message is flyable within the vehicle limits".into(),
         ));
     }
-    let script = FlightScript::from_toml_str(
-        &transmitter_script(&cfg.codebook, &messages, cfg.hover_s),
+    let script = FlightScript::with_codebook(
+        &transmitter_script(&messages, cfg.hover_s),
         "demo transmitter",
         PathBuf::from("."),
+        cfg.codebook.clone(),
     )
     .map_err(setup("transmitter script"))?;
     Ok((messages, script))
@@ -521,7 +506,7 @@ fn load_decoders(cfg: &DemoConfig, n: usize) -> Result<Vec<Decoder>, DemoError> 
         .map(|_| {
             Decoder::load(&cfg.model, cfg.backend.clone()).map_err(|source| DemoError::Model {
                 path: cfg.model.display().to_string(),
-                source,
+                source: Box::new(source),
             })
         })
         .collect()
@@ -697,7 +682,7 @@ impl ReceiverRig {
                 .map_err(|e| DemoError::Setup(format!("listener task: {e}")))?
                 .map_err(|source| DemoError::Model {
                     path: cfg.model.display().to_string(),
-                    source,
+                    source: Box::new(source),
                 })?;
             r.flight.abort();
             drop(r.drone);
@@ -921,8 +906,7 @@ mod tests {
             .iter()
             .all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
         let script =
-            FlightScript::from_toml_str(&transmitter_script(&book, &msgs, 4.0), "t", ".".into())
-                .unwrap();
+            FlightScript::from_toml_str(&transmitter_script(&msgs, 4.0), "t", ".".into()).unwrap();
         let route = crate::flight::route::plan_route(
             &script,
             nalgebra::Point3::new(0.0, 0.0, 0.2),

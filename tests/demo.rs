@@ -46,12 +46,9 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             message,
             duration_s,
         }];
-        let script = FlightScript::from_toml_str(
-            &demo::transmitter_script(&book, &plan, 1.0),
-            "t",
-            ".".into(),
-        )
-        .unwrap();
+        let script =
+            FlightScript::from_toml_str(&demo::transmitter_script(&plan, 1.0), "t", ".".into())
+                .unwrap();
 
         let (tx_sim, tx) = common::sim_and_vehicle(SimConfig::new(Flavour::Px4)).await;
         // the receiver waits on the ground 4 m south, looking north

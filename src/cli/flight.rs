@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use nalgebra::Point3;
 use tokio::sync::watch;
@@ -41,8 +41,17 @@ pub struct CheckArgs {
 pub struct FlyArgs {
     /// The flight script (TOML; see configs/scripts/).
     pub script: PathBuf,
-    /// Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, serial:DEVICE:BAUD.
-    #[arg(long, required_unless_present = "dry_run")]
+    /// Where and how to fly it.
+    #[command(flatten)]
+    pub link: FlightLinkArgs,
+}
+
+/// The autopilot to fly with, and where the flight log goes (`fly` and `send`).
+#[derive(Args, Debug)]
+pub struct FlightLinkArgs {
+    /// Autopilot link: udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT, serial:DEVICE:BAUD
+    /// (or --dry-run).
+    #[arg(long, conflicts_with = "dry_run")]
     pub connect: Option<LinkAddress>,
     /// Fly against the simulated autopilot, started in-process on loopback.
     #[arg(long)]
@@ -64,6 +73,12 @@ pub struct FlyArgs {
 /// Script, limits and fence, with the script's paths resolved against its folder.
 fn load(script_path: &Path) -> Result<(FlightScript, VehicleLimits, Geofence)> {
     let script = FlightScript::load(script_path)?;
+    let (limits, fence) = limits_and_fence(&script)?;
+    Ok((script, limits, fence))
+}
+
+/// Limits and fence a script names, or the embedded defaults.
+pub(super) fn limits_and_fence(script: &FlightScript) -> Result<(VehicleLimits, Geofence)> {
     let limits = match &script.flight.vehicle {
         Some(p) => VehicleLimits::load(&script.resolve(p))?,
         None => VehicleLimits::default_quad(),
@@ -72,21 +87,31 @@ fn load(script_path: &Path) -> Result<(FlightScript, VehicleLimits, Geofence)> {
         Some(p) => fence::load(&script.resolve(p))?,
         None => fence::lab(),
     };
-    Ok((script, limits, fence))
+    Ok((limits, fence))
 }
 
 /// Runs `swarmsign check`.
 pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
     let (script, limits, fence) = load(&args.script)?;
     let start = Point3::from(super::plan::parse_vec3(&args.start, "start")?);
-    let route = plan_route(&script, start, &limits, &fence);
+    Ok(print_check(&script, start, &limits, &fence))
+}
+
+/// Plans the script from `start`, prints the route and the verdict; the exit status.
+pub(super) fn print_check(
+    script: &FlightScript,
+    start: Point3<f64>,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> ExitCode {
+    let route = plan_route(script, start, limits, fence);
     print!("{route}");
     if route.ok() {
         println!(
             "verdict  FLYABLE: every segment is feasible and inside the fence (margin {:.2} m)",
             fence.margin_m()
         );
-        Ok(ExitCode::SUCCESS)
+        ExitCode::SUCCESS
     } else {
         let (seg, reasons) = route.first_failure().expect("not ok means a failure");
         println!(
@@ -94,13 +119,23 @@ pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
             seg.step,
             reasons.join("; ")
         );
-        Ok(ExitCode::from(EXIT_REFUSED))
+        ExitCode::from(EXIT_REFUSED)
     }
 }
 
 /// Runs `swarmsign fly`.
 pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
     let (script, limits, fence) = load(&args.script)?;
+    fly_script(&script, &limits, &fence, &args.link).await
+}
+
+/// Flies a loaded script on the link `args` names (or a simulated autopilot), writes the log.
+pub(super) async fn fly_script(
+    script: &FlightScript,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+    args: &FlightLinkArgs,
+) -> Result<ExitCode> {
     std::fs::create_dir_all(&args.log_dir)
         .with_context(|| format!("cannot create {}", args.log_dir.display()))?;
     // The sim (dry run) lives as long as this function.
@@ -118,7 +153,10 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
             (Some(sim), address)
         }
         (Some(a), false) => (None, a.clone()),
-        (None, false) => unreachable!("clap requires --connect without --dry-run"),
+        (None, false) => bail!(
+            "no autopilot to fly with: give --connect ADDR (e.g. udpin:0.0.0.0:14540), or \
+             --dry-run for the simulated one"
+        ),
     };
     let mut link = LinkConfig::new(address.clone());
     link.signing = signing(&args.sign_key)?;
@@ -147,7 +185,7 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
         progress: None,
         preflight: Some(preflight),
     };
-    let summary = flight_lib::fly(vehicle, &script, &limits, &fence, opts).await?;
+    let summary = flight_lib::fly(vehicle, script, limits, fence, opts).await?;
     print!("{}", summary.route);
     print!("{summary}");
     let csv = args.log_dir.join("flight.csv");

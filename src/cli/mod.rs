@@ -7,6 +7,7 @@ pub mod flight;
 pub mod mav;
 pub mod plan;
 pub mod receive;
+pub mod send;
 
 use std::process::ExitCode;
 
@@ -39,6 +40,13 @@ pub enum Command {
     /// Fly a flight script in PX4 OFFBOARD / ArduPilot GUIDED (or against the simulated
     /// autopilot with --dry-run).
     Fly(Box<flight::FlyArgs>),
+    /// Fly one codebook message for a receiver at a known place, as a one-shot flight: transit,
+    /// hover, kineme, hover (`--check` prints the plan and flies nothing).
+    ///
+    /// Example: `swarmsign send orbit 2 right --receiver -4,0,0 --connect udpin:0.0.0.0:14540`
+    /// (a receiver 4 m south of the hovering vehicle, at its height). Exit status: 0 flown,
+    /// 2 refused or aborted, 1 bad input.
+    Send(Box<send::SendArgs>),
     /// Generate a training or test dataset (seeded, config-driven), or inspect one.
     Dataset(Box<dataset::DatasetArgs>),
     /// Decode a recorded pose stream (CSV or JSON lines) into messages with the ONNX model.
@@ -88,6 +96,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Plan(a) => plan::run_plan(&a),
         Command::Check(a) => flight::run_check(&a),
         Command::Fly(a) => flight::run_fly(*a).await,
+        Command::Send(a) => send::run_send(*a).await,
         Command::Dataset(a) => dataset::run_dataset(&a),
         Command::Decode(a) => decode::run_decode(&a),
         Command::Eval(a) => decode::run_eval(&a),

@@ -126,7 +126,7 @@ pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict
     let kinemes = script
         .steps
         .iter()
-        .any(|s| matches!(s, StepSpec::Kineme { .. }));
+        .any(|s| matches!(s, StepSpec::Kineme { .. } | StepSpec::Message(_)));
     judge(report, script.flight.tracking_error_max_m, kinemes)
 }
 

@@ -17,6 +17,7 @@
 
 pub mod estimate;
 pub mod log;
+pub mod message;
 pub mod monitor;
 pub mod route;
 pub mod script;

@@ -6,6 +6,7 @@ use std::fmt;
 
 use nalgebra::{Point3, Vector3};
 
+use super::message::{expand, Expansion};
 use super::script::{FlightScript, Frame, StepSpec};
 use crate::fence::{FenceVerdict, Geofence};
 use crate::kineme::KinemeSpec;
@@ -54,17 +55,20 @@ pub struct Segment {
     pub fence: FenceVerdict,
     /// When the segment is refused, the smallest feasible duration (kinemes only).
     pub feasible_duration_s: Option<f64>,
+    /// Other reasons to refuse it (a message's receiver out of range, for one).
+    pub refusals: Vec<String>,
 }
 
 impl Segment {
     /// Whether this segment may be flown.
     pub fn ok(&self) -> bool {
-        self.feasibility.feasible() && self.fence.is_inside()
+        self.feasibility.feasible() && self.fence.is_inside() && self.refusals.is_empty()
     }
 
     /// Why not, one line per reason.
     pub fn reasons(&self) -> Vec<String> {
-        let mut out = self.feasibility.describe_violations();
+        let mut out = self.refusals.clone();
+        out.extend(self.feasibility.describe_violations());
         match &self.fence {
             FenceVerdict::Inside { .. } => {}
             FenceVerdict::Breach { at_s, point, by_m, .. } => out.push(format!(
@@ -101,6 +105,8 @@ pub struct Route {
     pub start_ned_m: Point3<f64>,
     /// Segments in flight order.
     pub segments: Vec<Segment>,
+    /// The message steps as worked out for this start: (step number, expansion).
+    pub messages: Vec<(usize, Expansion)>,
 }
 
 impl Route {
@@ -135,6 +141,29 @@ impl fmt::Display for Route {
             self.segments.len(),
             self.duration_s()
         )?;
+        for (step, e) in &self.messages {
+            let (n, r) = (e.spec.normal, e.receiver_ned);
+            writeln!(
+                f,
+                "  step {step}: message \"{} {} {}\" = {} {:.2} m in {:.1} s, normal [{:.2}, {:.2}, {:.2}] NED, \
+                 for the receiver at [{:.2}, {:.2}, {:.2}] m NED ({:.2} m away, bearing {:.0}°): \
+                 transit, hover, kineme, hover",
+                e.message.word,
+                e.message.level,
+                e.message.direction.name(),
+                e.spec.shape,
+                e.spec.size_m,
+                e.spec.duration_s,
+                n[0],
+                n[1],
+                n[2],
+                r.x,
+                r.y,
+                r.z,
+                e.range_m,
+                e.bearing_deg
+            )?;
+        }
         writeln!(
             f,
             "  {:>4}  {:<22} {:>8} {:>9} {:>9} {:>9} {:>10}  ok",
@@ -204,7 +233,38 @@ fn checked(
         feasibility,
         fence: verdict,
         feasible_duration_s: None,
+        refusals: Vec::new(),
     }
+}
+
+/// A kineme planned as `plan` does it (exact minimum snap, feasibility and fence gate).
+fn kineme_segment(
+    step: usize,
+    spec: KinemeSpec,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> Segment {
+    let report = plan(&PlanRequest {
+        spec: spec.clone(),
+        limits: limits.clone(),
+        fence: fence.clone(),
+        allocation: Allocation::Proportional,
+    })
+    .expect("a validated kineme solves");
+    Segment {
+        step,
+        kind: SegmentKind::Kineme(Box::new(spec)),
+        trajectory: report.trajectory,
+        feasibility: report.feasibility,
+        fence: report.fence,
+        feasible_duration_s: report.feasible_duration_s,
+        refusals: Vec::new(),
+    }
+}
+
+/// The end point of a segment.
+fn end_of(seg: &Segment) -> Point3<f64> {
+    Point3::from(seg.trajectory.eval(seg.trajectory.duration(), 0))
 }
 
 /// The fence verdict of a single point held at time `at_s`.
@@ -240,6 +300,7 @@ pub fn plan_route(
     };
     let mut here = start;
     let mut segments = Vec::new();
+    let mut messages = Vec::new();
     for (i, step) in script.steps.iter().enumerate() {
         let n = i + 1;
         match step {
@@ -315,22 +376,46 @@ pub fn plan_route(
                         fence,
                     ));
                 }
-                let report = plan(&PlanRequest {
-                    spec: spec.clone(),
-                    limits: limits.clone(),
-                    fence: fence.clone(),
-                    allocation: Allocation::Proportional,
-                })
-                .expect("a validated kineme solves");
-                here = Point3::from(report.trajectory.eval(report.trajectory.duration(), 0));
-                segments.push(Segment {
-                    step: n,
-                    kind: SegmentKind::Kineme(Box::new(spec)),
-                    trajectory: report.trajectory,
-                    feasibility: report.feasibility,
-                    fence: report.fence,
-                    feasible_duration_s: report.feasible_duration_s,
-                });
+                let seg = kineme_segment(n, spec, limits, fence);
+                here = end_of(&seg);
+                segments.push(seg);
+            }
+            StepSpec::Message(m) => {
+                let centre = match m.centre_m {
+                    Some(c) => Point3::from(Vector3::from(c) + origin),
+                    None => here,
+                };
+                let e =
+                    expand(m, &script.codebook, centre, origin).expect("validated with the script");
+                let entry = e.spec.waypoints()[0];
+                segments.push(checked(
+                    n,
+                    SegmentKind::Transit,
+                    transit(here, entry, limits),
+                    limits,
+                    fence,
+                ));
+                segments.push(checked(
+                    n,
+                    SegmentKind::Hover,
+                    hover(entry, m.hover_s),
+                    limits,
+                    fence,
+                ));
+                let mut seg = kineme_segment(n, e.spec.clone(), limits, fence);
+                seg.refusals = e.refusals.clone();
+                here = end_of(&seg);
+                segments.push(seg);
+                if m.after_hover_s > 0.0 {
+                    segments.push(checked(
+                        n,
+                        SegmentKind::Hover,
+                        hover(here, m.after_hover_s),
+                        limits,
+                        fence,
+                    ));
+                }
+                messages.push((n, e));
             }
             StepSpec::Land => {}
         }
@@ -339,6 +424,7 @@ pub fn plan_route(
         name: script.flight.name.clone(),
         start_ned_m: start,
         segments,
+        messages,
     }
 }
 
@@ -402,5 +488,70 @@ mod tests {
         );
         let end = |r: &Route| r.segments.last().unwrap().trajectory.eval(1e9, 0);
         assert!((end(&b) - end(&a) - Vector3::new(0.1, -0.2, 0.2)).norm() < 1e-9);
+    }
+
+    fn message(extra: &str) -> FlightScript {
+        script(&format!(
+            "[[step]]\ntype = \"message\"\nword = \"orbit\"\nlevel = 1\ndirection = \"right\"\n{extra}"
+        ))
+    }
+
+    #[test]
+    fn a_message_step_expands_into_transit_hover_kineme_hover() {
+        let s = message("receiver_m = [-4, 0, -1.2]\nhover_s = 3\n");
+        let start = Point3::new(0.2, 0.1, 0.0);
+        let route = plan_route(&s, start, &VehicleLimits::default_quad(), &lab());
+        assert!(route.ok(), "{route}");
+        let kinds: Vec<String> = route.segments[1..]
+            .iter()
+            .map(|g| format!("{}", g.kind))
+            .collect();
+        assert_eq!(kinds, ["transit", "hover", "kineme circle 0.60 m", "hover"]);
+        assert!(route.segments[1..].iter().all(|g| g.step == 2));
+        assert!((route.segments[2].trajectory.duration() - 3.0).abs() < 1e-12);
+        // centred where the takeoff ended; a receiver due south sees east as its right
+        let SegmentKind::Kineme(spec) = &route.segments[3].kind else {
+            panic!("a kineme");
+        };
+        let top = start - Vector3::z() * 1.2;
+        assert!((Point3::from(spec.centre_m) - top).norm() < 1e-9);
+        assert!((Vector3::from(spec.normal) - Vector3::y()).norm() < 1e-9);
+        let (step, e) = &route.messages[0];
+        assert_eq!(*step, 2);
+        assert!((e.range_m - 4.0).abs() < 1e-9);
+        let text = route.to_string();
+        assert!(
+            text.contains("message \"orbit 1 right\" = circle 0.60 m"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn message_steps_that_cannot_be_read_or_flown_are_refused_with_reason() {
+        let limits = VehicleLimits::default_quad();
+        let far = message("receiver_bearing_deg = 45\nreceiver_range_m = 6.8\n");
+        let route = plan_route(&far, Point3::origin(), &limits, &lab());
+        let (seg, reasons) = route.first_failure().expect("refused");
+        assert!(matches!(seg.kind, SegmentKind::Kineme(_)));
+        assert!(
+            reasons[0].contains("beyond") && reasons[0].contains("by 0.80 m"),
+            "{reasons:?}"
+        );
+        let fast = message("receiver_m = [-4, 0, -1.2]\nduration_s = 1.5\n");
+        let route = plan_route(&fast, Point3::origin(), &limits, &lab());
+        let (_, reasons) = route.first_failure().expect("refused");
+        assert!(
+            reasons
+                .iter()
+                .any(|r| r.contains("feasible with a duration of")),
+            "{reasons:?}"
+        );
+        let outside = message("receiver_m = [-4, 0, -1.2]\ncentre_m = [1.9, 0, -1.2]\n");
+        let route = plan_route(&outside, Point3::origin(), &limits, &lab());
+        let (_, reasons) = route.first_failure().expect("refused");
+        assert!(
+            reasons.iter().any(|r| r.contains("leaves the fence")),
+            "{reasons:?}"
+        );
     }
 }

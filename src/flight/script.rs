@@ -17,6 +17,13 @@
 //! size_m = 0.6
 //! normal = [0, 1, 0]
 //! duration_s = 8
+//! [[step]]
+//! type = "message"         # a codebook message for a receiver (see flight::message)
+//! word = "orbit"
+//! level = 2
+//! direction = "right"
+//! receiver_bearing_deg = 180
+//! receiver_range_m = 4
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -24,6 +31,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::Point3;
 use serde::Deserialize;
 
+use super::message::MessageStep;
+use crate::kineme::codebook::Codebook;
 use crate::kineme::Shape;
 
 /// Where script positions are measured from.
@@ -119,6 +128,8 @@ pub struct FlightSettings {
     pub fence: Option<PathBuf>,
     /// Vehicle limits file, relative to the script (default: the embedded quadrotor).
     pub vehicle: Option<PathBuf>,
+    /// Codebook of the message steps, relative to the script (default: the shipped one).
+    pub codebook: Option<PathBuf>,
     /// Largest distance between the setpoint and the vehicle before aborting (m).
     #[serde(default = "default_tracking_error")]
     pub tracking_error_max_m: f64,
@@ -172,6 +183,8 @@ pub enum StepSpec {
         /// Centre (script frame, m); a transit to the kineme's first waypoint is added.
         centre_m: Option<[f64; 3]>,
     },
+    /// Fly a codebook message for a receiver: transit, preamble hover, kineme, hover.
+    Message(MessageStep),
     /// Land (only as the last step; the same as `end = "land"`).
     Land,
 }
@@ -188,6 +201,9 @@ pub struct FlightScript {
     /// Directory that relative paths are resolved against.
     #[serde(skip)]
     pub base_dir: PathBuf,
+    /// The codebook of the message steps (`flight.codebook`, loaded).
+    #[serde(skip, default = "Codebook::embedded")]
+    pub codebook: Codebook,
 }
 
 /// Why a script was refused.
@@ -232,11 +248,30 @@ impl FlightScript {
 
     /// Parses and validates a script from text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str, base_dir: PathBuf) -> Result<Self, ScriptError> {
+        Self::with_codebook(text, origin, base_dir, Codebook::embedded())
+    }
+
+    /// As [`FlightScript::from_toml_str`], with the codebook its message steps use unless the
+    /// script names one (`flight.codebook`).
+    pub fn with_codebook(
+        text: &str,
+        origin: &str,
+        base_dir: PathBuf,
+        codebook: Codebook,
+    ) -> Result<Self, ScriptError> {
         let mut script: FlightScript = toml::from_str(text).map_err(|e| ScriptError::Parse {
             path: origin.to_string(),
             message: e.to_string(),
         })?;
         script.base_dir = base_dir;
+        script.codebook = codebook;
+        if let Some(p) = &script.flight.codebook {
+            script.codebook =
+                Codebook::from_file(&script.resolve(p)).map_err(|e| ScriptError::Invalid {
+                    path: origin.to_string(),
+                    what: e.to_string(),
+                })?;
+        }
         script.validate().map_err(|what| ScriptError::Invalid {
             path: origin.to_string(),
             what,
@@ -312,6 +347,9 @@ impl FlightScript {
                     )
                     .map_err(|e| format!("step {n}: {e}"))?;
                 }
+                StepSpec::Message(m) => m
+                    .validate(&self.codebook)
+                    .map_err(|e| format!("step {n}: {e}"))?,
                 StepSpec::Land if i != last => return bad("land can only be the last step".into()),
                 _ => {}
             }
@@ -396,5 +434,57 @@ duration_s = 2
             let e = parse(&text).unwrap_err().to_string();
             assert!(e.contains("s.toml") && e.contains(needle), "{needle}: {e}");
         }
+    }
+
+    #[test]
+    fn message_steps_parse_with_either_receiver_and_name_their_mistakes() {
+        let msg = |extra: &str| {
+            format!("{GOOD}[[step]]\ntype = \"message\"\nword = \"orbit\"\nlevel = 2\ndirection = \"right\"\n{extra}")
+        };
+        let s = parse(&msg("receiver_m = [-4, 0, -1.3]\n")).unwrap();
+        let StepSpec::Message(m) = &s.steps[3] else {
+            panic!("a message step");
+        };
+        assert_eq!(m.hover_s, crate::flight::message::PREAMBLE_HOVER_S);
+        parse(&msg("receiver_bearing_deg = 90\nreceiver_range_m = 3\n")).unwrap();
+        let cases = [
+            (msg(""), "one of the two"),
+            (msg("receiver_range_m = 3\n"), "one of the two"),
+            (
+                msg("receiver_m = [-4, 0, 0]\nreceiver_bearing_deg = 90\n"),
+                "one of the two",
+            ),
+            (msg("receiver_m = [-4, 0, 0]\ncolour = 1\n"), "colour"),
+            (
+                msg("receiver_m = [-4, 0, 0]\n").replace("orbit", "dance"),
+                "dance",
+            ),
+            (
+                msg("receiver_m = [-4, 0, 0]\n").replace("level = 2", "level = 7"),
+                "level 7",
+            ),
+            (
+                msg("receiver_m = [-4, 0, 0]\n").replace("\"right\"", "\"sideways\""),
+                "sideways",
+            ),
+        ];
+        for (text, needle) in cases {
+            let e = parse(&text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{needle}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_script_can_name_its_own_codebook() {
+        let dir = tempfile::tempdir().unwrap();
+        let book =
+            include_str!("../../configs/codebook.toml").replace("\"orbit\"", "\"circle-round\"");
+        std::fs::write(dir.path().join("book.toml"), book).unwrap();
+        let text = GOOD.replace("name = \"t\"", "name = \"t\"\ncodebook = \"book.toml\"")
+            + "[[step]]\ntype = \"message\"\nword = \"circle-round\"\nlevel = 0\ndirection = \"up\"\nreceiver_m = [-4, 0, 0]\n";
+        let s = FlightScript::from_toml_str(&text, "s.toml", dir.path().to_path_buf()).unwrap();
+        assert_eq!(s.codebook.shape_of("circle-round").unwrap(), Shape::Circle);
+        // the shipped codebook does not know the word
+        assert!(parse(&text.replace("codebook = \"book.toml\"\n", "")).is_err());
     }
 }

@@ -109,6 +109,22 @@ impl Direction {
     }
 }
 
+/// Parses a direction's lower-case name.
+impl std::str::FromStr for Direction {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Direction::ALL
+            .into_iter()
+            .find(|d| d.name() == s)
+            .ok_or_else(|| {
+                format!(
+                    "unknown direction `{s}`: expected one of right, left, up, down, toward, away"
+                )
+            })
+    }
+}
+
 /// A message: word, level, direction.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CodebookMessage {
@@ -178,12 +194,31 @@ struct SizeSection {
     levels_m: Vec<f64>,
 }
 
+/// Where a receiver may be: the decoder's operating domain in distance (the paper's is 2 to 6 m).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RangeSection {
+    min_m: f64,
+    max_m: f64,
+}
+
+impl Default for RangeSection {
+    fn default() -> Self {
+        Self {
+            min_m: 2.0,
+            max_m: 6.0,
+        }
+    }
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CodebookFile {
     duration_s: f64,
     words: BTreeMap<String, String>,
     size: SizeSection,
+    #[serde(default)]
+    range: RangeSection,
 }
 
 /// The codebook (see the module docs).
@@ -195,6 +230,8 @@ pub struct Codebook {
     pub levels_m: Vec<f64>,
     /// Execution time of every kineme (s).
     pub duration_s: f64,
+    /// Distances from the kineme's centre at which a receiver can read it (m): nearest, farthest.
+    pub range_m: [f64; 2],
 }
 
 impl Codebook {
@@ -250,10 +287,18 @@ impl Codebook {
                 f.duration_s
             )));
         }
+        let range = f.range;
+        if !(range.min_m.is_finite() && range.min_m > 0.0 && range.max_m > range.min_m) {
+            return Err(bad(format!(
+                "[range] min_m = {}, max_m = {}: expected 0 < min_m < max_m (m)",
+                range.min_m, range.max_m
+            )));
+        }
         Ok(Codebook {
             words,
             levels_m: levels,
             duration_s: f.duration_s,
+            range_m: [range.min_m, range.max_m],
         })
     }
 

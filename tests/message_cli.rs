@@ -1,0 +1,137 @@
+//! Message steps from the command line: `check` prints a script's expansion, `send` refuses what
+//! a receiver could not read or the vehicle could not fly, and flies one message against the
+//! simulated autopilot on loopback.
+
+use std::process::Command;
+
+fn swarmsign(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("binary runs");
+    (
+        out.status.code().expect("exited normally, no signal"),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn check_prints_each_message_steps_expansion() {
+    let (code, out, err) = swarmsign(&["check", "configs/scripts/messages.toml"]);
+    assert_eq!(code, 0, "{out}{err}");
+    // receiver due south: its right is east; receiver east: up is up whatever its heading
+    assert!(
+        out.contains("step 2: message \"orbit 2 right\" = circle 0.75 m in 8.0 s, normal [0.00, 1.00, 0.00] NED"),
+        "{out}"
+    );
+    assert!(out.contains("4.00 m away, bearing 180°"), "{out}");
+    assert!(
+        out.contains(
+            "step 3: message \"alert 1 up\" = star 0.60 m in 8.0 s, normal [0.00, 0.00, -1.00] NED"
+        ),
+        "{out}"
+    );
+    assert!(out.contains("3.00 m away, bearing 90°"), "{out}");
+    assert!(out.contains("verdict  FLYABLE"), "{out}");
+}
+
+#[test]
+fn send_check_gives_the_receiver_either_way_and_refuses_with_the_reason() {
+    let (code, out, err) = swarmsign(&[
+        "send",
+        "orbit",
+        "2",
+        "right",
+        "--receiver-bearing",
+        "200",
+        "--receiver-range",
+        "5",
+        "--check",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("5.00 m away, bearing 200°"), "{out}");
+    // beyond the codebook's 6 m
+    let (code, out, _) = swarmsign(&[
+        "send",
+        "orbit",
+        "2",
+        "right",
+        "--receiver",
+        "-7,0,0",
+        "--check",
+    ]);
+    assert_eq!(code, 2, "{out}");
+    assert!(
+        out.contains("REFUSED at step 1")
+            && out.contains("beyond the codebook's operating range of 6.0 m by 1.00 m"),
+        "{out}"
+    );
+    // a kineme too fast for the vehicle names the duration that would fly
+    let (code, out, _) = swarmsign(&[
+        "send",
+        "alert",
+        "3",
+        "up",
+        "--receiver",
+        "-4,0,0",
+        "--duration",
+        "2",
+        "--check",
+    ]);
+    assert_eq!(code, 2, "{out}");
+    assert!(out.contains("feasible with a duration of"), "{out}");
+    // words, directions and sign-free shapes are checked before anything is planned
+    let (code, _, err) = swarmsign(&[
+        "send",
+        "dance",
+        "1",
+        "up",
+        "--receiver",
+        "-4,0,0",
+        "--check",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("unknown command word `dance`"), "{err}");
+    let (code, _, err) = swarmsign(&[
+        "send",
+        "follow",
+        "1",
+        "left",
+        "--receiver",
+        "-4,0,0",
+        "--check",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("use `right`"), "{err}");
+    let (code, _, err) = swarmsign(&["send", "orbit", "1", "right", "--check"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--receiver"), "{err}");
+}
+
+#[test]
+fn send_flies_one_message_against_the_simulated_autopilot() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("log");
+    let (code, out, err) = swarmsign(&[
+        "send",
+        "ok",
+        "0",
+        "toward",
+        "--receiver",
+        "-4,0,-1.3",
+        "--hover",
+        "1",
+        "--dry-run",
+        "--log-dir",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("takes off to 1.3 m first"), "{out}");
+    assert!(out.contains("outcome      completed"), "{out}");
+    // the flight log holds the kineme as planned and as flown
+    let csv = std::fs::read_to_string(log.join("flight.csv")).unwrap();
+    assert!(csv.lines().count() > 100, "{csv}");
+    assert!(log.join("flight.tlog").metadata().unwrap().len() > 0);
+}
