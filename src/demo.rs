@@ -4,8 +4,12 @@
 //! - the **transmitter** is a simulated autopilot flown by [`crate::flight::fly`] with a script
 //!   made from codebook messages (word → shape, level → size, direction → plane normal);
 //! - each **receiver** is a second simulated autopilot, flown by `fly` too (take off, hover,
-//!   watch). Its camera looks north along its body x axis; it sits `range` metres south of the
-//!   kinemes' centre, at a bearing, and at their height;
+//!   watch), at the kinemes' height. Its camera looks along its body x axis. With a
+//!   receiver-frame codebook every receiver looks north, `range` metres south of the kinemes'
+//!   centre, at a bearing, and the messages are addressed to a receiver due south; with a
+//!   world-frame codebook the receivers stand all around the centre, each yawed to face it, the
+//!   messages are broadcast, and each listener turns what its camera saw into world directions
+//!   with its own drone's attitude (ATTITUDE_QUATERNION from its autopilot);
 //! - the **observation model** ([`crate::sim::observer`]) turns both true poses into what the
 //!   receiver's estimator reports (camera frame, the dataset's noise, 30 Hz, latency, lost frames)
 //!   and sends it as UDP JSON lines to the receiver's listener;
@@ -41,11 +45,12 @@ use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
 use crate::flight::{fly, FlyOptions, SegmentFlown};
 use crate::frames::ned_to_camera;
-use crate::kineme::codebook::{Codebook, CodebookMessage};
+use crate::kineme::codebook::{Codebook, CodebookMessage, DirectionFrame};
 use crate::kineme::KinemeSpec;
 use crate::mav::link::LinkConfig;
 use crate::mav::vehicle::{Vehicle, VehicleConfig};
 use crate::mav::Flavour;
+use crate::receiver::attitude::{CameraAttitude, CameraMount};
 use crate::receiver::sources::{self, Source};
 use crate::receiver::{listen, ListenConfig, Report, Sinks};
 use crate::sim::observer::{self, ObserverConfig, WorldVehicle};
@@ -127,23 +132,42 @@ pub struct Placement {
     pub range_m: f64,
     /// Bearing of the kinemes' centre from the camera axis, positive to the right (deg).
     pub bearing_deg: f64,
+    /// The receiver's heading (deg, clockwise from north).
+    pub heading_deg: f64,
     /// Take-off spot in the world frame (the transmitter's LOCAL_NED; m).
     pub origin_m: [f64; 3],
 }
 
-/// Receivers alternate 0°, +20°, -20°, +10°, -10° of bearing.
-pub fn placements(ranges_m: &[f64]) -> Vec<Placement> {
+/// Where the receivers sit for a codebook whose directions are in `frame`. Receiver frame: all
+/// look north, south of the centre, at 0°, +20°, -20°, +10°, -10° of bearing. World frame: the
+/// first due south, the others evenly around the centre, each facing it.
+pub fn placements(ranges_m: &[f64], frame: DirectionFrame) -> Vec<Placement> {
     const BEARINGS: [f64; 5] = [0.0, 20.0, -20.0, 10.0, -10.0];
+    let n = ranges_m.len() as f64;
     ranges_m
         .iter()
         .enumerate()
-        .map(|(i, &r)| {
-            let b = BEARINGS[i % BEARINGS.len()];
-            let (s, c) = b.to_radians().sin_cos();
-            Placement {
-                range_m: r,
-                bearing_deg: b,
-                origin_m: [-r * c, -r * s, 0.0],
+        .map(|(i, &r)| match frame {
+            DirectionFrame::Receiver => {
+                let b = BEARINGS[i % BEARINGS.len()];
+                let (s, c) = b.to_radians().sin_cos();
+                Placement {
+                    range_m: r,
+                    bearing_deg: b,
+                    heading_deg: 0.0,
+                    origin_m: [-r * c, -r * s, 0.0],
+                }
+            }
+            DirectionFrame::World => {
+                // compass bearing of the receiver seen from the centre; it faces the other way
+                let from_centre = 180.0 + 360.0 * i as f64 / n;
+                let (s, c) = from_centre.to_radians().sin_cos();
+                Placement {
+                    range_m: r,
+                    bearing_deg: 0.0,
+                    heading_deg: (from_centre + 180.0).rem_euclid(360.0),
+                    origin_m: [r * c, r * s, 0.0],
+                }
             }
         })
         .collect()
@@ -158,9 +182,10 @@ pub struct Planned {
     pub duration_s: f64,
 }
 
-/// The plane normal (NED) of a message for receivers that look north.
-fn normal_ned(m: &CodebookMessage) -> Vector3<f64> {
-    ned_to_camera(&UnitQuaternion::identity()).inverse() * m.direction.vector()
+/// The plane normal (NED) of a message for a receiver that looks north.
+fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
+    let north = ned_to_camera(&UnitQuaternion::identity()).inverse();
+    book.normal_ned(m, &north).ok()
 }
 
 /// The duration a message is flown in: the codebook's, stretched (plus 2 %, rounded up to
@@ -173,7 +198,7 @@ pub fn flyable_duration(
     let spec = KinemeSpec::new(
         book.shape_of(&m.word).ok()?,
         book.levels_m[m.level],
-        normal_ned(m),
+        normal_ned(book, m)?,
         0.0,
         book.duration_s,
         Point3::new(0.0, 0.0, -ALTITUDE_M),
@@ -192,28 +217,34 @@ pub fn flyable_duration(
 
 /// The transmitter's flight script: take off, then one message step per message (transit to
 /// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a short hover; see
-/// [`crate::flight::message`]); land. The receivers all look north, so every message is
-/// addressed to a receiver due south of the kinemes' centre, at their height.
+/// [`crate::flight::message`]); land. With a receiver-frame codebook the receivers all look
+/// north, so every message is addressed to a receiver due south of the kinemes' centre, at
+/// their height; with a world-frame codebook the messages are broadcast.
 ///
 /// Without the preamble a transit straight into a kineme reads as part of it: in a recorded
 /// demo, triangles with their lead-in chord were read as squares.
-pub fn transmitter_script(messages: &[Planned], hover_s: f64) -> String {
+pub fn transmitter_script(messages: &[Planned], hover_s: f64, frame: DirectionFrame) -> String {
     let mut s = String::from(
         "[flight]\nname = \"demo transmitter\"\nframe = \"start\"\nstart = \"takeoff\"\n\
          end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n",
     );
     let _ = writeln!(s, "[[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n");
+    let receiver = match frame {
+        DirectionFrame::Receiver => format!(
+            "receiver_m = [{}, 0, {}]\n",
+            -NOMINAL_RECEIVER_RANGE_M, -ALTITUDE_M
+        ),
+        DirectionFrame::World => String::new(),
+    };
     for p in messages {
         let m = &p.message;
         let _ = writeln!(
             s,
             "[[step]]\ntype = \"message\"\nword = \"{}\"\nlevel = {}\ndirection = \"{}\"\n\
-             receiver_m = [{}, 0, {}]\ncentre_m = [0, 0, {}]\nhover_s = {hover_s}\nduration_s = {}\n",
+             {receiver}centre_m = [0, 0, {}]\nhover_s = {hover_s}\nduration_s = {}\n",
             m.word,
             m.level,
             m.direction.name(),
-            -NOMINAL_RECEIVER_RANGE_M,
-            -ALTITUDE_M,
             -ALTITUDE_M,
             p.duration_s,
         );
@@ -221,10 +252,10 @@ pub fn transmitter_script(messages: &[Planned], hover_s: f64) -> String {
     s
 }
 
-fn receiver_script(hover_s: f64) -> String {
+fn receiver_script(hover_s: f64, heading_deg: f64) -> String {
     format!(
         "[flight]\nname = \"demo receiver\"\nframe = \"start\"\nstart = \"takeoff\"\n\
-         end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n\
+         end = \"land\"\nabort = \"land\"\nparams = \"skip\"\nyaw_deg = {heading_deg}\n\n\
          [[step]]\ntype = \"takeoff\"\nalt_m = {ALTITUDE_M}\n\n\
          [[step]]\ntype = \"hover\"\nduration_s = {hover_s}\n"
     )
@@ -302,6 +333,18 @@ impl ReceiverResult {
     /// Kinemes decoded exactly.
     pub fn correct(&self) -> usize {
         self.outcomes.iter().filter(|o| o.correct).count()
+    }
+
+    /// Kinemes whose direction was read right (whatever the word and level), of `sent`.
+    pub fn directions_right(&self, sent: &[Sent]) -> usize {
+        self.outcomes
+            .iter()
+            .filter(|o| {
+                o.decoded
+                    .as_ref()
+                    .is_some_and(|d| d.direction == sent[o.sent].message.direction)
+            })
+            .count()
     }
 
     /// Latencies of the decoded kinemes (s).
@@ -451,7 +494,7 @@ pub async fn run(
 ) -> Result<DemoResult, DemoError> {
     let limits = VehicleLimits::default_quad();
     let (messages, script) = plan_transmission(cfg, &limits)?;
-    let places = placements(&cfg.ranges_m);
+    let places = placements(&cfg.ranges_m, cfg.codebook.direction_frame);
     let decoders = load_decoders(cfg, places.len())?;
     let epoch = Instant::now();
     let tx = drone(cfg.flavour, cfg.seed).await?;
@@ -491,7 +534,7 @@ fn plan_transmission(
         ));
     }
     let script = FlightScript::with_codebook(
-        &transmitter_script(&messages, cfg.hover_s),
+        &transmitter_script(&messages, cfg.hover_s, cfg.codebook.direction_frame),
         "demo transmitter",
         PathBuf::from("."),
         cfg.codebook.clone(),
@@ -551,7 +594,7 @@ impl<F: FnMut(Live)> Tally<F> {
 /// The receiving drones: each hovers, watches the transmitter through its camera model and
 /// decodes live; their reports come in on one channel.
 struct ReceiverRig {
-    script: FlightScript,
+    hover_s: f64,
     stop_tx: watch::Sender<bool>,
     interrupt_tx: watch::Sender<bool>,
     reports_tx: Option<mpsc::UnboundedSender<(usize, Report)>>,
@@ -572,12 +615,9 @@ struct Receiver {
 
 impl ReceiverRig {
     fn new(hover_s: f64) -> Result<Self, DemoError> {
-        let script =
-            FlightScript::from_toml_str(&receiver_script(hover_s), "demo receiver", ".".into())
-                .map_err(setup("receiver script"))?;
         let (reports_tx, reports) = mpsc::unbounded_channel();
         Ok(Self {
-            script,
+            hover_s,
             stop_tx: watch::channel(false).0,
             interrupt_tx: watch::channel(false).0,
             reports_tx: Some(reports_tx),
@@ -637,7 +677,13 @@ impl ReceiverRig {
                 let _ = fwd.send((i, r));
             }
         }));
-        let lcfg = ListenConfig::new(cfg.codebook.clone());
+        let mut lcfg = ListenConfig::new(cfg.codebook.clone());
+        if cfg.codebook.direction_frame == DirectionFrame::World {
+            lcfg.camera = Some(CameraAttitude::Vehicle {
+                state: d.vehicle.state(),
+                mount: CameraMount::default(),
+            });
+        }
         let stop = self.stop_tx.subscribe();
         let listener = tokio::spawn(async move {
             let sinks = Sinks {
@@ -647,7 +693,13 @@ impl ReceiverRig {
             listen(decoder, ev_rx, &sinks, &lcfg, stop).await
         });
         let vehicle = d.vehicle.clone();
-        let (script, limits) = (self.script.clone(), limits.clone());
+        let script = FlightScript::from_toml_str(
+            &receiver_script(self.hover_s, place.heading_deg),
+            "demo receiver",
+            ".".into(),
+        )
+        .map_err(setup("receiver script"))?;
+        let limits = limits.clone();
         let opts = FlyOptions {
             interrupt: self.interrupt_tx.subscribe(),
             takeoff_timeout: Duration::from_secs(30),
@@ -835,8 +887,17 @@ pub fn format_summary(r: &DemoResult) -> String {
     );
     let _ = writeln!(
         s,
-        "{:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>10} {:>10}",
-        "range_m", "bearing", "sent", "decoded", "correct", "spurious", "lat_mean_s", "lat_max_s"
+        "{:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>9} {:>10} {:>10}",
+        "range_m",
+        "bearing",
+        "heading",
+        "sent",
+        "decoded",
+        "correct",
+        "direction",
+        "spurious",
+        "lat_mean_s",
+        "lat_max_s"
     );
     for rx in &r.receivers {
         let lat = rx.latencies();
@@ -849,13 +910,16 @@ pub fn format_summary(r: &DemoResult) -> String {
         };
         let _ = writeln!(
             s,
-            "{:>8.1} {:>7.0}° {:>8} {:>8} {:>4} {:>3.0}% {:>9} {:>10} {:>10}",
+            "{:>8.1} {:>7.0}° {:>7.0}° {:>8} {:>8} {:>4} {:>3.0}% {:>4} {:>3.0}% {:>9} {:>10} {:>10}",
             rx.placement.range_m,
             rx.placement.bearing_deg,
+            rx.placement.heading_deg,
             r.sent.len(),
             rx.decoded(),
             rx.correct(),
             100.0 * rx.correct() as f64 / r.sent.len().max(1) as f64,
+            rx.directions_right(&r.sent),
+            100.0 * rx.directions_right(&r.sent) as f64 / r.sent.len().max(1) as f64,
             rx.spurious,
             mean,
             max
@@ -905,8 +969,12 @@ mod tests {
         assert!(msgs
             .iter()
             .all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
-        let script =
-            FlightScript::from_toml_str(&transmitter_script(&msgs, 4.0), "t", ".".into()).unwrap();
+        let script = FlightScript::from_toml_str(
+            &transmitter_script(&msgs, 4.0, DirectionFrame::Receiver),
+            "t",
+            ".".into(),
+        )
+        .unwrap();
         let route = crate::flight::route::plan_route(
             &script,
             nalgebra::Point3::new(0.0, 0.0, 0.2),
@@ -924,7 +992,7 @@ mod tests {
 
     #[test]
     fn receivers_sit_at_their_range_and_bearing() {
-        let p = placements(&DemoConfig::spread_ranges(3));
+        let p = placements(&DemoConfig::spread_ranges(3), DirectionFrame::Receiver);
         assert_eq!(p.len(), 3);
         for q in &p {
             let o = Vector3::from(q.origin_m);
@@ -975,7 +1043,7 @@ mod tests {
             (report(21.0, 24.0, &msgs[0]), 24.5),
             (report(30.1, 38.2, &msgs[0]), 38.9),
         ];
-        let p = placements(&[4.0])[0];
+        let p = placements(&[4.0], DirectionFrame::Receiver)[0];
         let r = score_receiver(p, &s, &reports, Default::default());
         assert_eq!(r.decoded(), 2);
         assert_eq!(r.correct(), usize::from(msgs[0] == msgs[1]) + 1);

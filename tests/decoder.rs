@@ -440,7 +440,7 @@ fn a_kineme_is_reported_once_when_complete() {
 
     // the codebook reads the message: spiral = "search", 0.62 m = level 1, normal -y = up
     let book = Codebook::from_file(&common::root().join("configs/codebook.toml")).unwrap();
-    let msg = book.decode_message(m).unwrap();
+    let msg = book.decode_message(m, None).unwrap();
     assert_eq!(
         (msg.word.as_str(), msg.level, msg.direction),
         ("search", 1, Direction::Up)

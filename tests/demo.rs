@@ -18,7 +18,7 @@ use swarmsign::fence;
 use swarmsign::flight::route::SegmentKind;
 use swarmsign::flight::script::FlightScript;
 use swarmsign::flight::{fly, FlyOptions, Outcome};
-use swarmsign::kineme::codebook::{Codebook, Direction};
+use swarmsign::kineme::codebook::{Codebook, Direction, DirectionFrame};
 use swarmsign::mav::Flavour;
 use swarmsign::sim::observer::{self, ObserverConfig, WorldVehicle};
 use swarmsign::sim::SimConfig;
@@ -46,9 +46,12 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             message,
             duration_s,
         }];
-        let script =
-            FlightScript::from_toml_str(&demo::transmitter_script(&plan, 1.0), "t", ".".into())
-                .unwrap();
+        let script = FlightScript::from_toml_str(
+            &demo::transmitter_script(&plan, 1.0, DirectionFrame::Receiver),
+            "t",
+            ".".into(),
+        )
+        .unwrap();
 
         let (tx_sim, tx) = common::sim_and_vehicle(SimConfig::new(Flavour::Px4)).await;
         // the receiver waits on the ground 4 m south, looking north
@@ -128,7 +131,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
         let eig = cov.symmetric_eigen();
         let k = eig.eigenvalues.imin();
         let normal = eig.eigenvectors.column(k).into_owned();
-        let want = Direction::Toward.vector();
+        let want = DirectionFrame::Receiver.vector(Direction::Toward).unwrap();
         assert!(normal.dot(&want).abs() > 0.97, "plane normal {normal}");
         let area: Vector3<f64> = pts.windows(2).map(|w| (w[0] - c).cross(&(w[1] - c))).sum();
         assert!(area.normalize().dot(&want) > 0.95, "swept area {area}");
@@ -188,17 +191,21 @@ async fn demo_decodes_messages_end_to_end() {
 /// One demo on its own lockstep runtime (a current-thread runtime with a paused clock, as
 /// `swarmsign demo` runs it), serialised as summary.json is.
 fn lockstep_demo(seed: u64) -> (demo::DemoResult, String) {
+    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+    cfg.messages = 2;
+    cfg.seed = seed;
+    cfg.backend = BackendChoice::Tract;
+    lockstep(&cfg)
+}
+
+fn lockstep(cfg: &DemoConfig) -> (demo::DemoResult, String) {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .start_paused(true)
         .build()
         .expect("a runtime");
-    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
-    cfg.messages = 2;
-    cfg.seed = seed;
-    cfg.backend = BackendChoice::Tract;
     let result = rt
-        .block_on(demo::run(&cfg, watch::channel(false).1, |_| {}))
+        .block_on(demo::run(cfg, watch::channel(false).1, |_| {}))
         .expect("the demo runs");
     let json = serde_json::to_string_pretty(&result).expect("serialisable");
     (result, json)
@@ -239,4 +246,31 @@ fn a_seeded_lockstep_demo_gives_the_same_summary_every_run() {
         "{:?}",
         r.receivers[0].outcomes
     );
+}
+
+/// Issue 14 item 2: with world-frame directions, receivers around the transmitter at three
+/// headings, each facing it, read the same horizontal directions (seed 1 draws "land L3 east"
+/// and "goto L0 west"), each turning its camera's view into NED with its own drone's attitude
+/// from its autopilot's telemetry.
+#[test]
+fn world_directions_read_alike_from_receivers_facing_three_ways() {
+    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+    cfg.messages = 2;
+    cfg.seed = 1;
+    cfg.backend = BackendChoice::Tract;
+    cfg.ranges_m = vec![3.0, 4.0, 5.0];
+    cfg.codebook.direction_frame = DirectionFrame::World;
+    let (r, _) = lockstep(&cfg);
+    assert_eq!(r.flight, "completed");
+    let sent: Vec<Direction> = r.sent.iter().map(|s| s.message.direction).collect();
+    assert_eq!(sent, [Direction::East, Direction::West], "the draw changed");
+    let headings: Vec<f64> = r
+        .receivers
+        .iter()
+        .map(|x| x.placement.heading_deg)
+        .collect();
+    assert_eq!(headings, [0.0, 120.0, 240.0]);
+    for rx in &r.receivers {
+        assert_eq!(rx.directions_right(&r.sent), 2, "{:?}", rx);
+    }
 }

@@ -30,6 +30,7 @@ fn config() -> ListenConfig {
         decode: DecodeConfig::default(),
         max_delay_s: 1.0,
         codebook: Codebook::embedded(),
+        camera: None,
     }
 }
 

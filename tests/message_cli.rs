@@ -135,3 +135,47 @@ fn send_flies_one_message_against_the_simulated_autopilot() {
     assert!(csv.lines().count() > 100, "{csv}");
     assert!(log.join("flight.tlog").metadata().unwrap().len() > 0);
 }
+
+#[test]
+fn a_world_frame_listener_needs_its_cameras_attitude() {
+    let dir = tempfile::tempdir().unwrap();
+    let book = dir.path().join("world.toml");
+    std::fs::write(
+        &book,
+        format!(
+            "direction_frame = \"world\"\n{}",
+            include_str!("../configs/codebook.toml")
+        ),
+    )
+    .unwrap();
+    let poses = dir.path().join("poses.jsonl");
+    let lines: String = (0..60)
+        .map(|k| {
+            format!(
+                "{{\"t\":{},\"p\":[0.1,0.0,4.0],\"q\":[1,0,0,0]}}\n",
+                k as f64 / 30.0
+            )
+        })
+        .collect();
+    std::fs::write(&poses, lines).unwrap();
+    let (p, b) = (poses.to_str().unwrap(), book.to_str().unwrap());
+    let (code, _, err) = swarmsign(&["listen", "--replay", p, "--codebook", b]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("world frame") && err.contains("--attitude"),
+        "{err}"
+    );
+    let (code, out, err) = swarmsign(&[
+        "listen",
+        "--replay",
+        p,
+        "--codebook",
+        b,
+        "--attitude",
+        "0,0,90",
+        "--camera-mount",
+        "0,-10,0",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(err.contains("from ") && err.contains("accepted"), "{err}");
+}

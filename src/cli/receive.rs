@@ -12,9 +12,11 @@ use tokio::time::Instant;
 
 use swarmsign::decoder::Decoder;
 use swarmsign::demo::{self, DemoConfig, Live};
-use swarmsign::kineme::codebook::Codebook;
+use swarmsign::kineme::codebook::{Codebook, DirectionFrame};
 use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
+use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
 use swarmsign::mav::Flavour;
+use swarmsign::receiver::attitude::{CameraAttitude, CameraMount};
 use swarmsign::receiver::sources::{self, EstimatorId, Source};
 use swarmsign::receiver::{listen, ListenConfig, Sinks};
 
@@ -47,6 +49,22 @@ pub struct ListenArgs {
     /// The codebook naming the messages (default: the shipped configs/codebook.toml).
     #[arg(long)]
     pub codebook: Option<PathBuf>,
+    /// This drone's own autopilot (e.g. udpin:0.0.0.0:14541): its attitude turns decoded
+    /// normals into world directions, for a codebook with direction_frame = "world".
+    #[arg(long, conflicts_with = "attitude")]
+    pub vehicle: Option<LinkAddress>,
+    /// This drone's fixed attitude instead, roll,pitch,yaw (deg, FRD to NED; yaw from north).
+    #[arg(long, allow_hyphen_values = true, value_name = "R,P,Y")]
+    pub attitude: Option<String>,
+    /// How the camera sits on the body: roll,pitch,yaw (deg) of its optical axis from body x;
+    /// pitch positive tilts it up, yaw positive turns it right. Default: level, looking forward.
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        value_name = "R,P,Y",
+        default_value = "0,0,0"
+    )]
+    pub camera_mount: String,
     /// Also send each message as a JSON line to this UDP HOST:PORT.
     #[arg(long)]
     pub out_udp: Option<SocketAddr>,
@@ -92,6 +110,40 @@ fn ctrl_c() -> watch::Receiver<bool> {
         }
     });
     rx
+}
+
+/// The camera attitude `--vehicle` or `--attitude` give, and the vehicle link to keep open; a
+/// world-frame codebook needs one of them.
+async fn camera_attitude(
+    args: &ListenArgs,
+    codebook: &Codebook,
+) -> Result<(Option<CameraAttitude>, Option<Vehicle>)> {
+    let v = super::plan::parse_vec3(&args.camera_mount, "camera-mount")?;
+    let mount = CameraMount {
+        rpy_deg: [v.x, v.y, v.z],
+    };
+    match (&args.vehicle, &args.attitude) {
+        (Some(a), _) => {
+            let vehicle = Vehicle::connect(VehicleConfig::new(LinkConfig::new(a.clone())))
+                .await
+                .with_context(|| format!("--vehicle {a}"))?;
+            let camera = CameraAttitude::Vehicle {
+                state: vehicle.state(),
+                mount,
+            };
+            Ok((Some(camera), Some(vehicle)))
+        }
+        (None, Some(text)) => {
+            let v = super::plan::parse_vec3(text, "attitude")?;
+            Ok((Some(CameraAttitude::fixed([v.x, v.y, v.z], mount)), None))
+        }
+        (None, None) if codebook.direction_frame == DirectionFrame::World => bail!(
+            "this codebook's directions are in the world frame: give this drone's autopilot \
+             (--vehicle ADDR) or its attitude (--attitude R,P,Y) to turn what the camera sees \
+             into north, east and up"
+        ),
+        (None, None) => Ok((None, None)),
+    }
 }
 
 /// Runs `swarmsign listen`.
@@ -140,9 +192,11 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
                 .with_context(|| format!("--notify {a}"))?,
         );
     }
+    let (camera, _own_vehicle) = camera_attitude(&args, &codebook).await?;
     let mut cfg = ListenConfig::new(codebook);
     cfg.decode.window.stride_s = args.stride;
     cfg.max_delay_s = args.max_delay;
+    cfg.camera = camera;
     let summary = listen(decoder, rx, &sinks, &cfg, ctrl_c()).await?;
     running.task.abort();
     eprintln!(
@@ -160,7 +214,8 @@ pub struct DemoArgs {
     /// Messages the transmitter flies (drawn from the codebook by --seed).
     #[arg(long, default_value_t = 6)]
     pub messages: usize,
-    /// Receivers, evenly from 2 to 6 m away (one: 4 m), at bearings 0, +20, -20, +10, -10°.
+    /// Receivers, evenly from 2 to 6 m away (one: 4 m), at bearings 0, +20, -20, +10, -10°
+    /// (with --world: all around the transmitter, each facing it).
     #[arg(long, default_value_t = 1)]
     pub receivers: usize,
     /// Receiver ranges in metres, comma separated (instead of --receivers).
@@ -190,6 +245,11 @@ pub struct DemoArgs {
     /// readings on every run of a seed; inference then takes no simulated time.
     #[arg(long)]
     pub realtime: bool,
+    /// Name directions in the world frame (north, south, east, west, up, down) instead of each
+    /// receiver's own: the receivers stand all around the transmitter, each yawed to face it,
+    /// and every one must read the same direction, using its own drone's attitude.
+    #[arg(long)]
+    pub world: bool,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -219,13 +279,17 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.hover_s = args.hover;
     cfg.flavour = args.flavour;
     cfg.backend = args.backend.choice();
+    if args.world {
+        cfg.codebook.direction_frame = DirectionFrame::World;
+    }
     if let Some(dir) = &args.record {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     cfg.record = args.record.clone();
     println!(
-        "demo: {} message(s), receivers at {} m; model {}",
+        "demo: {} message(s), {} directions, receivers at {} m; model {}",
         cfg.messages,
+        cfg.codebook.direction_frame.name(),
         cfg.ranges_m
             .iter()
             .map(|r| format!("{r:.1}"))

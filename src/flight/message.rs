@@ -20,15 +20,17 @@
 //! out of the windows the receiver decides on (those end about a second after the kineme and
 //! start 12 s earlier); the closing hover lets them see the kineme end in stillness.
 //!
-//! The receiver's camera is taken as level and facing the kineme's centre, so the direction's
-//! plane normal follows from the two positions alone: "right" is the receiver's right, "toward"
-//! points at it.
+//! In a receiver-frame codebook (the default) the receiver's camera is taken as level and facing
+//! the kineme's centre, so the direction's plane normal follows from the two positions alone:
+//! "right" is the receiver's right, "toward" points at it. In a world-frame codebook the
+//! direction is north, south, east, west, up or down whoever watches (a broadcast), and the
+//! receiver may be left out; when it is given, its range is still checked.
 
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 
 use crate::frames::ned_to_camera;
-use crate::kineme::codebook::{Codebook, CodebookMessage, Direction};
+use crate::kineme::codebook::{Codebook, CodebookMessage, Direction, DirectionFrame};
 use crate::kineme::KinemeSpec;
 
 /// Default preamble hover at the kineme's entry point (s).
@@ -109,21 +111,22 @@ impl MessageStep {
         }
     }
 
-    /// The receiver as given; an error names what is missing or doubled.
-    pub fn receiver(&self) -> Result<ReceiverAt, String> {
+    /// The receiver as given (`None`: not given); an error names what is wrong or doubled.
+    pub fn receiver(&self) -> Result<Option<ReceiverAt>, String> {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         match (
             self.receiver_m,
             self.receiver_bearing_deg,
             self.receiver_range_m,
         ) {
-            (Some(p), None, None) if finite(&p) => Ok(ReceiverAt::Position(p)),
+            (None, None, None) => Ok(None),
+            (Some(p), None, None) if finite(&p) => Ok(Some(ReceiverAt::Position(p))),
             (Some(p), None, None) => Err(format!("receiver_m must be finite, got {p:?}")),
             (None, Some(b), Some(r)) if b.is_finite() && r.is_finite() && r > 0.0 => {
-                Ok(ReceiverAt::Bearing {
+                Ok(Some(ReceiverAt::Bearing {
                     bearing_deg: b,
                     range_m: r,
-                })
+                }))
             }
             (None, Some(b), Some(r)) => Err(format!(
                 "receiver_bearing_deg {b} and receiver_range_m {r}: expected a finite bearing and a positive range"
@@ -143,7 +146,13 @@ impl MessageStep {
     /// Checks everything that does not depend on where the flight starts.
     pub fn validate(&self, book: &Codebook) -> Result<(), String> {
         self.message(book)?;
-        self.receiver()?;
+        if self.receiver()?.is_none() && book.direction_frame == DirectionFrame::Receiver {
+            return Err(
+                "give the receiver as receiver_m = [n, e, d], or as receiver_bearing_deg \
+                 with receiver_range_m: this codebook's directions are the receiver's own"
+                    .into(),
+            );
+        }
         if !(self.hover_s > 0.0 && self.hover_s.is_finite()) {
             return Err(format!("hover_s must be positive, got {}", self.hover_s));
         }
@@ -174,14 +183,21 @@ pub struct Expansion {
     pub message: CodebookMessage,
     /// The kineme, LOCAL_NED.
     pub spec: KinemeSpec,
-    /// Where the receiver is (LOCAL_NED, m).
-    pub receiver_ned: Point3<f64>,
-    /// Its distance from the kineme's centre (m).
-    pub range_m: f64,
-    /// Its compass bearing seen from the centre (deg, 0 to 360).
-    pub bearing_deg: f64,
+    /// The receiver, when the step names one.
+    pub receiver: Option<ReceiverPlace>,
     /// Reasons to refuse the step (receiver out of range, no level view of the kineme).
     pub refusals: Vec<String>,
+}
+
+/// Where a message's receiver is, worked out.
+#[derive(Debug, Clone, Copy)]
+pub struct ReceiverPlace {
+    /// Position (LOCAL_NED, m).
+    pub ned_m: Point3<f64>,
+    /// Distance from the kineme's centre (m).
+    pub range_m: f64,
+    /// Compass bearing seen from the centre (deg, 0 to 360).
+    pub bearing_deg: f64,
 }
 
 /// Works out a validated message step whose kineme is centred at `centre` (LOCAL_NED); script
@@ -193,7 +209,7 @@ pub fn expand(
     origin: Vector3<f64>,
 ) -> Result<Expansion, String> {
     let message = step.message(book)?;
-    let receiver_ned = match step.receiver()? {
+    let receiver_ned = step.receiver()?.map(|at| match at {
         ReceiverAt::Position(p) => Point3::from(Vector3::from(p) + origin),
         ReceiverAt::Bearing {
             bearing_deg,
@@ -202,35 +218,32 @@ pub fn expand(
             let (s, c) = bearing_deg.to_radians().sin_cos();
             centre + Vector3::new(c, s, 0.0) * range_m
         }
-    };
-    let offset = receiver_ned - centre;
-    let range_m = offset.norm();
-    let horizontal = offset.xy().norm();
+    });
     let mut refusals = Vec::new();
-    let [near, far] = book.range_m;
-    if range_m > far {
-        refusals.push(format!(
-            "the receiver is {range_m:.2} m from the kineme's centre, beyond the codebook's \
-             operating range of {far:.1} m by {:.2} m",
-            range_m - far
-        ));
-    } else if range_m < near {
-        refusals.push(format!(
-            "the receiver is {range_m:.2} m from the kineme's centre, {:.2} m closer than the \
-             codebook's nearest {near:.1} m",
-            near - range_m
-        ));
-    }
-    // A level camera facing the centre: its yaw points from the receiver to the centre.
-    if horizontal < 0.1 {
-        refusals.push(format!(
-            "the receiver is {horizontal:.2} m from the vertical through the kineme's centre: \
-             a level camera cannot face it"
-        ));
-    }
-    let yaw = (-offset.y).atan2(-offset.x);
-    let camera_to_ned = ned_to_camera(&UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)).inverse();
-    let normal = camera_to_ned * message.direction.vector();
+    let mut camera_to_ned = nalgebra::Rotation3::identity();
+    let receiver = receiver_ned.map(|ned_m| {
+        let offset = ned_m - centre;
+        let range_m = offset.norm();
+        refusals.extend(range_refusal(range_m, book.range_m));
+        let horizontal = offset.xy().norm();
+        // A level camera facing the centre: its yaw points from the receiver to the centre.
+        if horizontal < 0.1 && book.direction_frame == DirectionFrame::Receiver {
+            refusals.push(format!(
+                "the receiver is {horizontal:.2} m from the vertical through the kineme's centre: \
+                 a level camera cannot face it"
+            ));
+        }
+        let yaw = (-offset.y).atan2(-offset.x);
+        camera_to_ned = ned_to_camera(&UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)).inverse();
+        ReceiverPlace {
+            ned_m,
+            range_m,
+            bearing_deg: offset.y.atan2(offset.x).to_degrees().rem_euclid(360.0),
+        }
+    });
+    let normal = book
+        .normal_ned(&message, &camera_to_ned)
+        .map_err(|e| e.to_string())?;
     let shape = book.shape_of(&message.word).map_err(|e| e.to_string())?;
     let spec = KinemeSpec::new(
         shape,
@@ -244,11 +257,28 @@ pub fn expand(
     Ok(Expansion {
         message,
         spec,
-        receiver_ned,
-        range_m,
-        bearing_deg: offset.y.atan2(offset.x).to_degrees().rem_euclid(360.0),
+        receiver,
         refusals,
     })
+}
+
+/// Why a receiver `range_m` from the kineme's centre cannot read it, if it cannot.
+fn range_refusal(range_m: f64, [near, far]: [f64; 2]) -> Option<String> {
+    if range_m > far {
+        Some(format!(
+            "the receiver is {range_m:.2} m from the kineme's centre, beyond the codebook's \
+             operating range of {far:.1} m by {:.2} m",
+            range_m - far
+        ))
+    } else if range_m < near {
+        Some(format!(
+            "the receiver is {range_m:.2} m from the kineme's centre, {:.2} m closer than the \
+             codebook's nearest {near:.1} m",
+            near - range_m
+        ))
+    } else {
+        None
+    }
 }
 
 #[cfg(test)]
@@ -310,7 +340,7 @@ mod tests {
             Vector3::zeros(),
         )
         .unwrap();
-        let p = by_bearing.receiver_ned;
+        let p = by_bearing.receiver.unwrap().ned_m;
         // The same place given in a script frame offset by `origin`.
         let origin = Vector3::new(0.5, -0.5, 0.2);
         let by_position = expand(
@@ -323,8 +353,8 @@ mod tests {
             origin,
         )
         .unwrap();
-        assert!((by_bearing.range_m - 5.0).abs() < 1e-9);
-        assert!((by_position.bearing_deg - 225.0).abs() < 1e-9);
+        assert!((by_bearing.receiver.unwrap().range_m - 5.0).abs() < 1e-9);
+        assert!((by_position.receiver.unwrap().bearing_deg - 225.0).abs() < 1e-9);
         let (a, b) = (
             Vector3::from(by_bearing.spec.normal),
             Vector3::from(by_position.spec.normal),
@@ -362,6 +392,12 @@ mod tests {
         assert!(s.validate(&book).unwrap_err().contains("one of the two"));
         s.receiver_m = None;
         assert!(s.validate(&book).unwrap_err().contains("one of the two"));
+        s.receiver_range_m = None;
+        assert!(s
+            .validate(&book)
+            .unwrap_err()
+            .contains("the receiver's own"));
+        s.receiver_range_m = Some(4.0);
         s.receiver_bearing_deg = Some(10.0);
         assert!(s.validate(&book).is_ok());
         s.word = "dance".into();
@@ -375,5 +411,36 @@ mod tests {
         s.level = 0;
         s.hover_s = 0.0;
         assert!(s.validate(&book).unwrap_err().contains("hover_s"));
+    }
+
+    #[test]
+    fn world_directions_need_no_receiver_and_ignore_its_heading() {
+        let text = format!(
+            "direction_frame = \"world\"\n{}",
+            include_str!("../../configs/codebook.toml")
+        );
+        let book = Codebook::from_toml_str(&text, "world.toml").unwrap();
+        let m = book.message("orbit", 1, Direction::East).unwrap();
+        let centre = Point3::new(0.0, 0.0, -1.3);
+        let broadcast = MessageStep::new(&m, ReceiverAt::Position([0.0; 3]));
+        let broadcast = MessageStep {
+            receiver_m: None,
+            ..broadcast
+        };
+        broadcast.validate(&book).unwrap();
+        let e = expand(&broadcast, &book, centre, Vector3::zeros()).unwrap();
+        assert!(e.receiver.is_none() && e.refusals.is_empty());
+        assert!((Vector3::from(e.spec.normal) - Vector3::y()).norm() < 1e-12);
+        // a receiver to the west, facing east, changes nothing but is range-checked
+        let west = MessageStep::new(
+            &m,
+            ReceiverAt::Bearing {
+                bearing_deg: 270.0,
+                range_m: 6.5,
+            },
+        );
+        let e = expand(&west, &book, centre, Vector3::zeros()).unwrap();
+        assert!((Vector3::from(e.spec.normal) - Vector3::y()).norm() < 1e-12);
+        assert!(e.refusals[0].contains("by 0.50 m"), "{:?}", e.refusals);
     }
 }

@@ -468,7 +468,7 @@ fn spawn_streamer(
                 braking_acc_m_s2: limits.braking_acc_m_s2,
             },
             interrupt: opts.interrupt.clone(),
-            yaw_rad: 0.0,
+            yaw_rad: script.flight.yaw_deg.to_radians(),
         },
         hover_point,
     )

@@ -142,12 +142,10 @@ impl fmt::Display for Route {
             self.duration_s()
         )?;
         for (step, e) in &self.messages {
-            let (n, r) = (e.spec.normal, e.receiver_ned);
-            writeln!(
+            let n = e.spec.normal;
+            write!(
                 f,
-                "  step {step}: message \"{} {} {}\" = {} {:.2} m in {:.1} s, normal [{:.2}, {:.2}, {:.2}] NED, \
-                 for the receiver at [{:.2}, {:.2}, {:.2}] m NED ({:.2} m away, bearing {:.0}°): \
-                 transit, hover, kineme, hover",
+                "  step {step}: message \"{} {} {}\" = {} {:.2} m in {:.1} s, normal [{:.2}, {:.2}, {:.2}] NED",
                 e.message.word,
                 e.message.level,
                 e.message.direction.name(),
@@ -157,12 +155,16 @@ impl fmt::Display for Route {
                 n[0],
                 n[1],
                 n[2],
-                r.x,
-                r.y,
-                r.z,
-                e.range_m,
-                e.bearing_deg
             )?;
+            match &e.receiver {
+                Some(r) => write!(
+                    f,
+                    ", for the receiver at [{:.2}, {:.2}, {:.2}] m NED ({:.2} m away, bearing {:.0}°)",
+                    r.ned_m.x, r.ned_m.y, r.ned_m.z, r.range_m, r.bearing_deg
+                )?,
+                None => write!(f, ", for every receiver (world frame)")?,
+            }
+            writeln!(f, ": transit, hover, kineme, hover")?;
         }
         writeln!(
             f,
@@ -518,7 +520,7 @@ mod tests {
         assert!((Vector3::from(spec.normal) - Vector3::y()).norm() < 1e-9);
         let (step, e) = &route.messages[0];
         assert_eq!(*step, 2);
-        assert!((e.range_m - 4.0).abs() < 1e-9);
+        assert!((e.receiver.unwrap().range_m - 4.0).abs() < 1e-9);
         let text = route.to_string();
         assert!(
             text.contains("message \"orbit 1 right\" = circle 0.60 m"),

@@ -130,6 +130,10 @@ pub struct FlightSettings {
     pub vehicle: Option<PathBuf>,
     /// Codebook of the message steps, relative to the script (default: the shipped one).
     pub codebook: Option<PathBuf>,
+    /// Heading held while the companion flies (deg, clockwise from north; default 0, north): a
+    /// receiver faces what it watches.
+    #[serde(default)]
+    pub yaw_deg: f64,
     /// Largest distance between the setpoint and the vehicle before aborting (m).
     #[serde(default = "default_tracking_error")]
     pub tracking_error_max_m: f64,
@@ -293,6 +297,9 @@ impl FlightScript {
                 f.battery_min_pct
             ));
         }
+        if !f.yaw_deg.is_finite() {
+            return Err(format!("flight.yaw_deg must be finite, got {}", f.yaw_deg));
+        }
         if self.steps.is_empty() {
             return Err("a script needs at least one [[step]]".into());
         }
@@ -448,7 +455,7 @@ duration_s = 2
         assert_eq!(m.hover_s, crate::flight::message::PREAMBLE_HOVER_S);
         parse(&msg("receiver_bearing_deg = 90\nreceiver_range_m = 3\n")).unwrap();
         let cases = [
-            (msg(""), "one of the two"),
+            (msg(""), "the receiver's own"),
             (msg("receiver_range_m = 3\n"), "one of the two"),
             (
                 msg("receiver_m = [-4, 0, 0]\nreceiver_bearing_deg = 90\n"),

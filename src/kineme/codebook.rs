@@ -3,127 +3,40 @@
 //! A message has three parts, one per decoder head:
 //! - a command **word**, carried by the shape (class);
 //! - a **level**, carried by the size, quantised to the levels of `configs/codebook.toml`;
-//! - a **direction**, carried by the plane normal, one of six in the observer frame (x right,
-//!   y down, z forward): right (+x), left (−x), up (−y), down (+y), toward the observer (−z),
-//!   away (+z).
+//! - a **direction**, carried by the plane normal, one of six named in the codebook's
+//!   `direction_frame` ([`DirectionFrame`]): the receiver's camera (x right, y down, z forward:
+//!   right, left, up, down, toward the receiver, away), or the shared world frame (north, south,
+//!   east, west, up, down), which every receiver reads alike with its own camera attitude.
 //!
-//! Encoding gives the [`KinemeSpec`] to fly (in the observer frame, centred where the caller says);
-//! decoding takes the decoder's class, size and normal back to the message (nearest level,
-//! nearest direction).
+//! Encoding gives the [`KinemeSpec`] to fly (as the receiver's camera sees it, centred where the
+//! caller says); decoding takes the decoder's class, size and normal back to the message
+//! (nearest level, nearest direction).
 //!
 //! The lemniscate and the Lissajous figure have no traversal sense (`kineme::shapes`): their
 //! normal's sign cannot be observed, and the dataset labels fold it towards the camera. They carry
-//! an axis only: encoding accepts right, up or toward for them, and decoding folds left→right,
-//! down→up, away→toward.
+//! an axis only: encoding accepts right, up or toward (north, east or up) for them, and decoding
+//! folds left→right, down→up, away→toward (south→north, west→east).
 //!
 //! ```
 //! use swarmsign::kineme::codebook::{Codebook, Direction};
-//! use nalgebra::Point3;
+//! use nalgebra::{Point3, Rotation3};
 //!
 //! let book = Codebook::from_toml_str(include_str!("../../configs/codebook.toml"), "codebook.toml").unwrap();
 //! let msg = book.message("orbit", 2, Direction::Up).unwrap();
-//! let spec = book.encode(&msg, Point3::new(0.0, 0.0, 4.0)).unwrap();
-//! let back = book.decode(spec.shape.class_id(), spec.size_m, spec.normal).unwrap();
+//! let camera = Rotation3::identity(); // the receiver's camera attitude (camera -> NED)
+//! let spec = book.encode(&msg, Point3::new(0.0, 0.0, 4.0), &camera).unwrap();
+//! let back = book.decode(spec.shape.class_id(), spec.size_m, spec.normal, None).unwrap();
 //! assert_eq!(back, msg);
 //! ```
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Point3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
+pub use super::direction::{Direction, DirectionFrame};
 use super::{KinemeError, KinemeSpec, Shape};
-
-/// A plane normal direction in the observer frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Direction {
-    /// +x.
-    Right,
-    /// −x.
-    Left,
-    /// −y (y points down).
-    Up,
-    /// +y.
-    Down,
-    /// −z, towards the observer.
-    Toward,
-    /// +z, away from the observer.
-    Away,
-}
-
-impl Direction {
-    /// All six.
-    pub const ALL: [Direction; 6] = [
-        Direction::Right,
-        Direction::Left,
-        Direction::Up,
-        Direction::Down,
-        Direction::Toward,
-        Direction::Away,
-    ];
-
-    /// The unit vector, observer frame.
-    pub fn vector(self) -> Vector3<f64> {
-        match self {
-            Direction::Right => Vector3::x(),
-            Direction::Left => -Vector3::x(),
-            Direction::Up => -Vector3::y(),
-            Direction::Down => Vector3::y(),
-            Direction::Toward => -Vector3::z(),
-            Direction::Away => Vector3::z(),
-        }
-    }
-
-    /// The representative of the axis (right, up or toward), used for sign-free shapes.
-    pub fn axis(self) -> Direction {
-        match self {
-            Direction::Right | Direction::Left => Direction::Right,
-            Direction::Up | Direction::Down => Direction::Up,
-            Direction::Toward | Direction::Away => Direction::Toward,
-        }
-    }
-
-    /// The direction nearest to `v` (largest dot product).
-    pub fn nearest(v: &Vector3<f64>) -> Direction {
-        let mut best = Direction::Right;
-        for d in Direction::ALL {
-            if d.vector().dot(v) > best.vector().dot(v) {
-                best = d;
-            }
-        }
-        best
-    }
-
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Direction::Right => "right",
-            Direction::Left => "left",
-            Direction::Up => "up",
-            Direction::Down => "down",
-            Direction::Toward => "toward",
-            Direction::Away => "away",
-        }
-    }
-}
-
-/// Parses a direction's lower-case name.
-impl std::str::FromStr for Direction {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Direction::ALL
-            .into_iter()
-            .find(|d| d.name() == s)
-            .ok_or_else(|| {
-                format!(
-                    "unknown direction `{s}`: expected one of right, left, up, down, toward, away"
-                )
-            })
-    }
-}
 
 /// A message: word, level, direction.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -167,6 +80,19 @@ pub enum CodebookError {
         /// Available.
         levels: usize,
     },
+    /// The direction is not one of the codebook's frame.
+    #[error("`{direction}` is not a {frame}-frame direction; this codebook's are {expected}")]
+    WrongFrame {
+        /// Asked.
+        direction: &'static str,
+        /// The codebook's frame.
+        frame: &'static str,
+        /// Its six directions.
+        expected: String,
+    },
+    /// A world-frame direction was asked of a decoded normal without the camera's attitude.
+    #[error("this codebook's directions are in the world frame: decoding needs the receiver's camera attitude (listen --vehicle or --attitude)")]
+    NeedsAttitude,
     /// A sign-free shape cannot carry this direction.
     #[error("{shape} has no traversal sense: it carries an axis only; use `{use_instead}` instead of `{direction}`")]
     SignFree {
@@ -219,6 +145,8 @@ struct CodebookFile {
     size: SizeSection,
     #[serde(default)]
     range: RangeSection,
+    #[serde(default)]
+    direction_frame: DirectionFrame,
 }
 
 /// The codebook (see the module docs).
@@ -232,6 +160,8 @@ pub struct Codebook {
     pub duration_s: f64,
     /// Distances from the kineme's centre at which a receiver can read it (m): nearest, farthest.
     pub range_m: [f64; 2],
+    /// The frame the directions are named in.
+    pub direction_frame: DirectionFrame,
 }
 
 impl Codebook {
@@ -299,6 +229,7 @@ impl Codebook {
             levels_m: levels,
             duration_s: f.duration_s,
             range_m: [range.min_m, range.max_m],
+            direction_frame: f.direction_frame,
         })
     }
 
@@ -341,11 +272,19 @@ impl Codebook {
                 levels: self.levels_m.len(),
             });
         }
-        if !shape.traversal_fixes_normal_sign() && m.direction.axis() != m.direction {
+        let frame = self.direction_frame;
+        if !frame.directions().contains(&m.direction) {
+            return Err(CodebookError::WrongFrame {
+                direction: m.direction.name(),
+                frame: frame.name(),
+                expected: frame.directions().map(Direction::name).join(", "),
+            });
+        }
+        if !shape.traversal_fixes_normal_sign() && frame.axis(m.direction) != m.direction {
             return Err(CodebookError::SignFree {
                 shape,
                 direction: m.direction.name(),
-                use_instead: m.direction.axis().name(),
+                use_instead: frame.axis(m.direction).name(),
             });
         }
         Ok(shape)
@@ -353,11 +292,12 @@ impl Codebook {
 
     /// Every message the codebook can carry.
     pub fn all_messages(&self) -> Vec<CodebookMessage> {
+        let frame = self.direction_frame;
         let mut v = Vec::new();
         for (i, w) in self.words.iter().enumerate() {
             for level in 0..self.levels_m.len() {
-                for d in Direction::ALL {
-                    if Shape::ALL[i].traversal_fixes_normal_sign() || d.axis() == d {
+                for d in frame.directions() {
+                    if Shape::ALL[i].traversal_fixes_normal_sign() || frame.axis(d) == d {
                         v.push(CodebookMessage {
                             word: w.clone(),
                             level,
@@ -370,29 +310,50 @@ impl Codebook {
         v
     }
 
-    /// The kineme to fly for a message, centred at `centre` (observer frame, m); in-plane angle 0.
+    /// The plane normal of a message in NED, for a receiver whose camera has the attitude
+    /// `camera_to_ned` (used by receiver-frame codebooks only).
+    pub fn normal_ned(
+        &self,
+        m: &CodebookMessage,
+        camera_to_ned: &Rotation3<f64>,
+    ) -> Result<Vector3<f64>, CodebookError> {
+        self.check(m)?;
+        let frame = self.direction_frame;
+        let v = frame.vector(m.direction).expect("checked");
+        Ok(match frame {
+            DirectionFrame::Receiver => camera_to_ned * v,
+            DirectionFrame::World => v,
+        })
+    }
+
+    /// The kineme to fly for a message as the receiver's camera sees it (observer frame, centred
+    /// at `centre`, m; in-plane angle 0); `camera_to_ned` is the camera's attitude.
     pub fn encode(
         &self,
         m: &CodebookMessage,
         centre: Point3<f64>,
+        camera_to_ned: &Rotation3<f64>,
     ) -> Result<KinemeSpec, CodebookError> {
         let shape = self.check(m)?;
+        let normal = camera_to_ned.inverse() * self.normal_ned(m, camera_to_ned)?;
         Ok(KinemeSpec::new(
             shape,
             self.levels_m[m.level],
-            m.direction.vector(),
+            normal,
             0.0,
             self.duration_s,
             centre,
         )?)
     }
 
-    /// The message of a decoded kineme: class id, size (m) and normal (observer frame).
+    /// The message of a decoded kineme: class id, size (m) and normal (observer frame). A
+    /// world-frame codebook needs the camera's attitude, `camera_to_ned`.
     pub fn decode(
         &self,
         class_id: u8,
         size_m: f64,
         normal: [f64; 3],
+        camera_to_ned: Option<&Rotation3<f64>>,
     ) -> Result<CodebookMessage, CodebookError> {
         let shape = Shape::from_class_id(class_id).ok_or(CodebookError::NotAMessage(class_id))?;
         if !size_m.is_finite() {
@@ -409,9 +370,15 @@ impl Codebook {
             .min_by(|a, b| (a.1 - size_m).abs().total_cmp(&(b.1 - size_m).abs()))
             .map(|(i, _)| i)
             .expect("at least one level");
-        let mut direction = Direction::nearest(&n);
+        let frame = self.direction_frame;
+        let n = match (frame, camera_to_ned) {
+            (DirectionFrame::Receiver, _) => n,
+            (DirectionFrame::World, Some(r)) => r * n,
+            (DirectionFrame::World, None) => return Err(CodebookError::NeedsAttitude),
+        };
+        let mut direction = frame.nearest(&n);
         if !shape.traversal_fixes_normal_sign() {
-            direction = direction.axis();
+            direction = frame.axis(direction);
         }
         Ok(CodebookMessage {
             word: self.words[shape.class_id() as usize - 1].clone(),
@@ -424,8 +391,14 @@ impl Codebook {
     pub fn decode_message(
         &self,
         m: &crate::decoder::Message,
+        camera_to_ned: Option<&Rotation3<f64>>,
     ) -> Result<CodebookMessage, CodebookError> {
-        self.decode(m.class_id, f64::from(m.size_m), m.normal.map(f64::from))
+        self.decode(
+            m.class_id,
+            f64::from(m.size_m),
+            m.normal.map(f64::from),
+            camera_to_ned,
+        )
     }
 }
 
@@ -444,10 +417,12 @@ mod tests {
         // 7 signed shapes × 6 directions + 2 sign-free × 3 axes, times the levels
         assert_eq!(all.len(), (7 * 6 + 2 * 3) * b.levels_m.len());
         for m in all {
-            let spec = b.encode(&m, Point3::new(0.3, -0.2, 4.0)).unwrap();
+            let spec = b
+                .encode(&m, Point3::new(0.3, -0.2, 4.0), &Rotation3::identity())
+                .unwrap();
             assert!((spec.duration_s - b.duration_s).abs() < 1e-12);
             let back = b
-                .decode(spec.shape.class_id(), spec.size_m, spec.normal)
+                .decode(spec.shape.class_id(), spec.size_m, spec.normal, None)
                 .unwrap();
             assert_eq!(back, m);
         }
@@ -457,12 +432,14 @@ mod tests {
     fn decoding_tolerates_decoder_error() {
         let b = book();
         let m = b.message("alert", 1, Direction::Away).unwrap();
-        let spec = b.encode(&m, Point3::new(0.0, 0.0, 3.0)).unwrap();
+        let spec = b
+            .encode(&m, Point3::new(0.0, 0.0, 3.0), &Rotation3::identity())
+            .unwrap();
         // 0.06 m size error and a 25° tilt of the normal still decode to the same message
         let tilt = nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), 25f64.to_radians());
         let n = tilt * Vector3::from(spec.normal);
         let back = b
-            .decode(spec.shape.class_id(), spec.size_m + 0.06, n.into())
+            .decode(spec.shape.class_id(), spec.size_m + 0.06, n.into(), None)
             .unwrap();
         assert_eq!(back, m);
     }
@@ -473,11 +450,11 @@ mod tests {
         let e = b.message("follow", 0, Direction::Left).unwrap_err();
         assert!(e.to_string().contains("use `right`"), "{e}");
         let back = b
-            .decode(Shape::Lemniscate.class_id(), 0.6, [-1.0, 0.0, 0.0])
+            .decode(Shape::Lemniscate.class_id(), 0.6, [-1.0, 0.0, 0.0], None)
             .unwrap();
         assert_eq!(back.direction, Direction::Right);
         assert!(matches!(
-            b.decode(0, 0.5, [0.0, 0.0, 1.0]),
+            b.decode(0, 0.5, [0.0, 0.0, 1.0], None),
             Err(CodebookError::NotAMessage(0))
         ));
     }
@@ -494,5 +471,63 @@ mod tests {
             .replace("[0.45, 0.6, 0.75, 0.9]", "[0.6, 0.45]");
         let e = Codebook::from_toml_str(&text, "x").unwrap_err();
         assert!(e.to_string().contains("levels_m"), "{e}");
+    }
+
+    fn world_book() -> Codebook {
+        let text = format!(
+            "direction_frame = \"world\"\n{}",
+            include_str!("../../configs/codebook.toml")
+        );
+        Codebook::from_toml_str(&text, "world.toml").unwrap()
+    }
+
+    #[test]
+    fn world_directions_read_the_same_from_every_heading() {
+        let b = world_book();
+        let all = b.all_messages();
+        assert_eq!(all.len(), (7 * 6 + 2 * 3) * b.levels_m.len());
+        // receivers level at every 30° of heading, each decoding what its camera saw
+        for yaw_deg in (0..360).step_by(30) {
+            let body = nalgebra::UnitQuaternion::from_euler_angles(
+                0.0,
+                0.0,
+                f64::from(yaw_deg).to_radians(),
+            );
+            let camera = crate::frames::ned_to_camera(&body).inverse();
+            for m in &all {
+                let spec = b.encode(m, Point3::new(0.0, 0.0, 4.0), &camera).unwrap();
+                let back = b
+                    .decode(
+                        spec.shape.class_id(),
+                        spec.size_m,
+                        spec.normal,
+                        Some(&camera),
+                    )
+                    .unwrap();
+                assert_eq!(&back, m, "yaw {yaw_deg}");
+            }
+        }
+        // without an attitude there is no world direction to name
+        assert!(matches!(
+            b.decode(1, 0.6, [1.0, 0.0, 0.0], None),
+            Err(CodebookError::NeedsAttitude)
+        ));
+    }
+
+    #[test]
+    fn each_frame_refuses_the_others_directions() {
+        let e = world_book()
+            .message("orbit", 0, Direction::Right)
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("north, south, east, west, up, down"),
+            "{e}"
+        );
+        let e = book().message("orbit", 0, Direction::North).unwrap_err();
+        assert!(e.to_string().contains("receiver-frame"), "{e}");
+        let e = world_book()
+            .message("follow", 0, Direction::West)
+            .unwrap_err();
+        assert!(e.to_string().contains("use `east`"), "{e}");
     }
 }

@@ -6,6 +6,7 @@
 //! in-plane angle, translate to the centre.
 
 pub mod codebook;
+pub mod direction;
 mod shapes;
 
 pub use shapes::{diameter, Shape, UnknownShape, CLASS_NAMES};

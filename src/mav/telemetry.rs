@@ -109,7 +109,7 @@ pub struct VehicleState {
     pub system_status: Option<MavState>,
     /// Last LOCAL_POSITION_NED.
     pub position: Option<Stamped<PositionNed>>,
-    /// Last ATTITUDE_QUATERNION.
+    /// Last ATTITUDE_QUATERNION or ATTITUDE.
     pub attitude: Option<Stamped<Attitude>>,
     /// Last landed state.
     pub landed: Option<Landed>,
@@ -184,6 +184,25 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
             s.attitude = Some(Stamped {
                 value: Attitude {
                     q: UnitQuaternion::from_quaternion(q),
+                    rates_rad_s: Vector3::new(
+                        a.rollspeed as f64,
+                        a.pitchspeed as f64,
+                        a.yawspeed as f64,
+                    ),
+                },
+                at,
+                time_boot_ms: Some(a.time_boot_ms),
+            })
+        }
+        // ArduPilot streams ATTITUDE by default, not ATTITUDE_QUATERNION.
+        MavMessage::ATTITUDE(a) => {
+            s.attitude = Some(Stamped {
+                value: Attitude {
+                    q: UnitQuaternion::from_euler_angles(
+                        a.roll as f64,
+                        a.pitch as f64,
+                        a.yaw as f64,
+                    ),
                     rates_rad_s: Vector3::new(
                         a.rollspeed as f64,
                         a.pitchspeed as f64,

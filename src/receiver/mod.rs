@@ -11,6 +11,7 @@
 //! decoding), [`sinks`] (the outputs). [`listen`] runs them until the source ends or `stop` is
 //! raised.
 
+pub mod attitude;
 pub mod input;
 pub mod live;
 pub mod sinks;
@@ -34,6 +35,8 @@ pub struct ListenConfig {
     pub max_delay_s: f64,
     /// Names the decoded kinemes.
     pub codebook: Codebook,
+    /// The camera's attitude: world-frame codebooks need it to name directions.
+    pub camera: Option<attitude::CameraAttitude>,
 }
 
 /// Seconds between two live windows: a kineme is reported within a stride or so of the moment
@@ -59,6 +62,7 @@ impl ListenConfig {
             decode,
             max_delay_s: 1.0,
             codebook,
+            camera: None,
         }
     }
 }
@@ -81,7 +85,19 @@ async fn report(
     sinks: &Sinks,
     summary: &mut ListenSummary,
 ) {
-    let meaning = cfg.codebook.decode_message(&message).ok();
+    // The attitude when the kineme is reported: receivers hover while they watch.
+    let camera = cfg
+        .camera
+        .as_ref()
+        .and_then(attitude::CameraAttitude::camera_to_ned);
+    let meaning = match cfg.codebook.decode_message(&message, camera.as_ref()) {
+        Ok(m) => Some(m),
+        Err(e @ crate::kineme::codebook::CodebookError::NeedsAttitude) => {
+            tracing::warn!("{} read without a direction: {e}", message.class_name);
+            None
+        }
+        Err(_) => None,
+    };
     let r = Report {
         message,
         meaning,
