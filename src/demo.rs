@@ -705,6 +705,7 @@ impl ReceiverRig {
             takeoff_timeout: Duration::from_secs(30),
             progress: None,
             preflight: None,
+            mocap: None,
         };
         let flight =
             tokio::spawn(async move { fly(vehicle, &script, &limits, &fence::lab(), opts).await });
@@ -775,6 +776,7 @@ async fn transmit<F: FnMut(Live)>(
         takeoff_timeout: Duration::from_secs(30),
         progress: Some(progress_tx),
         preflight: None,
+        mocap: None,
     };
     let vehicle = tx.vehicle.clone();
     let (s2, l2) = (script.clone(), limits.clone());

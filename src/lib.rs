@@ -25,6 +25,7 @@ pub mod flight;
 pub mod frames;
 pub mod kineme;
 pub mod mav;
+pub mod mocap;
 pub mod plan;
 pub mod plot;
 pub mod receiver;

@@ -84,6 +84,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             takeoff_timeout: Duration::from_secs(20),
             progress: Some(progress_tx),
             preflight: None,
+            mocap: None,
         };
         let summary = fly(Arc::new(tx), &script, &limits, &fence::lab(), opts)
             .await

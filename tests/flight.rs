@@ -99,6 +99,7 @@ async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError>
         takeoff_timeout: Duration::from_secs(20),
         progress: None,
         preflight: None,
+        mocap: None,
     };
     fly(
         run.vehicle.clone(),

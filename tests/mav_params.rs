@@ -69,7 +69,7 @@ async fn ardupilot_int_params_use_c_cast() {
 async fn check_then_apply(flavour: Flavour, file: &str) {
     let (sim, v) = connected(flavour).await;
     let entries = params::load_file(&repo(file)).expect("file parses");
-    assert!(entries.len() >= 8, "{file} has {} entries", entries.len());
+    assert!(entries.len() >= 4, "{file} has {} entries", entries.len());
     let c = v.params();
     let before = params::check(&c, &entries).await.expect("check");
     assert!(!before.is_empty(), "defaults differ from the file");
@@ -100,6 +100,24 @@ async fn ardupilot_guided_file_checks_and_applies() {
     limited(check_then_apply(
         Flavour::ArduPilot,
         "firmware_params/ardupilot_guided.parm",
+    ))
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_mocap_file_checks_and_applies() {
+    limited(check_then_apply(
+        Flavour::Px4,
+        "firmware_params/px4_mocap.params",
+    ))
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_mocap_file_checks_and_applies() {
+    limited(check_then_apply(
+        Flavour::ArduPilot,
+        "firmware_params/ardupilot_mocap.parm",
     ))
     .await
 }

@@ -68,6 +68,15 @@ pub struct FlightLinkArgs {
     /// Seconds the autopilot's takeoff may take.
     #[arg(long, default_value_t = 30.0)]
     pub takeoff_timeout: f64,
+    /// Run the mocap / vision bridge on the flight's link, taking poses as UDP JSON lines on
+    /// HOST:PORT: the flight is refused without poses and aborts when they stop. The
+    /// autopilot's settings for it (firmware_params/*_mocap.*) are checked too; a dry run's
+    /// simulated autopilot starts with them.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub mocap_udp: Option<String>,
+    /// The bridge's options.
+    #[command(flatten)]
+    pub mocap: super::mocap::MocapArgs,
 }
 
 /// Script, limits and fence, with the script's paths resolved against its folder.
@@ -141,7 +150,15 @@ pub(super) async fn fly_script(
     // The sim (dry run) lives as long as this function.
     let (_sim, address) = match (&args.connect, args.dry_run) {
         (_, true) => {
-            let sim = sim::spawn(SimConfig::new(args.flavour))
+            let mut cfg = SimConfig::new(args.flavour);
+            if args.mocap_udp.is_some() {
+                // As if the firmware file had been applied: the sim fuses the bridge's poses.
+                cfg.params = flight_lib::mocap_params(args.flavour)
+                    .into_iter()
+                    .map(|e| (e.name, e.value))
+                    .collect();
+            }
+            let sim = sim::spawn(cfg)
                 .await
                 .context("starting the simulated autopilot")?;
             let address = sim.companion_address();
@@ -166,6 +183,18 @@ pub(super) async fn fly_script(
             .await
             .with_context(|| format!("connecting to the autopilot on {address}"))?,
     );
+    let mocap = match &args.mocap_udp {
+        Some(bind) => {
+            let cfg = args.mocap.config()?;
+            let stale_after = cfg.stale_after;
+            let bridge = swarmsign::mocap::spawn(vehicle.link().clone(), bind, cfg)
+                .await
+                .with_context(|| format!("--mocap-udp {bind}"))?;
+            println!("mocap bridge: poses on udp {}", bridge.local_addr);
+            Some((bridge, stale_after))
+        }
+        None => None,
+    };
     let (interrupt_tx, interrupt) = watch::channel(false);
     tokio::spawn(async move {
         if tokio::signal::ctrl_c().await.is_ok() {
@@ -184,8 +213,18 @@ pub(super) async fn fly_script(
         takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
         progress: None,
         preflight: Some(preflight),
+        mocap: mocap
+            .as_ref()
+            .map(|(b, stale_after)| flight_lib::MocapWatch {
+                status: b.status.clone(),
+                stale_after: *stale_after,
+            }),
     };
     let summary = flight_lib::fly(vehicle, script, limits, fence, opts).await?;
+    if let Some((bridge, _)) = &mocap {
+        println!("{}", super::mocap::describe(&bridge.status.borrow()));
+        bridge.task.abort();
+    }
     print!("{}", summary.route);
     print!("{summary}");
     let csv = args.log_dir.join("flight.csv");

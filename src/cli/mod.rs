@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod decode;
 pub mod flight;
 pub mod mav;
+pub mod mocap;
 pub mod plan;
 pub mod receive;
 pub mod send;
@@ -61,6 +62,10 @@ pub enum Command {
     ///
     /// Exit status: 0 every message decoded exactly by every receiver, 2 otherwise, 1 on errors.
     Demo(Box<receive::DemoArgs>),
+    /// Forward mocap or VIO poses (UDP JSON lines) to the autopilot as ODOMETRY, with
+    /// TIMESYNC-corrected timestamps, so that its EKF flies on them (firmware_params/*_mocap.*
+    /// say how to configure each firmware). `fly --mocap-udp` runs the same bridge.
+    Mocap(Box<mocap::MocapCmdArgs>),
     /// Run a simulated PX4 or ArduPilot autopilot speaking MAVLink.
     Sim(Box<mav::SimArgs>),
     /// Check or apply an autopilot parameter file.
@@ -102,6 +107,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(a) => decode::run_eval(&a),
         Command::Listen(a) => receive::run_listen(*a).await,
         Command::Demo(a) => receive::run_demo(*a).await,
+        Command::Mocap(a) => mocap::run_mocap(*a).await,
         Command::Sim(a) => mav::run_sim(*a).await,
         Command::Params(a) => mav::run_params(a).await,
         Command::BenchMinsnap(a) => plan::run_bench_minsnap(&a),

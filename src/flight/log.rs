@@ -60,6 +60,20 @@ impl FlightLog {
             .fold(0.0, f64::max)
     }
 
+    /// Root-mean-square tracking error while offboard control was ours (m); 0 without rows.
+    pub fn rms_error_m(&self) -> f64 {
+        let e: Vec<f64> = self
+            .rows
+            .iter()
+            .filter(|r| r.in_control)
+            .filter_map(LogRow::error_m)
+            .collect();
+        if e.is_empty() {
+            return 0.0;
+        }
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    }
+
     /// Writes `t_s, sp_x, sp_y, sp_z, x, y, z, error_m` (NED, m).
     pub fn write_csv(&self, mut w: impl Write) -> std::io::Result<()> {
         writeln!(w, "t_s,sp_x_m,sp_y_m,sp_z_m,x_m,y_m,z_m,error_m")?;

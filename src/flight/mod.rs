@@ -58,6 +58,21 @@ pub fn firmware_params(flavour: Flavour) -> Vec<ParamEntry> {
     params::parse_file_text(name, text).expect("embedded firmware parameter files parse")
 }
 
+/// The settings a firmware needs to fly on the mocap / vision bridge (`firmware_params/`).
+pub fn mocap_params(flavour: Flavour) -> Vec<ParamEntry> {
+    let (name, text) = match flavour {
+        Flavour::Px4 => (
+            "px4_mocap.params",
+            include_str!("../../firmware_params/px4_mocap.params"),
+        ),
+        Flavour::ArduPilot => (
+            "ardupilot_mocap.parm",
+            include_str!("../../firmware_params/ardupilot_mocap.parm"),
+        ),
+    };
+    params::parse_file_text(name, text).expect("embedded firmware parameter files parse")
+}
+
 /// Why a flight did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum FlightError {
@@ -80,6 +95,9 @@ pub enum FlightError {
     /// No position telemetry to start from.
     #[error("no position telemetry from the autopilot within {0:?}")]
     NoPosition(Duration),
+    /// The flight flies on a mocap / vision bridge that has no poses: nothing was armed.
+    #[error("flight refused before arming: {0}")]
+    NoExternalPose(String),
     /// The vehicle is not in the state the script's start needs.
     #[error("cannot start: {0}")]
     BadStart(String),
@@ -174,8 +192,9 @@ impl fmt::Display for FlightSummary {
         )?;
         writeln!(
             f,
-            "  tracking     max error {:.3} m",
-            self.log.max_error_m()
+            "  tracking     max error {:.3} m, RMS {:.3} m",
+            self.log.max_error_m(),
+            self.log.rms_error_m()
         )?;
         writeln!(f, "  estimate     {}", self.estimate)?;
         for (change, ok) in &self.params_restored {
@@ -208,6 +227,71 @@ pub struct FlyOptions {
     /// Where to report what a person should read before the vehicle arms (the estimate's
     /// accuracy against the script's thresholds).
     pub preflight: Option<mpsc::UnboundedSender<String>>,
+    /// The mocap / vision bridge the estimate depends on (`fly --mocap-udp`): the flight is
+    /// refused without its poses and aborts when they stop.
+    pub mocap: Option<MocapWatch>,
+}
+
+/// A mocap / vision bridge as a flight watches it.
+#[derive(Debug, Clone)]
+pub struct MocapWatch {
+    /// The bridge's status.
+    pub status: watch::Receiver<crate::mocap::BridgeStatus>,
+    /// No pose for this long aborts the flight.
+    pub stale_after: Duration,
+}
+
+impl MocapWatch {
+    /// How long since the bridge forwarded a pose (`None`: never).
+    pub fn age(&self) -> Option<Duration> {
+        self.status.borrow().last_forwarded.map(|t| t.elapsed())
+    }
+
+    /// The abort when the poses are too old.
+    pub fn check(&self) -> Result<(), Abort> {
+        match self.age() {
+            Some(a) if a <= self.stale_after => Ok(()),
+            age => Err(Abort::ExternalPoseLost {
+                age,
+                max: self.stale_after,
+            }),
+        }
+    }
+}
+
+/// Waits (up to 3 s) until the bridge forwards poses; refuses the flight if it does not.
+async fn check_mocap(opts: &FlyOptions) -> Result<(), FlightError> {
+    let Some(m) = &opts.mocap else {
+        return Ok(());
+    };
+    let mut status = m.status.clone();
+    let fresh = |s: &crate::mocap::BridgeStatus| {
+        s.last_forwarded
+            .is_some_and(|t| t.elapsed() <= m.stale_after)
+    };
+    let ok = tokio::time::timeout(Duration::from_secs(3), status.wait_for(fresh))
+        .await
+        .is_ok_and(|r| r.is_ok());
+    let s = m.status.borrow().clone();
+    let line =
+        format!(
+        "mocap bridge: {} pose(s) forwarded, {} rejected, {} waiting for TIMESYNC; clock offset {}",
+        s.forwarded,
+        s.rejected,
+        s.waited,
+        s.offset_ns
+            .map_or("not synced".to_string(), |o| format!("{:.3} s", o as f64 * 1e-9))
+    );
+    if let Some(tx) = &opts.preflight {
+        let _ = tx.send(line.clone());
+    }
+    if ok {
+        Ok(())
+    } else {
+        Err(FlightError::NoExternalPose(format!(
+            "no fresh mocap / vision pose within 3 s ({line})"
+        )))
+    }
 }
 
 /// A segment streamed to its end.
@@ -233,11 +317,19 @@ async fn wait_position(vehicle: &Vehicle, within: Duration) -> Result<Point3<f64
         .ok_or(FlightError::NoPosition(within))
 }
 
-async fn check_params(vehicle: &Vehicle, policy: ParamPolicy) -> Result<(), FlightError> {
+async fn check_params(
+    vehicle: &Vehicle,
+    policy: ParamPolicy,
+    mocap: bool,
+) -> Result<(), FlightError> {
     if policy == ParamPolicy::Skip {
         return Ok(());
     }
-    let entries = firmware_params(vehicle.autopilot().flavour());
+    let flavour = vehicle.autopilot().flavour();
+    let mut entries = firmware_params(flavour);
+    if mocap {
+        entries.extend(mocap_params(flavour));
+    }
     let mismatches = params::check(&vehicle.params(), &entries)
         .await
         .map_err(|e| FlightError::Vehicle {
@@ -402,11 +494,12 @@ pub async fn fly(
     fence: &Geofence,
     opts: FlyOptions,
 ) -> Result<FlightSummary, FlightError> {
+    check_mocap(&opts).await?;
     let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
     // The estimate first: a coarse one also misplaces the start point the route is planned from.
     let estimate = check_estimate(&vehicle, script, &opts).await?;
     let route = plan_checked(script, ground, limits, fence)?;
-    check_params(&vehicle, script.flight.params).await?;
+    check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
     let (hover_point, params_restored) =
         start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
     let mut streamer = spawn_streamer(&vehicle, script, limits, fence, &opts, hover_point);
@@ -469,6 +562,7 @@ fn spawn_streamer(
             },
             interrupt: opts.interrupt.clone(),
             yaw_rad: script.flight.yaw_deg.to_radians(),
+            mocap: opts.mocap.clone(),
         },
         hover_point,
     )

@@ -75,6 +75,13 @@ pub enum Abort {
     },
     /// The operator pressed Ctrl-C.
     Interrupted,
+    /// The mocap / vision bridge stopped forwarding poses: the estimate will drift.
+    ExternalPoseLost {
+        /// Since the last pose (`None`: none ever came).
+        age: Option<Duration>,
+        /// The limit.
+        max: Duration,
+    },
 }
 
 impl Abort {
@@ -115,6 +122,15 @@ impl fmt::Display for Abort {
             Abort::TelemetryStale { age: None } => write!(f, "no position telemetry yet"),
             Abort::BatteryLow { pct, min_pct } => write!(f, "battery {pct:.0} % is below the {min_pct:.0} % floor"),
             Abort::Interrupted => write!(f, "interrupted by the operator (Ctrl-C)"),
+            Abort::ExternalPoseLost { age, max } => match age {
+                Some(a) => write!(
+                    f,
+                    "no mocap / vision pose for {:.2} s (limit {:.2} s): the estimate is dead-reckoning",
+                    a.as_secs_f64(),
+                    max.as_secs_f64()
+                ),
+                None => write!(f, "no mocap / vision pose ever came"),
+            },
         }
     }
 }

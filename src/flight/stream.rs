@@ -121,6 +121,8 @@ pub struct StreamerConfig {
     pub interrupt: watch::Receiver<bool>,
     /// Yaw to hold (rad, NED).
     pub yaw_rad: f64,
+    /// The mocap / vision bridge the estimate depends on.
+    pub mocap: Option<super::MocapWatch>,
 }
 
 /// Starts streaming a hold at `hold` (with offboard not yet ours).
@@ -197,6 +199,8 @@ async fn run(
         };
         let verdict = if *cfg.interrupt.borrow() {
             Err(Abort::Interrupted)
+        } else if let Some(Err(lost)) = cfg.mocap.as_ref().map(super::MocapWatch::check) {
+            Err(lost)
         } else {
             monitor::check(
                 &state,

@@ -133,6 +133,10 @@ pub struct SimAutopilot {
     wander_std_m: f64,
     /// The estimate's current offset from the truth (a Gauss-Markov process).
     wander_m: Vector3<f64>,
+    /// External vision (mocap / VIO ODOMETRY) and what it makes of the estimate.
+    vision: super::vision::Vision,
+    /// The estimate's 1-sigma while vision decides it (m).
+    vision_sigma_m: Option<f64>,
     geo: GeoOrigin,
     /// DO_CHANGE_SPEED's horizontal speed for the automatic modes, m/s.
     auto_speed_m_s: Option<f64>,
@@ -200,6 +204,8 @@ impl SimAutopilot {
             noise: Noise::new(cfg.seed),
             wander_std_m: cfg.estimate_wander_m,
             wander_m: Vector3::zeros(),
+            vision: Default::default(),
+            vision_sigma_m: None,
             geo: cfg.geo_origin,
             auto_speed_m_s: None,
             rtl_descending: false,
@@ -661,6 +667,19 @@ impl SimAutopilot {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) if for_us(s.target_system) => {
                 self.handle_setpoint(s);
             }
+            MavMessage::ODOMETRY(o) => {
+                let boot_s = self.now + self.boot_ms_offset;
+                self.vision.accept(o, self.now, boot_s, self.flavour());
+            }
+            // Both firmwares answer a TIMESYNC request with their boot clock (ns).
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 && for_us(t.target_system) => {
+                out.push(MavMessage::TIMESYNC(dialect::TIMESYNC_DATA {
+                    tc1: ((self.now + self.boot_ms_offset) * 1e9) as i64,
+                    ts1: t.ts1,
+                    target_system: from.0,
+                    target_component: from.1,
+                }));
+            }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
                 self.origin_set = true;
                 self.geo = GeoOrigin {
@@ -821,7 +840,10 @@ impl SimAutopilot {
                 geo::home_position(&self.geo, &self.home, t as u64 * 1000)
             }
             230 if self.flavour() == Flavour::Px4 => {
-                let sigma = (POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt() as f32;
+                let sigma = self
+                    .vision_sigma_m
+                    .unwrap_or((POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt())
+                    as f32;
                 MavMessage::ESTIMATOR_STATUS(dialect::ESTIMATOR_STATUS_DATA {
                     time_usec: t as u64 * 1000,
                     pos_horiz_accuracy: sigma,
@@ -1198,7 +1220,24 @@ impl SimAutopilot {
             // About 20 minutes of hover on a full pack.
             self.battery_pct = (self.battery_pct - dt * 100.0 / 1200.0).max(0.0);
         }
-        if self.wander_std_m > 0.0 {
+        let flavour = self.flavour();
+        let noise = &mut self.noise;
+        let estimate = self.vision.step(
+            &self.params,
+            flavour,
+            &self.quad.p.coords,
+            self.now,
+            dt,
+            || noise.vec3(1.0),
+        );
+        self.vision_sigma_m = match estimate {
+            super::vision::Estimate::External { error_m, sigma_m } => {
+                self.wander_m = error_m;
+                Some(sigma_m)
+            }
+            super::vision::Estimate::Own => None,
+        };
+        if self.vision_sigma_m.is_none() && self.wander_std_m > 0.0 {
             // First-order Gauss-Markov: stationary 1-sigma wander_std_m, correlation WANDER_TAU_S.
             let a = dt / WANDER_TAU_S;
             let kick = self.noise.vec3(self.wander_std_m * (2.0 * a).sqrt());

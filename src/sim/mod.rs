@@ -48,6 +48,9 @@
 //!   ([`SimConfig::geo_origin`], [`geo`]; ArduPilot only once its EKF origin is set);
 //!   PX4 also ESTIMATOR_STATUS at 1 Hz with the estimate's accuracy
 //!   ([`SimConfig::estimate_wander_m`]: mocap-grade by default, GNSS-grade on request).
+//! - External vision ([`vision`]): ODOMETRY from a mocap / VIO bridge becomes the position
+//!   estimate when the parameters say so, and dead-reckons off when it stops; TIMESYNC is
+//!   answered with the boot clock.
 //! - Faults ([`Faults`]): packet loss and added latency each way, a pilot mode switch, a denied
 //!   arm, a heartbeat stop, a battery drop at a given time; at run time through [`SimHandle`] also
 //!   a push (external acceleration, e.g. a gust) for a duration.
@@ -67,6 +70,7 @@ pub mod geo;
 pub mod observer;
 pub mod params;
 pub mod version;
+pub mod vision;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -54,6 +54,11 @@ impl ParamTable {
                 p("MPC_LAND_SPEED", 0.7, F32),
                 p("BAT_LOW_THR", 0.15, F32),
                 p("MAV_SYS_ID", 1.0, I32),
+                // Estimator sources (sim::vision): external vision off, GNSS on.
+                p("EKF2_EV_CTRL", 0.0, I32),
+                p("EKF2_HGT_REF", 1.0, I32),
+                p("EKF2_GPS_CTRL", 7.0, I32),
+                p("EKF2_EV_DELAY", 0.0, F32),
             ],
             Flavour::ArduPilot => vec![
                 p("GUID_TIMEOUT", 3.0, F32),
@@ -75,6 +80,13 @@ impl ParamTable {
                 p("ARMING_CHECK", 1.0, I32),
                 p("BATT_LOW_VOLT", 14.0, F32),
                 p("SYSID_THISMAV", 1.0, I16),
+                // Estimator sources (sim::vision): no visual odometry, GPS and baro.
+                p("VISO_TYPE", 0.0, I8),
+                p("EK3_SRC1_POSXY", 3.0, I8),
+                p("EK3_SRC1_VELXY", 3.0, I8),
+                p("EK3_SRC1_POSZ", 1.0, I8),
+                p("EK3_SRC1_VELZ", 3.0, I8),
+                p("EK3_SRC1_YAW", 1.0, I8),
             ],
         };
         Self { params }

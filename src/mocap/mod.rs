@@ -1,0 +1,277 @@
+//! The mocap / vision bridge: external poses in, ODOMETRY to the autopilot out, so that its EKF
+//! flies on motion capture or VIO instead of GNSS (kinemes of 0.45 to 0.9 m need a few
+//! centimetres; a GNSS-grade estimate wanders half a metre).
+//!
+//! - **In**: UDP JSON lines `{"t", "p", "q"}` ([`pose`]) in a named frame (NED, or ROS ENU/FLU).
+//! - **Out**: one ODOMETRY per pose, at the source's rate: `frame_id` MAV_FRAME_LOCAL_FRD (an
+//!   earth-fixed frame, accepted by PX4 v1.14+ and by ArduPilot, which takes no other),
+//!   `child_frame_id` MAV_FRAME_BODY_FRD, position and attitude, velocities NaN (unknown),
+//!   the pose covariance from [`MocapConfig`], `estimator_type` MOCAP, and `reset_counter`
+//!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
+//!   instead of rejecting the new pose as an outlier.
+//! - **Time**: `time_usec` is when the pose was taken, on the autopilot's boot clock
+//!   ([`timesync`]); poses wait for the first TIMESYNC answer, or after
+//!   [`SYNC_WAIT`] go out on our own clock (with a warning).
+//! - **Health**: [`BridgeStatus`] says when the last pose was forwarded; `fly --mocap-udp`
+//!   aborts the flight when it is older than [`MocapConfig::stale_after`].
+
+pub mod pose;
+pub mod timesync;
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+use crate::mav::dialect::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
+use crate::mav::link::Link;
+use crate::mav::vehicle::companion_heartbeat;
+use crate::mav::MavMessage;
+use pose::{NedPose, PoseFrame};
+use timesync::TimeSync;
+
+/// How long poses wait for the autopilot's first TIMESYNC answer before going out on our clock.
+pub const SYNC_WAIT: Duration = Duration::from_secs(2);
+
+/// Bridge settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MocapConfig {
+    /// The frame the source writes in.
+    pub frame: PoseFrame,
+    /// Position 1-sigma reported to the EKF (m).
+    pub position_sigma_m: f64,
+    /// Attitude 1-sigma reported to the EKF (rad).
+    pub attitude_sigma_rad: f64,
+    /// A step larger than this between two poses counts as a reset (m).
+    pub jump_m: f64,
+    /// A turn larger than this between two poses counts as a reset (rad).
+    pub jump_rad: f64,
+    /// The source's own latency: a pose was taken this long before it arrived.
+    pub latency: Duration,
+    /// A flight flown on the bridge aborts when no pose came for this long.
+    pub stale_after: Duration,
+}
+
+impl Default for MocapConfig {
+    /// A lab mocap: 5 mm and 0.5° 1-sigma, resets on 0.3 m or 20° steps, 5 ms latency, stale
+    /// after 0.3 s (a 100 Hz mocap that missed 30 frames has lost the body).
+    fn default() -> Self {
+        Self {
+            frame: PoseFrame::Ned,
+            position_sigma_m: 0.005,
+            attitude_sigma_rad: 0.5f64.to_radians(),
+            jump_m: 0.3,
+            jump_rad: 20f64.to_radians(),
+            latency: Duration::from_millis(5),
+            stale_after: Duration::from_millis(300),
+        }
+    }
+}
+
+/// What the bridge has done so far.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BridgeStatus {
+    /// When the last pose was forwarded.
+    pub last_forwarded: Option<Instant>,
+    /// Poses forwarded as ODOMETRY.
+    pub forwarded: u64,
+    /// Lines that were not poses, or came out of order.
+    pub rejected: u64,
+    /// Poses dropped while waiting for the first TIMESYNC answer.
+    pub waited: u64,
+    /// The reset counter sent (jumps seen, wrapping at 256).
+    pub reset_counter: u8,
+    /// The autopilot's clock minus ours (ns), once synced.
+    pub offset_ns: Option<i64>,
+}
+
+/// A running bridge.
+pub struct Bridge {
+    /// Where it takes poses.
+    pub local_addr: SocketAddr,
+    /// Its progress and health.
+    pub status: watch::Receiver<BridgeStatus>,
+    /// The task (abort it to stop the bridge).
+    pub task: JoinHandle<()>,
+}
+
+/// The ODOMETRY of a pose taken at `time_usec` on the autopilot's clock.
+pub fn odometry(
+    p: &NedPose,
+    time_usec: u64,
+    reset_counter: u8,
+    cfg: &MocapConfig,
+) -> ODOMETRY_DATA {
+    let mut pose_covariance = [0.0f32; 21];
+    let (pv, av) = (
+        cfg.position_sigma_m.powi(2) as f32,
+        cfg.attitude_sigma_rad.powi(2) as f32,
+    );
+    // the diagonal of the upper-right triangle, row-major: x, y, z, roll, pitch, yaw
+    for (i, v) in [(0, pv), (6, pv), (11, pv), (15, av), (18, av), (20, av)] {
+        pose_covariance[i] = v;
+    }
+    let mut velocity_covariance = [0.0f32; 21];
+    velocity_covariance[0] = f32::NAN; // unknown: no velocities are sent
+    let q = p.attitude.quaternion();
+    ODOMETRY_DATA {
+        time_usec,
+        x: p.position_m.x as f32,
+        y: p.position_m.y as f32,
+        z: p.position_m.z as f32,
+        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        vx: f32::NAN,
+        vy: f32::NAN,
+        vz: f32::NAN,
+        rollspeed: f32::NAN,
+        pitchspeed: f32::NAN,
+        yawspeed: f32::NAN,
+        pose_covariance,
+        velocity_covariance,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        reset_counter,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+        quality: 100,
+    }
+}
+
+/// Whether `next` jumped away from `prev` (a reset of the source).
+fn jumped(prev: &NedPose, next: &NedPose, cfg: &MocapConfig) -> bool {
+    (next.position_m - prev.position_m).norm() > cfg.jump_m
+        || prev.attitude.angle_to(&next.attitude) > cfg.jump_rad
+}
+
+/// Starts a bridge taking poses on UDP `bind` and sending ODOMETRY (and TIMESYNC, and a
+/// companion HEARTBEAT at 1 Hz) on `link`.
+pub async fn spawn(link: Link, bind: &str, cfg: MocapConfig) -> std::io::Result<Bridge> {
+    let sock = UdpSocket::bind(bind).await?;
+    let local_addr = sock.local_addr()?;
+    let (status_tx, status) = watch::channel(BridgeStatus::default());
+    let task = tokio::spawn(run(link, sock, cfg, status_tx));
+    Ok(Bridge {
+        local_addr,
+        status,
+        task,
+    })
+}
+
+async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sender<BridgeStatus>) {
+    let epoch = Instant::now();
+    let clock_ns = || epoch.elapsed().as_nanos() as i64;
+    let mut frames = link.subscribe();
+    let mut sync = TimeSync::default();
+    let mut ticker = tokio::time::interval(Duration::from_secs(1));
+    let mut buf = vec![0u8; 4096];
+    let mut prev: Option<NedPose> = None;
+    let mut warned_unsynced = false;
+    loop {
+        tokio::select! {
+            biased;
+            _ = ticker.tick() => {
+                let _ = link.send(companion_heartbeat()).await;
+                let req = TimeSync::request(clock_ns(), (0, 0));
+                let _ = link.send(MavMessage::TIMESYNC(req)).await;
+            }
+            r = frames.recv(Duration::from_secs(3600)) => match r {
+                Ok(rx) => {
+                    if let MavMessage::TIMESYNC(m) = &rx.frame.msg {
+                        if let Some(answer) = sync.handle(m, clock_ns()) {
+                            let _ = link.send(MavMessage::TIMESYNC(answer)).await;
+                        }
+                        status.send_modify(|s| s.offset_ns = sync.offset_ns());
+                    }
+                }
+                Err(crate::mav::link::LinkError::Closed) => break,
+                Err(_) => {}
+            },
+            r = sock.recv_from(&mut buf) => {
+                let Ok((n, _)) = r else { continue };
+                let arrived_ns = clock_ns();
+                let text = String::from_utf8_lossy(&buf[..n]);
+                for line in text.lines().filter(|l| !l.trim().is_empty()) {
+                    let pose = match pose::parse_line(line) {
+                        Ok(raw) => cfg.frame.to_ned(&raw),
+                        Err(why) => {
+                            tracing::debug!("mocap: {why}");
+                            status.send_modify(|s| s.rejected += 1);
+                            continue;
+                        }
+                    };
+                    if prev.is_some_and(|p| pose.t_s <= p.t_s) {
+                        status.send_modify(|s| s.rejected += 1);
+                        continue;
+                    }
+                    let taken_ns = arrived_ns - cfg.latency.as_nanos() as i64;
+                    let time_ns = match sync.offset_ns() {
+                        Some(off) => taken_ns + off,
+                        None if epoch.elapsed() < SYNC_WAIT => {
+                            status.send_modify(|s| s.waited += 1);
+                            continue;
+                        }
+                        None => {
+                            if !warned_unsynced {
+                                tracing::warn!("mocap: no TIMESYNC answer from the autopilot; ODOMETRY goes out on the companion's clock");
+                                warned_unsynced = true;
+                            }
+                            taken_ns
+                        }
+                    };
+                    let mut resets = status.borrow().reset_counter;
+                    if prev.is_some_and(|p| jumped(&p, &pose, &cfg)) {
+                        resets = resets.wrapping_add(1);
+                    }
+                    let msg = odometry(&pose, (time_ns.max(0) / 1000) as u64, resets, &cfg);
+                    if link.send(MavMessage::ODOMETRY(msg)).await.is_err() {
+                        return;
+                    }
+                    prev = Some(pose);
+                    status.send_modify(|s| {
+                        s.forwarded += 1;
+                        s.reset_counter = resets;
+                        s.last_forwarded = Some(Instant::now());
+                    });
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, UnitQuaternion};
+
+    fn pose(t: f64, x: f64, yaw_deg: f64) -> NedPose {
+        NedPose {
+            t_s: t,
+            position_m: Point3::new(x, 0.0, -1.0),
+            attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+        }
+    }
+
+    #[test]
+    fn odometry_carries_the_pose_the_frames_and_the_covariance() {
+        let cfg = MocapConfig::default();
+        let m = odometry(&pose(1.0, 0.5, 90.0), 123_456, 3, &cfg);
+        assert_eq!((m.x, m.y, m.z), (0.5, 0.0, -1.0));
+        assert!((m.q[0] - 0.5f32.sqrt()).abs() < 1e-6 && (m.q[3] - 0.5f32.sqrt()).abs() < 1e-6);
+        assert_eq!(m.frame_id, MavFrame::MAV_FRAME_LOCAL_FRD);
+        assert_eq!(m.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+        assert_eq!((m.time_usec, m.reset_counter), (123_456, 3));
+        assert!((m.pose_covariance[0] - 2.5e-5).abs() < 1e-9);
+        assert_eq!(m.pose_covariance[1], 0.0);
+        assert!(m.vx.is_nan() && m.velocity_covariance[0].is_nan());
+    }
+
+    #[test]
+    fn steps_and_turns_beyond_the_thresholds_are_resets() {
+        let cfg = MocapConfig::default();
+        assert!(!jumped(&pose(0.0, 0.0, 0.0), &pose(0.01, 0.02, 1.0), &cfg));
+        assert!(jumped(&pose(0.0, 0.0, 0.0), &pose(0.01, 0.5, 0.0), &cfg));
+        assert!(jumped(&pose(0.0, 0.0, 0.0), &pose(0.01, 0.0, 30.0), &cfg));
+    }
+}

@@ -1,0 +1,243 @@
+//! External vision in the simulated autopilot: the ODOMETRY a mocap or VIO bridge sends becomes
+//! the position estimate, as the firmware's EKF makes it when configured to fuse it.
+//!
+//! - **Configured** (the parameters of `firmware_params/`): PX4 EKF2_EV_CTRL bit 0 (horizontal
+//!   position); ArduPilot VISO_TYPE 1 (MAVLink) with EK3_SRC1_POSXY 6 (ExternalNav).
+//! - **Accepted**: `frame_id` MAV_FRAME_LOCAL_FRD (both firmwares) or MAV_FRAME_LOCAL_NED (PX4
+//!   only), `child_frame_id` MAV_FRAME_BODY_FRD, and a `time_usec` within
+//!   [`MAX_TIME_ERROR_S`] of the autopilot's boot clock: a bridge without TIMESYNC, whose poses
+//!   would be fused at the wrong moment, is ignored (counted in [`Vision::rejected`]).
+//! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's),
+//!   its 1-sigma the pose covariance's.
+//! - **Lost** after being used, with no GNSS aiding (PX4 EKF2_GPS_CTRL bit 0 off, ArduPilot
+//!   EK3_SRC1_POSXY not 3): the estimate dead-reckons; its error walks off as integrated
+//!   accelerometer bias (a random walk in velocity), and its reported 1-sigma grows with it.
+//!   With GNSS aiding the sim's GNSS-grade wander takes over again.
+//!
+//! Not modelled: innovation gates, the EKF's fusion delay (EKF2_EV_DELAY), resets on
+//! `reset_counter` (the sim accepts every jump), yaw and velocity fusion.
+
+use nalgebra::Vector3;
+
+use crate::mav::dialect::{MavFrame, ODOMETRY_DATA};
+use crate::mav::Flavour;
+
+use super::params::ParamTable;
+
+/// A pose older than this is no longer fused (s).
+pub const TIMEOUT_S: f64 = 0.5;
+/// ODOMETRY stamped further than this from the autopilot's clock is ignored (s).
+pub const MAX_TIME_ERROR_S: f64 = 0.5;
+/// Velocity random walk of dead reckoning, m/s per sqrt(s) (a consumer-grade IMU's bias).
+const DRIFT_WALK: f64 = 0.3;
+
+/// The newest accepted pose.
+#[derive(Debug, Clone, Copy)]
+struct Fix {
+    at_s: f64,
+    position_m: Vector3<f64>,
+    sigma_m: f64,
+}
+
+/// External-vision state of one simulated autopilot.
+#[derive(Debug, Clone, Default)]
+pub struct Vision {
+    last: Option<Fix>,
+    drift_m: Vector3<f64>,
+    drift_v: Vector3<f64>,
+    /// Poses ignored for their frame or their timestamp.
+    pub rejected: u64,
+}
+
+/// What decides the estimate this step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Estimate {
+    /// The firmware's own (GNSS-grade) estimate.
+    Own,
+    /// Vision: the estimate's error from the truth, and its 1-sigma (m).
+    External {
+        /// Error (m).
+        error_m: Vector3<f64>,
+        /// 1-sigma (m).
+        sigma_m: f64,
+    },
+}
+
+/// Whether the parameters tell the EKF to fuse external vision positions.
+pub fn configured(params: &ParamTable, flavour: Flavour) -> bool {
+    match flavour {
+        Flavour::Px4 => params.get_or("EKF2_EV_CTRL", 0.0) as i64 & 1 == 1,
+        Flavour::ArduPilot => {
+            params.get_or("VISO_TYPE", 0.0) == 1.0 && params.get_or("EK3_SRC1_POSXY", 3.0) == 6.0
+        }
+    }
+}
+
+/// Whether GNSS still aids the position (the estimate does not dead-reckon without vision).
+fn gnss_aiding(params: &ParamTable, flavour: Flavour) -> bool {
+    match flavour {
+        Flavour::Px4 => params.get_or("EKF2_GPS_CTRL", 7.0) as i64 & 1 == 1,
+        Flavour::ArduPilot => params.get_or("EK3_SRC1_POSXY", 3.0) == 3.0,
+    }
+}
+
+impl Vision {
+    /// Takes an ODOMETRY that arrived at boot time `boot_s`; false when it was ignored.
+    pub fn accept(&mut self, o: &ODOMETRY_DATA, now_s: f64, boot_s: f64, flavour: Flavour) -> bool {
+        let frame_ok = match o.frame_id {
+            MavFrame::MAV_FRAME_LOCAL_FRD => true,
+            MavFrame::MAV_FRAME_LOCAL_NED => flavour == Flavour::Px4,
+            _ => false,
+        } && o.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD;
+        let time_ok = (o.time_usec as f64 * 1e-6 - boot_s).abs() <= MAX_TIME_ERROR_S;
+        let finite = [o.x, o.y, o.z].iter().all(|v| v.is_finite());
+        if !(frame_ok && time_ok && finite) {
+            self.rejected += 1;
+            return false;
+        }
+        let var = o.pose_covariance[0];
+        self.last = Some(Fix {
+            at_s: now_s,
+            position_m: Vector3::new(o.x as f64, o.y as f64, o.z as f64),
+            sigma_m: if var.is_finite() && var > 0.0 {
+                (var as f64).sqrt()
+            } else {
+                0.01
+            },
+        });
+        true
+    }
+
+    /// The estimate at `now_s` of a vehicle truly at `truth_m`; `kick` draws unit normals.
+    pub fn step(
+        &mut self,
+        params: &ParamTable,
+        flavour: Flavour,
+        truth_m: &Vector3<f64>,
+        now_s: f64,
+        dt: f64,
+        mut kick: impl FnMut() -> Vector3<f64>,
+    ) -> Estimate {
+        let Some(fix) = self.last.filter(|_| configured(params, flavour)) else {
+            return Estimate::Own;
+        };
+        let stale_s = now_s - fix.at_s;
+        if stale_s <= TIMEOUT_S {
+            self.drift_m = fix.position_m - truth_m;
+            self.drift_v = Vector3::zeros();
+            return Estimate::External {
+                error_m: self.drift_m,
+                sigma_m: fix.sigma_m,
+            };
+        }
+        if gnss_aiding(params, flavour) {
+            return Estimate::Own;
+        }
+        self.drift_v += kick() * DRIFT_WALK * dt.sqrt();
+        self.drift_m += self.drift_v * dt;
+        let lost_s = stale_s - TIMEOUT_S;
+        Estimate::External {
+            error_m: self.drift_m,
+            sigma_m: fix.sigma_m + DRIFT_WALK * lost_s.powf(1.5),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn px4_vision_only() -> ParamTable {
+        let mut p = ParamTable::defaults(Flavour::Px4);
+        p.set("EKF2_EV_CTRL", 11.0);
+        p.set("EKF2_GPS_CTRL", 0.0);
+        p
+    }
+
+    fn odo(x: f32, time_usec: u64, frame: MavFrame) -> ODOMETRY_DATA {
+        ODOMETRY_DATA {
+            time_usec,
+            x,
+            frame_id: frame,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn fresh_poses_are_the_estimate_and_a_lost_source_drifts() {
+        let p = px4_vision_only();
+        let mut v = Vision::default();
+        let truth = Vector3::new(1.0, 0.0, 0.0);
+        assert_eq!(
+            v.step(&p, Flavour::Px4, &truth, 0.0, 0.01, Vector3::zeros),
+            Estimate::Own
+        );
+        assert!(v.accept(
+            &odo(1.01, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
+            10.0,
+            10.0,
+            Flavour::Px4
+        ));
+        let Estimate::External { error_m, .. } =
+            v.step(&p, Flavour::Px4, &truth, 10.1, 0.01, Vector3::zeros)
+        else {
+            panic!("vision is in charge");
+        };
+        assert!((error_m.x - 0.01).abs() < 1e-6);
+        // two seconds without a pose: the error walks away and the 1-sigma grows
+        let mut sigma = 0.0;
+        for k in 0..200 {
+            if let Estimate::External { sigma_m, .. } = v.step(
+                &p,
+                Flavour::Px4,
+                &truth,
+                10.5 + 0.01 * k as f64,
+                0.01,
+                Vector3::x,
+            ) {
+                sigma = sigma_m;
+            }
+        }
+        assert!(v.drift_m.x > 0.2 && sigma > 0.3, "{} {sigma}", v.drift_m);
+    }
+
+    #[test]
+    fn wrong_frames_and_unsynced_stamps_are_ignored() {
+        let mut v = Vision::default();
+        // 3 s off the autopilot's clock: a bridge that never synced
+        assert!(!v.accept(
+            &odo(0.0, 7_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
+            10.0,
+            10.0,
+            Flavour::Px4
+        ));
+        // ArduPilot takes LOCAL_FRD only
+        assert!(!v.accept(
+            &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
+            10.0,
+            10.0,
+            Flavour::ArduPilot
+        ));
+        assert!(v.accept(
+            &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
+            10.0,
+            10.0,
+            Flavour::Px4
+        ));
+        assert_eq!(v.rejected, 2);
+        // unconfigured, the estimate stays the firmware's own
+        let p = ParamTable::defaults(Flavour::Px4);
+        assert_eq!(
+            v.step(
+                &p,
+                Flavour::Px4,
+                &Vector3::zeros(),
+                10.0,
+                0.01,
+                Vector3::zeros
+            ),
+            Estimate::Own
+        );
+    }
+}

@@ -1,0 +1,262 @@
+//! The mocap / vision bridge end to end against the simulated autopilot on loopback: a fake
+//! motion-capture system watches the sim's true pose and sends UDP JSON lines to the bridge,
+//! which forwards them as ODOMETRY on the flight's own link; the sim, configured by
+//! firmware_params/*_mocap.*, takes its estimate from them.
+
+mod common;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use tokio::sync::watch;
+
+use swarmsign::fence;
+use swarmsign::flight::monitor::Abort;
+use swarmsign::flight::script::FlightScript;
+use swarmsign::flight::{
+    fly, mocap_params, FlightError, FlightSummary, FlyOptions, MocapWatch, Outcome,
+};
+use swarmsign::mav::vehicle::Vehicle;
+use swarmsign::mav::Flavour;
+use swarmsign::mocap::{self, MocapConfig};
+use swarmsign::sim::{self, SimConfig, SimHandle, SimTruth};
+use swarmsign::traj::feasibility::VehicleLimits;
+
+use common::companion_config;
+
+/// Take off, a 0.6 m circle in 6 s in the vertical plane facing east, hover. The tracking
+/// threshold is wide so that the GNSS-grade flight is allowed too (its estimate's 1-sigma is
+/// 0.5 m), and both flights' errors can be compared.
+const CIRCLE: &str = r#"
+[flight]
+name = "mocap"
+params = "skip"
+tracking_error_max_m = 3.0
+[[step]]
+type = "takeoff"
+alt_m = 1.0
+[[step]]
+type = "hover"
+duration_s = 1
+[[step]]
+type = "kineme"
+shape = "circle"
+size_m = 0.6
+normal = [0, 1, 0]
+duration_s = 6
+[[step]]
+type = "hover"
+duration_s = 1
+"#;
+
+/// A sim whose own estimate is GNSS-grade (0.5 m wander), with or without the mocap settings.
+async fn start(flavour: Flavour, mocap_settings: bool) -> (SimHandle, Arc<Vehicle>) {
+    let mut cfg = SimConfig::new(flavour);
+    cfg.estimate_wander_m = 0.5;
+    cfg.seed = 11;
+    if mocap_settings {
+        cfg.params = mocap_params(flavour)
+            .into_iter()
+            .map(|e| (e.name, e.value))
+            .collect();
+    }
+    let sim = sim::spawn(cfg).await.unwrap();
+    let vehicle = Arc::new(Vehicle::connect(companion_config(&sim)).await.unwrap());
+    (sim, vehicle)
+}
+
+/// A motion-capture system: the true pose every 10 ms with 2 mm of seeded noise, as NED JSON
+/// lines to `to`, until `stop_after` (if any).
+fn fake_mocap(
+    truth: watch::Receiver<SimTruth>,
+    to: SocketAddr,
+    stop_after: Option<Duration>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let noise = Normal::new(0.0, 0.002).unwrap();
+        let started = tokio::time::Instant::now();
+        let mut tick = tokio::time::interval(Duration::from_millis(10));
+        loop {
+            tick.tick().await;
+            if stop_after.is_some_and(|d| started.elapsed() >= d) {
+                return;
+            }
+            let (p, q, t) = {
+                let s = truth.borrow();
+                (s.position_m, s.attitude, s.time_s)
+            };
+            let mut n = || noise.sample(&mut rng);
+            let line = format!(
+                "{{\"t\":{t},\"p\":[{},{},{}],\"q\":[{},{},{},{}]}}\n",
+                p.x + n(),
+                p.y + n(),
+                p.z + n(),
+                q.w,
+                q.i,
+                q.j,
+                q.k
+            );
+            let _ = sock.send_to(line.as_bytes(), to).await;
+        }
+    })
+}
+
+/// A 20 m box, its floor 3 m below the ground: the GNSS-grade estimate wanders out of the 4 m
+/// lab box, and below the ground, now and then (the fence is checked on the estimate).
+fn wide_fence() -> fence::Geofence {
+    fence::Geofence::from_toml_str(
+        "margin_m = 0.3\n[[inclusion]]\ntype = \"box\"\nmin_ned_m = [-10.0, -10.0, -10.0]\nmax_ned_m = [10.0, 10.0, 3.0]\n",
+    )
+    .unwrap()
+}
+
+async fn fly_with(
+    vehicle: &Arc<Vehicle>,
+    mocap: Option<MocapWatch>,
+) -> Result<FlightSummary, FlightError> {
+    let script = FlightScript::from_toml_str(CIRCLE, "mocap.toml", PathBuf::from(".")).unwrap();
+    let opts = FlyOptions {
+        interrupt: watch::channel(false).1,
+        takeoff_timeout: Duration::from_secs(20),
+        progress: None,
+        preflight: None,
+        mocap,
+    };
+    fly(
+        vehicle.clone(),
+        &script,
+        &VehicleLimits::default_quad(),
+        &wide_fence(),
+        opts,
+    )
+    .await
+}
+
+/// The bridge on the flight's link, fed by a fake mocap; returns the watch the flight uses.
+async fn bridge_with_mocap(
+    sim: &SimHandle,
+    vehicle: &Vehicle,
+    stop_after: Option<Duration>,
+) -> (MocapWatch, mocap::Bridge, tokio::task::JoinHandle<()>) {
+    let cfg = MocapConfig::default();
+    let stale_after = cfg.stale_after;
+    let bridge = mocap::spawn(vehicle.link().clone(), "127.0.0.1:0", cfg)
+        .await
+        .unwrap();
+    let feeder = fake_mocap(sim.truth(), bridge.local_addr, stop_after);
+    let watch = MocapWatch {
+        status: bridge.status.clone(),
+        stale_after,
+    };
+    (watch, bridge, feeder)
+}
+
+async fn limited<F: std::future::Future<Output = ()>>(f: F) {
+    tokio::time::timeout(Duration::from_secs(180), f)
+        .await
+        .expect("test exceeded its time limit");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (_sim, vehicle) = start(flavour, false).await;
+            let gnss = fly_with(&vehicle, None).await.unwrap();
+            assert_eq!(gnss.outcome, Outcome::Completed, "{gnss}");
+
+            let (sim, vehicle) = start(flavour, true).await;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, None).await;
+            let on_mocap = fly_with(&vehicle, Some(watch)).await.unwrap();
+            assert_eq!(on_mocap.outcome, Outcome::Completed, "{on_mocap}");
+            let (a, b) = (gnss.log.rms_error_m(), on_mocap.log.rms_error_m());
+            eprintln!("{flavour:?}: RMS tracking error on GNSS {a:.3} m, on mocap {b:.3} m");
+            assert!(
+                b < 0.08 && b * 5.0 < a,
+                "{flavour:?}: RMS tracking error on mocap {b:.3} m, on GNSS {a:.3} m"
+            );
+            // every pose went out, synced to the autopilot's clock
+            let s = bridge.status.borrow().clone();
+            assert!(s.forwarded > 500 && s.offset_ns.is_some(), "{s:?}");
+            feeder.abort();
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (sim, vehicle) = start(flavour, true).await;
+            // the poses stop about 2 s into the circle (takeoff and pre-stream take ~6 s)
+            let (watch, bridge, _feeder) =
+                bridge_with_mocap(&sim, &vehicle, Some(Duration::from_secs(9))).await;
+            let summary = fly_with(&vehicle, Some(watch)).await.unwrap();
+            let Outcome::Aborted(Abort::ExternalPoseLost { age, max }) = &summary.outcome else {
+                panic!("{flavour:?}: {summary}");
+            };
+            assert!(age.is_some_and(|a| a >= *max), "{summary}");
+            assert_eq!(summary.end_action, Some(("land".into(), true)), "{summary}");
+            // it lands and disarms
+            sim.wait_for(Duration::from_secs(30), |t| !t.armed)
+                .await
+                .expect("the vehicle landed and disarmed");
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_poses_a_mocap_flight_is_refused_before_arming() {
+    common::limited(async {
+        let (sim, vehicle) = start(Flavour::Px4, true).await;
+        let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, Some(Duration::ZERO)).await;
+        let e = fly_with(&vehicle, Some(watch)).await.unwrap_err();
+        assert!(matches!(e, FlightError::NoExternalPose(_)), "{e}");
+        assert!(!sim.truth().borrow().armed);
+        feeder.abort();
+        bridge.task.abort();
+    })
+    .await;
+}
+
+#[test]
+fn fly_with_a_silent_mocap_bridge_refuses_before_arming() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "fly",
+            "--dry-run",
+            "--mocap-udp",
+            "127.0.0.1:0",
+            "--log-dir",
+            dir.path().to_str().unwrap(),
+            "configs/scripts/one_square.toml",
+        ])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert_eq!(out.status.code(), Some(1), "{stdout}{stderr}");
+    assert!(
+        stdout.contains("mocap bridge: poses on udp 127.0.0.1:"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("refused before arming: no fresh mocap / vision pose"),
+        "{stderr}"
+    );
+}

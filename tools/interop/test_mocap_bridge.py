@@ -1,0 +1,104 @@
+"""Interoperability: the ODOMETRY that `swarmsign mocap` sends, decoded by pymavlink.
+
+pymavlink plays the autopilot: it answers TIMESYNC with a boot clock of its own and collects the
+ODOMETRY frames, while the test sends ROS-convention (ENU, body FLU) poses to the bridge's UDP
+port at 50 Hz. Checked: the frames and their ids, the position and attitude turned into NED / FRD,
+the covariance, the timestamps on the autopilot's clock, one ODOMETRY per pose at the source's
+rate, and the reset counter on a jump.
+
+Run:  bash tools/setup.sh && cargo build && .venv/bin/python -m pytest tools/interop -q
+"""
+
+import json
+import math
+import os
+import socket
+import subprocess
+import time
+
+os.environ["MAVLINK20"] = "1"  # pymavlink speaks MAVLink 2 only when this is set before import
+
+from pymavlink import mavutil  # noqa: E402
+from simproc import binary, free_udp_port  # noqa: E402
+
+M = mavutil.mavlink
+BOOT_OFFSET_NS = 1_000 * 10**9  # the fake autopilot booted 1000 s before the test
+
+
+def autopilot_clock_ns() -> int:
+    return time.monotonic_ns() + BOOT_OFFSET_NS
+
+
+def test_bridge_odometry_content_rate_and_clock():
+    ap_port, pose_port = free_udp_port(), free_udp_port()
+    ap = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ap_port}", source_system=1,
+                                    source_component=1)
+    bridge = subprocess.Popen(
+        [binary(), "mocap", "--connect", f"udpout:127.0.0.1:{ap_port}", "--udp",
+         f"127.0.0.1:{pose_port}", "--mocap-frame", "enu", "--mocap-latency-ms", "0",
+         "--duration", "12"],
+        stderr=subprocess.PIPE, text=True)
+    poses = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    odometry = []  # (message, autopilot clock at arrival, ns)
+    try:
+        # Answer TIMESYNC until the bridge has synced (it asks once a second).
+        deadline = time.monotonic() + 5
+        answered = 0
+        while time.monotonic() < deadline and answered < 2:
+            m = ap.recv_match(type="TIMESYNC", blocking=True, timeout=0.5)
+            if m is not None and m.tc1 == 0:
+                ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
+                answered += 1
+        assert answered >= 1, "the bridge sent no TIMESYNC request"
+        # 150 poses at 50 Hz: 1 m east, 2 m north, 0.5 m up, facing north (ENU yaw +90°);
+        # after 100 poses the source jumps 1 m east (a re-acquisition).
+        sent = 0
+        for k in range(150):
+            east = 1.0 + (1.0 if k >= 100 else 0.0) + 0.001 * k
+            line = json.dumps({"t": k * 0.02, "p": [east, 2.0, 0.5],
+                               "q": [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)]})
+            poses.sendto((line + "\n").encode(), ("127.0.0.1", pose_port))
+            sent += 1
+            end = time.monotonic() + 0.02
+            while time.monotonic() < end:
+                m = ap.recv_match(blocking=True, timeout=max(0.0, end - time.monotonic()))
+                if m is None:
+                    continue
+                if m.get_type() == "ODOMETRY":
+                    odometry.append((m, autopilot_clock_ns()))
+                elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            m = ap.recv_match(type="ODOMETRY", blocking=True, timeout=0.1)
+            if m is not None:
+                odometry.append((m, autopilot_clock_ns()))
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+        poses.close()
+
+    # one ODOMETRY per pose (none waited: the bridge had synced before the first pose)
+    assert len(odometry) >= 0.95 * sent, f"{len(odometry)} ODOMETRY for {sent} poses"
+    first, _ = odometry[0]
+    assert first.frame_id == M.MAV_FRAME_LOCAL_FRD
+    assert first.child_frame_id == M.MAV_FRAME_BODY_FRD
+    assert first.estimator_type == M.MAV_ESTIMATOR_TYPE_MOCAP
+    # ENU (1, 2, 0.5) is NED (2, 1, -0.5); facing north is the identity attitude in NED / FRD
+    assert abs(first.x - 2.0) < 1e-4 and abs(first.y - 1.0) < 0.01 and abs(first.z + 0.5) < 1e-4
+    assert abs(abs(first.q[0]) - 1.0) < 1e-4, first.q
+    assert abs(first.pose_covariance[0] - 0.005**2) < 1e-9
+    assert abs(first.pose_covariance[15] - math.radians(0.5) ** 2) < 1e-9
+    assert first.pose_covariance[1] == 0.0
+    assert math.isnan(first.velocity_covariance[0]) and math.isnan(first.vx)
+    # stamped on the autopilot's clock, within the loopback's few milliseconds
+    lags_ms = [(arrived - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
+    assert all(-5.0 < lag < 50.0 for lag in lags_ms), (min(lags_ms), max(lags_ms))
+    # at the source's rate
+    stamps = [m.time_usec for m, _ in odometry]
+    span_s = (stamps[-1] - stamps[0]) / 1e6
+    rate = (len(stamps) - 1) / span_s
+    assert 40.0 < rate < 60.0, rate
+    # the jump raised the reset counter once
+    resets = sorted({m.reset_counter for m, _ in odometry})
+    assert resets == [0, 1], resets
