@@ -18,8 +18,13 @@ use swarmsign::kineme::codebook::{Codebook, Direction};
 
 /// Runs the parity fixture through a decoder; returns the largest absolute difference per output.
 fn parity(decoder: &mut Decoder) -> Vec<(&'static str, f64)> {
+    parity_against(decoder, "parity_outputs.json")
+}
+
+/// As [`parity`], against the ONNX Runtime outputs of another fixture model.
+fn parity_against(decoder: &mut Decoder, outputs: &str) -> Vec<(&'static str, f64)> {
     let inputs = common::read_json(&common::fixtures().join("parity_inputs.json"));
-    let expected = common::read_json(&common::fixtures().join("parity_outputs.json"));
+    let expected = common::read_json(&common::fixtures().join(outputs));
     let poses: Vec<f32> = common::numbers(&inputs, "poses")
         .into_iter()
         .map(|x| x as f32)
@@ -58,6 +63,19 @@ fn tract_matches_the_fixture_outputs() {
     }
 }
 
+/// The LSTM decoder of the comparison table (issue 15), exported as its unrolled cell, runs on
+/// tract with the Transformer's contract and matches ONNX Runtime's outputs.
+#[test]
+fn tract_runs_the_lstm_decoder_fixture() {
+    let path = common::fixtures().join("tiny_lstm.onnx");
+    let mut d = Decoder::load(&path, BackendChoice::Tract).expect("load");
+    assert_eq!(d.info().window, 360);
+    for (name, diff) in parity_against(&mut d, "lstm_parity_outputs.json") {
+        println!("tract LSTM parity {name}: max |diff| = {diff:.3e}");
+        assert!(diff <= 1e-4, "{name}: {diff}");
+    }
+}
+
 /// The child half of the ONNX Runtime test: does nothing unless started by the parent below.
 #[test]
 fn ort_child_parity() {
@@ -71,6 +89,12 @@ fn ort_child_parity() {
     assert!(d.backend().to_string().contains(&lib));
     for (name, diff) in parity(&mut d) {
         println!("onnxruntime parity {name}: max |diff| = {diff:.3e}");
+        assert!(diff <= 1e-4, "{name}: {diff}");
+    }
+    let lstm = common::fixtures().join("tiny_lstm.onnx");
+    let mut d = Decoder::load(&lstm, BackendChoice::Auto).expect("load the LSTM");
+    for (name, diff) in parity_against(&mut d, "lstm_parity_outputs.json") {
+        println!("onnxruntime LSTM parity {name}: max |diff| = {diff:.3e}");
         assert!(diff <= 1e-4, "{name}: {diff}");
     }
     // one backend per process: tract is now refused with a clear error
