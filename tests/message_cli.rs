@@ -2,20 +2,9 @@
 //! a receiver could not read or the vehicle could not fly, and flies one message against the
 //! simulated autopilot on loopback.
 
-use std::process::Command;
+mod common;
 
-fn swarmsign(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("binary runs");
-    (
-        out.status.code().expect("exited normally, no signal"),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::swarmsign;
 
 #[test]
 fn check_prints_each_message_steps_expansion() {

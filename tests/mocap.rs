@@ -233,24 +233,16 @@ async fn without_poses_a_mocap_flight_is_refused_before_arming() {
 #[test]
 fn fly_with_a_silent_mocap_bridge_refuses_before_arming() {
     let dir = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "fly",
-            "--dry-run",
-            "--mocap-udp",
-            "127.0.0.1:0",
-            "--log-dir",
-            dir.path().to_str().unwrap(),
-            "configs/scripts/one_square.toml",
-        ])
-        .output()
-        .unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-    );
-    assert_eq!(out.status.code(), Some(1), "{stdout}{stderr}");
+    let (code, stdout, stderr) = common::swarmsign(&[
+        "fly",
+        "--dry-run",
+        "--mocap-udp",
+        "127.0.0.1:0",
+        "--log-dir",
+        dir.path().to_str().unwrap(),
+        "configs/scripts/one_square.toml",
+    ]);
+    assert_eq!(code, 1, "{stdout}{stderr}");
     assert!(
         stdout.contains("mocap bridge: poses on udp 127.0.0.1:"),
         "{stdout}"

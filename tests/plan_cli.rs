@@ -1,18 +1,8 @@
 //! `swarmsign plan` end to end: verdicts, files, and clear refusals of bad input.
 
-use std::process::Command;
+mod common;
 
-fn swarmsign(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .args(args)
-        .output()
-        .expect("binary runs");
-    (
-        out.status.code().expect("exited normally, no signal"),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::swarmsign;
 
 #[test]
 fn star_is_accepted_with_csv_and_svg() {

@@ -181,37 +181,19 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
         }
         MavMessage::ATTITUDE_QUATERNION(a) => {
             let q = nalgebra::Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
-            s.attitude = Some(Stamped {
-                value: Attitude {
-                    q: UnitQuaternion::from_quaternion(q),
-                    rates_rad_s: Vector3::new(
-                        a.rollspeed as f64,
-                        a.pitchspeed as f64,
-                        a.yawspeed as f64,
-                    ),
-                },
+            let rates = [a.rollspeed, a.pitchspeed, a.yawspeed];
+            s.attitude = Some(attitude(
+                UnitQuaternion::from_quaternion(q),
+                rates,
                 at,
-                time_boot_ms: Some(a.time_boot_ms),
-            })
+                a.time_boot_ms,
+            ));
         }
         // ArduPilot streams ATTITUDE by default, not ATTITUDE_QUATERNION.
         MavMessage::ATTITUDE(a) => {
-            s.attitude = Some(Stamped {
-                value: Attitude {
-                    q: UnitQuaternion::from_euler_angles(
-                        a.roll as f64,
-                        a.pitch as f64,
-                        a.yaw as f64,
-                    ),
-                    rates_rad_s: Vector3::new(
-                        a.rollspeed as f64,
-                        a.pitchspeed as f64,
-                        a.yawspeed as f64,
-                    ),
-                },
-                at,
-                time_boot_ms: Some(a.time_boot_ms),
-            })
+            let q = UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64);
+            let rates = [a.rollspeed, a.pitchspeed, a.yawspeed];
+            s.attitude = Some(attitude(q, rates, at, a.time_boot_ms));
         }
         MavMessage::EXTENDED_SYS_STATE(e) => {
             s.landed = Some(match e.landed_state {
@@ -304,5 +286,21 @@ pub(crate) async fn run(
             s.link_lost = lost;
             changed
         });
+    }
+}
+/// An attitude report, stamped.
+fn attitude(
+    q: UnitQuaternion<f64>,
+    rates_rad_s: [f32; 3],
+    at: Instant,
+    time_boot_ms: u32,
+) -> Stamped<Attitude> {
+    Stamped {
+        value: Attitude {
+            q,
+            rates_rad_s: Vector3::from(rates_rad_s.map(f64::from)),
+        },
+        at,
+        time_boot_ms: Some(time_boot_ms),
     }
 }

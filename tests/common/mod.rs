@@ -81,6 +81,20 @@ pub async fn limited<F: std::future::Future<Output = ()>>(f: F) {
     limited_for(TEST_LIMIT, f).await
 }
 
+/// Runs the `swarmsign` binary in the repository root: exit status, stdout, stderr.
+pub fn swarmsign(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("binary runs");
+    (
+        out.status.code().expect("exited normally, no signal"),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 /// Run a test body under a limit of its own (the long end-to-end runs).
 pub async fn limited_for<F: std::future::Future<Output = ()>>(limit: Duration, f: F) {
     tokio::time::timeout(limit, f)
