@@ -128,15 +128,7 @@ fn send_flies_one_message_against_the_simulated_autopilot() {
 #[test]
 fn a_world_frame_listener_needs_its_cameras_attitude() {
     let dir = tempfile::tempdir().unwrap();
-    let book = dir.path().join("world.toml");
-    std::fs::write(
-        &book,
-        format!(
-            "direction_frame = \"world\"\n{}",
-            include_str!("../configs/codebook.toml")
-        ),
-    )
-    .unwrap();
+    let book = world_codebook(dir.path());
     let poses = dir.path().join("poses.jsonl");
     let lines: String = (0..60)
         .map(|k| {
@@ -167,4 +159,35 @@ fn a_world_frame_listener_needs_its_cameras_attitude() {
     ]);
     assert_eq!(code, 0, "{out}{err}");
     assert!(err.contains("from ") && err.contains("accepted"), "{err}");
+}
+
+/// The shipped codebook with its directions in the world frame, written into `dir`.
+fn world_codebook(dir: &std::path::Path) -> std::path::PathBuf {
+    let book = dir.join("world.toml");
+    std::fs::write(
+        &book,
+        format!(
+            "direction_frame = \"world\"\n{}",
+            include_str!("../configs/codebook.toml")
+        ),
+    )
+    .unwrap();
+    book
+}
+
+#[test]
+fn a_world_frame_message_is_a_broadcast_and_needs_no_receiver() {
+    let dir = tempfile::tempdir().unwrap();
+    let book = world_codebook(dir.path());
+    let b = book.to_str().unwrap();
+    let (code, out, err) = swarmsign(&["send", "orbit", "1", "east", "--codebook", b, "--check"]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.contains("normal [0.00, 1.00, 0.00] NED, for every receiver (world frame)"),
+        "{out}"
+    );
+    // a receiver-frame direction is not one of the world frame's
+    let (code, _, err) = swarmsign(&["send", "orbit", "1", "right", "--codebook", b, "--check"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("north, south, east, west, up, down"), "{err}");
 }

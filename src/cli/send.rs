@@ -9,7 +9,7 @@ use nalgebra::Point3;
 
 use swarmsign::flight::message::PREAMBLE_HOVER_S;
 use swarmsign::flight::script::FlightScript;
-use swarmsign::kineme::codebook::Direction;
+use swarmsign::kineme::codebook::{Codebook, Direction, DirectionFrame};
 
 use super::flight::{fly_script, limits_and_fence, print_check, FlightLinkArgs};
 
@@ -30,8 +30,8 @@ pub struct SendArgs {
     pub direction: Direction,
     /// Where the receiver is, north,east,down (m) from where this vehicle is when `send` starts
     /// (its hover point; with --takeoff, its take-off spot).
+    /// A world-frame codebook's message may leave the receiver out (a broadcast).
     #[arg(long, allow_hyphen_values = true, value_name = "N,E,D",
-          required_unless_present = "receiver_bearing",
           conflicts_with_all = ["receiver_bearing", "receiver_range"])]
     pub receiver: Option<String>,
     /// The receiver's compass bearing from the kineme's centre (deg, clockwise from north),
@@ -88,7 +88,7 @@ fn quoted(s: &str) -> String {
 }
 
 /// The one-shot flight script of `args`, taking off to `takeoff` when given.
-fn one_shot_script(args: &SendArgs, takeoff: Option<f64>) -> Result<String> {
+fn one_shot_script(args: &SendArgs, book: &Codebook, takeoff: Option<f64>) -> Result<String> {
     let (start, end) = match takeoff {
         Some(_) => ("takeoff", "land"),
         None => ("hover", "hold"),
@@ -134,8 +134,10 @@ fn one_shot_script(args: &SendArgs, takeoff: Option<f64>) -> Result<String> {
         (None, Some(b), Some(r)) => {
             s += &format!("receiver_bearing_deg = {b}\nreceiver_range_m = {r}\n");
         }
+        (None, None, None) if book.direction_frame == DirectionFrame::World => {}
         _ => bail!(
-            "give the receiver as --receiver N,E,D, or --receiver-bearing with --receiver-range"
+            "give the receiver as --receiver N,E,D, or --receiver-bearing with --receiver-range \
+             (this codebook's directions are the receiver's own)"
         ),
     }
     if let Some(d) = args.duration {
@@ -156,7 +158,11 @@ pub async fn run_send(args: SendArgs) -> Result<ExitCode> {
         }
         (t, _) => t,
     };
-    let text = one_shot_script(&args, takeoff)?;
+    let book = match &args.codebook {
+        Some(p) => Codebook::from_file(p)?,
+        None => Codebook::embedded(),
+    };
+    let text = one_shot_script(&args, &book, takeoff)?;
     let script = FlightScript::from_toml_str(&text, "send", PathBuf::from("."))?;
     let (limits, fence) = limits_and_fence(&script)?;
     if args.check {
