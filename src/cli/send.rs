@@ -26,11 +26,11 @@ pub struct SendArgs {
     /// Size level, 0 = smallest (the codebook's [size] levels_m).
     pub level: usize,
     /// Direction in the receiver's camera: right, left, up, down, toward (at the receiver) or
-    /// away.
+    /// away; with a world-frame codebook north, south, east, west, up or down.
     pub direction: Direction,
     /// Where the receiver is, north,east,down (m) from where this vehicle is when `send` starts
-    /// (its hover point; with --takeoff, its take-off spot).
-    /// A world-frame codebook's message may leave the receiver out (a broadcast).
+    /// (its hover point; with --takeoff, its take-off spot); a world-frame codebook's message
+    /// may leave the receiver out (a broadcast)
     #[arg(long, allow_hyphen_values = true, value_name = "N,E,D",
           conflicts_with_all = ["receiver_bearing", "receiver_range"])]
     pub receiver: Option<String>,
