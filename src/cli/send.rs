@@ -107,11 +107,7 @@ fn one_shot_script(args: &SendArgs, book: &Codebook, takeoff: Option<f64>) -> Re
             args.direction.name()
         ))
     );
-    for (key, path) in [
-        ("codebook", &args.codebook),
-        ("fence", &args.fence),
-        ("vehicle", &args.vehicle),
-    ] {
+    for (key, path) in [("fence", &args.fence), ("vehicle", &args.vehicle)] {
         if let Some(p) = path {
             s += &format!("{key} = {}\n", quoted(&p.display().to_string()));
         }
@@ -163,7 +159,7 @@ pub async fn run_send(args: SendArgs) -> Result<ExitCode> {
         None => Codebook::embedded(),
     };
     let text = one_shot_script(&args, &book, takeoff)?;
-    let script = FlightScript::from_toml_str(&text, "send", PathBuf::from("."))?;
+    let script = FlightScript::with_codebook(&text, "send", PathBuf::from("."), book)?;
     let (limits, fence) = limits_and_fence(&script)?;
     if args.check {
         let start = match (&args.start, takeoff) {
