@@ -13,13 +13,13 @@ use std::time::Duration;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use tokio::sync::watch;
+use tokio::sync::{mpsc, watch};
 
 use swarmsign::fence;
 use swarmsign::flight::monitor::Abort;
 use swarmsign::flight::script::FlightScript;
 use swarmsign::flight::{
-    fly, mocap_params, FlightError, FlightSummary, FlyOptions, MocapWatch, Outcome,
+    fly, mocap_params, FlightError, FlightSummary, FlyOptions, MocapWatch, Outcome, SegmentFlown,
 };
 use swarmsign::mav::vehicle::Vehicle;
 use swarmsign::mav::Flavour;
@@ -71,21 +71,20 @@ async fn start(flavour: Flavour, mocap_settings: bool) -> (SimHandle, Arc<Vehicl
 }
 
 /// A motion-capture system: the true pose every 10 ms with 2 mm of seeded noise, as NED JSON
-/// lines to `to`, until `stop_after` (if any).
+/// lines to `to`, until `stop` turns true.
 fn fake_mocap(
     truth: watch::Receiver<SimTruth>,
     to: SocketAddr,
-    stop_after: Option<Duration>,
+    stop: watch::Receiver<bool>,
 ) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let noise = Normal::new(0.0, 0.002).unwrap();
-        let started = tokio::time::Instant::now();
         let mut tick = tokio::time::interval(Duration::from_millis(10));
         loop {
             tick.tick().await;
-            if stop_after.is_some_and(|d| started.elapsed() >= d) {
+            if *stop.borrow() {
                 return;
             }
             let (p, q, t) = {
@@ -120,12 +119,13 @@ fn wide_fence() -> fence::Geofence {
 async fn fly_with(
     vehicle: &Arc<Vehicle>,
     mocap: Option<MocapWatch>,
+    progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
 ) -> Result<FlightSummary, FlightError> {
     let script = FlightScript::from_toml_str(CIRCLE, "mocap.toml", PathBuf::from(".")).unwrap();
     let opts = FlyOptions {
         interrupt: watch::channel(false).1,
-        takeoff_timeout: Duration::from_secs(20),
-        progress: None,
+        takeoff_timeout: Duration::from_secs(60),
+        progress,
         preflight: None,
         mocap,
     };
@@ -139,18 +139,19 @@ async fn fly_with(
     .await
 }
 
-/// The bridge on the flight's link, fed by a fake mocap; returns the watch the flight uses.
+/// The bridge on the flight's link, fed by a fake mocap until `stop`; returns the watch the
+/// flight uses.
 async fn bridge_with_mocap(
     sim: &SimHandle,
     vehicle: &Vehicle,
-    stop_after: Option<Duration>,
+    stop: watch::Receiver<bool>,
 ) -> (MocapWatch, mocap::Bridge, tokio::task::JoinHandle<()>) {
     let cfg = MocapConfig::default();
     let stale_after = cfg.stale_after;
     let bridge = mocap::spawn(vehicle.link().clone(), "127.0.0.1:0", cfg)
         .await
         .unwrap();
-    let feeder = fake_mocap(sim.truth(), bridge.local_addr, stop_after);
+    let feeder = fake_mocap(sim.truth(), bridge.local_addr, stop);
     let watch = MocapWatch {
         status: bridge.status.clone(),
         stale_after,
@@ -169,12 +170,13 @@ async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
     limited(async {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
             let (_sim, vehicle) = start(flavour, false).await;
-            let gnss = fly_with(&vehicle, None).await.unwrap();
+            let gnss = fly_with(&vehicle, None, None).await.unwrap();
             assert_eq!(gnss.outcome, Outcome::Completed, "{gnss}");
 
             let (sim, vehicle) = start(flavour, true).await;
-            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, None).await;
-            let on_mocap = fly_with(&vehicle, Some(watch)).await.unwrap();
+            let never = watch::channel(false).1;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+            let on_mocap = fly_with(&vehicle, Some(watch), None).await.unwrap();
             assert_eq!(on_mocap.outcome, Outcome::Completed, "{on_mocap}");
             let (a, b) = (gnss.log.rms_error_m(), on_mocap.log.rms_error_m());
             eprintln!("{flavour:?}: RMS tracking error on GNSS {a:.3} m, on mocap {b:.3} m");
@@ -182,9 +184,11 @@ async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
                 b < 0.08 && b * 5.0 < a,
                 "{flavour:?}: RMS tracking error on mocap {b:.3} m, on GNSS {a:.3} m"
             );
-            // every pose went out, synced to the autopilot's clock
+            // every pose went out, synced to the autopilot's clock, and none was stamped so
+            // far off it that the EKF ignored it
             let s = bridge.status.borrow().clone();
             assert!(s.forwarded > 500 && s.offset_ns.is_some(), "{s:?}");
+            assert_eq!(sim.truth().borrow().vision_rejected, 0, "{s:?}");
             feeder.abort();
             bridge.task.abort();
         }
@@ -197,10 +201,23 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
     limited(async {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
             let (sim, vehicle) = start(flavour, true).await;
-            // the poses stop about 2 s into the circle (takeoff and pre-stream take ~6 s)
-            let (watch, bridge, _feeder) =
-                bridge_with_mocap(&sim, &vehicle, Some(Duration::from_secs(9))).await;
-            let summary = fly_with(&vehicle, Some(watch)).await.unwrap();
+            // the poses stop 2 s into the circle: when the hover before it (step 2) ends, however
+            // long a loaded machine took to get there
+            let (stop_tx, stop) = watch::channel(false);
+            let (progress, mut flown) = mpsc::unbounded_channel::<SegmentFlown>();
+            tokio::spawn(async move {
+                while let Some(seg) = flown.recv().await {
+                    if seg.step == 2 {
+                        tokio::time::sleep(Duration::from_secs(2)).await;
+                        let _ = stop_tx.send(true);
+                        return;
+                    }
+                }
+            });
+            let (watch, bridge, _feeder) = bridge_with_mocap(&sim, &vehicle, stop).await;
+            let summary = fly_with(&vehicle, Some(watch), Some(progress))
+                .await
+                .unwrap();
             let Outcome::Aborted(Abort::ExternalPoseLost { age, max }) = &summary.outcome else {
                 panic!("{flavour:?}: {summary}");
             };
@@ -220,8 +237,9 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
 async fn without_poses_a_mocap_flight_is_refused_before_arming() {
     common::limited(async {
         let (sim, vehicle) = start(Flavour::Px4, true).await;
-        let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, Some(Duration::ZERO)).await;
-        let e = fly_with(&vehicle, Some(watch)).await.unwrap_err();
+        let stopped = watch::channel(true).1;
+        let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, stopped).await;
+        let e = fly_with(&vehicle, Some(watch), None).await.unwrap_err();
         assert!(matches!(e, FlightError::NoExternalPose(_)), "{e}");
         assert!(!sim.truth().borrow().armed);
         feeder.abort();

@@ -1298,6 +1298,7 @@ impl SimAutopilot {
             last_setpoint: self.setpoint,
             origin_set: self.origin_set,
             events: self.events.clone(),
+            vision_rejected: self.vision.rejected,
         }
     }
 

@@ -84,7 +84,7 @@ use crate::mav::link::{
     Impairment, Link, LinkAddress, LinkConfig, LinkError, LinkStats, Signing, UdpPeer,
 };
 use crate::mav::telemetry::Landed;
-use crate::mav::{Flavour, FlightMode};
+use crate::mav::{Flavour, FlightMode, MavMessage};
 use autopilot::{SetpointIn, SimAutopilot};
 use dynamics::VehicleModel;
 
@@ -194,6 +194,8 @@ pub struct SimTruth {
     pub origin_set: bool,
     /// Every event the sim announced (the STATUSTEXTs), in order.
     pub events: std::sync::Arc<Vec<String>>,
+    /// External-vision poses ignored for their frame or timestamp ([`vision::Vision::rejected`]).
+    pub vision_rejected: u64,
 }
 
 /// Errors starting a sim.
@@ -353,6 +355,32 @@ impl SimHandle {
     }
 }
 
+/// The longest stall the sim replays (s): beyond it (a paused process, a suspended VM) the
+/// time is dropped rather than flown in one burst.
+const MAX_CATCH_UP_S: f64 = 1.0;
+
+/// Advances the sim by the real time `behind_s` it owes, in steps of at most 5 `dt` (for the
+/// dynamics' stability), and keeps the remainder under half a step for the next tick. A late
+/// tick on a loaded machine is made up instead of lost, so the sim's boot clock keeps real
+/// time as a firmware's does: a bridge's TIMESYNC offset, once measured, stays true.
+fn catch_up(ap: &mut SimAutopilot, behind_s: &mut f64, dt: f64) -> Vec<MavMessage> {
+    if *behind_s > MAX_CATCH_UP_S {
+        tracing::warn!(
+            "sim: stalled for {:.2} s; {:.2} s of it dropped",
+            *behind_s,
+            *behind_s - MAX_CATCH_UP_S
+        );
+        *behind_s = MAX_CATCH_UP_S;
+    }
+    let mut out = Vec::new();
+    while *behind_s >= dt * 0.5 {
+        let step = behind_s.min(dt * 5.0);
+        out.extend(ap.tick(step));
+        *behind_s -= step;
+    }
+    out
+}
+
 /// Start a sim in this tokio runtime.
 pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
     if !matches!(
@@ -385,6 +413,7 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
         let mut tick = tokio::time::interval(Duration::from_secs_f64(dt));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut last = tokio::time::Instant::now();
+        let mut behind_s = 0.0;
         let mut ctrl_open = true;
         loop {
             // biased: a fixed branch order, so that a seeded lockstep run is repeatable
@@ -416,11 +445,10 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
                     Vec::new()
                 }
                 _ = tick.tick() => {
-                    // Real elapsed time, so a late tick still advances the clock correctly.
                     let now = tokio::time::Instant::now();
-                    let step = (now - last).as_secs_f64().clamp(dt * 0.5, dt * 5.0);
+                    behind_s += (now - last).as_secs_f64();
                     last = now;
-                    let out = ap.tick(step);
+                    let out = catch_up(&mut ap, &mut behind_s, dt);
                     let _ = truth_tx.send(ap.truth());
                     out
                 }
@@ -440,4 +468,31 @@ pub async fn spawn(cfg: SimConfig) -> Result<SimHandle, SimError> {
         truth,
         task,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_late_tick_is_made_up_and_a_long_stall_dropped() {
+        let mut ap = SimAutopilot::new(&SimConfig::new(Flavour::Px4));
+        let dt = 0.01;
+        // 0.2 s late: made up in steps of 5 dt, the remainder kept for the next tick
+        let mut behind = 0.203;
+        catch_up(&mut ap, &mut behind, dt);
+        assert!(
+            (ap.now - 0.2).abs() < 1e-9 && (behind - 0.003).abs() < 1e-9,
+            "{} {behind}",
+            ap.now
+        );
+        // a 3 s stall: 1 s of it replayed
+        behind += 3.0;
+        catch_up(&mut ap, &mut behind, dt);
+        assert!(
+            (ap.now - 1.2).abs() < 1e-9 && behind < dt * 0.5,
+            "{} {behind}",
+            ap.now
+        );
+    }
 }
