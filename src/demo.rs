@@ -364,9 +364,18 @@ pub struct DemoResult {
     pub flight: String,
     /// Per receiver.
     pub receivers: Vec<ReceiverResult>,
+    /// Information per message: log2 of the messages the codebook can carry.
+    pub bits_per_message: f64,
 }
 
 impl DemoResult {
+    /// Mean time from one kineme's end to the next (s): the message period with the protocol's
+    /// hovers and transits included. None with fewer than two messages.
+    pub fn message_period_s(&self) -> Option<f64> {
+        let (first, last) = (self.sent.first()?, self.sent.last()?);
+        (self.sent.len() > 1).then(|| (last.end_s - first.end_s) / (self.sent.len() - 1) as f64)
+    }
+
     /// Every planned message flown and decoded exactly by every receiver.
     pub fn all_through(&self) -> bool {
         self.sent.len() == self.planned
@@ -519,6 +528,7 @@ pub async fn run(
         planned: messages.len(),
         flight,
         receivers,
+        bits_per_message: (cfg.codebook.all_messages().len() as f64).log2(),
     })
 }
 
@@ -954,12 +964,50 @@ pub fn format_summary(r: &DemoResult) -> String {
         }
         s.push('\n');
     }
+    if let Some(period) = r.message_period_s() {
+        let _ = writeln!(
+            s,
+            "message rate: {:.3} bit/s ({:.2} bits a message, one every {period:.2} s with the \
+             hovers and transits)",
+            r.bits_per_message / period,
+            r.bits_per_message
+        );
+    }
     s
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_message_rate_counts_the_protocols_hovers() {
+        let book = Codebook::embedded();
+        let sent = [(2.0, 10.0), (17.0, 25.0), (32.0, 40.0)]
+            .map(|(start_s, end_s)| Sent {
+                message: book
+                    .message("orbit", 1, crate::kineme::codebook::Direction::Toward)
+                    .unwrap(),
+                start_s,
+                end_s,
+            })
+            .to_vec();
+        let mut r = DemoResult {
+            sent,
+            planned: 3,
+            flight: "completed".into(),
+            receivers: Vec::new(),
+            // 7 signed shapes x 4 levels x 6 directions + 2 sign-free ones x 4 x 3 axes
+            bits_per_message: (book.all_messages().len() as f64).log2(),
+        };
+        assert_eq!(book.all_messages().len(), 192);
+        assert_eq!(r.message_period_s(), Some(15.0));
+        assert!(format_summary(&r)
+            .contains("message rate: 0.506 bit/s (7.58 bits a message, one every 15.00 s"));
+        r.sent.truncate(1);
+        assert_eq!(r.message_period_s(), None);
+        assert!(!format_summary(&r).contains("message rate"));
+    }
 
     #[test]
     fn the_script_flies_every_message_inside_the_fence() {

@@ -152,10 +152,7 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
         bail!("--stride must be positive, got {}", args.stride);
     }
     let estimator = parse_ids(&args.estimator)?;
-    let codebook = match &args.codebook {
-        Some(p) => Codebook::from_file(p)?,
-        None => Codebook::embedded(),
-    };
+    let codebook = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
     let decoder = Decoder::load(&args.model, args.backend.choice())
         .with_context(|| format!("loading {}", args.model.display()))?;
     let source = match (&args.mavlink, &args.udp, &args.replay) {
@@ -230,6 +227,10 @@ pub struct DemoArgs {
     /// The ONNX model.
     #[arg(long, default_value = "models/trajdecoder.onnx")]
     pub model: PathBuf,
+    /// The codebook the transmitter flies and the receivers read (default: the shipped
+    /// configs/codebook.toml); e.g. a copy with a shorter duration_s, to measure a faster one.
+    #[arg(long)]
+    pub codebook: Option<PathBuf>,
     /// Firmware of the simulated autopilots.
     #[arg(long, default_value = "px4")]
     pub flavour: Flavour,
@@ -279,6 +280,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.hover_s = args.hover;
     cfg.flavour = args.flavour;
     cfg.backend = args.backend.choice();
+    cfg.codebook = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
     if args.world {
         cfg.codebook.direction_frame = DirectionFrame::World;
     }
@@ -287,8 +289,9 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     }
     cfg.record = args.record.clone();
     println!(
-        "demo: {} message(s), {} directions, receivers at {} m; model {}",
+        "demo: {} message(s), kinemes of {} s, {} directions, receivers at {} m; model {}",
         cfg.messages,
+        cfg.codebook.duration_s,
         cfg.codebook.direction_frame.name(),
         cfg.ranges_m
             .iter()

@@ -154,10 +154,7 @@ pub async fn run_send(args: SendArgs) -> Result<ExitCode> {
         }
         (t, _) => t,
     };
-    let book = match &args.codebook {
-        Some(p) => Codebook::from_file(p)?,
-        None => Codebook::embedded(),
-    };
+    let book = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
     let text = one_shot_script(&args, &book, takeoff)?;
     let script = FlightScript::with_codebook(&text, "send", PathBuf::from("."), book)?;
     let (limits, fence) = limits_and_fence(&script)?;

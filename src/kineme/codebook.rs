@@ -239,6 +239,11 @@ impl Codebook {
             .expect("the shipped codebook is valid (tested)")
     }
 
+    /// The codebook at `path`, or the shipped one when none is given.
+    pub fn from_file_or_embedded(path: Option<&Path>) -> Result<Self, CodebookError> {
+        path.map_or_else(|| Ok(Self::embedded()), Self::from_file)
+    }
+
     /// A checked message.
     pub fn message(
         &self,
