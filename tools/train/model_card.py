@@ -17,21 +17,27 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate import LABELS, fmt, markdown  # noqa: E402
+from paths import repo_path  # noqa: E402
 
 PAPER_OPERATING_DOMAIN = {"f1_classif": 85.7, "eg_mean_deg": 11.5, "f1_seg": 95.0}  # "over 85.7 %", "below 11.5°", "over 95 %"
 
 
-def read_curve(run: Path) -> list[dict]:
-    path = run / "metrics.csv"
+def read_rows_csv(path: Path) -> list[dict]:
     if not path.exists():
         return []
     with path.open() as f:
-        return [{k: (float(v) if k not in ("best",) else v == "True") for k, v in row.items()} for row in csv.DictReader(f)]
+        return list(csv.DictReader(f))
+
+
+def read_curve(run: Path) -> list[dict]:
+    return [{k: (float(v) if k not in ("best",) else v == "True") for k, v in row.items()}
+            for row in read_rows_csv(run / "metrics.csv")]
 
 
 def curve_evidence(curve: list[dict], key: str) -> str:
@@ -85,9 +91,24 @@ def optimiser_line(cfg: dict) -> str:
     else:
         sched = f"ReduceLROnPlateau (factor {cfg.get('lr_factor')}, patience {cfg.get('lr_patience')})"
     smoothing = f", label smoothing {cfg['label_smoothing']}" if cfg.get("label_smoothing") else ""
+    if cfg.get("schedule") == "cosine" and cfg.get("max_epochs") and not cfg.get("max_minutes"):
+        sched += f" at epoch {cfg['max_epochs']}"
+    patience = cfg.get("early_stop_patience") or 0
+    stop = (f"early stopping (patience {patience}) on the validation score" if patience < 1000
+            else "no early stopping (the best validation score is kept)")
     return (f"- optimiser: {opt}, lr {cfg.get('learning_rate')}, batch {cfg.get('batch_size')}, {sched}{smoothing} "
-            f"and early stopping (patience {cfg.get('early_stop_patience')}) on the validation score; "
-            f"seed {cfg.get('seed')}")
+            f"and {stop}; seed {cfg.get('seed')}")
+
+
+def train_data(cfg: dict, info: dict) -> str:
+    """What a run trained on: fixed shards, or a fresh set each epoch from the generator (online)."""
+    if not cfg.get("online_config"):
+        return f"`{cfg.get('train_dir')}` shards {cfg.get('train_shards') or 'all'} ({info.get('train_samples')} samples)"
+    configs = cfg["online_config"].split(",")
+    shares = list(cfg.get("online_shares") or []) or [1.0 / len(configs)] * len(configs)
+    mix = ", ".join(f"{100 * w:.0f} % `{c}`" for c, w in zip(configs, shares))
+    return (f"a fresh set of {cfg.get('online_samples')} samples every epoch from the Rust generator ({mix}; "
+            f"seed {cfg.get('online_seed_base')} + epoch)")
 
 
 def run_summary(run: Path) -> list[str]:
@@ -98,9 +119,8 @@ def run_summary(run: Path) -> list[str]:
     wall = state.get("wall_s", float("nan"))
     start = f"; started from `{cfg.get('init_ckpt')}`" if cfg.get("init_from") == "finetune" else ""
     return [
-        f"- data: `{cfg.get('train_dir')}` shards {cfg.get('train_shards') or 'all'} ({info.get('train_samples')} samples); "
-        f"validation `{cfg.get('val_dir') or cfg.get('train_dir')}` shards {cfg.get('val_shards') or '(tail)'} "
-        f"({info.get('val_samples')} samples)",
+        f"- data: {train_data(cfg, info)}; validation `{cfg.get('val_dir') or cfg.get('train_dir')}` shards "
+        f"{cfg.get('val_shards') or '(tail)'} ({info.get('val_samples')} samples)",
         f"- config files: {', '.join(cfg.get('config_files', [])) or '–'}{start}",
         optimiser_line(cfg),
         f"- ran {state.get('epoch')} epochs, best at epoch {state.get('best_epoch')} (validation score "
@@ -140,6 +160,37 @@ def experiments_section(experiments: list[tuple[str, Path]]) -> list[str]:
         val = f"{Path(cfg.get('val_dir', '?')).name} shard {cfg.get('val_shards', '?')}" if cfg else "–"
         lines.append(f"| {label} | {int(last['epoch'])} | {val} | " + " | ".join(
             fmt(last[k], k) if k != "score" else f"{last[k]:.4f}" for k in keys) + " |")
+    return lines + [""]
+
+
+def campaign_section(campaign: Path, shipped: dict, card_dir: Path) -> list[str]:
+    """One run trained over many sessions (campaign.py): where the shipped weights come from, the
+    sessions (wall time, hardware, what else ran), the curve over all of them, and the recipe study
+    that chose the recipe."""
+    sessions = read_rows_csv(campaign / "sessions.csv")
+    if not sessions:
+        return []
+    hours = sum(float(r["wall_min"]) for r in sessions) / 60
+    rel = lambda p: os.path.relpath(p, card_dir)  # noqa: E731 (links from the card)
+    lines = ["## The campaign", "",
+             f"One training run continued over {len(sessions)} sessions ({hours:.1f} h of training in all) by "
+             f"`tools/train/campaign.py`, which resumes from the committed state in `{repo_path(campaign / 'run')}` "
+             "(weights, optimiser, schedule, RNG, data cursor). The shipped weights are its best checkpoint: "
+             f"epoch {shipped.get('best_epoch')}, validation score {shipped.get('best_score', float('nan')):.4f}.", "",
+             f"![validation score over the campaign]({rel(campaign / 'curve.svg')})", "",
+             "| session | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
+             "| ---: | --- | --- | ---: | ---: | --- | --- | --- |"]
+    for r in sessions:
+        lines.append(f"| {r['session']} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | {float(r['wall_min']):.1f} | "
+                     f"{float(r['samples_per_s']):.0f} | {r['hardware']} | {float(r['best_score']):.4f} "
+                     f"({r['best_epoch']}) | {r['note']} |")
+    study = campaign / "recipe_study_10min"
+    if (study / "table.md").exists():
+        body = (study / "table.md").read_text().split("\n", 1)[1].strip()
+        lines += ["", "### The recipe study behind it", "",
+                  f"Equal wall clock per recipe on the same data and validation set; what each recipe is, what "
+                  f"lost and why the campaign kept what it did: [{repo_path(study / 'README.md')}]"
+                  f"({rel(study / 'README.md')}).", "", body]
     return lines + [""]
 
 
@@ -205,8 +256,9 @@ def duration_section(eval_report: dict) -> list[str]:
 def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
          stages: list[tuple[str, Path]] = (), run_label: str = "", extra_evals: list[tuple[str, dict]] = (),
          experiments: list[tuple[str, Path]] = (), demo: tuple[dict, str] | None = None,
-         sweep: dict | None = None) -> str:
-    """`stages` are the training stages before `run` (the last one), in order, with their labels."""
+         sweep: dict | None = None, campaign: Path | None = None, card_dir: Path = Path(".")) -> str:
+    """`stages` are the training stages before `run` (the last one), in order, with their labels;
+    `campaign` is campaign.py's folder when `run` is its run."""
     all_stages = [*stages, (run_label, run)]
     first = all_stages[0][1]  # the run on the train distribution
     info = json.loads((first / "train_info.json").read_text()) if (first / "train_info.json").exists() else {}
@@ -223,6 +275,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
     for k, (label, stage_run) in enumerate(all_stages):
         title = f"## Validation curve, stage {k + 1} ({label})" if staged else "## Validation curve"
         curves += [title, "", *curve_table(read_curve(stage_run)), ""]
+    campaign_lines = campaign_section(campaign, meta.get("state", {}), card_dir) if campaign else []
     lines = [
         "# trajdecoder: the default 3DTrajDecoder", "",
         f"`{onnx.name}`: the paper's multi-task Transformer (3DTrajDecoder) trained by `tools/train` on the "
@@ -235,8 +288,9 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         "that convention, and E_G is measured against it.", "",
         "## Reproduce", "", f"    {command}", "",
         "## Data", "",
+        f"- train: {train_data(cfg, info)}" if cfg.get("online_config") else
         f"- train: `{train_config}`, shards {cfg.get('train_shards') or 'all'}: {info.get('train_samples')} samples",
-        f"- validation (early stopping): shards {cfg.get('val_shards') or '(tail of train)'} of `{cfg.get('val_dir') or cfg.get('train_dir')}`: "
+        f"- validation (picks the best checkpoint): shards {cfg.get('val_shards') or '(tail of train)'} of `{cfg.get('val_dir') or cfg.get('train_dir')}`: "
         f"{info.get('val_samples')} samples",
         f"- test: `{test_config}` (name {report['dataset']['name']}, seed {report['dataset']['seed']}): "
         f"{report['dataset']['samples']} samples, generator version {report['dataset']['generator_version']}",
@@ -246,6 +300,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         f"d_ff {margs.get('d_ff')}, features {margs.get('features')}, k = {margs.get('k')}; "
         f"{info.get('parameters', 0):,} parameters", "",
         *training,
+        *campaign_lines,
         "## Test metrics beside the paper", "", markdown(report), "",
         *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
         *(demo_section(*demo) if demo else []),
@@ -276,6 +331,7 @@ def main(argv=None) -> None:
     ap.add_argument("--demo-summary", help="`swarmsign demo --summary` JSON of a run with this model")
     ap.add_argument("--demo-command", default="", help="the command that made --demo-summary")
     ap.add_argument("--sweep", help="`swarmsign eval` report.json of this model: its duration sweep")
+    ap.add_argument("--campaign", help="campaign.py's folder, when --run is its run: sessions, curve, recipe study")
     a = ap.parse_args(argv)
 
     def pairs(items):
@@ -287,7 +343,8 @@ def main(argv=None) -> None:
                 extra_evals=[(k, json.loads(Path(v).read_text())) for k, v in pairs(a.extra_eval)],
                 experiments=[(k, Path(v)) for k, v in pairs(a.experiment)],
                 demo=(json.loads(Path(a.demo_summary).read_text()), a.demo_command) if a.demo_summary else None,
-                sweep=json.loads(Path(a.sweep).read_text()) if a.sweep else None)
+                sweep=json.loads(Path(a.sweep).read_text()) if a.sweep else None,
+                campaign=Path(a.campaign) if a.campaign else None, card_dir=Path(a.out).resolve().parent)
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 

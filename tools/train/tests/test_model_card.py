@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+
 import model_card
 
 
@@ -16,3 +18,38 @@ def test_the_duration_sweep_section_lists_every_duration():
     assert "| 3 | 120 | 23.3 | 0.200 | 40.0 |" in lines
     assert "| 7.2 | 118 | 92.4 | 0.050 | – |" in lines
     assert model_card.duration_section({}) == [], "an eval without the sweep adds nothing"
+
+
+def test_the_campaign_section_lists_every_session_the_curve_and_the_study(tmp_path):
+    campaign = tmp_path / "tools" / "campaign"
+    (campaign / "recipe_study_10min").mkdir(parents=True)
+    fields = ["session", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
+              "best_score", "best_epoch", "last_score", "note"]
+    rows = [["1", "2026-12-14", "1", "30", "120.0", "300", "cpu A", "0.5691", "30", "0.5600", "nothing"],
+            ["2", "2026-12-15", "31", "40", "60.0", "380", "cpu B", "0.6165", "39", "0.6100", "a build, at nice 19"]]
+    with (campaign / "sessions.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([fields, *rows])
+    (campaign / "recipe_study_10min" / "table.md").write_text("# Study title\n\n| recipe | score |\n| --- | --- |\n"
+                                                             "| bf16_cpu | 0.3676 |\n")
+    card_dir = tmp_path / "models"
+    card_dir.mkdir()
+    lines = model_card.campaign_section(campaign, {"best_epoch": 39, "best_score": 0.6165}, card_dir)
+    text = "\n".join(lines)
+    assert lines[0] == "## The campaign"
+    assert "over 2 sessions (3.0 h of training in all)" in text
+    assert "epoch 39, validation score 0.6165" in text
+    assert "![validation score over the campaign](../tools/campaign/curve.svg)" in text
+    assert "| 1 | 2026-12-14 | 1–30 | 120.0 | 300 | cpu A | 0.5691 (30) | nothing |" in lines
+    assert "| 2 | 2026-12-15 | 31–40 | 60.0 | 380 | cpu B | 0.6165 (39) | a build, at nice 19 |" in lines
+    assert "| bf16_cpu | 0.3676 |" in text and "Study title" not in text, "the study's table, under the card's heading"
+    assert model_card.campaign_section(tmp_path / "none", {}, card_dir) == [], "no sessions, no section"
+
+
+def test_online_training_data_is_described_as_the_generators_mix():
+    cfg = {"online_config": "configs/dataset/train.toml,configs/dataset/live_wide.toml", "online_shares": [0.7, 0.3],
+           "online_samples": 30000, "online_seed_base": 1000000}
+    text = model_card.train_data(cfg, {})
+    assert text == ("a fresh set of 30000 samples every epoch from the Rust generator (70 % `configs/dataset/train.toml`, "
+                    "30 % `configs/dataset/live_wide.toml`; seed 1000000 + epoch)")
+    fixed = model_card.train_data({"train_dir": "data/train", "train_shards": "0,4"}, {"train_samples": 20000})
+    assert fixed == "`data/train` shards 0,4 (20000 samples)"

@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# Ships the decoder campaign's best checkpoint (issue 13) and writes its card:
+#   export tools/train/campaign/run/best.pt -> models/trajdecoder.onnx (+ .json) -> evaluate it on the
+#   three test sets (configs/dataset/{test,domain_test,live_test}.toml, generated where missing) ->
+#   the duration sweep (`swarmsign eval`) -> the 50-message demo on 3 receivers (2, 4, 6 m) ->
+#   models/trajdecoder.md. Every figure of the card is read from the files this writes under
+#   tools/train/campaign/shipped/ (committed with the model), nothing is typed in.
+#
+#   bash tools/train/ship_campaign.sh              # about 10 min on the 2-core box
+#   DEMO_SEED=12 bash tools/train/ship_campaign.sh  # another demo seed (default 11)
+#   SKIP_BUILD=1 bash tools/train/ship_campaign.sh  # the release binary is current
+#
+# It ships whatever best.pt holds: run it when the campaign's best validation score beats the
+# shipped model's (models/trajdecoder.json, state.best_score), then run the tests.
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+cd "$ROOT"
+PY="$ROOT/.venv/bin/python"
+BIN="$ROOT/target/release/swarmsign"
+MODEL=models/trajdecoder.onnx
+SHIPPED=tools/train/campaign/shipped
+DEMO_SEED="${DEMO_SEED:-11}"
+mkdir -p "$SHIPPED"
+
+[[ "${SKIP_BUILD:-0}" == 1 ]] || cargo build --release --locked
+ORT="$(ls "$ROOT"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* | head -n 1)"
+
+echo "== test sets"
+for name in test domain_test live_test; do
+    if [[ -f "data/$name/manifest.json" ]]; then
+        echo "data/$name: present"
+    else
+        "$BIN" dataset --config "configs/dataset/$name.toml" --out "data/$name"
+    fi
+done
+
+echo "== export"
+(cd tools/train && "$PY" export.py --ckpt campaign/run/best.pt --out "$ROOT/$MODEL")
+
+echo "== evaluate"
+for name in test domain_test live_test; do
+    (cd tools/train && "$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/data/$name" \
+        --json "$ROOT/$SHIPPED/eval_$name.json")
+done
+"$BIN" eval --model "$MODEL" --data data/test --out "$SHIPPED/swarmsign_eval" --onnxruntime "$ORT"
+
+echo "== demo (seed $DEMO_SEED)"
+DEMO_COMMAND="swarmsign demo --messages 50 --receivers 3 --seed $DEMO_SEED"
+# exit 2 = some reading was not exact: a measurement, not a failure of this script
+$BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
+    --summary "$SHIPPED/demo_seed$DEMO_SEED.json" || [[ $? == 2 ]]
+
+echo "== card"
+cd tools/train
+"$PY" model_card.py --eval "$ROOT/$SHIPPED/eval_test.json" --run campaign/run --onnx "$ROOT/$MODEL" \
+    --train-config configs/dataset/train.toml --test-config configs/dataset/test.toml \
+    --run-label "the campaign" --campaign campaign \
+    --extra-eval "Operating-domain test set (configs/dataset/domain_test.toml: size ≥ 0.4 m, T_exec 7.2–11 s, completeness ≥ 0.6)=$ROOT/$SHIPPED/eval_domain_test.json" \
+    --extra-eval "Live test set (configs/dataset/live_test.toml: the operating domain between hovers of 0.5–4.5 s, 40 % of windows ending 0.1–1.5 s after the kineme)=$ROOT/$SHIPPED/eval_live_test.json" \
+    --demo-summary "$ROOT/$SHIPPED/demo_seed$DEMO_SEED.json" --demo-command "$DEMO_COMMAND" \
+    --sweep "$ROOT/$SHIPPED/swarmsign_eval/report.json" \
+    --command "cd tools/train && ../../.venv/bin/python campaign.py --minutes 90   # each session, until the schedule's last epoch; then: bash tools/train/ship_campaign.sh" \
+    --out "$ROOT/${MODEL%.onnx}.md"
+echo "== done: $MODEL, ${MODEL%.onnx}.md, $SHIPPED/"
