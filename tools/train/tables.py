@@ -9,12 +9,13 @@ budget, measured on the test set, and written beside the paper's numbers.
 Rows (ROWS) are config/tables/NAME.py over config/tables/base.py (--base): the Transformer (which is
 also the Default column of both ablations), the LSTM, ResNet32 and ViT on estimated-normal images
 (and on ground-truth-normal ones, the paper's other rendering), the 6 other input sets and the 4
-other head sets. Each trains in OUT/NAME (default out/tables/NAME) with train.py or train_images.py
-(budget.py: max_minutes, no epoch cap, no early stop); its best.pt is then measured on --test
+other head sets. Each trains in OUT/NAME (default tools/train/tables_runs/NAME: committed, but for
+the checkpoints) with train.py or train_images.py (budget.py: max_minutes, no epoch cap, no early
+stop); its best.pt is then measured on --test
 (default data/test, written by `target/release/swarmsign dataset --config configs/dataset/test.toml
 --out data/test`) into OUT/NAME/eval_test.json (evaluate.py, or train_images.evaluate for the image
-rows). A row that reached the budget is not trained again and a stopped one resumes; a measurement
-newer than its best.pt is kept. After every row --md (default models/tables.md) is rewritten from
+rows). A row that reached the budget is not trained again and a stopped one resumes (where its
+ckpt.pt is); a measurement newer than its best.pt, or committed without it, is kept. After every row --md (default models/tables.md) is rewritten from
 the measurements: the paper's three tables, each cell ours (paper), each column citing its files.
 """
 
@@ -36,6 +37,9 @@ from budget import KIT, reached
 from paths import REPO, repo_path
 
 CONFIGS = KIT / "config" / "tables"
+# Committed, so the rows carry over sessions: each row's metrics.csv, train_info.json and
+# eval_test.json; its checkpoints stay on the machine that trained it (tables_runs/.gitignore).
+RUNS = KIT / "tables_runs"
 DECODER, IMAGES = "train.py", "train_images.py"
 SCRIPTS = {DECODER: train.DEFAULTS, IMAGES: train_images.DEFAULTS}  # the keys each script takes
 ROWS = {  # run order: the Transformer first, it serves all three tables
@@ -112,9 +116,10 @@ def overrides_for(script: str, shared: dict) -> dict:
 
 
 def measured(run: Path) -> bool:
-    """Whether the run's eval_test.json is newer than its best.pt."""
+    """Whether the run's eval_test.json is newer than its best.pt. A measured row whose checkpoints
+    stayed on another machine (they are not committed, its measurement is) counts as measured."""
     report, ckpt = run / "eval_test.json", run / "best.pt"
-    return report.exists() and ckpt.exists() and report.stat().st_mtime >= ckpt.stat().st_mtime
+    return report.exists() and (not ckpt.exists() or report.stat().st_mtime >= ckpt.stat().st_mtime)
 
 
 def measure(name: str, run: Path, test: Path) -> None:
@@ -214,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an override for every row whose script has the key (repeatable; paths relative to "
                          "tools/train), e.g. num_threads=2 or image_size=32")
-    ap.add_argument("--out", default=str(REPO / "out" / "tables"), help="the runs' folder")
+    ap.add_argument("--out", default=str(RUNS), help="the runs' folder")
     ap.add_argument("--test", default=str(REPO / "data" / "test"), help="the test set folder")
     ap.add_argument("--md", default=str(REPO / "models" / "tables.md"), help="the tables to write")
     ap.add_argument("--dry-run", action="store_true", help="print what would run, run nothing")

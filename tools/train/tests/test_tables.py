@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -122,3 +123,14 @@ def test_a_missing_test_set_stops_before_any_training(tmp_path, monkeypatch, cap
     monkeypatch.setattr(tables, "launch", lambda cmd: pytest.fail("trained without a test set"))
     assert tables.main(["--test", str(tmp_path / "none"), "--out", str(tmp_path)]) == 2
     assert "configs/dataset/test.toml" in capsys.readouterr().out
+
+
+def test_a_row_measured_elsewhere_needs_no_checkpoint(tmp_path):
+    run = tmp_path / "lstm"
+    run.mkdir()
+    assert not tables.measured(run)
+    (run / "eval_test.json").write_text("{}")
+    assert tables.measured(run), "the committed measurement, its checkpoints not committed"
+    (run / "best.pt").write_text("newer weights")
+    os.utime(run / "eval_test.json", (1, 1))
+    assert not tables.measured(run), "a checkpoint newer than the measurement is measured again"
