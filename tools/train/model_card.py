@@ -15,7 +15,6 @@ on what would close it (the validation curve's last epochs, the slices by comple
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import sys
@@ -23,21 +22,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate import LABELS, fmt, markdown  # noqa: E402
+from campaign import read_rows  # noqa: E402
 from paths import repo_path  # noqa: E402
 
 PAPER_OPERATING_DOMAIN = {"f1_classif": 85.7, "eg_mean_deg": 11.5, "f1_seg": 95.0}  # "over 85.7 %", "below 11.5°", "over 95 %"
 
 
-def read_rows_csv(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with path.open() as f:
-        return list(csv.DictReader(f))
-
-
 def read_curve(run: Path) -> list[dict]:
     return [{k: (float(v) if k not in ("best",) else v == "True") for k, v in row.items()}
-            for row in read_rows_csv(run / "metrics.csv")]
+            for row in read_rows(run / "metrics.csv")]
 
 
 def curve_evidence(curve: list[dict], key: str) -> str:
@@ -167,7 +160,7 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path) -> list[str]
     """One run trained over many sessions (campaign.py): where the shipped weights come from, the
     sessions (wall time, hardware, what else ran), the curve over all of them, and the recipe study
     that chose the recipe."""
-    sessions = read_rows_csv(campaign / "sessions.csv")
+    sessions = read_rows(campaign / "sessions.csv")
     if not sessions:
         return []
     hours = sum(float(r["wall_min"]) for r in sessions) / 60
