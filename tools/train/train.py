@@ -81,7 +81,9 @@ DEFAULTS = dict(
     out_dir="out/default", init_from="scratch",                 # or 'resume' (out_dir/ckpt.pt), or
     init_ckpt="",                                               # 'finetune': weights of init_ckpt, fresh optimiser
     seed=1337, device="auto", num_threads=0, amp=True, progress=True,
-    amp_cpu=False,  # bf16 autocast on the CPU too (AMX / AVX512-BF16 here: 1.3-1.5x, shared/NOTES.md); off keeps old runs exact
+    # bf16 autocast on the CPU too, where the CPU has AMX or AVX512-BF16 (1.3-1.5x there, shared/NOTES.md;
+    # without them PyTorch emulates bf16, slower than fp32, so it trains in fp32); off keeps old runs exact
+    amp_cpu=False,
 )
 
 
@@ -173,13 +175,25 @@ def evaluate_split(model, ds, cfg: dict, device, amp: bool) -> dict:
 def hardware(device: torch.device) -> str:
     if device.type == "cuda":
         return f"{torch.cuda.get_device_name(device)} (CUDA)"
-    cpu = platform.processor() or platform.machine()
+    names = cpuinfo_values("model name")
+    cpu = names[0] if names else platform.processor() or platform.machine()
+    return f"{cpu}, {torch.get_num_threads()} threads (CPU{', bf16' if cpu_has_bf16() else ''})"
+
+
+def cpuinfo_values(key: str) -> list[str]:
+    """The values of `key` in /proc/cpuinfo, one per core ([] where there is no such file)."""
     try:
-        names = [l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")]
-        cpu = names[0] if names else cpu
+        with open("/proc/cpuinfo") as f:
+            return [l.split(":", 1)[1].strip() for l in f if l.split(":", 1)[0].strip() == key]
     except OSError:
-        pass
-    return f"{cpu}, {torch.get_num_threads()} threads (CPU)"
+        return []
+
+
+def cpu_has_bf16() -> bool:
+    """Whether the CPU runs bf16 matrix products natively (AMX or AVX512-BF16): machines of the same
+    name here differ in this, and autocast without them is slower than fp32."""
+    flags = set(" ".join(cpuinfo_values("flags")).split())
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
 
 
 def setup_device(cfg: dict) -> tuple[torch.device, bool]:
@@ -188,7 +202,12 @@ def setup_device(cfg: dict) -> tuple[torch.device, bool]:
     device = torch.device(auto if cfg["device"] == "auto" else cfg["device"])
     if cfg["num_threads"]:
         torch.set_num_threads(cfg["num_threads"])
-    return device, bool(cfg["amp"]) and (device.type == "cuda" or bool(cfg["amp_cpu"]))
+    if device.type == "cuda" or not cfg["amp"]:
+        return device, bool(cfg["amp"])
+    if cfg["amp_cpu"] and not cpu_has_bf16():
+        print("amp_cpu: this CPU has neither AMX nor AVX512-BF16, so bf16 would be emulated (slower): training in fp32")
+        return device, False
+    return device, bool(cfg["amp_cpu"])
 
 
 def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, on_step=None) -> dict:

@@ -38,5 +38,5 @@ batch_size = 128
 max_epochs = 280
 max_minutes = 0.0
 early_stop_patience = 1_000_000     # the plan ends the run, not a plateau: campaign.py watches the score
-amp_cpu = True                      # bf16 autocast on this CPU: 1.33x samples/s in the study
+amp_cpu = True                      # bf16 autocast where the CPU has AMX/AVX512-BF16: 1.33x samples/s in the study
 progress = False

@@ -123,7 +123,11 @@ def test_bad_option_values_fail_before_any_data_loads(tmp_path, override):
 
 
 
-def test_bf16_autocast_on_the_cpu_trains_when_asked(synthetic_dir, tmp_path, monkeypatch):
+@pytest.mark.parametrize("asked, native, autocast", [(True, True, True), (True, False, False), (False, True, False)])
+def test_bf16_autocast_on_the_cpu_only_when_asked_and_native(synthetic_dir, tmp_path, monkeypatch, asked, native,
+                                                             autocast):
+    """amp_cpu autocasts where the CPU has bf16 instructions; elsewhere (emulated bf16 is slower) and
+    by default (old runs stay exact) it trains in fp32."""
     seen = []
     real = torch.autocast
 
@@ -132,14 +136,21 @@ def test_bf16_autocast_on_the_cpu_trains_when_asked(synthetic_dir, tmp_path, mon
         return real(*args, **kwargs)
 
     monkeypatch.setattr(torch, "autocast", spy)
+    monkeypatch.setattr(train, "cpu_has_bf16", lambda: native)
     info = train.main([str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--batch_size=16",
-                       "--max_epochs=1", "--device=cpu", "--amp_cpu=True", f"--out_dir={tmp_path / 'bf16'}"])
+                       "--max_epochs=1", "--device=cpu", f"--amp_cpu={asked}", f"--out_dir={tmp_path / 'run'}"])
     assert info["state"]["epoch"] == 1
-    assert ("cpu", True) in seen, "amp_cpu autocasts on the CPU"
-    seen.clear()
-    train.main([str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--batch_size=16",
-                "--max_epochs=1", "--device=cpu", f"--out_dir={tmp_path / 'fp32'}"])
-    assert seen and all(not enabled for _, enabled in seen), "off by default: old runs stay exact"
+    assert seen and all(device == "cpu" and enabled == autocast for device, enabled in seen)
+
+
+def test_cpu_bf16_detection_reads_the_cpu_flags(monkeypatch):
+    flags = {"flags": ["fpu avx512f avx512_vnni"]}
+    monkeypatch.setattr(train, "cpuinfo_values", lambda key: flags.get(key, []))
+    assert not train.cpu_has_bf16()
+    flags["flags"] = ["fpu avx512f amx_bf16 amx_tile"]
+    assert train.cpu_has_bf16()
+    flags["flags"] = ["fpu avx512_bf16"]
+    assert train.cpu_has_bf16()
 
 
 def test_a_session_budget_stops_before_an_epoch_that_would_overrun_it():

@@ -10,4 +10,4 @@ val_shards = "9"                    # a shard never trained on
 val_samples = 5000                  # validation under ~10 s an epoch on the 2-core CPU
 batch_size = 128
 learning_rate = 1e-3                # Adam, ReduceLROnPlateau on the validation score: the paper's recipe
-amp_cpu = True                      # bf16 autocast on this CPU: 1.33x samples/s (recipe study, bf16_cpu)
+amp_cpu = True                      # bf16 autocast where the CPU has AMX/AVX512-BF16: 1.33x samples/s (recipe study, bf16_cpu)
