@@ -165,8 +165,10 @@ def provenance(run: Path, info: dict | None, minutes: float) -> str:
         return f"`{repo_path(run)}`: not trained yet"
     s = info["state"]
     short = "" if s["wall_s"] >= 60 * minutes else f", short of the {minutes:g} min budget"
+    speed = f", {s['train_samples_per_s']:.0f} samples/s in its last epoch" if "train_samples_per_s" in s else ""
     return (f"`{repo_path(run / 'eval_test.json')}`: best.pt of epoch {s['best_epoch']} of {s['epoch']}, "
-            f"{s['wall_s'] / 60:.1f} min of training{short} (`metrics.csv`, `train_info.json` beside it)")
+            f"{s['wall_s'] / 60:.1f} min of training{short}{speed} on {info['hardware']} "
+            "(`metrics.csv`, `train_info.json` beside it)")
 
 
 def markdown(out: Path, minutes: float, base: Path) -> str:
@@ -179,7 +181,9 @@ def markdown(out: Path, minutes: float, base: Path) -> str:
     lines = ["# The paper's tables, reproduced", "",
              f"Budget: **{minutes:g} min of wall clock per row** (`tools/train/tables.py --minutes {minutes:g}`: "
              f"`max_minutes`, no epoch cap, no early stop; `{repo_path(base)}` under each row's "
-             f"`tools/train/config/tables/ROW.py`), on {'; '.join(hw) or 'no hardware yet'}. Each row's best.pt "
+             f"`tools/train/config/tables/ROW.py`), on {'; '.join(hw) or 'no hardware yet'}: an equal wall clock "
+             "is an equal budget on one machine only, so each row's source line says where it trained and how "
+             "fast (machines of the same name here differ: some lack bf16). Each row's best.pt "
              f"(best validation score; F1 classif for the image rows) measured on {test}.", "",
              "Each cell: ours (paper). X: the column has no such output (a head not trained; the image models "
              "predict only the class). The image columns' normal rows hold the PCA normal of the whole window "
