@@ -109,7 +109,7 @@ def test_the_command_fills_every_row_and_a_rerun_skips_them(synthetic_dir, tmp_p
     assert f"| F1 classif (%) ↑ | {f1} (91.13) |" in text
     lstm_source = next(line for line in text.splitlines()
                        if f"`{tables.repo_path(out / 'lstm' / 'eval_test.json')}`" in line)
-    assert " samples/s on " in lstm_source and "(CPU" in lstm_source, "each row says where and how fast it trained"
+    assert " samples/s in its last epoch on " in lstm_source and "(CPU" in lstm_source, "each row says where and how fast it trained"
     seg_rows = [line for line in text.splitlines() if line.startswith("| F1 seg")]
     assert [r.count("X") for r in seg_rows] == [4, 0, 3]  # the image columns; the heads without segmentation
     # everything done: nothing trains or measures again
