@@ -2,7 +2,7 @@
 
 Whether bf16 pays depends on the CPU: with AMX or AVX512-BF16 it trained 1.3-1.5x faster here
 (shared/NOTES.md); without them PyTorch emulates bf16 and it is slower than fp32. train.py's
-`amp_cpu = "auto"` turns it on only where the CPU has the instructions; this measures the choice.
+`amp_cpu = True` autocasts only where the CPU has the instructions; this measures that choice.
 
   .venv/bin/python tools/bench/amp_cpu.py                 # the campaign's model (d64, 3 layers)
   .venv/bin/python tools/bench/amp_cpu.py --d-model 128 --layers 4 --rounds 3

@@ -183,7 +183,7 @@ def markdown(out: Path, minutes: float, base: Path) -> str:
              f"`max_minutes`, no epoch cap, no early stop; `{repo_path(base)}` under each row's "
              f"`tools/train/config/tables/ROW.py`), on {'; '.join(hw) or 'no hardware yet'}: an equal wall clock "
              "is an equal budget on one machine only, so each row's source line says where it trained and how "
-             "fast (machines of the same name here differ: some lack bf16). Each row's best.pt "
+             "fast (machines here differ: some lack bf16). Each row's best.pt "
              f"(best validation score; F1 classif for the image rows) measured on {test}.", "",
              "Each cell: ours (paper). X: the column has no such output (a head not trained; the image models "
              "predict only the class). The image columns' normal rows hold the PCA normal of the whole window "

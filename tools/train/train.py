@@ -190,8 +190,8 @@ def cpuinfo_values(key: str) -> list[str]:
 
 
 def cpu_has_bf16() -> bool:
-    """Whether the CPU runs bf16 matrix products natively (AMX or AVX512-BF16): machines of the same
-    name here differ in this, and autocast without them is slower than fp32."""
+    """Whether the CPU runs bf16 matrix products natively (AMX or AVX512-BF16): machines here differ
+    in this, and autocast without them is slower than fp32."""
     flags = set(" ".join(cpuinfo_values("flags")).split())
     return bool(flags & {"amx_bf16", "avx512_bf16"})
 
@@ -202,12 +202,11 @@ def setup_device(cfg: dict) -> tuple[torch.device, bool]:
     device = torch.device(auto if cfg["device"] == "auto" else cfg["device"])
     if cfg["num_threads"]:
         torch.set_num_threads(cfg["num_threads"])
-    if device.type == "cuda" or not cfg["amp"]:
-        return device, bool(cfg["amp"])
-    if cfg["amp_cpu"] and not cpu_has_bf16():
+    amp = bool(cfg["amp"]) and (device.type == "cuda" or bool(cfg["amp_cpu"]))
+    if amp and device.type == "cpu" and not cpu_has_bf16():
         print("amp_cpu: this CPU has neither AMX nor AVX512-BF16, so bf16 would be emulated (slower): training in fp32")
-        return device, False
-    return device, bool(cfg["amp_cpu"])
+        amp = False
+    return device, amp
 
 
 def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, on_step=None) -> dict:
