@@ -22,6 +22,7 @@ the measurements: the paper's three tables, each cell ours (paper), each column 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import subprocess
@@ -159,13 +160,25 @@ def cell(report: dict | None, key: str, paper) -> str:
     return f"{fmt(ours(report, key), key)} ({paper:g})"
 
 
+def last_epoch_speed(run: Path) -> float | None:
+    """The training samples/s of the run's last epoch, from the metrics.csv both scripts write (the image
+    rows' train_info.json does not carry it)."""
+    path = run / "metrics.csv"
+    if not path.exists():
+        return None
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    return float(rows[-1]["samples_per_s"]) if rows else None
+
+
 def provenance(run: Path, info: dict | None, minutes: float) -> str:
     """Where a column's numbers come from: its measurement and its training record."""
     if info is None:
         return f"`{repo_path(run)}`: not trained yet"
     s = info["state"]
     short = "" if s["wall_s"] >= 60 * minutes else f", short of the {minutes:g} min budget"
-    speed = f", {s['train_samples_per_s']:.0f} samples/s in its last epoch" if "train_samples_per_s" in s else ""
+    last = last_epoch_speed(run)
+    speed = f", {last:.0f} samples/s in its last epoch" if last is not None else ""
     return (f"`{repo_path(run / 'eval_test.json')}`: best.pt of epoch {s['best_epoch']} of {s['epoch']}, "
             f"{s['wall_s'] / 60:.1f} min of training{short}{speed} on {info['hardware']} "
             "(`metrics.csv`, `train_info.json` beside it)")

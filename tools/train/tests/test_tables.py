@@ -103,13 +103,14 @@ def test_the_command_fills_every_row_and_a_rerun_skips_them(synthetic_dir, tmp_p
     for t in tables.TABLES:
         assert f"## {t.title}" in text
     assert "–" not in text and "not trained yet" not in text, "every row filled"
-    assert "0.0005 min of wall clock per row" in text and "(CPU)" in text
+    assert "0.0005 min of wall clock per row" in text and "(CPU" in text  # "(CPU, bf16)" where it has bf16
     transformer = json.loads((out / "transformer" / "eval_test.json").read_text())
     f1 = tables.fmt(transformer["metrics"]["f1_classif"], "f1_classif")
     assert f"| F1 classif (%) ↑ | {f1} (91.13) |" in text
-    lstm_source = next(line for line in text.splitlines()
-                       if f"`{tables.repo_path(out / 'lstm' / 'eval_test.json')}`" in line)
-    assert " samples/s in its last epoch on " in lstm_source and "(CPU" in lstm_source, "each row says where and how fast it trained"
+    for row in ("lstm", "resnet32"):  # a decoder row and an image row
+        source = next(line for line in text.splitlines()
+                      if f"`{tables.repo_path(out / row / 'eval_test.json')}`" in line)
+        assert " samples/s in its last epoch on " in source and "(CPU" in source, f"{row}: where and how fast"
     seg_rows = [line for line in text.splitlines() if line.startswith("| F1 seg")]
     assert [r.count("X") for r in seg_rows] == [4, 0, 3]  # the image columns; the heads without segmentation
     # everything done: nothing trains or measures again
