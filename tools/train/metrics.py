@@ -59,15 +59,22 @@ def geodesic_deg(n_true: np.ndarray, n_pred: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(dot))
 
 
-def score(f1_classif: float, f1_seg: float, size_mae_m: float, eg_mean_deg: float) -> float:
-    """The paper's early-stopping score; F1 as fractions, MAE in m, mean E_G in degrees."""
+def score(f1_classif: float, f1_seg: float, size_mae_m: float, eg_mean_deg: float,
+          heads: tuple[bool, bool, bool, bool] = (True, True, True, True)) -> float:
+    """The paper's early-stopping score; F1 as fractions, MAE in m, mean E_G in degrees.
+
+    `heads` (class, seg, size, normal) says which terms count: the mean of those. A head trained with
+    loss weight 0 outputs noise, and a head-ablation run must not pick its best epoch on that noise."""
     size_term = 0.0 if np.isnan(size_mae_m) else max(1.0 - size_mae_m / 5.0, 0.0)
     normal_term = 0.0 if np.isnan(eg_mean_deg) else max(1.0 - eg_mean_deg / 20.0, 0.0)
-    return 0.25 * (f1_classif + f1_seg + size_term + normal_term)
+    terms = [t for t, on in zip((f1_classif, f1_seg, size_term, normal_term), heads) if on]
+    if not terms:
+        raise ValueError("score: no head counts")
+    return sum(terms) / len(terms)
 
 
 def compute(class_true, class_pred, seg_true, seg_pred, size_true, size_pred, normal_true, normal_pred,
-            n_classes: int = N_CLASSES) -> dict:
+            n_classes: int = N_CLASSES, heads: tuple[bool, bool, bool, bool] = (True, True, True, True)) -> dict:
     """All metrics of the paper's Transformer column plus per-class F1 and the early-stopping score.
 
     class_* (N,) ints; seg_* (N, L) ints; size_* (N,) m; normal_* (N, 3)."""
@@ -100,7 +107,7 @@ def compute(class_true, class_pred, seg_true, seg_pred, size_true, size_pred, no
     else:
         nan = float("nan")
         out.update({k: nan for k in ("size_mae_m", "size_mse_m2", "eg_mean_deg", "eg_median_deg", "acc_10deg", "acc_30deg")})
-    out["score"] = score(f1c, f1s, out["size_mae_m"], out["eg_mean_deg"])
+    out["score"] = score(f1c, f1s, out["size_mae_m"], out["eg_mean_deg"], heads)
     return out
 
 

@@ -240,6 +240,10 @@ class LossWeights:
     size: float = 1.0
     normal: float = 1.0
 
+    def trained(self) -> tuple[bool, bool, bool, bool]:
+        """Which heads learn (class, seg, size, normal): those with a weight above 0."""
+        return (self.cls > 0, self.seg > 0, self.size > 0, self.normal > 0)
+
 
 def losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], w: LossWeights,
            label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:

@@ -164,10 +164,11 @@ def predict(model: MultiTaskDecoder, poses, batch_size: int = 512, device="cpu",
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
-def evaluate_split(model, ds, cfg: dict, device, amp: bool) -> dict:
+def evaluate_split(model, ds, cfg: dict, device, amp: bool, weights: LossWeights) -> dict:
+    """The validation metrics; `score` (the best epoch's pick) counts only the heads that train."""
     out = predict(model, ds.poses, cfg["eval_batch_size"], device, amp)
     return metrics.compute(ds.cls, out["class_logits"].argmax(-1), ds.seg, out["seg_pred"],
-                           ds.size, out["size"], ds.normal, out["normal"])
+                           ds.size, out["size"], ds.normal, out["normal"], heads=weights.trained())
 
 
 # ------------------------------------------------------------------------------------------ training
@@ -385,7 +386,7 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
             data = None  # frees the last set before the next one loads
             data = to_tensors(online.take(state["data_cursor"], prefetch=epoch < cfg["max_epochs"]), device)
         tr = train_epoch(model, opt, data, cfg, weights, device, epoch, amp, sched.step if cosine else None)
-        m = evaluate_split(model, val, cfg, device, amp)
+        m = evaluate_split(model, val, cfg, device, amp, weights)
         state.update(epoch=epoch, wall_s=time.time() - started, train_samples_per_s=tr["samples_per_s"])
         if not cosine:
             sched.step(m["score"])

@@ -62,6 +62,18 @@ def test_score_is_the_papers_sum():
     assert m["score"] == pytest.approx(1.0)
 
 
+def test_a_head_ablation_scores_only_the_heads_that_train():
+    assert metrics.score(0.9, 0.8, 0.05, 10.0, heads=(True, False, False, False)) == pytest.approx(0.9)
+    assert metrics.score(0.9, 0.8, 0.05, 10.0, heads=(True, True, False, False)) == pytest.approx(0.85)
+    assert metrics.score(0.9, 0.8, 0.05, 10.0, heads=(True, False, True, False)) == pytest.approx((0.9 + 0.99) / 2)
+    # an untrained head's noise does not move the score
+    m = metrics.compute([1, 2], [1, 2], [[1], [2]], [[2], [1]], [0.5, 0.5], [9.0, 9.0], [[0, 0, 1]] * 2,
+                        [[1, 0, 0]] * 2, heads=(True, False, False, False))
+    assert m["score"] == pytest.approx(1.0) and m["f1_seg"] == 0.0
+    with pytest.raises(ValueError):
+        metrics.score(0.9, 0.8, 0.05, 10.0, heads=(False,) * 4)
+
+
 def test_no_communicative_windows_gives_nan_regression_metrics():
     m = metrics.compute([0, 0], [0, 0], [[0], [0]], [[0], [0]], [0, 0], [1, 1], [[0, 0, 0]] * 2, [[0, 0, 1]] * 2)
     assert np.isnan(m["size_mae_m"]) and np.isnan(m["eg_mean_deg"])

@@ -152,6 +152,14 @@ def test_smoke_training_checkpoints_log_and_resume(synthetic_dir, tmp_path):
     assert [r["epoch"] for r in _rows(out / "metrics.csv")] == ["1", "2", "3"]
 
 
+def test_a_classif_only_run_picks_its_best_epoch_on_the_class_f1(synthetic_dir, tmp_path):
+    out = tmp_path / "classif"
+    train.main([str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", f"--out_dir={out}", "--batch_size=16",
+                "--w_seg=0", "--w_size=0", "--w_normal=0"])
+    for r in _rows(out / "metrics.csv"):
+        assert float(r["score"]) == pytest.approx(float(r["f1_classif"]) / 100.0)
+
+
 def test_explicit_validation_shards(synthetic_dir, tmp_path):
     info = train.main([str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--train_shards=0,1",
                        f"--val_dir={synthetic_dir}", "--val_shards=3", "--val_samples=20", "--max_epochs=1",
