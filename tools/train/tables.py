@@ -194,10 +194,13 @@ def markdown(out: Path, minutes: float, base: Path) -> str:
     lines = ["# The paper's tables, reproduced", "",
              f"Budget: **{minutes:g} min of wall clock per row** (`tools/train/tables.py --minutes {minutes:g}`: "
              f"`max_minutes`, no epoch cap, no early stop; `{repo_path(base)}` under each row's "
-             f"`tools/train/config/tables/ROW.py`), on {'; '.join(hw) or 'no hardware yet'}: an equal wall clock "
+             f"`tools/train/config/tables/ROW.py`: one recipe for every row, the paper's: Adam, ReduceLROnPlateau "
+             "on the validation score, fixed training shards; not the campaign's AdamW, cosine and fresh data, "
+             "which are planned for its 280 epochs), "
+             f"on {'; '.join(hw) or 'no hardware yet'}: an equal wall clock "
              "is an equal budget on one machine only, so each row's source line says where it trained and how "
              "fast (machines here differ: some lack bf16). Each row's best.pt "
-             f"(best validation score; F1 classif for the image rows) measured on {test}.", "",
+             f"(best validation score over the heads the row trains; F1 classif for the image rows) measured on {test}.", "",
              "Each cell: ours (paper). X: the column has no such output (a head not trained; the image models "
              "predict only the class). The image columns' normal rows hold the PCA normal of the whole window "
              "(plane.py), as the paper's image columns give its PCA baseline. Definitions: `tools/train/metrics.py`."]
