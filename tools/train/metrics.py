@@ -59,8 +59,12 @@ def geodesic_deg(n_true: np.ndarray, n_pred: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(dot))
 
 
+Heads = tuple[bool, bool, bool, bool]  # which of (class, seg, size, normal) train
+ALL_HEADS: Heads = (True, True, True, True)
+
+
 def score(f1_classif: float, f1_seg: float, size_mae_m: float, eg_mean_deg: float,
-          heads: tuple[bool, bool, bool, bool] = (True, True, True, True)) -> float:
+          heads: Heads = ALL_HEADS) -> float:
     """The paper's early-stopping score; F1 as fractions, MAE in m, mean E_G in degrees.
 
     `heads` (class, seg, size, normal) says which terms count: the mean of those. A head trained with
@@ -74,7 +78,7 @@ def score(f1_classif: float, f1_seg: float, size_mae_m: float, eg_mean_deg: floa
 
 
 def compute(class_true, class_pred, seg_true, seg_pred, size_true, size_pred, normal_true, normal_pred,
-            n_classes: int = N_CLASSES, heads: tuple[bool, bool, bool, bool] = (True, True, True, True)) -> dict:
+            n_classes: int = N_CLASSES, heads: Heads = ALL_HEADS) -> dict:
     """All metrics of the paper's Transformer column plus per-class F1 and the early-stopping score.
 
     class_* (N,) ints; seg_* (N, L) ints; size_* (N,) m; normal_* (N, 3)."""

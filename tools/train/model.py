@@ -29,6 +29,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from metrics import Heads
+
 FEATURE_DIMS = {"pos": 3, "relpos": 3, "orient": 6}
 ARCHS = ("transformer", "lstm")
 
@@ -240,7 +242,7 @@ class LossWeights:
     size: float = 1.0
     normal: float = 1.0
 
-    def trained(self) -> tuple[bool, bool, bool, bool]:
+    def trained(self) -> Heads:
         """Which heads learn (class, seg, size, normal): those with a weight above 0."""
         return (self.cls > 0, self.seg > 0, self.size > 0, self.normal > 0)
 
