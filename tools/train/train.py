@@ -37,6 +37,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import metrics  # noqa: E402
 from configurator import configure  # noqa: E402
+from grow import deepen  # noqa: E402
 from model import ARCHS, DecoderConfig, LossWeights, MultiTaskDecoder, build_decoder, losses  # noqa: E402
 from online import OnlineData  # noqa: E402
 from optimisation import OPTIMIZERS, SCHEDULES, WarmupCosine, make_optimizer, make_schedule  # noqa: E402
@@ -80,6 +81,9 @@ DEFAULTS = dict(
     # system
     out_dir="out/default", init_from="scratch",                 # or 'resume' (out_dir/ckpt.pt), or
     init_ckpt="",                                               # 'finetune': weights of init_ckpt, fresh optimiser
+    grow_layers=0,                                              # finetune: deepen init_ckpt's model to this many
+                                                                # layers, the new ones identities (grow.py); resume
+                                                                # ignores it (the checkpoint is grown already)
     seed=1337, device="auto", num_threads=0, amp=True, progress=True,
     # bf16 autocast on the CPU too, where the CPU has AMX or AVX512-BF16 (1.3-1.5x there, shared/NOTES.md;
     # without them PyTorch emulates bf16, slower than fp32, so it trains in fp32); off keeps old runs exact
@@ -270,6 +274,8 @@ def check_config(cfg: dict) -> None:
             raise ValueError(f"{key} must be one of {allowed}, got {cfg[key]!r}")
     if cfg["init_from"] == "finetune" and not cfg["init_ckpt"]:
         raise ValueError("init_from='finetune' needs init_ckpt, the checkpoint to start from")
+    if cfg["grow_layers"] and cfg["init_from"] == "scratch":  # resume: the checkpoint is grown already
+        raise ValueError("grow_layers deepens init_ckpt's model: it needs init_from='finetune'")
     if cfg["online_config"] and not cfg["val_dir"]:
         raise ValueError("online data needs val_dir: validation stays a fixed folder")
 
@@ -360,6 +366,10 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
         start = torch.load(cfg["init_ckpt"], map_location=device, weights_only=False)
         model = model_from(start, device)
         print(f"fine-tuning {cfg['init_ckpt']} (trained {start['state']['epoch']} epochs)")
+        if cfg["grow_layers"]:
+            was = model.cfg.n_layer
+            model = deepen(model, cfg["grow_layers"], cfg["seed"]).to(device)
+            print(f"grown from {was} to {model.cfg.n_layer} layers, the new ones starting as identities")
     opt = make_optimizer(model, cfg)
     sched = make_schedule(opt, cfg, math.ceil(len(train) / cfg["batch_size"]))
     if resumed:

@@ -184,6 +184,21 @@ def test_finetune_starts_from_the_weights_with_a_fresh_optimiser(synthetic_dir, 
         train.main(base + [f"--out_dir={tmp_path / 'x'}", "--init_from=finetune"])
 
 
+def test_finetune_can_grow_the_start_model_by_identity_layers(synthetic_dir, tmp_path):
+    base = [str(KIT / "config" / "smoke.py"), f"--train_dir={synthetic_dir}", "--batch_size=16"]
+    train.main(base + [f"--out_dir={tmp_path / 'base'}", "--max_epochs=1"])
+    start = torch.load(tmp_path / "base" / "best.pt", weights_only=False)
+    train.main(base + [f"--out_dir={tmp_path / 'grown'}", "--init_from=finetune", "--grow_layers=3",
+                       f"--init_ckpt={tmp_path / 'base' / 'best.pt'}", "--max_epochs=1", "--learning_rate=0"])
+    grown = torch.load(tmp_path / "grown" / "ckpt.pt", weights_only=False)
+    assert start["model_args"]["n_layer"] == 1 and grown["model_args"]["n_layer"] == 3
+    # at learning rate 0 the old layer is the start model's and the new ones are still identities
+    torch.testing.assert_close(grown["model"]["layers.0.ff.0.weight"], start["model"]["layers.0.ff.0.weight"])
+    assert not grown["model"]["layers.2.ff.2.weight"].any()
+    with pytest.raises(ValueError, match="grow_layers"):
+        train.main(base + [f"--out_dir={tmp_path / 'x'}", "--grow_layers=3"])
+
+
 def test_scaled_embedding_multiplies_the_patch_embedding():
     torch.manual_seed(0)
     plain = TrajDecoder(DecoderConfig(d_model=16, n_head=2, n_layer=1, d_ff=32, d_head=16))
