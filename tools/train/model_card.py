@@ -156,34 +156,45 @@ def experiments_section(experiments: list[tuple[str, Path]]) -> list[str]:
     return lines + [""]
 
 
-def campaign_section(campaign: Path, shipped: dict, card_dir: Path) -> list[str]:
-    """One run trained over many sessions (campaign.py): where the shipped weights come from, the
-    sessions (wall time, hardware, what else ran), the curve over all of them, and the recipe study
-    that chose the recipe."""
+# The campaign's studies (folders under campaign/): the heading each gets in the card, what it chose
+CAMPAIGN_STUDIES = (("recipe_study_10min", "The recipe study behind it", "the campaign's recipe"),
+                    ("next_phase_study_25min", "The study behind the second phase", "the second phase"))
+
+
+def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phase: str = "run") -> list[str]:
+    """The training campaign (campaign.py): its phases, where the shipped weights come from, the
+    sessions (wall time, hardware, what else ran), the curve over all of them, and the studies that
+    chose each phase's recipe."""
     sessions = read_rows(campaign / "sessions.csv")
     if not sessions:
         return []
     hours = sum(float(r["wall_min"]) for r in sessions) / 60
     rel = lambda p: os.path.relpath(p, card_dir)  # noqa: E731 (links from the card)
-    lines = ["## The campaign", "",
-             f"One training run continued over {len(sessions)} sessions ({hours:.1f} h of training in all) by "
-             f"`tools/train/campaign.py`, which resumes from the committed state in `{repo_path(campaign / 'run')}` "
-             "(weights, optimiser, schedule, RNG, data cursor). The shipped weights are its best checkpoint: "
-             f"epoch {shipped.get('best_epoch')}, validation score {shipped.get('best_score', float('nan')):.4f}.", "",
-             f"![validation score over the campaign]({rel(campaign / 'curve.svg')})", "",
-             "| session | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
-             "| ---: | --- | --- | ---: | ---: | --- | --- | --- |"]
+    phases: dict[str, list[str]] = {}
     for r in sessions:
-        lines.append(f"| {r['session']} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | {float(r['wall_min']):.1f} | "
-                     f"{float(r['samples_per_s']):.0f} | {r['hardware']} | {float(r['best_score']):.4f} "
-                     f"({r['best_epoch']}) | {r['note']} |")
-    study = campaign / "recipe_study_10min"
-    if (study / "table.md").exists():
-        body = (study / "table.md").read_text().split("\n", 1)[1].strip()
-        lines += ["", "### The recipe study behind it", "",
-                  f"Equal wall clock per recipe on the same data and validation set; what each recipe is, what "
-                  f"lost and why the campaign kept what it did: [{repo_path(study / 'README.md')}]"
-                  f"({rel(study / 'README.md')}).", "", body]
+        phases.setdefault(r.get("phase") or "run", []).append(r["session"])
+    listed = ", ".join(f"`{name}` (sessions {ids[0]}–{ids[-1]})" for name, ids in phases.items())
+    lines = ["## The campaign", "",
+             f"{len(sessions)} sessions of `tools/train/campaign.py` ({hours:.1f} h of training in all), in "
+             f"{len(phases)} phase{'s' if len(phases) > 1 else ''}: {listed}. Each phase is one run, resumed from its "
+             f"committed state in `{repo_path(campaign)}/PHASE` (weights, optimiser, schedule, RNG, data cursor). "
+             f"The shipped weights are the best checkpoint of `{shipped_phase}`: epoch {shipped.get('best_epoch')}, "
+             f"validation score {shipped.get('best_score', float('nan')):.4f}.", "",
+             f"![validation score over the campaign]({rel(campaign / 'curve.svg')})", "",
+             "| session | phase | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
+             "| ---: | --- | --- | --- | ---: | ---: | --- | --- | --- |"]
+    for r in sessions:
+        lines.append(f"| {r['session']} | {r.get('phase') or 'run'} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | "
+                     f"{float(r['wall_min']):.1f} | {float(r['samples_per_s']):.0f} | {r['hardware']} | "
+                     f"{float(r['best_score']):.4f} ({r['best_epoch']}) | {r['note']} |")
+    for folder, heading, chose in CAMPAIGN_STUDIES:
+        study = campaign / folder
+        if (study / "table.md").exists():
+            body = (study / "table.md").read_text().split("\n", 1)[1].strip()
+            lines += ["", f"### {heading}", "",
+                      f"Equal wall clock per recipe on the same data and validation set; what each recipe is, what "
+                      f"lost and why it chose {chose}: [{repo_path(study / 'README.md')}]"
+                      f"({rel(study / 'README.md')}).", "", body]
     return lines + [""]
 
 
@@ -268,7 +279,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
     for k, (label, stage_run) in enumerate(all_stages):
         title = f"## Validation curve, stage {k + 1} ({label})" if staged else "## Validation curve"
         curves += [title, "", *curve_table(read_curve(stage_run)), ""]
-    campaign_lines = campaign_section(campaign, meta.get("state", {}), card_dir) if campaign else []
+    campaign_lines = campaign_section(campaign, meta.get("state", {}), card_dir, run.name) if campaign else []
     lines = [
         "# trajdecoder: the default 3DTrajDecoder", "",
         f"`{onnx.name}`: the paper's multi-task Transformer (3DTrajDecoder) trained by `tools/train` on the "

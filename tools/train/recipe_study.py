@@ -5,6 +5,7 @@ same minutes of wall clock and validated on the same set, then compared in one t
     ../../.venv/bin/python recipe_study.py --dry-run                   # what would run
     ../../.venv/bin/python recipe_study.py                             # every recipe, 20 min each
     ../../.venv/bin/python recipe_study.py --only current,online --minutes 10
+    ../../.venv/bin/python recipe_study.py --study next_phase --minutes 25   # the campaign's next phase
 
 Each recipe trains in OUT/NAME (default out/recipe_study/NAME) with train.py. A run that reached
 the budget is skipped, a stopped one resumes from its ckpt.pt, so the study can be stopped and
@@ -44,6 +45,19 @@ RECIPES = {
     "d128_l4": {**IMPROVED, "d_model": 128, "n_head": 8, "n_layer": 4, "d_ff": 512, "d_head": 128},
     "bf16_cpu": {"amp_cpu": True},                            # bf16 autocast on this CPU (AMX): its gain
     "headweights": {**IMPROVED, "w_seg": 0.5, "w_size": 2.0, "w_normal": 2.0},
+}
+# After the campaign's first schedule (issue 13): what more training buys the 3-layer model, and a
+# deeper one grown from it (grow.py). Both start from the campaign's best checkpoint with a fresh
+# AdamW, the warm-up and a cosine fitted to the budget, at a restart peak below the first one's 1e-3.
+RESTART = dict(init_from="finetune", init_ckpt="campaign/run/best.pt", learning_rate=3e-4)
+NEXT_PHASE = {
+    "l3_restart": RESTART,                                    # the same 3 layers, trained on
+    "l6_grown": {**RESTART, "grow_layers": 6},                # 3 identity layers appended, trained on
+}
+# study name -> its recipes, the config they override, the default output folder
+STUDIES = {
+    "recipes": (RECIPES, KIT / "config" / "default_cpu.py", REPO / "out" / "recipe_study"),
+    "next_phase": (NEXT_PHASE, KIT / "config" / "campaign.py", REPO / "out" / "next_phase_study"),
 }
 TIMES = (5, 10, 15, 20)
 METRICS = ("score", "f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg")
@@ -136,28 +150,31 @@ def write_tables(out: Path, names: list[str], minutes: float) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=20.0, help="wall-clock budget of every recipe")
+    ap.add_argument("--study", default="recipes", choices=list(STUDIES),
+                    help="which recipes: the first study's, or the campaign's next phase's")
     ap.add_argument("--only", default="", help="comma-separated recipe names (default: all)")
-    ap.add_argument("--base", default=str(KIT / "config" / "default_cpu.py"), help="the config every recipe overrides")
+    ap.add_argument("--base", help="the config every recipe overrides (default: the study's)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a train.py override for every recipe (repeatable; paths relative to tools/train, where "
                          "train.py runs), e.g. num_threads=2")
-    ap.add_argument("--out", default=str(REPO / "out" / "recipe_study"), help="study folder")
+    ap.add_argument("--out", help="study folder (default: out/recipe_study, out/next_phase_study)")
     ap.add_argument("--dry-run", action="store_true", help="print what would run, run nothing")
     a = ap.parse_args(argv)
-    names = [n.strip() for n in a.only.split(",") if n.strip()] or list(RECIPES)
-    unknown = [n for n in names if n not in RECIPES]
+    recipes, base, out = STUDIES[a.study]
+    base, out = Path(a.base or base).resolve(), Path(a.out or out).resolve()
+    names = [n.strip() for n in a.only.split(",") if n.strip()] or list(recipes)
+    unknown = [n for n in names if n not in recipes]
     if unknown:
-        ap.error(f"unknown recipes {unknown}; known: {', '.join(RECIPES)}")
+        ap.error(f"unknown recipes {unknown}; known: {', '.join(recipes)}")
     shared = dict(kv.split("=", 1) for kv in a.set)
-    out = Path(a.out).resolve()
-    listed = [n for n in RECIPES if n in names or (out / n).exists()]  # --only adds to the table, never drops rows
+    listed = [n for n in recipes if n in names or (out / n).exists()]  # --only adds to the table, never drops rows
     failed = []
     for name in names:
         run = out / name
         if reached(run, a.minutes):
             print(f"{name}: done ({a.minutes:g} min reached), skipped")
             continue
-        cmd = command(str(Path(a.base).resolve()), {**RECIPES[name], **shared}, run, a.minutes)
+        cmd = command(str(base), {**recipes[name], **shared}, run, a.minutes)
         print(f"{name}: {' '.join(cmd)}", flush=True)
         if a.dry_run:
             continue

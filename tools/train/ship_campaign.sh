@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Ships the decoder campaign's best checkpoint (issue 13) and writes its card:
-#   export tools/train/campaign/run/best.pt -> models/trajdecoder.onnx (+ .json) -> evaluate it on the
+#   export the best best.pt over the campaign's phases (campaign.py --best-ckpt) -> models/trajdecoder.onnx (+ .json) -> evaluate it on the
 #   three test sets (configs/dataset/{test,domain_test,live_test}.toml, generated where missing) ->
 #   the duration sweep (`swarmsign eval`) -> the 50-message demo on 3 receivers (2, 4, 6 m) ->
 #   models/trajdecoder.md. Every figure of the card is read from the files this writes under
@@ -35,7 +35,9 @@ for name in test domain_test live_test; do
 done
 
 echo "== export"
-(cd tools/train && "$PY" export.py --ckpt campaign/run/best.pt --out "$ROOT/$MODEL")
+BEST="$(cd tools/train && "$PY" campaign.py --best-ckpt)"
+RUN="$(dirname "$BEST")"
+(cd tools/train && "$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL")
 
 echo "== evaluate"
 for name in test domain_test live_test; do
@@ -52,7 +54,7 @@ $BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
 
 echo "== card"
 cd tools/train
-"$PY" model_card.py --eval "$ROOT/$SHIPPED/eval_test.json" --run campaign/run --onnx "$ROOT/$MODEL" \
+"$PY" model_card.py --eval "$ROOT/$SHIPPED/eval_test.json" --run "$RUN" --onnx "$ROOT/$MODEL" \
     --train-config configs/dataset/train.toml --test-config configs/dataset/test.toml \
     --run-label "the campaign" --campaign campaign \
     --extra-eval "Operating-domain test set (configs/dataset/domain_test.toml: size ≥ 0.4 m, T_exec 7.2–11 s, completeness ≥ 0.6)=$ROOT/$SHIPPED/eval_domain_test.json" \

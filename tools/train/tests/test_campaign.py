@@ -1,5 +1,6 @@
 """campaign.py: the first session starts from a shipped ONNX file, the next resumes the same run,
-each leaves a row in sessions.csv and the curve is redrawn."""
+a next phase starts from the best checkpoint of the one before, each session leaves a row in
+sessions.csv and the curve is redrawn."""
 
 from __future__ import annotations
 
@@ -7,34 +8,72 @@ import csv
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import torch
+
 import campaign
 import export
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
-def test_two_sessions_continue_one_run(synthetic_dir, tmp_path, monkeypatch):
+def _phase_config(path: Path, data: Path, run: Path, max_epochs: int, extra: str = "") -> Path:
+    path.write_text(f"train_dir = {str(data)!r}\ntrain_shards = '0,1,2'\nval_dir = {str(data)!r}\n"
+                    f"val_shards = '3'\nout_dir = {str(run)!r}\nbatch_size = 30\nmax_epochs = {max_epochs}\n"
+                    "optimizer = 'adamw'\nschedule = 'cosine'\nwarmup_steps = 2\nprogress = False\n"
+                    f"early_stop_patience = 1_000_000\n{extra}")
+    return path
+
+
+def _campaign(tmp_path: Path, monkeypatch, phases: tuple) -> None:
     shipped = tmp_path / "shipped.onnx"
     export.main(["--ckpt", str(FIXTURES / "tiny_model.pt"), "--out", str(shipped)])
-    run = tmp_path / "campaign" / "run"
-    config = tmp_path / "campaign_test.py"
-    config.write_text(f"train_dir = {str(synthetic_dir)!r}\ntrain_shards = '0,1,2'\nval_dir = {str(synthetic_dir)!r}\n"
-                      f"val_shards = '3'\nout_dir = {str(run)!r}\nbatch_size = 30\nmax_epochs = 6\n"
-                      "optimizer = 'adamw'\nschedule = 'cosine'\nwarmup_steps = 2\nprogress = False\n"
-                      "early_stop_patience = 1_000_000\n")
-    for name, value in dict(CAMPAIGN=tmp_path / "campaign", RUN=run, SESSIONS=tmp_path / "campaign" / "sessions.csv",
-                            CONFIG=config, SHIPPED=shipped).items():
+    for name, value in dict(CAMPAIGN=tmp_path / "campaign", SESSIONS=tmp_path / "campaign" / "sessions.csv",
+                            SHIPPED=shipped, PHASES=phases).items():
         monkeypatch.setattr(campaign, name, value)
+
+
+def _sessions(tmp_path: Path) -> list[dict]:
+    with (tmp_path / "campaign" / "sessions.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_two_sessions_continue_one_run(synthetic_dir, tmp_path, monkeypatch):
+    run = tmp_path / "campaign" / "run"
+    _campaign(tmp_path, monkeypatch, (("run", _phase_config(tmp_path / "c.py", synthetic_dir, run, 6)),))
     # a budget shorter than any epoch: each session trains exactly one
     assert campaign.main(["--minutes", "0.0001", "--note", "test 1"]) == 0
     assert campaign.main(["--minutes", "0.0001", "--note", "test 2"]) == 0
-    with (tmp_path / "campaign" / "sessions.csv").open() as f:
-        sessions = list(csv.DictReader(f))
-    assert [(s["session"], s["first_epoch"], s["last_epoch"], s["note"]) for s in sessions] == [
-        ("1", "1", "1", "test 1"), ("2", "2", "2", "test 2")]
+    assert [(s["session"], s["phase"], s["first_epoch"], s["last_epoch"], s["note"]) for s in _sessions(tmp_path)] == [
+        ("1", "run", "1", "1", "test 1"), ("2", "run", "2", "2", "test 2")]
     with (run / "metrics.csv").open() as f:
         assert [r["epoch"] for r in csv.DictReader(f)] == ["1", "2"]
     assert not (tmp_path / "campaign" / "shipped_start.pt").exists(), "the imported start is not kept"
     svg = ET.parse(tmp_path / "campaign" / "curve.svg").getroot()
     assert svg.tag.endswith("svg") and "session 2" in ET.tostring(svg, encoding="unicode")
-    assert "2 session(s), 2 epochs" in campaign.status()
+    assert "2 session(s), 2 epochs" in campaign.status() and "2 of 6 epochs" in campaign.status()
+    assert campaign.best_checkpoint().parent == run
+
+
+def test_a_next_phase_starts_from_the_best_of_the_last_and_may_grow_it(synthetic_dir, tmp_path, monkeypatch):
+    first, second = tmp_path / "campaign" / "run", tmp_path / "campaign" / "run_l3"
+    _campaign(tmp_path, monkeypatch, (("run", _phase_config(tmp_path / "c1.py", synthetic_dir, first, 1)),
+                                      ("run_l3", _phase_config(tmp_path / "c2.py", synthetic_dir, second, 2,
+                                                               "grow_layers = 3\n"))))
+    # sessions.csv from before phases had no phase column: its rows are the first phase's
+    (tmp_path / "campaign").mkdir()
+    (tmp_path / "campaign" / "sessions.csv").write_text("session,date,first_epoch,last_epoch,wall_min,samples_per_s,"
+                                                        "hardware,best_score,best_epoch,last_score,note\n")
+    for i in range(4):  # one epoch each; the fourth finds every phase trained
+        assert campaign.main(["--minutes", "0.0001", "--note", f"s{i + 1}"]) == 0
+    assert [(s["phase"], s["first_epoch"], s["last_epoch"]) for s in _sessions(tmp_path)] == [
+        ("run", "1", "1"), ("run_l3", "1", "1"), ("run_l3", "2", "2")]
+    grown = torch.load(second / "ckpt.pt", weights_only=False)
+    assert grown["model_args"]["n_layer"] == 3  # the tiny start model has 1 layer
+    start = torch.load(first / "best.pt", weights_only=False)
+    assert grown["model"]["embed.weight"].shape == start["model"]["embed.weight"].shape
+    assert "every phase trained" in campaign.status() and "3 epochs" in campaign.status()
+    assert campaign.best_checkpoint().name == "best.pt"
+    svg = ET.parse(tmp_path / "campaign" / "curve.svg").getroot()
+    assert len(svg.findall("{http://www.w3.org/2000/svg}polyline")) == 2, "one line per phase"
+    labels = [t.text for t in svg.findall("{http://www.w3.org/2000/svg}text")]
+    assert "run_l3" in labels and "session 3" in labels

@@ -20,28 +20,34 @@ def test_the_duration_sweep_section_lists_every_duration():
     assert model_card.duration_section({}) == [], "an eval without the sweep adds nothing"
 
 
-def test_the_campaign_section_lists_every_session_the_curve_and_the_study(tmp_path):
+def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_path):
     campaign = tmp_path / "tools" / "campaign"
     (campaign / "recipe_study_10min").mkdir(parents=True)
-    fields = ["session", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
+    (campaign / "next_phase_study_25min").mkdir(parents=True)
+    fields = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
               "best_score", "best_epoch", "last_score", "note"]
-    rows = [["1", "2026-12-14", "1", "30", "120.0", "300", "cpu A", "0.5691", "30", "0.5600", "nothing"],
-            ["2", "2026-12-15", "31", "40", "60.0", "380", "cpu B", "0.6165", "39", "0.6100", "a build, at nice 19"]]
+    rows = [["1", "run", "2026-12-14", "1", "30", "120.0", "300", "cpu A", "0.5691", "30", "0.5600", "nothing"],
+            ["2", "run", "2026-12-15", "31", "40", "60.0", "380", "cpu B", "0.6165", "39", "0.6100", "a build, at nice 19"],
+            ["3", "run_l6", "2026-12-16", "1", "5", "60.0", "250", "cpu B", "0.6200", "4", "0.6190", "nothing"]]
     with (campaign / "sessions.csv").open("w", newline="") as f:
         csv.writer(f).writerows([fields, *rows])
     (campaign / "recipe_study_10min" / "table.md").write_text("# Study title\n\n| recipe | score |\n| --- | --- |\n"
                                                              "| bf16_cpu | 0.3676 |\n")
     card_dir = tmp_path / "models"
     card_dir.mkdir()
-    lines = model_card.campaign_section(campaign, {"best_epoch": 39, "best_score": 0.6165}, card_dir)
+    (campaign / "next_phase_study_25min" / "table.md").write_text("# Study 2\n\n| recipe | score |\n| --- | --- |\n"
+                                                                 "| l6_grown | 0.6600 |\n")
+    lines = model_card.campaign_section(campaign, {"best_epoch": 4, "best_score": 0.62}, card_dir, "run_l6")
     text = "\n".join(lines)
     assert lines[0] == "## The campaign"
-    assert "over 2 sessions (3.0 h of training in all)" in text
-    assert "epoch 39, validation score 0.6165" in text
+    assert "3 sessions of `tools/train/campaign.py` (4.0 h of training in all), in 2 phases: " \
+           "`run` (sessions 1–2), `run_l6` (sessions 3–3)" in text
+    assert "best checkpoint of `run_l6`: epoch 4, validation score 0.6200" in text
     assert "![validation score over the campaign](../tools/campaign/curve.svg)" in text
-    assert "| 1 | 2026-12-14 | 1–30 | 120.0 | 300 | cpu A | 0.5691 (30) | nothing |" in lines
-    assert "| 2 | 2026-12-15 | 31–40 | 60.0 | 380 | cpu B | 0.6165 (39) | a build, at nice 19 |" in lines
+    assert "| 1 | run | 2026-12-14 | 1–30 | 120.0 | 300 | cpu A | 0.5691 (30) | nothing |" in lines
+    assert "| 3 | run_l6 | 2026-12-16 | 1–5 | 60.0 | 250 | cpu B | 0.6200 (4) | nothing |" in lines
     assert "| bf16_cpu | 0.3676 |" in text and "Study title" not in text, "the study's table, under the card's heading"
+    assert "### The study behind the second phase" in lines and "| l6_grown | 0.6600 |" in text
     assert model_card.campaign_section(tmp_path / "none", {}, card_dir) == [], "no sessions, no section"
 
 

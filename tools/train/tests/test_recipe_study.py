@@ -61,10 +61,21 @@ def test_runs_at_the_budget_are_skipped_and_stopped_ones_resume(tmp_path, capsys
 
 
 def test_every_recipe_is_a_valid_train_py_command(tmp_path):
-    for name, overrides in recipe_study.RECIPES.items():
-        cmd = recipe_study.command(str(recipe_study.KIT / "config" / "default_cpu.py"), overrides, tmp_path / name, 20)
-        cfg = dict(train.DEFAULTS)
-        configure(cfg, cmd[2:])
-        train.check_config(cfg)
-        assert cfg["max_minutes"] == 20.0 and cfg["out_dir"] == str(tmp_path / name), name
-        assert all(cfg[k] == v for k, v in overrides.items()), name
+    for study, (recipes, base, _) in recipe_study.STUDIES.items():
+        for name, overrides in recipes.items():
+            cmd = recipe_study.command(str(base), overrides, tmp_path / name, 20)
+            cfg = dict(train.DEFAULTS)
+            configure(cfg, cmd[2:])
+            train.check_config(cfg)
+            assert cfg["max_minutes"] == 20.0 and cfg["out_dir"] == str(tmp_path / name), (study, name)
+            assert all(cfg[k] == v for k, v in overrides.items()), (study, name)
+
+
+def test_the_next_phase_study_starts_both_runs_from_the_campaign(tmp_path, capsys):
+    assert recipe_study.main(["--study", "next_phase", "--out", str(tmp_path), "--dry-run"]) == 0
+    lines = dict(line.split(": ", 1) for line in capsys.readouterr().out.splitlines())
+    assert set(lines) == {"l3_restart", "l6_grown"}
+    for cmd in lines.values():
+        assert "config/campaign.py" in cmd and "--init_from=finetune" in cmd
+        assert "--init_ckpt=campaign/run/best.pt" in cmd and "--learning_rate=0.0003" in cmd
+    assert "--grow_layers=6" in lines["l6_grown"] and "grow_layers" not in lines["l3_restart"]
