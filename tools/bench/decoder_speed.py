@@ -2,14 +2,15 @@
 decoder (tract and ONNX Runtime through `ort`, `benches/decoder.rs`) on the same ONNX file, in one run.
 
 The model is the paper's default size (tools/train/model.py DecoderConfig: d_model 64, 3 layers,
-k = 4), untrained: speed does not depend on the weights. It is exported with tools/train/export.py
-to target/bench/decoder_default.onnx. Measured: batch 1 with one thread (latency per window), and
+k = 4; `--n_layer` changes the depth), untrained: speed does not depend on the weights. It is
+exported with tools/train/export.py to target/bench/decoder_default.onnx (or --out). Measured: batch 1 with one thread (latency per window), and
 batch 16 (throughput, windows/s), after a warm-up.
 
 Run from the repository root (the Rust part takes a release build of tract the first time):
 
   .venv/bin/python tools/bench/decoder_speed.py            # Python anchors + cargo bench
   .venv/bin/python tools/bench/decoder_speed.py --no-rust  # Python anchors only
+  .venv/bin/python tools/bench/decoder_speed.py --n_layer 6 --out target/bench/decoder_l6.onnx  # 6 layers
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--no-rust", action="store_true", help="skip cargo bench")
     ap.add_argument("--out", default=str(ROOT / "target/bench/decoder_default.onnx"))
+    ap.add_argument("--n_layer", type=int, default=3, help="encoder layers (the default size has 3)")
     args = ap.parse_args()
 
     import onnxruntime as ort
@@ -53,7 +55,7 @@ def main() -> None:
     from model import DecoderConfig, TrajDecoder
 
     torch.manual_seed(1337)
-    model = TrajDecoder(DecoderConfig()).eval()
+    model = TrajDecoder(DecoderConfig(n_layer=args.n_layer)).eval()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     export(model, out, build_metadata(model))
