@@ -48,8 +48,10 @@ RECIPES = {
 }
 # After the campaign's first schedule (issue 13): what more training buys the 3-layer model, and a
 # deeper one grown from it (grow.py). Both start from the campaign's best checkpoint with a fresh
-# AdamW, the warm-up and a cosine fitted to the budget, at a restart peak below the first one's 1e-3.
-RESTART = dict(init_from="finetune", init_ckpt="campaign/run/best.pt", learning_rate=3e-4)
+# AdamW, the warm-up and a cosine fitted to the budget, at a restart peak below the first one's 1e-3,
+# on online sets the first phase never drew (its seeds ran from 1,000,000 up, two per epoch).
+RESTART = dict(init_from="finetune", init_ckpt="campaign/run/best.pt", learning_rate=3e-4,
+               online_seed_base=2_000_000)
 NEXT_PHASE = {
     "l3_restart": RESTART,                                    # the same 3 layers, trained on
     "l6_grown": {**RESTART, "grow_layers": 6},                # 3 identity layers appended, trained on
