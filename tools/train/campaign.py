@@ -4,8 +4,8 @@
     ../../.venv/bin/python campaign.py --minutes 90 --note "nothing else running"   # train this session
     ../../.venv/bin/python campaign.py --status                                     # where the run stands
 
-The campaign runs in phases (PHASES), one run each, trained by its config up to the config's
-max_epochs; a session trains the first phase that has not reached it. A run lives in campaign/RUN/:
+The campaign runs in phases (PHASES), one run each, trained by its config (applied over the configs
+of the phases before it, so it says only what changes) up to the max_epochs it must set; a session trains the first phase that has not reached it. A run lives in campaign/RUN/:
 ckpt.pt (weights, optimiser, schedule, RNG and data cursor: what the next session resumes from),
 best.pt, metrics.csv (its curve over every session) and train_info.json, all committed. The first
 phase starts from the weights of models/trajdecoder.onnx (import_onnx.py), a later one from the best
@@ -65,7 +65,8 @@ def current_phase() -> int | None:
 def train_command(phase: int, minutes: float, start_from: Path | None) -> list[str]:
     """train.py's command line for a phase: resume its run, or (its first session) start from `start_from`."""
     init = ["--init_from=resume"] if start_from is None else ["--init_from=finetune", f"--init_ckpt={start_from}"]
-    return [sys.executable, str(KIT / "train.py"), str(PHASES[phase][1]), *init, f"--session_minutes={float(minutes)}"]
+    configs = [str(config) for _, config in PHASES[:phase + 1]]  # each phase's config overrides the last's
+    return [sys.executable, str(KIT / "train.py"), *configs, *init, f"--session_minutes={float(minutes)}"]
 
 
 def record_session(phase: int, before: int, note: str) -> dict:

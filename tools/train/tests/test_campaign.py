@@ -16,11 +16,11 @@ import export
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
-def _phase_config(path: Path, data: Path, run: Path, max_epochs: int, extra: str = "") -> Path:
+def _phase_config(path: Path, data: Path, run: Path, max_epochs: int) -> Path:
     path.write_text(f"train_dir = {str(data)!r}\ntrain_shards = '0,1,2'\nval_dir = {str(data)!r}\n"
                     f"val_shards = '3'\nout_dir = {str(run)!r}\nbatch_size = 30\nmax_epochs = {max_epochs}\n"
                     "optimizer = 'adamw'\nschedule = 'cosine'\nwarmup_steps = 2\nprogress = False\n"
-                    f"early_stop_patience = 1_000_000\n{extra}")
+                    "early_stop_patience = 1_000_000\n")
     return path
 
 
@@ -56,9 +56,10 @@ def test_two_sessions_continue_one_run(synthetic_dir, tmp_path, monkeypatch):
 
 def test_a_next_phase_starts_from_the_best_of_the_last_and_may_grow_it(synthetic_dir, tmp_path, monkeypatch):
     first, second = tmp_path / "campaign" / "run", tmp_path / "campaign" / "run_l3"
+    # the second phase's config says only what changes: the first's applies under it
+    (tmp_path / "c2.py").write_text(f"out_dir = {str(second)!r}\nmax_epochs = 2\ngrow_layers = 3\n")
     _campaign(tmp_path, monkeypatch, (("run", _phase_config(tmp_path / "c1.py", synthetic_dir, first, 1)),
-                                      ("run_l3", _phase_config(tmp_path / "c2.py", synthetic_dir, second, 2,
-                                                               "grow_layers = 3\n"))))
+                                      ("run_l3", tmp_path / "c2.py")))
     # sessions.csv from before phases had no phase column: its rows are the first phase's
     (tmp_path / "campaign").mkdir()
     (tmp_path / "campaign" / "sessions.csv").write_text("session,date,first_epoch,last_epoch,wall_min,samples_per_s,"
