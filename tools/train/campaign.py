@@ -30,7 +30,8 @@ from pathlib import Path
 KIT = Path(__file__).resolve().parent
 CAMPAIGN = KIT / "campaign"
 # (run folder under CAMPAIGN, its config), in training order
-PHASES = (("run", KIT / "config" / "campaign.py"),)
+PHASES = (("run", KIT / "config" / "campaign.py"),         # d64, 3 layers: 280 epochs (sessions 1-11)
+          ("run_l6", KIT / "config" / "campaign_l6.py"))  # grown to 6 layers (recipe_study --study next_phase)
 SESSIONS = CAMPAIGN / "sessions.csv"
 SHIPPED = KIT.parents[1] / "models" / "trajdecoder.onnx"
 SESSION_FIELDS = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",

@@ -158,7 +158,7 @@ def experiments_section(experiments: list[tuple[str, Path]]) -> list[str]:
 
 # The campaign's studies (folders under campaign/): the heading each gets in the card, what it chose
 CAMPAIGN_STUDIES = (("recipe_study_10min", "The recipe study behind it", "the campaign's recipe"),
-                    ("next_phase_study_25min", "The study behind the second phase", "the second phase"))
+                    ("next_phase_study_20min", "The study behind the second phase", "the second phase"))
 
 
 def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phase: str = "run") -> list[str]:

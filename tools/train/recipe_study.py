@@ -5,7 +5,7 @@ same minutes of wall clock and validated on the same set, then compared in one t
     ../../.venv/bin/python recipe_study.py --dry-run                   # what would run
     ../../.venv/bin/python recipe_study.py                             # every recipe, 20 min each
     ../../.venv/bin/python recipe_study.py --only current,online --minutes 10
-    ../../.venv/bin/python recipe_study.py --study next_phase --minutes 25   # the campaign's next phase
+    ../../.venv/bin/python recipe_study.py --study next_phase --minutes 20   # the campaign's next phase
 
 Each recipe trains in OUT/NAME (default out/recipe_study/NAME) with train.py. A run that reached
 the budget is skipped, a stopped one resumes from its ckpt.pt, so the study can be stopped and

@@ -12,6 +12,8 @@ import torch
 
 import campaign
 import export
+import train
+from configurator import configure
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
@@ -78,3 +80,15 @@ def test_a_next_phase_starts_from_the_best_of_the_last_and_may_grow_it(synthetic
     assert len(svg.findall("{http://www.w3.org/2000/svg}polyline")) == 2, "one line per phase"
     labels = [t.text for t in svg.findall("{http://www.w3.org/2000/svg}text")]
     assert "run_l3" in labels and "session 3" in labels
+
+
+def test_every_shipped_phase_is_a_valid_train_py_command():
+    for i, (run, config) in enumerate(campaign.PHASES):
+        start = None if i == 0 else campaign.CAMPAIGN / campaign.PHASES[i - 1][0] / "best.pt"
+        cmd = campaign.train_command(i, 90, start)
+        cfg = dict(train.DEFAULTS)
+        configure(cfg, cmd[2:])
+        train.check_config(cfg)
+        assert cfg["out_dir"] == f"campaign/{run}", run
+        assert cfg["max_epochs"] == campaign.planned_epochs(config) > 0, run
+        assert cfg["online_config"] and cfg["val_dir"], "every phase keeps the first phase's data and validation"

@@ -23,7 +23,7 @@ def test_the_duration_sweep_section_lists_every_duration():
 def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_path):
     campaign = tmp_path / "tools" / "campaign"
     (campaign / "recipe_study_10min").mkdir(parents=True)
-    (campaign / "next_phase_study_25min").mkdir(parents=True)
+    (campaign / "next_phase_study_20min").mkdir(parents=True)
     fields = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
               "best_score", "best_epoch", "last_score", "note"]
     rows = [["1", "run", "2026-12-14", "1", "30", "120.0", "300", "cpu A", "0.5691", "30", "0.5600", "nothing"],
@@ -35,7 +35,7 @@ def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_
                                                              "| bf16_cpu | 0.3676 |\n")
     card_dir = tmp_path / "models"
     card_dir.mkdir()
-    (campaign / "next_phase_study_25min" / "table.md").write_text("# Study 2\n\n| recipe | score |\n| --- | --- |\n"
+    (campaign / "next_phase_study_20min" / "table.md").write_text("# Study 2\n\n| recipe | score |\n| --- | --- |\n"
                                                                  "| l6_grown | 0.6600 |\n")
     lines = model_card.campaign_section(campaign, {"best_epoch": 4, "best_score": 0.62}, card_dir, "run_l6")
     text = "\n".join(lines)
