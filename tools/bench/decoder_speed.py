@@ -3,8 +3,8 @@ decoder (tract and ONNX Runtime through `ort`, `benches/decoder.rs`) on the same
 
 The model is the paper's default size (tools/train/model.py DecoderConfig: d_model 64, 3 layers,
 k = 4; `--n_layer` changes the depth), untrained: speed does not depend on the weights. It is
-exported with tools/train/export.py to target/bench/decoder_default.onnx (or --out). Measured: batch 1 with one thread (latency per window), and
-batch 16 (throughput, windows/s), after a warm-up.
+exported with tools/train/export.py to target/bench/decoder_default.onnx (or --out). Measured:
+batch 1 with one thread (latency per window), and batch 16 (throughput, windows/s), after a warm-up.
 
 Run from the repository root (the Rust part takes a release build of tract the first time):
 

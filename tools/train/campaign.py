@@ -5,8 +5,8 @@
     ../../.venv/bin/python campaign.py --status                                     # where the run stands
 
 The campaign runs in phases (PHASES), one run each, trained by its config (applied over the configs
-of the phases before it, so it says only what changes) up to the max_epochs it must set; a session trains the first phase that has not reached it. A run lives in campaign/RUN/:
-ckpt.pt (weights, optimiser, schedule, RNG and data cursor: what the next session resumes from),
+of the phases before it, so it says only what changes) up to the max_epochs it must set; a session
+trains the first phase that has not reached it. A run lives in campaign/RUN/: ckpt.pt (weights, optimiser, schedule, RNG and data cursor: what the next session resumes from),
 best.pt, metrics.csv (its curve over every session) and train_info.json, all committed. The first
 phase starts from the weights of models/trajdecoder.onnx (import_onnx.py), a later one from the best
 checkpoint of the phase before (its config says what changes, e.g. grow_layers), and every later
@@ -79,7 +79,7 @@ def record_session(phase: int, before: int, note: str) -> dict:
     if not mine:
         raise RuntimeError("the session trained no epoch")
     wall_before = float(curve[before - 1]["wall_s"]) if before else 0.0
-    best = max(curve, key=lambda r: float(r["score"]))
+    best = best_row(curve)
     sessions = read_rows(SESSIONS)
     row = {"session": len(sessions) + 1, "phase": PHASES[phase][0], "date": dt.date.today().isoformat(),
            "first_epoch": mine[0]["epoch"], "last_epoch": mine[-1]["epoch"],
@@ -136,15 +136,14 @@ def curve_svg(curve: list[dict], sessions: list[dict], width: int = 640, height:
         parts.append(f'<text x="{pad - 4}" y="{y(v) + 4:.1f}" text-anchor="end">{v:.3f}</text>')
     parts.append(f'<text x="{width - pad}" y="{height - pad + 14}" text-anchor="end">{x_max:.2f}</text>')
     for s in sessions:
-        phase = s.get("phase") or PHASES[0][0]
-        first = int(s["first_epoch"])
+        phase, first = s["phase"], int(s["first_epoch"])  # record_session gave every row its phase
         h = by_epoch.get((phase, first - 1), by_epoch.get((phase, first), 0.0))  # a phase's first epoch: its start
         parts.append(f'<line x1="{x(h):.1f}" y1="{pad}" x2="{x(h):.1f}" y2="{height - pad}" stroke="gray" '
                      f'stroke-dasharray="4 3"/><text x="{x(h) + 3:.1f}" y="{pad + 10}" fill="gray">'
                      f'session {s["session"]}</text>')
     colours = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
     for i, (run, _) in enumerate(PHASES):  # one line per phase, named at its end
-        mine = [(h, v) for h, v, r in zip(hours, scores, curve) if r.get("phase", PHASES[0][0]) == run]
+        mine = [(h, v) for h, v, r in zip(hours, scores, curve) if r["phase"] == run]
         if not mine:
             continue
         colour = colours[i % len(colours)]

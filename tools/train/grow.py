@@ -5,8 +5,8 @@ layers from where a smaller model stopped:
 
 A pre-LN layer adds its attention and its feed-forward output to the residual stream; with both
 output projections at zero it adds nothing, so the new layers start as the identity and the
-grown model's outputs equal the old one's. Training moves them
-from there: the zeroed projections get gradients at once, and through them the rest of the layer.
+grown model's outputs equal the old one's. Training moves them from there: the zeroed
+projections get gradients at once, and through them the rest of the layer.
 The new layers go after the old ones, right before the final LayerNorm.
 """
 

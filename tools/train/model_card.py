@@ -172,7 +172,7 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
     rel = lambda p: os.path.relpath(p, card_dir)  # noqa: E731 (links from the card)
     phases: dict[str, list[str]] = {}
     for r in sessions:
-        phases.setdefault(r.get("phase") or "run", []).append(r["session"])
+        phases.setdefault(r["phase"], []).append(r["session"])
     listed = ", ".join(f"`{name}` (sessions {ids[0]}–{ids[-1]})" for name, ids in phases.items())
     lines = ["## The campaign", "",
              f"{len(sessions)} sessions of `tools/train/campaign.py` ({hours:.1f} h of training in all), in "
@@ -184,7 +184,7 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
              "| session | phase | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
              "| ---: | --- | --- | --- | ---: | ---: | --- | --- | --- |"]
     for r in sessions:
-        lines.append(f"| {r['session']} | {r.get('phase') or 'run'} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | "
+        lines.append(f"| {r['session']} | {r['phase']} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | "
                      f"{float(r['wall_min']):.1f} | {float(r['samples_per_s']):.0f} | {r['hardware']} | "
                      f"{float(r['best_score']):.4f} ({r['best_epoch']}) | {r['note']} |")
     for folder, heading, chose in CAMPAIGN_STUDIES:
