@@ -1,8 +1,10 @@
 //! The 20 Hz setpoint streamer, a task of its own: each tick it samples the current target (a
 //! hold point or a trajectory) at the tick's time on a monotonic clock, runs the monitors, and
-//! sends SET_POSITION_TARGET_LOCAL_NED. Late ticks are skipped, never bunched (tokio's
-//! `MissedTickBehavior::Skip`), and the sample time comes from the clock, not from a tick count,
-//! so a skipped tick never shifts the trajectory in time.
+//! sends SET_POSITION_TARGET_LOCAL_NED. A late tick pushes the next one a whole period on
+//! (tokio's `MissedTickBehavior::Delay`), so sends are never bunched; `Skip` would not do: it
+//! re-aligns to the original grid, and a tick 40 ms late is then followed by one 10 ms later. The
+//! sample time comes from the clock, not from a tick count, so a late tick never shifts the
+//! trajectory in time.
 //!
 //! The flight runner talks to it through watch channels: it sets the target and whether offboard
 //! control is confirmed ours; the streamer reports progress and the first abort. Setpoints keep
@@ -18,7 +20,7 @@ use std::time::Duration;
 use nalgebra::{Point3, Vector3};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
-use tokio::time::{Instant, MissedTickBehavior};
+use tokio::time::{Instant, Interval, MissedTickBehavior};
 
 use super::log::FlightLog;
 use super::monitor::{self, Abort, MonitorConfig};
@@ -61,11 +63,12 @@ pub struct StreamStatus {
 pub struct TickStats {
     /// Setpoints sent.
     pub sent: u64,
-    /// Ticks skipped because the loop was a whole period late or more.
+    /// Periods without a send because the loop was a whole period late or more.
     pub missed: u64,
-    /// Sends closer than half a period to the previous one (must stay 0).
+    /// Sends issued closer than half a period to the previous one (must stay 0).
     pub bunched: u64,
-    /// Deviation of each send interval from its nearest whole number of periods (s).
+    /// Deviation of each send interval from its nearest whole number of periods (s), timed at
+    /// the tick that sampled and issued the send (the send's own await is the link's time).
     pub jitter_s: Vec<f64>,
     last: Option<Instant>,
 }
@@ -147,8 +150,7 @@ async fn run(
 ) -> (TickStats, FlightLog) {
     let mut stats = TickStats::default();
     let mut log = FlightLog::default();
-    let mut ticker = tokio::time::interval(PERIOD);
-    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut ticker = setpoint_ticker();
     let mut segment: Option<(u64, Instant)> = None;
     let mut last_sp: Option<Setpoint> = None;
     // After a (not hands-off) abort: hover here until the vehicle leaves offboard or we are told
@@ -168,7 +170,7 @@ async fn run(
             }
             let sp = still(p, cfg.yaw_rad);
             if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
-                stats.record(Instant::now());
+                stats.record(now);
                 log.record(&sp, &state, *in_control.borrow());
             }
             continue;
@@ -226,13 +228,20 @@ async fn run(
             continue;
         }
         if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
-            stats.record(Instant::now());
+            stats.record(now);
             last_sp = Some(sp);
             log.record(&sp, &state, *in_control.borrow());
         }
     }
     status.send_modify(|s| s.stopped = true);
     (stats, log)
+}
+
+/// The 20 Hz tick: a late one pushes the next a whole period on (see the module's comment).
+fn setpoint_ticker() -> Interval {
+    let mut ticker = tokio::time::interval(PERIOD);
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    ticker
 }
 
 fn still(p: Point3<f64>, yaw_rad: f64) -> Setpoint {
@@ -246,4 +255,37 @@ fn still(p: Point3<f64>, yaw_rad: f64) -> Setpoint {
 
 fn state_position(state: &crate::mav::telemetry::VehicleState) -> Option<Point3<f64>> {
     state.position.as_ref().map(|p| p.value.position_m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tick after a late one comes a whole period later, not on the original grid.
+    #[tokio::test(start_paused = true)]
+    async fn a_late_tick_is_never_followed_by_a_bunched_one() {
+        let mut ticker = setpoint_ticker();
+        let mut stats = TickStats::default();
+        // How long the loop is busy after each tick: a slow iteration (past the next deadline
+        // by 4 to 120 ms) and then a quick one, which is where a re-aligning ticker bunches.
+        for busy_ms in [90, 0, 54, 0, 56, 0, 75, 0, 99, 0, 100, 0, 170, 0] {
+            ticker.tick().await;
+            stats.record(Instant::now());
+            // The paused clock moves only when told (or when every task waits).
+            tokio::time::advance(Duration::from_millis(busy_ms)).await;
+        }
+        assert_eq!(stats.sent, 14);
+        assert_eq!(stats.bunched, 0, "{:?}", stats.jitter_s);
+    }
+
+    #[test]
+    fn tick_stats_count_missed_periods_and_bunched_sends() {
+        let mut stats = TickStats::default();
+        let t0 = Instant::now();
+        for ms in [0, 50, 150, 160, 210] {
+            stats.record(t0 + Duration::from_millis(ms));
+        }
+        assert_eq!((stats.sent, stats.missed, stats.bunched), (5, 1, 1));
+        assert!((stats.jitter_quantile(1.0) - 0.040).abs() < 1e-9);
+    }
 }
