@@ -6,7 +6,8 @@
 
 The campaign runs in phases (PHASES), one run each, trained by its config (applied over the configs
 of the phases before it, so it says only what changes) up to the max_epochs it must set; a session
-trains the first phase that has not reached it. A run lives in campaign/RUN/: ckpt.pt (weights, optimiser, schedule, RNG and data cursor: what the next session resumes from),
+trains the first phase that has not reached it. A run lives in campaign/RUN/: ckpt.pt (weights,
+optimiser, schedule, RNG and data cursor: what the next session resumes from),
 best.pt, metrics.csv (its curve over every session) and train_info.json, all committed. The first
 phase starts from the weights of models/trajdecoder.onnx (import_onnx.py), a later one from the best
 checkpoint of the phase before (its config says what changes, e.g. grow_layers), and every later
