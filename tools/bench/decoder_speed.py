@@ -19,26 +19,10 @@ import argparse
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools/train"))
-
-
-def timeit(fn, min_time_s: float = 2.0, warmup: int = 5) -> float:
-    """Median seconds per call over repeated calls lasting at least min_time_s."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    start = time.perf_counter()
-    while time.perf_counter() - start < min_time_s or len(times) < 10:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main() -> None:
@@ -51,6 +35,7 @@ def main() -> None:
     import onnxruntime as ort
     import torch
 
+    from evaluate import median_call_s
     from export import build_metadata, example_windows, export
     from model import DecoderConfig, TrajDecoder
 
@@ -71,8 +56,8 @@ def main() -> None:
         x = example_windows(batch, model.cfg.window)
         xt = torch.from_numpy(x)
         with torch.no_grad():
-            t_torch = timeit(lambda: model(xt))
-        t_ort = timeit(lambda: sess.run(None, {"poses": x}))
+            t_torch = median_call_s(lambda: model(xt))
+        t_ort = median_call_s(lambda: sess.run(None, {"poses": x}))
         rows.append((f"PyTorch {torch.__version__} eager", batch, t_torch))
         rows.append((f"onnxruntime-python {ort.__version__}", batch, t_ort))
     print("\nPython anchors (one thread):")

@@ -16,6 +16,7 @@ that would end past it. After the session a row goes to campaign/sessions.csv (p
 wall minutes, samples/s, hardware, best score, the note: say what else ran on the machine) and
 campaign/curve.svg is redrawn (validation score against training hours over all phases, a line at
 each session's start). `--best-ckpt` prints the checkpoint to ship: the best over all phases.
+`--status` ends with the done-when's plateau reading (plateau_line).
 """
 
 from __future__ import annotations
@@ -157,6 +158,25 @@ def curve_svg(curve: list[dict], sessions: list[dict], width: int = 640, height:
     return "\n".join(parts) + "\n"
 
 
+PLATEAU_POINTS = 0.5  # issue 13's done-when: less than this gained over the last PLATEAU_SESSIONS sessions
+PLATEAU_SESSIONS = 2
+
+
+def plateau_line(sessions: list[dict]) -> str:
+    """Issue 13's done-when on the score: the campaign's best validation score before its last two
+    sessions and after them, and the gain in points (score x 100). Meaningful at the end of a
+    schedule: mid-cosine the score is still expected to climb."""
+    if len(sessions) <= PLATEAU_SESSIONS:
+        return f"not readable before {PLATEAU_SESSIONS + 1} sessions"
+    last = sessions[-PLATEAU_SESSIONS:]
+    before = max(float(r["best_score"]) for r in sessions[:-PLATEAU_SESSIONS])
+    after = max([before] + [float(r["best_score"]) for r in last])
+    gain = 100 * (after - before)
+    verdict = "holds" if gain < PLATEAU_POINTS else "does not hold"
+    return (f"{gain:+.2f} points over sessions {last[0]['session']}–{last[-1]['session']} (best {before:.4f} before "
+            f"them, {after:.4f} after); under {PLATEAU_POINTS} is a plateau: it {verdict}")
+
+
 def status() -> str:
     curve, sessions = whole_curve(), read_rows(SESSIONS)
     if not curve:
@@ -167,7 +187,7 @@ def status() -> str:
              f"{planned_epochs(PHASES[phase][1])} epochs" if phase is not None else "every phase trained")
     return (f"{len(sessions)} session(s), {len(curve)} epochs, {last['wall_s'] / 3600:.2f} h of training; {where}; "
             f"last score {float(last['score']):.4f}, best {float(best['score']):.4f} ({best['phase']} epoch "
-            f"{best['epoch']}); lr {float(last['lr']):.2e}")
+            f"{best['epoch']}); lr {float(last['lr']):.2e}; plateau reading: {plateau_line(sessions)}")
 
 
 def best_checkpoint() -> Path:

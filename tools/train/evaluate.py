@@ -8,7 +8,8 @@ Reports (metrics.py for the definitions): the Transformer column of the paper's 
 (F1_classif, F1_seg, size MAE / MSE, mean / median E_G, accuracy < 10 and < 30 deg) beside the
 paper's values, per-class F1 (classification and segmentation) beside the paper's per-class table,
 the same metrics on slices of the communicative windows (completeness, size, and the paper's
-"operating domain" Phi_r >= 0.6 and size >= 0.4 m), and inference throughput.
+"operating domain" Phi_r >= 0.6 and size >= 0.4 m), inference throughput, and for an ONNX file the
+latency of one window (ONNX Runtime, batch 1, one thread: the receiver's case).
 """
 
 from __future__ import annotations
@@ -49,6 +50,31 @@ def predict_onnx(path: str, poses: np.ndarray, batch_size: int = 256) -> dict:
         parts["size"].append(size)
         parts["normal"].append(normal)
     return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def median_call_s(fn, min_time_s: float = 2.0, warmup: int = 5) -> float:
+    """Median seconds per call over repeated calls lasting at least min_time_s (and at least 10)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    start = time.perf_counter()
+    while time.perf_counter() - start < min_time_s or len(times) < 10:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def latency_ms(path: str, window: np.ndarray) -> float:
+    """Median milliseconds to decode one window [360, 9] with ONNX Runtime on one thread."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    x = np.ascontiguousarray(window[None], dtype=np.float32)
+    return 1e3 * median_call_s(lambda: sess.run(None, {"poses": x}))
 
 
 def predict_checkpoint(path: str, poses: np.ndarray, batch_size: int = 256) -> dict:
@@ -128,6 +154,7 @@ def evaluate(model_path: str, data_dir: str, batch_size: int = 256, limit: int =
         "inference_samples_per_s": len(ds) / max(elapsed, 1e-9),
     }
     report["gaps"] = metrics.gaps(report["metrics"])
+    report["latency_ms"] = latency_ms(model_path, ds.poses[0]) if predict_fn is predict_onnx else None
     comm = ds.cls > 0
     seg_n = segment_normals(ds.poses, pred["class_logits"].argmax(-1), pred["seg_pred"], pred["normal"])
     report["segment_normal"] = {"head": normal_metrics(ds.normal[comm], pred["normal"][comm]),
@@ -172,7 +199,9 @@ def markdown(report: dict) -> str:
         for name, label in (("head", "normal head"), ("segment", "PCA of the segment")):
             m = report["segment_normal"][name]
             lines.append(f"| {label} | " + " | ".join(fmt(m[k], k) for k in keys) + " |")
-    lines += ["", f"Inference: {report['inference_samples_per_s']:.0f} windows/s (ONNX Runtime or PyTorch, this machine)."]
+    lines += ["", f"Inference: {report['inference_samples_per_s']:.0f} windows/s (ONNX Runtime or PyTorch, this machine)"
+              + (f"; one window {report['latency_ms']:.2f} ms (ONNX Runtime, batch 1, one thread)."
+                 if report.get("latency_ms") is not None else ".")]
     return "\n".join(lines) + "\n"
 
 

@@ -8,8 +8,9 @@
 
 Everything in the card is read from those files (nothing is typed in by hand): the data configs and
 seeds, the training config, wall time and hardware, the test metrics beside the paper's Transformer
-column and per-class table, and, for each missed target, the shortfall and the measured evidence
-on what would close it (the validation curve's last epochs, the slices by completeness and size).
+column and per-class table, every target of issue 13 beside its measurement (test set, duration
+sweep, demo, latency) and, for the test set's missed ones, the measured evidence on what would
+close them (the validation curve's last epochs, the slices by completeness and size).
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate import LABELS, fmt, markdown  # noqa: E402
-from campaign import read_rows  # noqa: E402
+from metrics import HIGHER_IS_BETTER  # noqa: E402
+from campaign import plateau_line, read_rows  # noqa: E402
 from paths import repo_path  # noqa: E402
 
 PAPER_OPERATING_DOMAIN = {"f1_classif": 85.7, "eg_mean_deg": 11.5, "f1_seg": 95.0}  # "over 85.7 %", "below 11.5°", "over 95 %"
@@ -45,14 +47,66 @@ def curve_evidence(curve: list[dict], key: str) -> str:
             f"{span} epochs (Δ {delta:+.4f}); lr at the end {last['lr']:.2e}")
 
 
-def gap_section(report: dict, curve: list[dict]) -> list[str]:
-    missed = {k: g for k, g in report["gaps"].items() if not g["met"]}
-    if not missed:
-        return ["All of the issue's targets are met on the test set."]
-    lines = ["| target | ours | target | short by | measured evidence |", "| --- | ---: | ---: | ---: | --- |"]
-    for k, g in missed.items():
-        lines.append(f"| {LABELS[k]} | {fmt(g['value'], k)} | {fmt(g['target'], k)} | {fmt(g['shortfall'], k)} | "
-                     f"{curve_evidence(curve, k)} |")
+SWEEP_ACCURACY_TARGETS = ((5.0, 90.0), (float("inf"), 97.0))  # class accuracy %: T_exec up to 5 s, from 6 s
+DEMO_EXACT_PCT_MIN, DEMO_SPURIOUS_MAX = 99.0, 1  # per receiver, 50 messages
+LATENCY_MS_MAX = 2.0  # one window, ONNX Runtime
+
+
+def sweep_target(t_exec_s: float) -> float:
+    return next(t for upto, t in SWEEP_ACCURACY_TARGETS if t_exec_s <= upto)
+
+
+def target_row(where: str, what: str, value: float, target: float, higher_is_better: bool, digits: int) -> tuple:
+    short = (target - value) if higher_is_better else (value - target)
+    bound = "≥" if higher_is_better else "≤"
+    met = "yes" if short <= 0 else f"**no**, short by {short:.{digits}f}"
+    return (where, what, f"{value:.{digits}f}", f"{bound} {target:.{digits}f}", met, short > 0)
+
+
+def target_rows(report: dict, sweep: dict | None = None, demo: dict | None = None) -> list[tuple]:
+    """Every target of issue 13 the card has a measurement for: (set, measure, ours, target, met, missed)."""
+    rows = []
+    for k, g in report["gaps"].items():
+        rows.append(target_row("test set", f"{LABELS[k]}{' (normal head)' if k.startswith(('eg_', 'acc_')) else ''}",
+                               g["value"], g["target"], k in HIGHER_IS_BETTER, 4 if k.startswith("size_m") else 2))
+    seg = report.get("segment_normal", {}).get("segment")
+    if seg:
+        for k in ("eg_mean_deg", "eg_median_deg", "acc_30deg"):
+            g = report["gaps"].get(k)
+            if g:
+                rows.append(target_row("test set", f"{LABELS[k]} (PCA of the segment)", seg[k], g["target"],
+                                       k in HIGHER_IS_BETTER, 2))
+    for r in (sweep or {}).get("durations") or []:
+        rows.append(target_row("duration sweep", f"class accuracy (%) ↑ at T_exec {r['t_exec_s']:g} s",
+                               r["class_accuracy_pct"], sweep_target(r["t_exec_s"]), True, 1))
+    if demo:
+        n = len(demo["sent"])
+        for rx in demo["receivers"]:
+            p = rx["placement"]["range_m"]
+            exact = 100 * sum(o["correct"] for o in rx["outcomes"]) / max(len(rx["outcomes"]), 1)
+            rows.append(target_row(f"demo, {n} messages", f"exact (%) ↑ at {p:g} m", exact, DEMO_EXACT_PCT_MIN, True, 1))
+            rows.append(target_row(f"demo, {n} messages", f"spurious readings ↓ at {p:g} m", rx["spurious"],
+                                   DEMO_SPURIOUS_MAX, False, 0))
+    if report.get("latency_ms") is not None:
+        rows.append(target_row("inference", "latency per window (ms) ↓, ONNX Runtime, batch 1, one thread",
+                               report["latency_ms"], LATENCY_MS_MAX, False, 2))
+    return rows
+
+
+def gap_section(report: dict, curve: list[dict], sweep: dict | None = None, demo: dict | None = None) -> list[str]:
+    """Every target beside its measurement, then, for the test set's missed ones, the evidence on what
+    would close them (the validation curve's last epochs, the slices by completeness and size)."""
+    rows = target_rows(report, sweep, demo)
+    missed = [r for r in rows if r[5]]
+    lines = [f"{len(missed)} of the {len(rows)} measured targets are missed." if missed else
+             f"All {len(rows)} measured targets are met.", "",
+             "| set | measure | ours | target | met |", "| --- | --- | ---: | ---: | --- |",
+             *[f"| {' | '.join(r[:5])} |" for r in rows]]
+    test_missed = {k: g for k, g in report["gaps"].items() if not g["met"]}
+    if not test_missed:
+        return lines
+    lines += ["", "The validation curve at the end of training, for each missed test-set target:", "",
+              *[f"- {LABELS[k]}: {curve_evidence(curve, k)}" for k in test_missed]]
     dom = report["slices"].get("operating domain (Φ_r ≥ 0.6, size ≥ 0.4 m)", {})
     lines += ["", "Where the errors are (test set, communicative windows; full table below): "]
     for name in ("communicative, Φ_r < 0.6", "communicative, Φ_r ≥ 0.6"):
@@ -179,7 +233,7 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
              f"{len(phases)} phase{'s' if len(phases) > 1 else ''}: {listed}. Each phase is one run, resumed from its "
              f"committed state in `{repo_path(campaign)}/PHASE` (weights, optimiser, schedule, RNG, data cursor). "
              f"The shipped weights are the best checkpoint of `{shipped_phase}`: epoch {shipped.get('best_epoch')}, "
-             f"validation score {shipped.get('best_score', float('nan')):.4f}.", "",
+             f"validation score {shipped.get('best_score', float('nan')):.4f}. Plateau reading (issue 13's done-when): {plateau_line(sessions)}.", "",
              f"![validation score over the campaign]({rel(campaign / 'curve.svg')})", "",
              "| session | phase | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
              "| ---: | --- | --- | --- | ---: | ---: | --- | --- | --- |"]
@@ -309,7 +363,7 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
         *(demo_section(*demo) if demo else []),
         *(duration_section(sweep) if sweep else []),
-        "## Targets missed", "", *gap_section(report, read_curve(first)), "",
+        "## Targets: met and missed", "", *gap_section(report, read_curve(first), sweep, demo[0] if demo else None), "",
         *experiments_section(list(experiments)),
         *curves,
     ]

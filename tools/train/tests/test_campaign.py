@@ -92,3 +92,16 @@ def test_every_shipped_phase_is_a_valid_train_py_command():
         assert cfg["out_dir"] == f"campaign/{run}", run
         assert cfg["max_epochs"] == campaign.planned_epochs(config) > 0, run
         assert cfg["online_config"] and cfg["val_dir"], "every phase keeps the first phase's data and validation"
+
+
+def test_the_plateau_reading_compares_the_best_before_and_after_the_last_two_sessions():
+    rows = [{"session": str(i), "best_score": s} for i, s in enumerate(("0.6400", "0.6524", "0.6463", "0.6534"), 1)]
+    assert campaign.plateau_line(rows) == ("+0.10 points over sessions 3–4 (best 0.6524 before them, 0.6534 after); "
+                                           "under 0.5 is a plateau: it holds")
+    rows[-1]["best_score"] = "0.6600"
+    assert campaign.plateau_line(rows) == ("+0.76 points over sessions 3–4 (best 0.6524 before them, 0.6600 after); "
+                                           "under 0.5 is a plateau: it does not hold")
+    rows[1]["best_score"] = "0.6300"
+    assert campaign.plateau_line(rows).startswith("+2.00 points over sessions 3–4 (best 0.6400 before them"), \
+        "the best of every session before the two"
+    assert campaign.plateau_line(rows[:2]) == "not readable before 3 sessions"

@@ -82,5 +82,7 @@ def test_export_cli_and_evaluate_agree_with_the_checkpoint(synthetic_dir, tmp_pa
     assert a["dataset"]["samples"] == 120 and set(a["gaps"]) == {"f1_classif", "f1_seg", "size_mae_m", "eg_mean_deg",
                                                                  "eg_median_deg", "acc_30deg"}
     assert b["model"] == "tools/train/fixtures/tiny_model.pt", "reports name files from the repository root"
+    assert a["latency_ms"] > 0 and b["latency_ms"] is None, "one window's latency is measured on ONNX Runtime only"
     text = evaluate.markdown(a)
     assert "91.13" in text and "| 7 | lemniscate |" in text
+    assert f"one window {a['latency_ms']:.2f} ms (ONNX Runtime, batch 1, one thread)" in text

@@ -59,3 +59,43 @@ def test_online_training_data_is_described_as_the_generators_mix():
                     "30 % `configs/dataset/live_wide.toml`; seed 1000000 + epoch)")
     fixed = model_card.train_data({"train_dir": "data/train", "train_shards": "0,4"}, {"train_samples": 20000})
     assert fixed == "`data/train` shards 0,4 (20000 samples)"
+
+
+def _report(**values):
+    import metrics
+
+    m = {"f1_classif": 95.0, "f1_seg": 96.0, "size_mae_m": 0.05, "eg_mean_deg": 10.0, "eg_median_deg": 5.0,
+         "acc_30deg": 92.0, **values}
+    return {"gaps": metrics.gaps(m), "slices": {}, "latency_ms": 0.9,
+            "segment_normal": {"segment": {"eg_mean_deg": 12.0, "eg_median_deg": 5.5, "acc_30deg": 91.0}}}
+
+
+def test_every_target_is_listed_beside_its_measurement_with_what_it_misses_by():
+    sweep = {"durations": [{"t_exec_s": 3.0, "class_accuracy_pct": 70.8}, {"t_exec_s": 5.0, "class_accuracy_pct": 91.0},
+                           {"t_exec_s": 6.0, "class_accuracy_pct": 94.1}, {"t_exec_s": 12.0, "class_accuracy_pct": 100.0}]}
+    outcomes = [{"correct": True}] * 49 + [{"correct": False}]
+    demo = {"sent": [{}] * 50, "receivers": [
+        {"placement": {"range_m": 2.0}, "outcomes": outcomes, "spurious": 0},
+        {"placement": {"range_m": 4.0}, "outcomes": [{"correct": True}] * 50, "spurious": 2}]}
+    lines = model_card.gap_section(_report(f1_classif=76.56, eg_median_deg=8.75), [], sweep, demo)
+    assert lines[0] == "6 of the 18 measured targets are missed."
+    assert "| test set | F1 classif (%) ↑ | 76.56 | ≥ 91.00 | **no**, short by 14.44 |" in lines
+    assert "| test set | F1 seg (%) ↑ | 96.00 | ≥ 94.00 | yes |" in lines
+    assert "| test set | Size MAE (m) ↓ | 0.0500 | ≤ 0.0600 | yes |" in lines
+    assert "| test set | Median E_G (°) ↓ (normal head) | 8.75 | ≤ 6.00 | **no**, short by 2.75 |" in lines
+    assert "| test set | Median E_G (°) ↓ (PCA of the segment) | 5.50 | ≤ 6.00 | yes |" in lines
+    assert "| duration sweep | class accuracy (%) ↑ at T_exec 3 s | 70.8 | ≥ 90.0 | **no**, short by 19.2 |" in lines
+    assert "| duration sweep | class accuracy (%) ↑ at T_exec 5 s | 91.0 | ≥ 90.0 | yes |" in lines
+    assert "| duration sweep | class accuracy (%) ↑ at T_exec 6 s | 94.1 | ≥ 97.0 | **no**, short by 2.9 |" in lines
+    assert "| demo, 50 messages | exact (%) ↑ at 2 m | 98.0 | ≥ 99.0 | **no**, short by 1.0 |" in lines
+    assert "| demo, 50 messages | spurious readings ↓ at 4 m | 2 | ≤ 1 | **no**, short by 1 |" in lines
+    assert "| demo, 50 messages | spurious readings ↓ at 2 m | 0 | ≤ 1 | yes |" in lines
+    assert any(line.startswith("| inference | latency per window (ms) ↓") and line.endswith("| 0.90 | ≤ 2.00 | yes |")
+               for line in lines)
+    assert any(line.startswith("- F1 classif (%) ↑: ") for line in lines), "the curve's evidence for a missed test target"
+
+
+def test_a_model_that_meets_every_target_says_so():
+    lines = model_card.gap_section(_report(), [], {"durations": [{"t_exec_s": 7.2, "class_accuracy_pct": 99.0}]})
+    assert lines[0] == "All 11 measured targets are met."
+    assert not any("**no**" in line for line in lines)
