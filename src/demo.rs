@@ -376,13 +376,16 @@ impl DemoResult {
         (self.sent.len() > 1).then(|| (last.end_s - first.end_s) / (self.sent.len() - 1) as f64)
     }
 
-    /// Every planned message flown and decoded exactly by every receiver.
-    pub fn all_through(&self) -> bool {
-        self.sent.len() == self.planned
+    /// Issue 13's demo target, the demo's pass mark: every planned message flown, and every
+    /// receiver reads at least 99 % of them exactly with at most one spurious reading per 50
+    /// messages (so 50 messages allow no miss and one spurious; fewer than 50 allow neither).
+    pub fn meets_targets(&self) -> bool {
+        let n = self.sent.len();
+        n == self.planned
             && self
                 .receivers
                 .iter()
-                .all(|r| r.correct() == self.sent.len() && r.spurious == 0)
+                .all(|r| 100 * r.correct() >= 99 * n && r.spurious <= n / 50)
     }
 }
 
@@ -979,6 +982,53 @@ pub fn format_summary(r: &DemoResult) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn receiver(correct: usize, sent: usize, spurious: usize) -> ReceiverResult {
+        ReceiverResult {
+            placement: placements(&[4.0], DirectionFrame::Receiver)[0],
+            outcomes: (0..sent)
+                .map(|k| KinemeOutcome {
+                    sent: k,
+                    decoded: None,
+                    correct: k < correct,
+                    latency_s: None,
+                })
+                .collect(),
+            spurious,
+            input: Default::default(),
+        }
+    }
+
+    #[test]
+    fn the_pass_mark_is_99_percent_exact_and_one_spurious_reading_per_50_messages() {
+        let book = Codebook::embedded();
+        let message = book
+            .message("orbit", 1, crate::kineme::codebook::Direction::Toward)
+            .unwrap();
+        let result = |n: usize, receivers: Vec<ReceiverResult>| DemoResult {
+            sent: vec![
+                Sent {
+                    message: message.clone(),
+                    start_s: 0.0,
+                    end_s: 8.0,
+                };
+                n
+            ],
+            planned: 50,
+            flight: "completed".into(),
+            receivers,
+            bits_per_message: 1.0,
+        };
+        assert!(result(50, vec![receiver(50, 50, 0), receiver(50, 50, 1)]).meets_targets());
+        assert!(!result(50, vec![receiver(50, 50, 2)]).meets_targets(), "two spurious");
+        assert!(!result(50, vec![receiver(49, 50, 0)]).meets_targets(), "49 of 50 is 98 %");
+        assert!(!result(49, vec![receiver(49, 49, 0)]).meets_targets(), "a message not flown");
+        let mut ten = result(10, vec![receiver(10, 10, 1)]);
+        ten.planned = 10;
+        assert!(!ten.meets_targets(), "10 messages allow no spurious reading");
+        ten.receivers[0].spurious = 0;
+        assert!(ten.meets_targets());
+    }
 
     #[test]
     fn the_message_rate_counts_the_protocols_hovers() {

@@ -60,7 +60,8 @@ pub enum Command {
     /// Two (or more) simulated drones on loopback: one flies codebook messages with the real
     /// `fly` path, the others observe it through the camera model and decode it with `listen`.
     ///
-    /// Exit status: 0 every message decoded exactly by every receiver, 2 otherwise, 1 on errors.
+    /// Exit status: 0 every message flown and every receiver read >= 99 % of them exactly with at
+    /// most 1 spurious reading per 50 messages (issue 13's target), 2 otherwise, 1 on errors.
     Demo(Box<receive::DemoArgs>),
     /// Forward mocap or VIO poses (UDP JSON lines) to the autopilot as ODOMETRY, with
     /// TIMESYNC-corrected timestamps, so that its EKF flies on them (firmware_params/*_mocap.*

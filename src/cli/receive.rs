@@ -340,7 +340,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     std::fs::write(&args.summary, serde_json::to_string_pretty(&result)?)
         .with_context(|| format!("writing {}", args.summary.display()))?;
     println!("wrote {}", args.summary.display());
-    Ok(if result.all_through() {
+    Ok(if result.meets_targets() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
