@@ -241,6 +241,11 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
         lines.append(f"| {r['session']} | {r['phase']} | {r['date']} | {r['first_epoch']}–{r['last_epoch']} | "
                      f"{float(r['wall_min']):.1f} | {float(r['samples_per_s']):.0f} | {r['hardware']} | "
                      f"{float(r['best_score']):.4f} ({r['best_epoch']}) | {r['note']} |")
+    records = sorted(campaign.glob("*.md"))
+    if records:
+        lines += ["", "Records of the checks made on the campaign's models (ship checks of candidates not shipped, "
+                  "the codebook's kineme duration), each with its table and what it decided: "
+                  + ", ".join(f"[{c.stem}]({rel(c)})" for c in records) + "."]
     for folder, heading, chose in CAMPAIGN_STUDIES:
         study = campaign / folder
         if (study / "table.md").exists():

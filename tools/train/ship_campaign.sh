@@ -9,6 +9,7 @@
 #   bash tools/train/ship_campaign.sh              # about 10 min on the 2-core box
 #   DEMO_SEED=12 bash tools/train/ship_campaign.sh  # another demo seed (default 11)
 #   SKIP_BUILD=1 bash tools/train/ship_campaign.sh  # the release binary is current
+#   CKPT=tools/train/campaign/run/best.pt bash tools/train/ship_campaign.sh  # that phase's best, not the campaign's
 #
 # It ships whatever best.pt holds: run it when the campaign's best validation score beats the
 # shipped model's (models/trajdecoder.json, state.best_score), then run the tests.
@@ -35,7 +36,9 @@ for name in test domain_test live_test; do
 done
 
 echo "== export"
-BEST="$(cd tools/train && "$PY" campaign.py --best-ckpt)"
+BEST="${CKPT:+$ROOT/$CKPT}"
+BEST="${BEST:-$(cd tools/train && "$PY" campaign.py --best-ckpt)}"
+[[ -f "$BEST" ]] || { echo "no checkpoint at $BEST"; exit 1; }
 RUN="$(dirname "$BEST")"
 (cd tools/train && "$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL")
 
@@ -48,7 +51,7 @@ done
 
 echo "== demo (seed $DEMO_SEED)"
 DEMO_COMMAND="swarmsign demo --messages 50 --receivers 3 --seed $DEMO_SEED"
-# exit 2 = some reading was not exact: a measurement, not a failure of this script
+# exit 2 = the demo missed its pass mark (DemoResult::meets_targets): a measurement, not a failure here
 $BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
     --summary "$SHIPPED/demo_seed$DEMO_SEED.json" || [[ $? == 2 ]]
 

@@ -37,6 +37,7 @@ def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_
     card_dir.mkdir()
     (campaign / "next_phase_study_20min" / "table.md").write_text("# Study 2\n\n| recipe | score |\n| --- | --- |\n"
                                                                  "| l6_grown | 0.6600 |\n")
+    (campaign / "ship_check_session3.md").write_text("# Ship check\n")
     lines = model_card.campaign_section(campaign, {"best_epoch": 4, "best_score": 0.62}, card_dir, "run_l6")
     text = "\n".join(lines)
     assert lines[0] == "## The campaign"
@@ -47,6 +48,9 @@ def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_
     assert "| 1 | run | 2026-12-14 | 1–30 | 120.0 | 300 | cpu A | 0.5691 (30) | nothing |" in lines
     assert "| 3 | run_l6 | 2026-12-16 | 1–5 | 60.0 | 250 | cpu B | 0.6200 (4) | nothing |" in lines
     assert "| bf16_cpu | 0.3676 |" in text and "Study title" not in text, "the study's table, under the card's heading"
+    assert "[ship_check_session3](../tools/campaign/ship_check_session3.md)" in text, "the ship checks, linked"
+    assert ("Plateau reading (issue 13's done-when): +5.09 points over sessions 2–3 (best 0.5691 before them, "
+            "0.6200 after); under 0.5 is a plateau: it does not hold.") in text
     assert "### The study behind the second phase" in lines and "| l6_grown | 0.6600 |" in text
     assert model_card.campaign_section(tmp_path / "none", {}, card_dir) == [], "no sessions, no section"
 
