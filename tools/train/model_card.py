@@ -228,12 +228,17 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
     for r in sessions:
         phases.setdefault(r["phase"], []).append(r["session"])
     listed = ", ".join(f"`{name}` (sessions {ids[0]}–{ids[-1]})" for name, ids in phases.items())
+    top = max(sessions, key=lambda r: float(r["best_score"]))
+    not_shipped = (f" The campaign's best validation score, {float(top['best_score']):.4f} (`{top['phase']}` epoch "
+                   f"{top['best_epoch']}), is not what ships: its record below says why."
+                   if float(top["best_score"]) > shipped.get("best_score", float("inf")) + 5e-5 else "")
     lines = ["## The campaign", "",
              f"{len(sessions)} sessions of `tools/train/campaign.py` ({hours:.1f} h of training in all), in "
              f"{len(phases)} phase{'s' if len(phases) > 1 else ''}: {listed}. Each phase is one run, resumed from its "
              f"committed state in `{repo_path(campaign)}/PHASE` (weights, optimiser, schedule, RNG, data cursor). "
              f"The shipped weights are the best checkpoint of `{shipped_phase}`: epoch {shipped.get('best_epoch')}, "
-             f"validation score {shipped.get('best_score', float('nan')):.4f}. Plateau reading (issue 13's done-when): {plateau_line(sessions)}.", "",
+             f"validation score {shipped.get('best_score', float('nan')):.4f}.{not_shipped} Plateau reading (issue 13's "
+             f"done-when): {plateau_line(sessions)}.", "",
              f"![validation score over the campaign]({rel(campaign / 'curve.svg')})", "",
              "| session | phase | date | epochs | minutes | samples/s | hardware | best score (epoch) | beside it |",
              "| ---: | --- | --- | --- | ---: | ---: | --- | --- | --- |"]

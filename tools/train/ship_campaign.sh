@@ -10,6 +10,7 @@
 #   DEMO_SEED=12 bash tools/train/ship_campaign.sh  # another demo seed (default 11)
 #   SKIP_BUILD=1 bash tools/train/ship_campaign.sh  # the release binary is current
 #   CKPT=tools/train/campaign/run/best.pt bash tools/train/ship_campaign.sh  # that phase's best, not the campaign's
+#   CARD_ONLY=1 CKPT=... bash tools/train/ship_campaign.sh  # rewrite the card from the files in shipped/, measure nothing
 #
 # It ships whatever best.pt holds: run it when the campaign's best validation score beats the
 # shipped model's (models/trajdecoder.json, state.best_score), then run the tests.
@@ -23,37 +24,40 @@ SHIPPED=tools/train/campaign/shipped
 DEMO_SEED="${DEMO_SEED:-11}"
 mkdir -p "$SHIPPED"
 
-[[ "${SKIP_BUILD:-0}" == 1 ]] || cargo build --release --locked
-ORT="$(ls "$ROOT"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* | head -n 1)"
-
-echo "== test sets"
-for name in test domain_test live_test; do
-    if [[ -f "data/$name/manifest.json" ]]; then
-        echo "data/$name: present"
-    else
-        "$BIN" dataset --config "configs/dataset/$name.toml" --out "data/$name"
-    fi
-done
-
-echo "== export"
 BEST="${CKPT:+$ROOT/$CKPT}"
 BEST="${BEST:-$(cd tools/train && "$PY" campaign.py --best-ckpt)}"
 [[ -f "$BEST" ]] || { echo "no checkpoint at $BEST"; exit 1; }
 RUN="$(dirname "$BEST")"
-(cd tools/train && "$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL")
-
-echo "== evaluate"
-for name in test domain_test live_test; do
-    (cd tools/train && "$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/data/$name" \
-        --json "$ROOT/$SHIPPED/eval_$name.json")
-done
-"$BIN" eval --model "$MODEL" --data data/test --out "$SHIPPED/swarmsign_eval" --onnxruntime "$ORT"
-
-echo "== demo (seed $DEMO_SEED)"
 DEMO_COMMAND="swarmsign demo --messages 50 --receivers 3 --seed $DEMO_SEED"
-# exit 2 = the demo missed its pass mark (DemoResult::meets_targets): a measurement, not a failure here
-$BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
-    --summary "$SHIPPED/demo_seed$DEMO_SEED.json" || [[ $? == 2 ]]
+
+if [[ "${CARD_ONLY:-0}" != 1 ]]; then
+    [[ "${SKIP_BUILD:-0}" == 1 ]] || cargo build --release --locked
+    ORT="$(ls "$ROOT"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* | head -n 1)"
+
+    echo "== test sets"
+    for name in test domain_test live_test; do
+        if [[ -f "data/$name/manifest.json" ]]; then
+            echo "data/$name: present"
+        else
+            "$BIN" dataset --config "configs/dataset/$name.toml" --out "data/$name"
+        fi
+    done
+
+    echo "== export"
+    (cd tools/train && "$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL")
+
+    echo "== evaluate"
+    for name in test domain_test live_test; do
+        (cd tools/train && "$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/data/$name" \
+            --json "$ROOT/$SHIPPED/eval_$name.json")
+    done
+    "$BIN" eval --model "$MODEL" --data data/test --out "$SHIPPED/swarmsign_eval" --onnxruntime "$ORT"
+
+    echo "== demo (seed $DEMO_SEED)"
+    # exit 2 = the demo missed its pass mark (DemoResult::meets_targets): a measurement, not a failure here
+    $BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
+        --summary "$SHIPPED/demo_seed$DEMO_SEED.json" || [[ $? == 2 ]]
+fi
 
 echo "== card"
 cd tools/train

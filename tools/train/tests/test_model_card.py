@@ -44,6 +44,9 @@ def test_the_campaign_section_lists_every_session_the_curve_and_the_studies(tmp_
     assert "3 sessions of `tools/train/campaign.py` (4.0 h of training in all), in 2 phases: " \
            "`run` (sessions 1–2), `run_l6` (sessions 3–3)" in text
     assert "best checkpoint of `run_l6`: epoch 4, validation score 0.6200" in text
+    assert "is not what ships" not in text, "the shipped checkpoint is the campaign's best"
+    older = "\n".join(model_card.campaign_section(campaign, {"best_epoch": 39, "best_score": 0.6165}, card_dir, "run"))
+    assert "The campaign's best validation score, 0.6200 (`run_l6` epoch 4), is not what ships" in older
     assert "![validation score over the campaign](../tools/campaign/curve.svg)" in text
     assert "| 1 | run | 2026-12-14 | 1–30 | 120.0 | 300 | cpu A | 0.5691 (30) | nothing |" in lines
     assert "| 3 | run_l6 | 2026-12-16 | 1–5 | 60.0 | 250 | cpu B | 0.6200 (4) | nothing |" in lines
