@@ -13,7 +13,11 @@
 #   CARD_ONLY=1 CKPT=... bash tools/train/ship_campaign.sh  # rewrite the card from the files in shipped/, measure nothing
 #
 # It ships whatever best.pt holds: run it when the campaign's best validation score beats the
-# shipped model's (models/trajdecoder.json, state.best_score), then run the tests.
+# shipped model's (models/trajdecoder.json, state.best_score), then read the card's targets table
+# before committing. Keep it only if it beats the shipped model on the test set without losing a
+# target the shipped model meets; otherwise `git checkout -- models tools/train/campaign/shipped`,
+# write why in tools/train/campaign/ship_check_sessionN.md (the card links it), and rewrite the
+# card for the shipped phase (CKPT=tools/train/campaign/PHASE/best.pt). Then run the tests.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
