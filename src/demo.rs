@@ -1020,12 +1020,24 @@ mod tests {
             bits_per_message: 1.0,
         };
         assert!(result(50, vec![receiver(50, 50, 0), receiver(50, 50, 1)]).meets_targets());
-        assert!(!result(50, vec![receiver(50, 50, 2)]).meets_targets(), "two spurious");
-        assert!(!result(50, vec![receiver(49, 50, 0)]).meets_targets(), "49 of 50 is 98 %");
-        assert!(!result(49, vec![receiver(49, 49, 0)]).meets_targets(), "a message not flown");
+        assert!(
+            !result(50, vec![receiver(50, 50, 2)]).meets_targets(),
+            "two spurious"
+        );
+        assert!(
+            !result(50, vec![receiver(49, 50, 0)]).meets_targets(),
+            "49 of 50 is 98 %"
+        );
+        assert!(
+            !result(49, vec![receiver(49, 49, 0)]).meets_targets(),
+            "a message not flown"
+        );
         let mut ten = result(10, vec![receiver(10, 10, 1)]);
         ten.planned = 10;
-        assert!(!ten.meets_targets(), "10 messages allow no spurious reading");
+        assert!(
+            !ten.meets_targets(),
+            "10 messages allow no spurious reading"
+        );
         ten.receivers[0].spurious = 0;
         assert!(ten.meets_targets());
     }
