@@ -48,7 +48,7 @@ def curve_evidence(curve: list[dict], key: str) -> str:
 
 
 SWEEP_ACCURACY_TARGETS = ((5.0, 90.0), (float("inf"), 97.0))  # class accuracy %: T_exec up to 5 s, from 6 s
-DEMO_EXACT_PCT_MIN, DEMO_SPURIOUS_MAX = 99.0, 1  # per receiver, 50 messages
+DEMO_EXACT_PCT_MIN, DEMO_MESSAGES_PER_SPURIOUS = 99.0, 50  # per receiver: src/demo.rs meets_targets
 LATENCY_MS_MAX = 2.0  # one window, ONNX Runtime
 
 
@@ -86,7 +86,7 @@ def target_rows(report: dict, sweep: dict | None = None, demo: dict | None = Non
             exact = 100 * sum(o["correct"] for o in rx["outcomes"]) / max(len(rx["outcomes"]), 1)
             rows.append(target_row(f"demo, {n} messages", f"exact (%) ↑ at {p:g} m", exact, DEMO_EXACT_PCT_MIN, True, 1))
             rows.append(target_row(f"demo, {n} messages", f"spurious readings ↓ at {p:g} m", rx["spurious"],
-                                   DEMO_SPURIOUS_MAX, False, 0))
+                                   n // DEMO_MESSAGES_PER_SPURIOUS, False, 0))
     if report.get("latency_ms") is not None:
         rows.append(target_row("inference", "latency per window (ms) ↓, ONNX Runtime, batch 1, one thread",
                                report["latency_ms"], LATENCY_MS_MAX, False, 2))
@@ -228,7 +228,7 @@ def campaign_section(campaign: Path, shipped: dict, card_dir: Path, shipped_phas
     for r in sessions:
         phases.setdefault(r["phase"], []).append(r["session"])
     listed = ", ".join(f"`{name}` (sessions {ids[0]}–{ids[-1]})" for name, ids in phases.items())
-    top = max(sessions, key=lambda r: float(r["best_score"]))
+    top = max(sessions, key=lambda r: float(r["best_score"]))  # sessions.csv rounds scores to 4 digits
     not_shipped = (f" The campaign's best validation score, {float(top['best_score']):.4f} (`{top['phase']}` epoch "
                    f"{top['best_epoch']}), is not what ships: its record below says why."
                    if float(top["best_score"]) > shipped.get("best_score", float("inf")) + 5e-5 else "")
