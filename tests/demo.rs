@@ -34,7 +34,7 @@ fn perfect_observer() -> ObserverConfig {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
     common::limited_for(Duration::from_secs(90), async {
         let book = Codebook::embedded();
@@ -159,7 +159,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn demo_decodes_messages_end_to_end() {
     common::limited_for(Duration::from_secs(150), async {
         let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));

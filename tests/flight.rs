@@ -6,7 +6,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
 use tokio::sync::watch;
@@ -171,17 +171,21 @@ async fn limited_long<F: std::future::Future<Output = ()>>(f: F) {
         .expect("test exceeded its time limit");
 }
 
-fn now_us() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_micros() as u64
+#[tokio::test(start_paused = true)]
+async fn full_script_flies_to_the_end_on_px4_and_ardupilot() {
+    full_script_flies_to_the_end(&[Flavour::Px4, Flavour::ArduPilot]).await
 }
 
+/// The same flight on the wall clock and a multi-threaded runtime, as `fly` runs it: only there
+/// do the streamer's 20 Hz ticks meet a real scheduler (no bunched ticks).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn full_script_flies_to_the_end_on_px4_and_ardupilot() {
+async fn wall_clock_full_script_flies_to_the_end_on_px4() {
+    full_script_flies_to_the_end(&[Flavour::Px4]).await
+}
+
+async fn full_script_flies_to_the_end(flavours: &[Flavour]) {
     limited_long(async {
-        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        for &flavour in flavours {
             let run = start(flavour, Faults::default()).await;
             let summary = fly_script(&run, SHORT).await.unwrap();
             assert_eq!(
@@ -225,7 +229,81 @@ async fn full_script_flies_to_the_end_on_px4_and_ardupilot() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+/// ArduPilot: the first flight's landing leaves Copter in LAND, where it refuses to arm, so the
+/// second flight must put it in GUIDED first; and the heading the script asks is held through
+/// the kineme (ignoring the setpoints' yaw, Copter steers the nose along its path).
+#[tokio::test(start_paused = true)]
+async fn ardupilot_flies_twice_in_a_row_at_the_scripts_heading() {
+    limited_long(async {
+        let run = start(Flavour::ArduPilot, Faults::default()).await;
+        let text = SHORT.replace("[flight]\n", "[flight]\nyaw_deg = 90\n");
+        let (done, mut done_rx) = watch::channel(false);
+        let mut truth = run.sim.truth();
+        // The heading whenever the vehicle flies a moving setpoint (the kineme), in degrees.
+        let headings = async move {
+            let mut seen = Vec::new();
+            loop {
+                tokio::select! {
+                    _ = done_rx.changed() => return seen,
+                    r = truth.changed() => {
+                        if r.is_err() { return seen; }
+                        let t = truth.borrow();
+                        let moving = t.last_setpoint.is_some_and(|s| s.target.velocity.norm() > 0.05);
+                        if t.mode == FlightMode::Offboard && moving {
+                            seen.push(t.attitude.euler_angles().2.to_degrees());
+                        }
+                    }
+                }
+            }
+        };
+        let flights = async {
+            for flight in 1..=2 {
+                let summary = fly_script(&run, &text)
+                    .await
+                    .unwrap_or_else(|e| panic!("flight {flight}: {e}"));
+                assert_eq!(summary.outcome, Outcome::Completed, "flight {flight}\n{summary}");
+                // Landed and disarmed, as the companion sees it (the next heartbeat).
+                run.vehicle
+                    .wait_for(Duration::from_secs(30), |s| s.armed == Some(false))
+                    .await
+                    .expect("landed and disarmed");
+            }
+            done.send(true).unwrap();
+        };
+        let (seen, ()) = tokio::join!(headings, flights);
+        assert!(seen.len() > 100, "{} samples of the kineme", seen.len());
+        let off = |y: f64| ((y - 90.0).rem_euclid(360.0) - 180.0).abs() - 180.0;
+        let worst = seen.iter().map(|y| off(*y).abs()).fold(0.0, f64::max);
+        assert!(worst < 5.0, "heading off 90 deg by up to {worst:.1} deg during the kinemes");
+    })
+    .await;
+}
+
+/// A denied arm refuses the flight with the autopilot's own reason (its STATUSTEXT), on both
+/// firmwares: "arm failed: ... denied" alone does not say what to fix.
+#[tokio::test(start_paused = true)]
+async fn a_denied_arm_refuses_the_flight_with_the_autopilots_reason() {
+    limited_long(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let faults = Faults {
+                deny_arm: true,
+                ..Faults::default()
+            };
+            let run = start(flavour, faults).await;
+            let e = fly_script(&run, SHORT).await.unwrap_err();
+            assert!(e.is_refusal(), "{flavour:?}: {e}");
+            let text = e.to_string();
+            assert!(
+                text.starts_with("arm failed")
+                    && text.contains("the autopilot said \"PreArm: simulated check failure\""),
+                "{flavour:?}: {text}"
+            );
+        }
+    })
+    .await;
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_gnss_grade_estimate_refuses_a_kineme_flight_before_arming() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -246,7 +324,7 @@ async fn a_gnss_grade_estimate_refuses_a_kineme_flight_before_arming() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn offboard_without_a_setpoint_stream_is_refused_and_reported() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
@@ -262,7 +340,7 @@ async fn offboard_without_a_setpoint_stream_is_refused_and_reported() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_kineme_that_would_cross_the_fence_is_refused_before_arming() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
@@ -287,7 +365,7 @@ async fn a_kineme_that_would_cross_the_fence_is_refused_before_arming() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_gust_towards_the_fence_aborts_before_the_vehicle_leaves_it() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
@@ -318,7 +396,7 @@ async fn a_gust_towards_the_fence_aborts_before_the_vehicle_leaves_it() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_pilot_taking_over_gets_the_vehicle_at_once_and_is_never_fought() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
@@ -333,7 +411,7 @@ async fn a_pilot_taking_over_gets_the_vehicle_at_once_and_is_never_fought() {
                 })
                 .await
                 .expect("the heartbeat shows the pilot's mode");
-            now_us()
+            swarmsign::mav::tlog::now_us()
         };
         let (summary, seen_us) = tokio::join!(fly_script(&run, SHORT), pilot);
         let summary = summary.unwrap();
@@ -369,7 +447,7 @@ async fn a_pilot_taking_over_gets_the_vehicle_at_once_and_is_never_fought() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn autopilot_heartbeat_loss_stops_the_companion() {
     limited(async {
         let run = start(Flavour::Px4, Faults::default()).await;
@@ -389,7 +467,7 @@ async fn autopilot_heartbeat_loss_stops_the_companion() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn twenty_percent_loss_and_fifty_ms_latency_still_fly_the_script() {
     limited_long(async {
         for link in [
@@ -419,7 +497,7 @@ async fn twenty_percent_loss_and_fifty_ms_latency_still_fly_the_script() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
     limited_long(async {
         // Battery drop.

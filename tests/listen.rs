@@ -68,7 +68,7 @@ async fn run(
     s
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn udp_json_lines_bad_input_is_counted_and_skipped() {
     common::limited(async {
         let s = run(
@@ -131,7 +131,7 @@ fn odometry(t: f64, frame: MavFrame) -> MavMessage {
     })
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn mavlink_odometry_from_the_estimator_only() {
     common::limited(async {
         let source = Source::Mavlink {
@@ -253,7 +253,7 @@ fn replay_files_csv_jsonl_and_tlog() {
     assert_eq!(s.input.skipped(BadInput::WrongFrame), 1);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn messages_reach_udp_and_the_autopilot() {
     common::limited(async {
         let book = Codebook::embedded();

@@ -12,7 +12,7 @@ use swarmsign::mav::vehicle::VehicleError;
 use swarmsign::mav::{CommandSpec, Flavour, FlightMode};
 use swarmsign::sim::{self, Faults, SimConfig};
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn arm_denied_by_pre_arm_checks_then_accepted() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -47,7 +47,7 @@ async fn arm_denied_by_pre_arm_checks_then_accepted() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn disarm_in_air_refused_unless_forced() {
     limited(async {
         let (sim, v) = connected(Flavour::Px4).await;
@@ -68,7 +68,7 @@ async fn disarm_in_air_refused_unless_forced() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn takeoff_while_disarmed_px4_waits_ardupilot_refuses() {
     limited(async {
         let (_sim, v) = connected(Flavour::ArduPilot).await;
@@ -97,7 +97,7 @@ async fn takeoff_while_disarmed_px4_waits_ardupilot_refuses() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn unsupported_and_unknown_modes() {
     limited(async {
         let (_sim, v) = connected(Flavour::ArduPilot).await;
@@ -144,7 +144,7 @@ async fn unsupported_and_unknown_modes() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn guided_refused_until_the_ekf_origin_is_set() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::ArduPilot);
@@ -171,7 +171,7 @@ async fn guided_refused_until_the_ekf_origin_is_set() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn message_interval_changes_the_stream_rate() {
     limited(async {
         let (_sim, v) = connected(Flavour::Px4).await;
@@ -205,8 +205,9 @@ async fn message_interval_changes_the_stream_rate() {
     .await
 }
 
+/// On the wall clock: the retry timeouts against a real socket, measured in real time.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn command_to_nobody_times_out_after_every_attempt() {
+async fn wall_clock_command_to_nobody_times_out_after_every_attempt() {
     limited(async {
         let sim = sim::spawn(SimConfig::new(Flavour::Px4)).await.unwrap();
         let link = Link::open(LinkConfig::new(sim.companion_address()))
@@ -243,7 +244,7 @@ async fn command_to_nobody_times_out_after_every_attempt() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn retries_get_through_heavy_loss() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);

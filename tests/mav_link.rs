@@ -22,7 +22,7 @@ fn header(sys: u32, comp: u8) -> mavlink::MavHeader {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn udpin_answers_the_last_sender_and_accepts_mavlink_1() {
     limited(async {
         let a = Link::open(LinkConfig::new("udpin:127.0.0.1:0".parse().unwrap()))
@@ -60,14 +60,18 @@ async fn udpin_answers_the_last_sender_and_accepts_mavlink_1() {
         assert_eq!(r.frame.version, mavlink::MavlinkVersion::V2);
         assert_eq!(r.frame.header.component_id, 191);
         // Every receive has a timeout.
-        let t0 = std::time::Instant::now();
+        let t0 = tokio::time::Instant::now();
         assert!(sb.recv(Duration::from_millis(100)).await.is_err());
-        assert!(t0.elapsed() < Duration::from_millis(500));
+        let waited = t0.elapsed();
+        assert!(
+            waited >= Duration::from_millis(100) && waited < Duration::from_millis(150),
+            "{waited:?}"
+        );
     })
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn random_bytes_on_the_link_are_counted_and_skipped() {
     limited(async {
         let (sim, v) = connected(Flavour::Px4).await;
@@ -107,7 +111,7 @@ async fn random_bytes_on_the_link_are_counted_and_skipped() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn tlog_records_every_frame_in_and_out() {
     limited(async {
         let dir = tempfile::tempdir().unwrap();
@@ -160,7 +164,7 @@ async fn tlog_records_every_frame_in_and_out() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn signing_required_drops_unsigned_and_wrongly_signed_frames() {
     limited(async {
         let key = SigningKey::from_text("swarmsign test key").unwrap();
@@ -221,7 +225,7 @@ async fn signing_required_drops_unsigned_and_wrongly_signed_frames() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn tcp_link_to_a_tcpin_sim() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::ArduPilot);
@@ -242,7 +246,7 @@ async fn tcp_link_to_a_tcpin_sim() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn bad_addresses_and_closed_ports_fail_cleanly() {
     limited(async {
         assert!(sim::spawn({
@@ -273,7 +277,7 @@ async fn bad_addresses_and_closed_ports_fail_cleanly() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_keeps_its_first_udp_peer_ardupilot_follows_the_last() {
     limited(async {
         for (flavour, second_heard) in [(Flavour::Px4, false), (Flavour::ArduPilot, true)] {
@@ -290,7 +294,7 @@ async fn px4_keeps_its_first_udp_peer_ardupilot_follows_the_last() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_udpout_sim_speaks_first_to_a_udpin_companion() {
     limited(async {
         // The PX4 SITL arrangement: the autopilot sends to the companion's fixed port.
@@ -314,8 +318,10 @@ async fn a_udpout_sim_speaks_first_to_a_udpin_companion() {
     .await
 }
 
+/// On the wall clock: a pty delivers its bytes through the kernel's own work queue, later than a
+/// paused clock would wait.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn serial_link_over_a_pseudo_terminal() {
+async fn wall_clock_serial_link_over_a_pseudo_terminal() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     use tokio_serial::SerialPort;
     limited(async {

@@ -15,7 +15,7 @@ fn repo(p: &str) -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn read_set_verify_and_missing() {
     limited(async {
         let (sim, v) = connected(Flavour::Px4).await;
@@ -48,7 +48,7 @@ async fn read_set_verify_and_missing() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_int_params_use_c_cast() {
     limited(async {
         let (sim, v) = connected(Flavour::ArduPilot).await;
@@ -86,7 +86,7 @@ async fn check_then_apply(flavour: Flavour, file: &str) {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_offboard_file_checks_and_applies() {
     limited(check_then_apply(
         Flavour::Px4,
@@ -95,7 +95,7 @@ async fn px4_offboard_file_checks_and_applies() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_guided_file_checks_and_applies() {
     limited(check_then_apply(
         Flavour::ArduPilot,
@@ -104,7 +104,7 @@ async fn ardupilot_guided_file_checks_and_applies() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_mocap_file_checks_and_applies() {
     limited(check_then_apply(
         Flavour::Px4,
@@ -113,7 +113,7 @@ async fn px4_mocap_file_checks_and_applies() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_mocap_file_checks_and_applies() {
     limited(check_then_apply(
         Flavour::ArduPilot,
@@ -122,7 +122,7 @@ async fn ardupilot_mocap_file_checks_and_applies() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn apply_refuses_a_file_with_missing_parameters_and_sets_nothing() {
     limited(async {
         let (sim, v) = sim_and_vehicle(SimConfig::new(Flavour::Px4)).await;
@@ -147,7 +147,7 @@ async fn apply_refuses_a_file_with_missing_parameters_and_sets_nothing() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn apply_reports_a_partial_application() {
     limited(async {
         let (sim, v) = connected(Flavour::Px4).await;

@@ -191,3 +191,37 @@ fn a_world_frame_message_is_a_broadcast_and_needs_no_receiver() {
     assert_eq!(code, 1);
     assert!(err.contains("north, south, east, west, up, down"), "{err}");
 }
+
+/// One exit-code contract for `check`, `fly` and `send`: 0 done, 2 refused or aborted, 1 bad
+/// input. A flight its plan refuses exits 2 from `fly --dry-run` as from `check` (it was 1).
+#[test]
+fn a_flight_refused_before_arming_exits_2_from_fly_as_from_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = dir.path().join("too_large.toml");
+    std::fs::write(
+        &script,
+        "[flight]\nname = \"too large\"\nparams = \"skip\"\n\
+         [[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n\
+         [[step]]\ntype = \"kineme\"\nshape = \"circle\"\nsize_m = 9.0\nnormal = [0, 1, 0]\nduration_s = 20\n",
+    )
+    .unwrap();
+    let script = script.to_str().unwrap();
+    let (code, out, err) = swarmsign(&["check", script]);
+    assert_eq!(code, 2, "{out}{err}");
+    let log_dir = dir.path().join("log");
+    let (code, out, err) = swarmsign(&[
+        "fly",
+        "--dry-run",
+        "--log-dir",
+        log_dir.to_str().unwrap(),
+        script,
+    ]);
+    assert_eq!(code, 2, "{out}{err}");
+    assert!(
+        err.contains("refused: flight refused before arming"),
+        "{err}"
+    );
+    // bad input stays 1
+    let (code, _, err) = swarmsign(&["fly", "--dry-run", "no/such/script.toml"]);
+    assert_eq!(code, 1, "{err}");
+}

@@ -165,7 +165,7 @@ async fn limited<F: std::future::Future<Output = ()>>(f: F) {
         .expect("test exceeded its time limit");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
     limited(async {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
@@ -196,7 +196,7 @@ async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
     limited(async {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
@@ -233,7 +233,7 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
     .await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn without_poses_a_mocap_flight_is_refused_before_arming() {
     common::limited(async {
         let (sim, vehicle) = start(Flavour::Px4, true).await;
@@ -260,7 +260,8 @@ fn fly_with_a_silent_mocap_bridge_refuses_before_arming() {
         dir.path().to_str().unwrap(),
         "configs/scripts/one_square.toml",
     ]);
-    assert_eq!(code, 1, "{stdout}{stderr}");
+    // refused, not an error: exit 2 (the contract of `fly`, `send` and `check`)
+    assert_eq!(code, 2, "{stdout}{stderr}");
     assert!(
         stdout.contains("mocap bridge: poses on udp 127.0.0.1:"),
         "{stdout}"

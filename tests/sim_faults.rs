@@ -29,7 +29,7 @@ async fn airborne_in_offboard(
     streamer
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_offboard_loss_lands_after_com_of_loss_t() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -66,7 +66,7 @@ async fn px4_offboard_loss_lands_after_com_of_loss_t() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_guided_timeout_stops_and_holds() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::ArduPilot);
@@ -120,7 +120,7 @@ async fn ardupilot_guided_timeout_stops_and_holds() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn pilot_mode_switch_is_seen_by_the_companion() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -146,7 +146,7 @@ async fn pilot_mode_switch_is_seen_by_the_companion() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn heartbeat_stop_marks_the_link_lost_after_3_s() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::ArduPilot);
@@ -166,7 +166,7 @@ async fn heartbeat_stop_marks_the_link_lost_after_3_s() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn battery_drop_shows_in_telemetry() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -187,7 +187,7 @@ async fn battery_drop_shows_in_telemetry() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn added_latency_delays_every_ack() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -199,18 +199,19 @@ async fn added_latency_delays_every_ack() {
             ..Faults::default()
         };
         let (_sim, v) = sim_and_vehicle(cfg).await;
-        let t0 = std::time::Instant::now();
+        // On the simulated clock the round trip is the two delays and nothing else.
+        let t0 = tokio::time::Instant::now();
         v.set_message_interval(245, 2.0).await.expect("ack");
         let rtt = t0.elapsed();
         assert!(
-            rtt >= Duration::from_millis(240) && rtt < Duration::from_millis(600),
+            rtt >= Duration::from_millis(240) && rtt < Duration::from_millis(300),
             "{rtt:?}"
         );
     })
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_geofence_holds_on_breach() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::Px4);
@@ -240,7 +241,7 @@ async fn px4_geofence_holds_on_breach() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_fence_lands_and_a_gust_is_rejected() {
     limited(async {
         let mut cfg = SimConfig::new(Flavour::ArduPilot);

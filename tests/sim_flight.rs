@@ -10,7 +10,7 @@ use swarmsign::mav::telemetry::Landed;
 use swarmsign::mav::vehicle::VehicleError;
 use swarmsign::mav::{Flavour, FlightMode};
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn px4_detect_arm_takeoff_offboard_land() {
     limited(async {
         let mut cfg = swarmsign::sim::SimConfig::new(Flavour::Px4);
@@ -88,7 +88,7 @@ async fn px4_detect_arm_takeoff_offboard_land() {
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn ardupilot_guided_takeoff_setpoints_hold() {
     limited(async {
         let (sim, v) = connected(Flavour::ArduPilot).await;

@@ -220,7 +220,14 @@ pub(super) async fn fly_script(
                 stale_after: *stale_after,
             }),
     };
-    let summary = flight_lib::fly(vehicle, script, limits, fence, opts).await?;
+    let summary = match flight_lib::fly(vehicle, script, limits, fence, opts).await {
+        Ok(s) => s,
+        Err(e) if e.is_refusal() => {
+            eprintln!("refused: {e}");
+            return Ok(ExitCode::from(EXIT_REFUSED));
+        }
+        Err(e) => return Err(e.into()),
+    };
     if let Some((bridge, _)) = &mocap {
         println!("{}", super::mocap::describe(&bridge.status.borrow()));
         bridge.task.abort();

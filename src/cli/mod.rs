@@ -40,13 +40,17 @@ pub enum Command {
     Check(flight::CheckArgs),
     /// Fly a flight script in PX4 OFFBOARD / ArduPilot GUIDED (or against the simulated
     /// autopilot with --dry-run).
+    ///
+    /// Exit status: 0 flown to the end, 2 refused before arming (the plan, the estimate, the
+    /// parameters, or the autopilot denying a command, with its reason) or aborted in flight,
+    /// 1 bad input or an error (no link, no answer).
     Fly(Box<flight::FlyArgs>),
     /// Fly one codebook message for a receiver at a known place, as a one-shot flight: transit,
     /// hover, kineme, hover (`--check` prints the plan and flies nothing).
     ///
     /// Example: `swarmsign send orbit 2 right --receiver -4,0,0 --connect udpin:0.0.0.0:14540`
-    /// (a receiver 4 m south of the hovering vehicle, at its height). Exit status: 0 flown,
-    /// 2 refused or aborted, 1 bad input.
+    /// (a receiver 4 m south of the hovering vehicle, at its height). Exit status, as `fly`'s:
+    /// 0 flown, 2 refused or aborted, 1 bad input or an error.
     Send(Box<send::SendArgs>),
     /// Generate a training or test dataset (seeded, config-driven), or inspect one.
     Dataset(Box<dataset::DatasetArgs>),

@@ -102,13 +102,66 @@ pub enum FlightError {
     #[error("cannot start: {0}")]
     BadStart(String),
     /// A vehicle action failed (arm, takeoff, mode change).
-    #[error("{action} failed: {source}")]
+    #[error("{action} failed: {source}{}", said(autopilot_said))]
     Vehicle {
         /// What was attempted.
         action: &'static str,
         /// The cause.
         source: VehicleError,
+        /// What the autopilot said (STATUSTEXT) while the action ran: its own reason.
+        autopilot_said: Vec<String>,
     },
+}
+
+/// `; the autopilot said "A", "B"`, or nothing.
+fn said(texts: &[String]) -> String {
+    if texts.is_empty() {
+        return String::new();
+    }
+    let quoted: Vec<String> = texts.iter().map(|t| format!("{t:?}")).collect();
+    format!("; the autopilot said {}", quoted.join(", "))
+}
+
+/// Runs one vehicle action; a failure carries what the autopilot said while it ran (a refusal's
+/// STATUSTEXT comes beside its COMMAND_ACK, so a little after it is waited for too).
+async fn vehicle_action<T, E: Into<VehicleError>>(
+    vehicle: &Vehicle,
+    action: &'static str,
+    run: impl std::future::Future<Output = Result<T, E>>,
+) -> Result<T, FlightError> {
+    let since = Instant::now();
+    match run.await {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            Err(FlightError::Vehicle {
+                action,
+                source: e.into(),
+                autopilot_said: vehicle.state().borrow().status_texts_since(since),
+            })
+        }
+    }
+}
+
+impl FlightError {
+    /// True when the flight was refused (its plan, estimate, parameters or start state, or the
+    /// autopilot denying an action): the exit status 2 of `fly` and `send`. False for errors
+    /// of the link or the autopilot's silence (exit status 1).
+    pub fn is_refusal(&self) -> bool {
+        match self {
+            Self::Refused { .. }
+            | Self::EstimateTooCoarse(_)
+            | Self::Params(..)
+            | Self::NoExternalPose(_)
+            | Self::BadStart(_) => true,
+            Self::NoPosition(_) => false,
+            Self::Vehicle { source, .. } => match source {
+                VehicleError::Command(c) => c.is_refusal(),
+                VehicleError::NoSuchMode(..) | VehicleError::ModeNotConfirmed { .. } => true,
+                _ => false,
+            },
+        }
+    }
 }
 
 /// How the flight ended.
@@ -335,6 +388,7 @@ async fn check_params(
         .map_err(|e| FlightError::Vehicle {
             action: "parameter check",
             source: VehicleError::Param(e),
+            autopilot_said: Vec::new(),
         })?;
     if mismatches.is_empty() {
         return Ok(());
@@ -402,12 +456,13 @@ async fn start_flight(
             }
             let top = route.segments[0].trajectory.eval(f64::INFINITY, 0);
             let alt = (route.start_ned_m.z - top.z) as f32;
-            vehicle.arm().await.map_err(|e| FlightError::Vehicle {
-                action: "arm",
-                source: VehicleError::Command(e),
-            })?;
+            if let Some(mode) = vehicle.autopilot().pre_arm_mode(state.mode) {
+                vehicle_action(vehicle, "the mode to arm in", vehicle.set_mode(mode)).await?;
+            }
+            vehicle_action(vehicle, "arm", vehicle.arm()).await?;
             // Judge the takeoff by the telemetry, not the ack: on a lossy link a retried takeoff
             // can be refused ("already taking off") while the first one is climbing.
+            let started = Instant::now();
             let takeoff = vehicle.takeoff(alt).await;
             let arrived = vehicle
                 .wait_for(wait, |s| {
@@ -432,6 +487,7 @@ async fn start_flight(
                     return Err(FlightError::Vehicle {
                         action: "takeoff",
                         source,
+                        autopilot_said: vehicle.state().borrow().status_texts_since(started),
                     })
                 }
                 (None, Ok(_)) => {
@@ -597,6 +653,7 @@ async fn enter_offboard(
         Ok(Err(source)) => FlightError::Vehicle {
             action: "switch to offboard",
             source,
+            autopilot_said: Vec::new(),
         },
         Err(abort) => FlightError::BadStart(format!("before offboard: {abort}")),
     };

@@ -72,18 +72,21 @@ impl Autopilot for ArduPilot {
         ]
     }
 
-    /// 0x0C00: position, velocity and acceleration used; yaw and yaw rate ignored.
+    /// 0x0800: position, velocity, acceleration and yaw used; yaw rate ignored. With yaw ignored
+    /// too (0x0C00) Copter steers the nose itself (WP_YAW_BEHAVIOR): in 4.5.7 SITL the heading
+    /// swung from -6 to 89 deg during a message script, and a kineme is flown at a held heading.
     fn setpoint_type_mask(&self) -> u16 {
-        0x0C00
+        0x0800
     }
 
     fn param_encoding(&self) -> ParamEncoding {
         ParamEncoding::CCast
     }
 
-    /// Copter arms in GUIDED for a companion flight (and needs it for NAV_TAKEOFF).
-    fn arming_mode(&self) -> FlightMode {
-        FlightMode::Offboard
+    /// Copter arms in GUIDED for a companion flight (and needs it for NAV_TAKEOFF); its own
+    /// landing leaves it in LAND, which is not armable.
+    fn pre_arm_mode(&self, current: Option<FlightMode>) -> Option<FlightMode> {
+        (current != Some(FlightMode::Offboard)).then_some(FlightMode::Offboard)
     }
 }
 
@@ -100,5 +103,15 @@ mod tests {
         let c = ArduPilot.set_mode_command(FlightMode::Offboard).unwrap();
         assert_eq!((c.params[0], c.params[1]), (1.0, 4.0));
         assert!(ArduPilot.encode_mode(FlightMode::Takeoff).is_none());
+    }
+
+    #[test]
+    fn arms_in_guided_after_a_landing_and_sends_the_yaw() {
+        assert_eq!(
+            ArduPilot.pre_arm_mode(Some(FlightMode::Land)),
+            Some(FlightMode::Offboard)
+        );
+        assert_eq!(ArduPilot.pre_arm_mode(Some(FlightMode::Offboard)), None);
+        assert_eq!(ArduPilot.setpoint_type_mask() & 0x0400, 0, "yaw used");
     }
 }

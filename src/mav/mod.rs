@@ -256,8 +256,10 @@ pub trait Autopilot: Send + Sync + std::fmt::Debug {
     fn setpoint_type_mask(&self) -> u16;
     /// How integer parameters travel.
     fn param_encoding(&self) -> ParamEncoding;
-    /// The mode the vehicle should be in before arming for a companion flight.
-    fn arming_mode(&self) -> FlightMode;
+    /// The mode to enter before arming for a companion flight, when the vehicle is in `current`;
+    /// `None` when it can arm where it is. A landing leaves both firmwares in a mode that
+    /// refuses arming (ArduPilot: "Arm: LAND mode not armable").
+    fn pre_arm_mode(&self, current: Option<FlightMode>) -> Option<FlightMode>;
 }
 
 /// The adapter for a flavour.

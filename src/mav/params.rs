@@ -358,7 +358,11 @@ pub struct Mismatch {
 impl std::fmt::Display for Mismatch {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self.actual {
-            Some(a) => write!(f, "{}: autopilot {} , file {}", self.name, a, self.wanted),
+            Some(a) => write!(
+                f,
+                "{}: the autopilot has {}, the file wants {}",
+                self.name, a, self.wanted
+            ),
             None => write!(
                 f,
                 "{}: missing on the autopilot (file {})",
@@ -442,6 +446,23 @@ pub async fn apply(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_mismatch_reads_as_a_sentence() {
+        let m = |actual| Mismatch {
+            name: "MPC_XY_P".into(),
+            wanted: 1.8,
+            actual,
+        };
+        assert_eq!(
+            m(Some(0.95)).to_string(),
+            "MPC_XY_P: the autopilot has 0.95, the file wants 1.8"
+        );
+        assert_eq!(
+            m(None).to_string(),
+            "MPC_XY_P: missing on the autopilot (file 1.8)"
+        );
+    }
 
     #[test]
     fn bytewise_and_ccast_round_trip() {

@@ -95,9 +95,15 @@ impl Autopilot for Px4 {
         ParamEncoding::Bytewise
     }
 
-    /// PX4 arms in Position or Hold; OFFBOARD follows once setpoints stream.
-    fn arming_mode(&self) -> FlightMode {
-        FlightMode::Position
+    /// PX4 arms in Hold (or Position, which wants a manual control input); OFFBOARD follows once
+    /// setpoints stream. Land, Return and Mission refuse arming, so a landed vehicle left in one
+    /// of them is put in Hold first.
+    fn pre_arm_mode(&self, current: Option<FlightMode>) -> Option<FlightMode> {
+        matches!(
+            current,
+            Some(FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission)
+        )
+        .then_some(FlightMode::Hold)
     }
 }
 

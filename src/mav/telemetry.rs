@@ -123,7 +123,13 @@ pub struct VehicleState {
     pub link_lost: bool,
     /// Last STATUSTEXT from the autopilot (e.g. "PreArm: ...").
     pub last_status_text: Option<String>,
+    /// The last [`RECENT_STATUS_TEXTS`] STATUSTEXTs with when they came: the reasons around a
+    /// refused command ([`VehicleState::status_texts_since`]).
+    pub recent_status_texts: std::collections::VecDeque<(Instant, String)>,
 }
+
+/// How many STATUSTEXTs [`VehicleState::recent_status_texts`] keeps.
+pub const RECENT_STATUS_TEXTS: usize = 16;
 
 impl VehicleState {
     /// A state knowing only the autopilot.
@@ -142,7 +148,17 @@ impl VehicleState {
             last_heartbeat: None,
             link_lost: false,
             last_status_text: None,
+            recent_status_texts: Default::default(),
         }
+    }
+
+    /// What the autopilot said (its STATUSTEXTs) from `since` on, oldest first.
+    pub fn status_texts_since(&self, since: Instant) -> Vec<String> {
+        self.recent_status_texts
+            .iter()
+            .filter(|(at, _)| *at >= since)
+            .map(|(_, t)| t.clone())
+            .collect()
     }
 
     /// True in OFFBOARD (PX4) or GUIDED (ArduPilot).
@@ -249,7 +265,12 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
             });
         }
         MavMessage::STATUSTEXT(t) => {
-            s.last_status_text = Some(super::params::id_to_string(&t.text[..]));
+            let text = super::params::id_to_string(&t.text[..]);
+            if s.recent_status_texts.len() == RECENT_STATUS_TEXTS {
+                s.recent_status_texts.pop_front();
+            }
+            s.recent_status_texts.push_back((at, text.clone()));
+            s.last_status_text = Some(text);
         }
         _ => return false,
     }

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 
 /// Errors of the tlog writer and reader.
 #[derive(Debug, thiserror::Error)]
@@ -22,8 +23,22 @@ pub enum TlogError {
     },
 }
 
-/// Microseconds since the Unix epoch, now.
+/// Microseconds since the Unix epoch on the runtime's clock. On the wall clock that is the time
+/// now; in lockstep (a paused clock that jumps to the next timer) it is simulated time, which
+/// starts at the wall time of this thread's first call and runs as the simulated clock does, so a
+/// lockstep flight's log reads in flight time, as one flown in real time does. A paused clock
+/// belongs to one current-thread runtime, so one anchor per thread is one per runtime; on a
+/// multi-threaded runtime every thread's anchor maps the same real clock.
 pub fn now_us() -> u64 {
+    thread_local! {
+        static ANCHOR: (u64, Instant) = (wall_now_us(), Instant::now());
+    }
+    ANCHOR.with(|(wall_us, at)| {
+        wall_us + Instant::now().saturating_duration_since(*at).as_micros() as u64
+    })
+}
+
+fn wall_now_us() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .unwrap_or_default()

@@ -146,6 +146,14 @@ pub struct SimAutopilot {
     boot_ms_offset: f64,
 }
 
+/// ArduCopter GUIDED, told to ignore the setpoint's yaw, steers the nose itself (WP_YAW_BEHAVIOR's
+/// default: look at the next waypoint), here along the target's horizontal velocity once it moves
+/// faster than 0.1 m/s. In 4.5.7 SITL the heading swung from -6 to 89 deg during a message script.
+fn arducopter_auto_yaw(t: &Target) -> Option<f64> {
+    let v = t.velocity;
+    (v.x.hypot(v.y) > 0.1).then(|| v.y.atan2(v.x))
+}
+
 fn ack(cmd: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
     MavMessage::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
         command: cmd,
@@ -912,6 +920,14 @@ impl SimAutopilot {
                     return t;
                 }
                 match (&self.setpoint, self.guided_timed_out) {
+                    (Some(sp), false)
+                        if sp.target.yaw.is_none() && self.flavour() == Flavour::ArduPilot =>
+                    {
+                        Target {
+                            yaw: arducopter_auto_yaw(&sp.target),
+                            ..sp.target
+                        }
+                    }
                     (Some(sp), false) => sp.target,
                     _ => hold,
                 }
