@@ -81,16 +81,7 @@ impl PlanReport {
     /// Why the trajectory is refused, one line per reason (empty when accepted).
     pub fn reasons(&self) -> Vec<String> {
         let mut out = self.feasibility.describe_violations();
-        match &self.fence {
-            FenceVerdict::Inside { .. } => {}
-            FenceVerdict::Breach { at_s, point, by_m, worst_by_m } => out.push(format!(
-                "leaves the fence minus its {:.2} m margin at t = {at_s:.2} s (at [{:.2}, {:.2}, {:.2}] m NED) by {by_m:.3} m, worst {worst_by_m:.3} m",
-                self.fence_margin_m, point.x, point.y, point.z
-            )),
-            FenceVerdict::Unproven { at_s, lower_bound_m } => out.push(format!(
-                "cannot be proved inside the fence margin near t = {at_s:.2} s (clearance bound {lower_bound_m:.3} m)"
-            )),
-        }
+        out.extend(self.fence.refusal(self.fence_margin_m));
         if let Some(t) = self.feasible_duration_s {
             out.push(format!(
                 "the same kineme is dynamically feasible with a duration of {t:.2} s or more"

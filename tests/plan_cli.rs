@@ -92,6 +92,14 @@ fn kineme_crossing_the_fence_is_refused() {
     ]);
     assert_eq!(code, 2, "{out}");
     assert!(out.contains("leaves the fence"), "{out}");
+    // told by how far the kineme lies outside, not by the first crossing's 0.000 m
+    let by: f64 = out
+        .split("by up to ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no 'by up to X m' in {out}"));
+    assert!(by > 0.05, "{out}");
 }
 
 #[test]

@@ -95,6 +95,32 @@ impl FenceVerdict {
     pub fn is_inside(&self) -> bool {
         matches!(self, FenceVerdict::Inside { .. })
     }
+
+    /// Why a trajectory is refused, for a fence of margin `margin_m`; `None` when inside. A
+    /// breach is told by its worst overshoot: at the first crossing the path has only just
+    /// touched the margin, so that point's distance says nothing.
+    pub fn refusal(&self, margin_m: f64) -> Option<String> {
+        match self {
+            FenceVerdict::Inside { .. } => None,
+            FenceVerdict::Breach {
+                at_s,
+                point,
+                worst_by_m,
+                ..
+            } => Some(format!(
+                "leaves the fence minus its {margin_m:.2} m margin by up to {worst_by_m:.3} m \
+                 (first at t = {at_s:.2} s, at [{:.2}, {:.2}, {:.2}] m NED)",
+                point.x, point.y, point.z
+            )),
+            FenceVerdict::Unproven {
+                at_s,
+                lower_bound_m,
+            } => Some(format!(
+                "cannot be proved inside the fence minus its {margin_m:.2} m margin near \
+                 t = {at_s:.2} s (clearance bound {lower_bound_m:.3} m)"
+            )),
+        }
+    }
 }
 
 impl Geofence {

@@ -53,6 +53,8 @@ pub struct Segment {
     pub feasibility: FeasibilityReport,
     /// Fence containment (with the fence's margin).
     pub fence: FenceVerdict,
+    /// That margin (m).
+    pub fence_margin_m: f64,
     /// When the segment is refused, the smallest feasible duration (kinemes only).
     pub feasible_duration_s: Option<f64>,
     /// Other reasons to refuse it (a message's receiver out of range, for one).
@@ -69,16 +71,7 @@ impl Segment {
     pub fn reasons(&self) -> Vec<String> {
         let mut out = self.refusals.clone();
         out.extend(self.feasibility.describe_violations());
-        match &self.fence {
-            FenceVerdict::Inside { .. } => {}
-            FenceVerdict::Breach { at_s, point, by_m, .. } => out.push(format!(
-                "leaves the fence minus its margin at t = {at_s:.2} s, at [{:.2}, {:.2}, {:.2}] m NED, by {by_m:.3} m",
-                point.x, point.y, point.z
-            )),
-            FenceVerdict::Unproven { at_s, .. } => {
-                out.push(format!("cannot be proved inside the fence margin near t = {at_s:.2} s"))
-            }
-        }
+        out.extend(self.fence.refusal(self.fence_margin_m));
         if let Some(t) = self.feasible_duration_s {
             out.push(format!("feasible with a duration of {t:.2} s or more"));
         }
@@ -234,6 +227,7 @@ fn checked(
         trajectory,
         feasibility,
         fence: verdict,
+        fence_margin_m: fence.margin_m(),
         feasible_duration_s: None,
         refusals: Vec::new(),
     }
@@ -259,6 +253,7 @@ fn kineme_segment(
         trajectory: report.trajectory,
         feasibility: report.feasibility,
         fence: report.fence,
+        fence_margin_m: fence.margin_m(),
         feasible_duration_s: report.feasible_duration_s,
         refusals: Vec::new(),
     }
