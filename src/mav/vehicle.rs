@@ -248,13 +248,9 @@ impl Vehicle {
                 return Err(e.into());
             }
         };
-        let flavour = match kind {
-            MavAutopilot::MAV_AUTOPILOT_PX4 => Flavour::Px4,
-            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Flavour::ArduPilot,
-            other => {
-                heartbeat.abort();
-                return Err(VehicleError::UnsupportedAutopilot(other));
-            }
+        let Some(flavour) = Flavour::from_autopilot(kind) else {
+            heartbeat.abort();
+            return Err(VehicleError::UnsupportedAutopilot(kind));
         };
         let own_sys = cfg.system_id.unwrap_or(sys);
         let own_comp = cfg.link.component_id;

@@ -3,10 +3,14 @@
 //! centimetres; a GNSS-grade estimate wanders half a metre).
 //!
 //! - **In**: UDP JSON lines `{"t", "p", "q"}` ([`pose`]) in a named frame (NED, or ROS ENU/FLU).
-//! - **Out**: one ODOMETRY per pose, at the source's rate: `frame_id` MAV_FRAME_LOCAL_FRD (an
-//!   earth-fixed frame, accepted by PX4 v1.14+ and by ArduPilot, which takes no other),
-//!   `child_frame_id` MAV_FRAME_BODY_FRD, position and attitude, velocities NaN (unknown),
-//!   the pose covariance from [`MocapConfig`], `estimator_type` MOCAP, and `reset_counter`
+//! - **Out**: one ODOMETRY per pose, at the source's rate, in the frames the autopilot fuses
+//!   ([`odometry_frame`], learnt from its HEARTBEAT; poses wait until one came): PX4
+//!   MAV_FRAME_LOCAL_NED (with LOCAL_FRD, v1.16's EKF2 fuses the vision yaw without aligning it
+//!   to north, so there is no global position and Hold refuses arming), ArduPilot
+//!   MAV_FRAME_LOCAL_FRD (its receiver takes no other); `child_frame_id` MAV_FRAME_BODY_FRD,
+//!   position and attitude, velocities NaN (unknown), the pose covariance from [`MocapConfig`],
+//!   `estimator_type` VISION (PX4 routes MOCAP to `vehicle_mocap_odometry`, which EKF2 never
+//!   reads; ArduPilot ignores the field), and `reset_counter`
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
 //!   instead of rejecting the new pose as an outlier.
 //! - **Time**: `time_usec` is when the pose was taken, on the autopilot's boot clock
@@ -29,7 +33,7 @@ use tokio::time::Instant;
 use crate::mav::dialect::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
 use crate::mav::link::Link;
 use crate::mav::vehicle::companion_heartbeat;
-use crate::mav::MavMessage;
+use crate::mav::{Flavour, MavMessage};
 use pose::{NedPose, PoseFrame};
 use timesync::TimeSync;
 
@@ -80,8 +84,11 @@ pub struct BridgeStatus {
     pub forwarded: u64,
     /// Lines that were not poses, or came out of order.
     pub rejected: u64,
-    /// Poses dropped while waiting for the first TIMESYNC answer.
+    /// Poses dropped while waiting for the autopilot's first HEARTBEAT (which says what it
+    /// fuses) and its first TIMESYNC answer.
     pub waited: u64,
+    /// The firmware the ODOMETRY is written for, once its HEARTBEAT came.
+    pub firmware: Option<Flavour>,
     /// The reset counter sent (jumps seen, wrapping at 256).
     pub reset_counter: u8,
     /// The autopilot's clock minus ours (ns), once synced.
@@ -98,12 +105,21 @@ pub struct Bridge {
     pub task: JoinHandle<()>,
 }
 
-/// The ODOMETRY of a pose taken at `time_usec` on the autopilot's clock.
+/// The earth-fixed frame each firmware fuses an external pose in (see the module docs).
+pub fn odometry_frame(firmware: Flavour) -> MavFrame {
+    match firmware {
+        Flavour::Px4 => MavFrame::MAV_FRAME_LOCAL_NED,
+        Flavour::ArduPilot => MavFrame::MAV_FRAME_LOCAL_FRD,
+    }
+}
+
+/// The ODOMETRY of a pose taken at `time_usec` on the autopilot's clock, for `firmware`.
 pub fn odometry(
     p: &NedPose,
     time_usec: u64,
     reset_counter: u8,
     cfg: &MocapConfig,
+    firmware: Flavour,
 ) -> ODOMETRY_DATA {
     let mut pose_covariance = [0.0f32; 21];
     let (pv, av) = (
@@ -131,10 +147,10 @@ pub fn odometry(
         yawspeed: f32::NAN,
         pose_covariance,
         velocity_covariance,
-        frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+        frame_id: odometry_frame(firmware),
         child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
         reset_counter,
-        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION,
         quality: 100,
     }
 }
@@ -168,6 +184,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
     let mut buf = vec![0u8; 4096];
     let mut prev: Option<NedPose> = None;
     let mut warned_unsynced = false;
+    let mut firmware: Option<Flavour> = None;
     loop {
         tokio::select! {
             biased;
@@ -177,14 +194,19 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                 let _ = link.send(MavMessage::TIMESYNC(req)).await;
             }
             r = frames.recv(Duration::from_secs(3600)) => match r {
-                Ok(rx) => {
-                    if let MavMessage::TIMESYNC(m) = &rx.frame.msg {
+                Ok(rx) => match &rx.frame.msg {
+                    MavMessage::TIMESYNC(m) => {
                         if let Some(answer) = sync.handle(m, clock_ns()) {
                             let _ = link.send(MavMessage::TIMESYNC(answer)).await;
                         }
                         status.send_modify(|s| s.offset_ns = sync.offset_ns());
                     }
-                }
+                    MavMessage::HEARTBEAT(h) if firmware.is_none() => {
+                        firmware = Flavour::from_autopilot(h.autopilot);
+                        status.send_modify(|s| s.firmware = firmware);
+                    }
+                    _ => {}
+                },
                 Err(crate::mav::link::LinkError::Closed) => break,
                 Err(_) => {}
             },
@@ -205,6 +227,10 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                         status.send_modify(|s| s.rejected += 1);
                         continue;
                     }
+                    let Some(firmware) = firmware else {
+                        status.send_modify(|s| s.waited += 1);
+                        continue;
+                    };
                     let taken_ns = arrived_ns - cfg.latency.as_nanos() as i64;
                     let time_ns = match sync.offset_ns() {
                         Some(off) => taken_ns + off,
@@ -224,7 +250,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                     if prev.is_some_and(|p| jumped(&p, &pose, &cfg)) {
                         resets = resets.wrapping_add(1);
                     }
-                    let msg = odometry(&pose, (time_ns.max(0) / 1000) as u64, resets, &cfg);
+                    let msg = odometry(&pose, (time_ns.max(0) / 1000) as u64, resets, &cfg, firmware);
                     if link.send(MavMessage::ODOMETRY(msg)).await.is_err() {
                         return;
                     }
@@ -256,11 +282,18 @@ mod tests {
     #[test]
     fn odometry_carries_the_pose_the_frames_and_the_covariance() {
         let cfg = MocapConfig::default();
-        let m = odometry(&pose(1.0, 0.5, 90.0), 123_456, 3, &cfg);
+        let m = odometry(&pose(1.0, 0.5, 90.0), 123_456, 3, &cfg, Flavour::ArduPilot);
         assert_eq!((m.x, m.y, m.z), (0.5, 0.0, -1.0));
         assert!((m.q[0] - 0.5f32.sqrt()).abs() < 1e-6 && (m.q[3] - 0.5f32.sqrt()).abs() < 1e-6);
         assert_eq!(m.frame_id, MavFrame::MAV_FRAME_LOCAL_FRD);
         assert_eq!(m.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+        // what each firmware fuses: PX4 VISION in LOCAL_NED (MOCAP goes nowhere in EKF2)
+        assert_eq!(
+            m.estimator_type,
+            MavEstimatorType::MAV_ESTIMATOR_TYPE_VISION
+        );
+        let px4 = odometry(&pose(1.0, 0.5, 90.0), 123_456, 3, &cfg, Flavour::Px4);
+        assert_eq!(px4.frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
         assert_eq!((m.time_usec, m.reset_counter), (123_456, 3));
         assert!((m.pose_covariance[0] - 2.5e-5).abs() < 1e-9);
         assert_eq!(m.pose_covariance[1], 0.0);

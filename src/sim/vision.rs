@@ -3,12 +3,17 @@
 //!
 //! - **Configured** (the parameters of `firmware_params/`): PX4 EKF2_EV_CTRL bit 0 (horizontal
 //!   position); ArduPilot VISO_TYPE 1 (MAVLink) with EK3_SRC1_POSXY 6 (ExternalNav).
+//! - **Routed** as the firmware routes it: PX4 v1.16's MAVLink receiver sends ODOMETRY with
+//!   `estimator_type` MOCAP to `vehicle_mocap_odometry`, which EKF2 never reads, so the sim
+//!   ignores it (UNKNOWN, NAIVE, VISION and VIO are fused); ArduPilot does not read the field.
 //! - **Accepted**: `frame_id` MAV_FRAME_LOCAL_FRD (both firmwares) or MAV_FRAME_LOCAL_NED (PX4
 //!   only), `child_frame_id` MAV_FRAME_BODY_FRD, and a `time_usec` within
 //!   [`MAX_TIME_ERROR_S`] of the autopilot's boot clock: a bridge without TIMESYNC, whose poses
 //!   would be fused at the wrong moment, is ignored (counted in [`Vision::rejected`]).
 //! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's),
-//!   its 1-sigma the pose covariance's.
+//!   its 1-sigma the pose covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
+//!   aligned to north: without GNSS there is then no global position, and PX4 refuses to arm
+//!   ([`Vision::north_unaligned`]; seen in v1.16 SITL).
 //! - **Lost** after being used, with no GNSS aiding (PX4 EKF2_GPS_CTRL bit 0 off, ArduPilot
 //!   EK3_SRC1_POSXY not 3): the estimate dead-reckons; its error walks off as integrated
 //!   accelerometer bias (a random walk in velocity), and its reported 1-sigma grows with it.
@@ -19,7 +24,7 @@
 
 use nalgebra::Vector3;
 
-use crate::mav::dialect::{MavFrame, ODOMETRY_DATA};
+use crate::mav::dialect::{MavEstimatorType, MavFrame, ODOMETRY_DATA};
 use crate::mav::Flavour;
 
 use super::params::ParamTable;
@@ -37,6 +42,7 @@ struct Fix {
     at_s: f64,
     position_m: Vector3<f64>,
     sigma_m: f64,
+    north_aligned: bool,
 }
 
 /// External-vision state of one simulated autopilot.
@@ -45,7 +51,7 @@ pub struct Vision {
     last: Option<Fix>,
     drift_m: Vector3<f64>,
     drift_v: Vector3<f64>,
-    /// Poses ignored for their frame or their timestamp.
+    /// Poses ignored for their frame, their estimator type or their timestamp.
     pub rejected: u64,
 }
 
@@ -89,9 +95,11 @@ impl Vision {
             MavFrame::MAV_FRAME_LOCAL_NED => flavour == Flavour::Px4,
             _ => false,
         } && o.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD;
+        let routed = flavour == Flavour::ArduPilot
+            || o.estimator_type != MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP;
         let time_ok = (o.time_usec as f64 * 1e-6 - boot_s).abs() <= MAX_TIME_ERROR_S;
         let finite = [o.x, o.y, o.z].iter().all(|v| v.is_finite());
-        if !(frame_ok && time_ok && finite) {
+        if !(frame_ok && routed && time_ok && finite) {
             self.rejected += 1;
             return false;
         }
@@ -104,8 +112,19 @@ impl Vision {
             } else {
                 0.01
             },
+            north_aligned: flavour == Flavour::ArduPilot
+                || o.frame_id == MavFrame::MAV_FRAME_LOCAL_NED,
         });
         true
+    }
+
+    /// True when the estimate comes from fresh vision poses whose yaw the firmware does not
+    /// align to north and nothing else gives a heading (PX4, LOCAL_FRD, GNSS off): there is no
+    /// global position then, and PX4 refuses to arm.
+    pub fn north_unaligned(&self, params: &ParamTable, flavour: Flavour, now_s: f64) -> bool {
+        self.last.is_some_and(|f| {
+            !f.north_aligned && now_s - f.at_s <= TIMEOUT_S && configured(params, flavour)
+        }) && !gnss_aiding(params, flavour)
     }
 
     /// The estimate at `now_s` of a vehicle truly at `truth_m`; `kick` draws unit normals.
@@ -200,6 +219,35 @@ mod tests {
             }
         }
         assert!(v.drift_m.x > 0.2 && sigma > 0.3, "{} {sigma}", v.drift_m);
+    }
+
+    #[test]
+    fn px4_ignores_mocap_odometry_and_cannot_align_local_frd_to_north() {
+        let p = px4_vision_only();
+        let mut v = Vision::default();
+        let mocap = ODOMETRY_DATA {
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
+            ..odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED)
+        };
+        assert!(
+            !v.accept(&mocap, 10.0, 10.0, Flavour::Px4),
+            "MOCAP goes nowhere"
+        );
+        let mut v = Vision::default();
+        assert!(v.accept(
+            &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
+            10.0,
+            10.0,
+            Flavour::Px4
+        ));
+        assert!(v.north_unaligned(&p, Flavour::Px4, 10.1));
+        assert!(v.accept(
+            &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
+            10.0,
+            10.0,
+            Flavour::Px4
+        ));
+        assert!(!v.north_unaligned(&p, Flavour::Px4, 10.1));
     }
 
     #[test]
