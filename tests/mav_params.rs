@@ -81,8 +81,10 @@ async fn check_then_apply(flavour: Flavour, file: &str) {
     assert_eq!(report.changed.len(), before.len());
     assert_eq!(report.changed.len() + report.unchanged.len(), entries.len());
     assert!(params::check(&c, &entries).await.expect("check").is_empty());
+    // The autopilot stores REAL32 (1.8 reads back as 1.7999999523): compare at that precision.
     for e in &entries {
-        assert_eq!(sim.param(&e.name).await, Some(e.value), "{}", e.name);
+        let stored = sim.param(&e.name).await.map(|v| v as f32);
+        assert_eq!(stored, Some(e.value as f32), "{}", e.name);
     }
 }
 

@@ -277,3 +277,45 @@ async fn ardupilot_fence_lands_and_a_gust_is_rejected() {
     })
     .await
 }
+
+/// A companion crash on ArduPilot: GUIDED alone hovers for ever (GUID_TIMEOUT only stops the
+/// vehicle); with the GCS failsafe of firmware_params/ardupilot_guided.parm watching the
+/// companion's heartbeats (SYSID_MYGCS = its system id), the vehicle lands FS_GCS_TIMEOUT after
+/// the last one.
+#[tokio::test(start_paused = true)]
+async fn ardupilot_lands_when_the_companion_dies_with_the_shipped_failsafe() {
+    limited(async {
+        for (params, lands) in [(false, false), (true, true)] {
+            let mut cfg = SimConfig::new(Flavour::ArduPilot);
+            if params {
+                cfg.params = swarmsign::flight::firmware_params(Flavour::ArduPilot)
+                    .into_iter()
+                    .map(|e| (e.name, e.value))
+                    .collect();
+            }
+            let (sim, v) = sim_and_vehicle(cfg).await;
+            let streamer = airborne_in_offboard(&sim, &v, hover_at(0.0, 0.0, -1.5)).await;
+            // The companion process dies: its setpoints and heartbeats stop.
+            streamer.abort();
+            drop(v);
+            let landing = sim
+                .wait_for(Duration::from_secs(10), |t| t.mode == FlightMode::Land)
+                .await;
+            assert_eq!(landing.is_some(), lands, "params applied: {params}");
+            if let Some(t) = landing {
+                assert!(
+                    t.events.iter().any(|e| e == "GCS Failsafe"),
+                    "{:?}",
+                    t.events
+                );
+            } else {
+                assert_eq!(
+                    sim.truth().borrow().mode,
+                    FlightMode::Offboard,
+                    "hovers in GUIDED"
+                );
+            }
+        }
+    })
+    .await
+}
