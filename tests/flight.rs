@@ -196,7 +196,13 @@ async fn full_script_flies_to_the_end(flavours: &[Flavour]) {
             assert_eq!(summary.segments_flown, 3);
             assert!(summary.log.max_error_m() < 0.5, "{summary}");
             assert_eq!(summary.ticks.bunched, 0);
-            assert_eq!(summary.end_action, Some(("land".into(), true)));
+            assert!(
+                summary
+                    .end_action
+                    .as_ref()
+                    .is_some_and(|a| a.name == "land" && a.confirmed()),
+                "{summary}"
+            );
             let truth = run.sim.truth().borrow().clone();
             assert!(truth.mode != FlightMode::Offboard, "not left in offboard");
             assert_all_setpoints_inside(&run.tlog, &fence::lab());
@@ -275,6 +281,92 @@ async fn ardupilot_flies_twice_in_a_row_at_the_scripts_heading() {
         let off = |y: f64| ((y - 90.0).rem_euclid(360.0) - 180.0).abs() - 180.0;
         let worst = seen.iter().map(|y| off(*y).abs()).fold(0.0, f64::max);
         assert!(worst < 5.0, "heading off 90 deg by up to {worst:.1} deg during the kinemes");
+    })
+    .await;
+}
+
+/// After a completed route the setpoints stop as soon as the heartbeat shows the landing, on
+/// both firmwares (they went on until the vehicle was down: 4-5 s into ArduPilot's LAND).
+#[tokio::test(start_paused = true)]
+async fn setpoints_stop_when_the_landing_begins() {
+    limited_long(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let run = start(flavour, Faults::default()).await;
+            let landing_seen = async {
+                run.vehicle
+                    .wait_for(Duration::from_secs(60), |s| {
+                        s.mode == Some(FlightMode::Land)
+                    })
+                    .await
+                    .expect("the heartbeat shows the landing");
+                swarmsign::mav::tlog::now_us()
+            };
+            let (summary, seen_us) = tokio::join!(fly_script(&run, SHORT), landing_seen);
+            let summary = summary.unwrap();
+            assert_eq!(
+                summary.outcome,
+                Outcome::Completed,
+                "{flavour:?}\n{summary}"
+            );
+            // one 50 ms tick may be on its way
+            let late = sent_setpoints(&run.tlog)
+                .into_iter()
+                .filter(|(t, _)| *t > seen_us + 60_000)
+                .count();
+            assert_eq!(late, 0, "{flavour:?}: setpoints after the landing began");
+        }
+    })
+    .await;
+}
+
+/// The autopilot killed mid-flight: the telemetry stops, the flight aborts, the landing gets no
+/// answer, and the summary says that the autopilot has gone quiet (it said only "no
+/// COMMAND_ACK after 3 attempts").
+#[tokio::test(start_paused = true)]
+async fn an_autopilot_killed_mid_flight_is_reported_as_silent() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let kill = async {
+            in_offboard_for(&run.sim, 1.0).await;
+            run.sim.kill();
+        };
+        let (summary, ()) = tokio::join!(fly_script(&run, SHORT), kill);
+        let summary = summary.unwrap();
+        assert!(
+            matches!(
+                summary.outcome,
+                Outcome::Aborted(Abort::TelemetryStale { .. })
+            ),
+            "{summary}"
+        );
+        let end = summary.end_action.clone().expect("the abort action ran");
+        let why = end.failure.expect("nobody confirmed it");
+        assert!(
+            why.contains("no COMMAND_ACK") && why.contains("the autopilot's last heartbeat came"),
+            "{why}"
+        );
+        assert!(summary.to_string().contains("NOT confirmed: "), "{summary}");
+    })
+    .await;
+}
+
+/// A hover-start script (what `send` flies without --takeoff) on a vehicle still on the ground is
+/// refused for that, before anything is planned from the ground (it was refused with a fence
+/// breach: the kineme, planned from the ground, lay under the floor).
+#[tokio::test(start_paused = true)]
+async fn a_hover_start_on_the_ground_is_refused_as_landed_not_as_a_fence_breach() {
+    limited(async {
+        let run = start(Flavour::ArduPilot, Faults::default()).await;
+        let hover_start = "[flight]\nname = \"t\"\nparams = \"skip\"\nstart = \"hover\"\nend = \"hold\"\n\
+             [[step]]\ntype = \"kineme\"\nshape = \"circle\"\nsize_m = 0.5\nnormal = [0, 1, 0]\nduration_s = 6\n";
+        let e = fly_script(&run, hover_start).await.unwrap_err();
+        let text = e.to_string();
+        assert!(e.is_refusal(), "{text}");
+        assert!(
+            text.contains("needs the vehicle armed and in the air, and it is disarmed")
+                && !text.contains("fence"),
+            "{text}"
+        );
     })
     .await;
 }
@@ -390,7 +482,7 @@ async fn a_gust_towards_the_fence_aborts_before_the_vehicle_leaves_it() {
         // Both reasons are raised only after the same tick's vehicle-inside-the-fence check passed
         // (monitor::check tests the position first), so the abort came while the vehicle was still
         // inside. What the gust does afterwards is physics: the sim keeps pushing for 1.5 s.
-        assert!(summary.end_action.as_ref().is_some_and(|a| a.0 == "land"));
+        assert!(summary.end_action.as_ref().is_some_and(|a| a.name == "land"));
         assert_all_setpoints_inside(&run.tlog, &fence::lab());
     })
     .await;
@@ -513,7 +605,13 @@ async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
             matches!(summary.outcome, Outcome::Aborted(Abort::BatteryLow { .. })),
             "{summary}"
         );
-        assert_eq!(summary.end_action, Some(("land".into(), true)));
+        assert!(
+            summary
+                .end_action
+                .as_ref()
+                .is_some_and(|a| a.name == "land" && a.confirmed()),
+            "{summary}"
+        );
         assert_ne!(run.sim.truth().borrow().mode, FlightMode::Offboard);
         assert_all_setpoints_inside(&run.tlog, &fence::lab());
 
@@ -531,7 +629,13 @@ async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
             Outcome::Aborted(Abort::Interrupted),
             "{summary}"
         );
-        assert_eq!(summary.end_action, Some(("land".into(), true)));
+        assert!(
+            summary
+                .end_action
+                .as_ref()
+                .is_some_and(|a| a.name == "land" && a.confirmed()),
+            "{summary}"
+        );
         assert_ne!(
             run.sim.truth().borrow().mode,
             FlightMode::Offboard,

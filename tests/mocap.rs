@@ -222,7 +222,13 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
                 panic!("{flavour:?}: {summary}");
             };
             assert!(age.is_some_and(|a| a >= *max), "{summary}");
-            assert_eq!(summary.end_action, Some(("land".into(), true)), "{summary}");
+            assert!(
+                summary
+                    .end_action
+                    .as_ref()
+                    .is_some_and(|a| a.name == "land" && a.confirmed()),
+                "{summary}"
+            );
             // it lands and disarms
             sim.wait_for(Duration::from_secs(30), |t| !t.armed)
                 .await

@@ -202,7 +202,7 @@ pub struct FlightSummary {
     /// Planned vs actual.
     pub log: log::FlightLog,
     /// The action run at the end or on abort, and whether the autopilot confirmed it.
-    pub end_action: Option<(String, bool)>,
+    pub end_action: Option<EndAction>,
     /// Parameters the flight changed for its own use (the takeoff's), each with whether it was
     /// put back: a flight leaves the autopilot's settings as it found them.
     pub params_restored: Vec<(ParamChange, bool)>,
@@ -254,16 +254,16 @@ impl fmt::Display for FlightSummary {
             let how = if *ok { "restored" } else { "NOT restored" };
             writeln!(f, "  parameter    {change} for the takeoff, {how}")?;
         }
-        if let Some((action, confirmed)) = &self.end_action {
-            writeln!(
-                f,
-                "  end          {action} ({})",
-                if *confirmed {
-                    "confirmed"
-                } else {
-                    "NOT confirmed"
-                }
-            )?;
+        match &self.end_action {
+            Some(EndAction {
+                name,
+                failure: None,
+            }) => writeln!(f, "  end          {name} (confirmed)")?,
+            Some(EndAction {
+                name,
+                failure: Some(why),
+            }) => writeln!(f, "  end          {name} (NOT confirmed: {why})")?,
+            None => {}
         }
         Ok(())
     }
@@ -430,6 +430,32 @@ async fn check_estimate(
     }
 }
 
+/// Whether the vehicle is where the script's start needs it: in the air for `start = "hover"`,
+/// disarmed on the ground for a takeoff. Checked before the route is planned from its position:
+/// planned from the ground, a hover start's kineme lies under the floor, and the refusal would
+/// blame the fence.
+fn check_start_state(vehicle: &Vehicle, script: &FlightScript) -> Result<(), FlightError> {
+    let state = vehicle.state().borrow().clone();
+    let on_ground = state.landed == Some(Landed::OnGround);
+    match script.flight.start {
+        Start::Hover if state.armed != Some(true) || on_ground => {
+            Err(FlightError::BadStart(format!(
+                "start = \"hover\" needs the vehicle armed and in the air, and it is {}: take \
+                 off first (`send --takeoff ALT`, or a script whose first step is a takeoff)",
+                if state.armed == Some(true) {
+                    "armed on the ground"
+                } else {
+                    "disarmed"
+                }
+            )))
+        }
+        Start::Takeoff if state.armed == Some(true) => Err(FlightError::BadStart(
+            "start = \"takeoff\" needs the vehicle disarmed on the ground".into(),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Arms and takes off (script start = takeoff) or checks the pilot's hover; returns the point to
 /// start streaming from, and the parameters the takeoff changed and put back.
 async fn start_flight(
@@ -441,19 +467,8 @@ async fn start_flight(
     let mut restored = Vec::new();
     let state = vehicle.state().borrow().clone();
     match script.flight.start {
-        Start::Hover => {
-            if state.armed != Some(true) || state.landed == Some(Landed::OnGround) {
-                return Err(FlightError::BadStart(
-                    "start = \"hover\" needs the vehicle armed and in the air".into(),
-                ));
-            }
-        }
+        Start::Hover => {}
         Start::Takeoff => {
-            if state.armed == Some(true) {
-                return Err(FlightError::BadStart(
-                    "start = \"takeoff\" needs the vehicle disarmed on the ground".into(),
-                ));
-            }
             let top = route.segments[0].trajectory.eval(f64::INFINITY, 0);
             let alt = (route.start_ned_m.z - top.z) as f32;
             if let Some(mode) = vehicle.autopilot().pre_arm_mode(state.mode) {
@@ -525,8 +540,25 @@ async fn wait_segment(streamer: &mut StreamerHandle, id: u64) -> Result<(), Abor
     }
 }
 
-/// Runs the end or abort action; returns its name and whether the autopilot confirmed it.
-async fn run_action(vehicle: &Vehicle, action: AbortAction) -> (String, bool) {
+/// The action run at the end of a flight or on its abort.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EndAction {
+    /// `land`, `hold` or `rtl`.
+    pub name: String,
+    /// Why the autopilot did not confirm it; `None` when it did.
+    pub failure: Option<String>,
+}
+
+impl EndAction {
+    /// The autopilot confirmed the action.
+    pub fn confirmed(&self) -> bool {
+        self.failure.is_none()
+    }
+}
+
+/// Runs the end or abort action. A failure says when the autopilot last sent a heartbeat: after
+/// "no COMMAND_ACK" the question is whether it is still there at all.
+async fn run_action(vehicle: &Vehicle, action: AbortAction) -> EndAction {
     let result = match action {
         AbortAction::Hold => vehicle.hold().await,
         AbortAction::Rtl => vehicle.set_mode(FlightMode::ReturnToLaunch).await,
@@ -535,10 +567,24 @@ async fn run_action(vehicle: &Vehicle, action: AbortAction) -> (String, bool) {
             Err(e) => Err(VehicleError::Command(e)),
         },
     };
-    if let Err(e) = &result {
-        tracing::error!("{action} failed: {e}");
+    let failure = result.err().map(|e| {
+        let state = vehicle.state().borrow().clone();
+        let heartbeat = match state.last_heartbeat {
+            _ if state.link_lost => "the autopilot's heartbeat is gone".to_string(),
+            Some(at) => format!(
+                "the autopilot's last heartbeat came {:.1} s ago",
+                at.elapsed().as_secs_f64()
+            ),
+            None => "no heartbeat ever came from the autopilot".to_string(),
+        };
+        let why = format!("{e}; {heartbeat}");
+        tracing::error!("{action} failed: {why}");
+        why
+    });
+    EndAction {
+        name: action.to_string(),
+        failure,
     }
-    (action.to_string(), result.is_ok())
 }
 
 /// Flies a script: see the module docs for the order. Returns `Err` only when the flight did not
@@ -552,6 +598,7 @@ pub async fn fly(
 ) -> Result<FlightSummary, FlightError> {
     check_mocap(&opts).await?;
     let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
+    check_start_state(&vehicle, script)?;
     // The estimate first: a coarse one also misplaces the start point the route is planned from.
     let estimate = check_estimate(&vehicle, script, &opts).await?;
     let route = plan_checked(script, ground, limits, fence)?;
@@ -737,7 +784,7 @@ async fn finish(
     route: &Route,
     outcome: &Outcome,
     streamer: &mut StreamerHandle,
-) -> Option<(String, bool)> {
+) -> Option<EndAction> {
     match outcome {
         Outcome::HandedOff(_) => None,
         Outcome::Aborted(_) => {
@@ -767,6 +814,16 @@ async fn finish(
                 AbortAction::Hold
             };
             let result = run_action(vehicle, action).await;
+            // Once the heartbeat shows the end action's mode the autopilot reads no setpoints:
+            // stop them then, not once the vehicle is down (ArduPilot 4.5.7 SITL got 4-5 s of
+            // them in LAND). Until then they keep offboard's stream alive.
+            if vehicle
+                .wait_for(Duration::from_secs(5), |s| !s.is_companion_control())
+                .await
+                .is_some()
+            {
+                let _ = streamer.target.send(Target::Stop);
+            }
             if action == AbortAction::Land {
                 vehicle
                     .wait_for(Duration::from_secs(30), |s| {

@@ -97,6 +97,17 @@ pub enum Flavour {
     ArduPilot,
 }
 
+impl Flavour {
+    /// The flavour a HEARTBEAT's `autopilot` names, if it is one we fly.
+    pub fn from_autopilot(a: dialect::MavAutopilot) -> Option<Self> {
+        match a {
+            dialect::MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Flavour::Px4),
+            dialect::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Flavour::ArduPilot),
+            _ => None,
+        }
+    }
+}
+
 impl std::str::FromStr for Flavour {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

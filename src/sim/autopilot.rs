@@ -121,6 +121,10 @@ pub struct SimAutopilot {
     stream_start: Option<f64>,
     setpoints_received: u64,
     guided_timed_out: bool,
+    /// ArduPilot: when a HEARTBEAT last came from system SYSID_MYGCS, and whether the GCS
+    /// failsafe has fired since.
+    gcs_seen_at: Option<f64>,
+    gcs_failsafe: bool,
     landed_since: Option<f64>,
     armed_at: Option<f64>,
     took_off: bool,
@@ -202,6 +206,8 @@ impl SimAutopilot {
             stream_start: None,
             setpoints_received: 0,
             guided_timed_out: false,
+            gcs_seen_at: None,
+            gcs_failsafe: false,
             landed_since: Some(0.0),
             armed_at: None,
             took_off: false,
@@ -314,8 +320,16 @@ impl SimAutopilot {
             (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(0.0) => {
                 Some("PreArm: offboard without setpoints".into())
             }
+            (Flavour::ArduPilot, _) if self.gcs_failsafe => Some("PreArm: GCS failsafe on".into()),
             (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
                 Some("PreArm: EKF origin not set".into())
+            }
+            (Flavour::Px4, _)
+                if self
+                    .vision
+                    .north_unaligned(&self.params, Flavour::Px4, self.now) =>
+            {
+                Some("PreArm: no global position (vision yaw not aligned to north)".into())
             }
             _ => None,
         }
@@ -675,6 +689,22 @@ impl SimAutopilot {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) if for_us(s.target_system) => {
                 self.handle_setpoint(s);
             }
+            // ArduPilot's GCS failsafe timer: any HEARTBEAT from system SYSID_MYGCS, whatever
+            // its component and type (GCS_Common.cpp handle_heartbeat, 4.5.7).
+            MavMessage::HEARTBEAT(_)
+                if self.flavour() == Flavour::ArduPilot
+                    && from.0 as f64 == self.params.get_or("SYSID_MYGCS", 255.0) =>
+            {
+                self.gcs_seen_at = Some(self.now);
+                if self.gcs_failsafe {
+                    self.gcs_failsafe = false;
+                    self.event(
+                        &mut out,
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "GCS Failsafe Cleared".into(),
+                    );
+                }
+            }
             MavMessage::ODOMETRY(o) => {
                 let boot_s = self.now + self.boot_ms_offset;
                 self.vision.accept(o, self.now, boot_s, self.flavour());
@@ -985,6 +1015,7 @@ impl SimAutopilot {
     fn failsafes(&mut self, out: &mut Vec<MavMessage>) {
         self.offboard_loss(out);
         self.guided_timeout(out);
+        self.gcs_failsafe(out);
         self.geofence(out);
         self.takeoff_progress(out);
         self.landing_and_auto_disarm(out);
@@ -1023,6 +1054,38 @@ impl SimAutopilot {
     }
 
     /// ArduPilot GUIDED: no target for GUID_TIMEOUT -> stop and hold position (stays GUIDED).
+    /// ArduCopter 4.5.7's GCS failsafe (events.cpp failsafe_gcs_check / failsafe_gcs_on_event):
+    /// with FS_GCS_ENABLE set, once a heartbeat from SYSID_MYGCS has been seen, FS_GCS_TIMEOUT
+    /// seconds (default 5) without one trigger it: disarmed, only announced; landed, disarm;
+    /// flying (GUIDED included: no option exempts it), 1 RTL, 5 Land (the others, all ending in
+    /// RTL or Land, taken here as Land).
+    fn gcs_failsafe(&mut self, out: &mut Vec<MavMessage>) {
+        let action = self.params.get_or("FS_GCS_ENABLE", 0.0);
+        let Some(seen) = self.gcs_seen_at else { return };
+        if self.flavour() != Flavour::ArduPilot || action == 0.0 || self.gcs_failsafe {
+            return;
+        }
+        if self.now - seen <= self.params.get_or("FS_GCS_TIMEOUT", 5.0) {
+            return;
+        }
+        self.gcs_failsafe = true;
+        self.event(
+            out,
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "GCS Failsafe".into(),
+        );
+        if !self.armed {
+            return;
+        }
+        if self.quad.on_ground {
+            self.disarm(out, "Disarmed: GCS failsafe on the ground");
+        } else if action == 1.0 {
+            self.enter_mode(FlightMode::ReturnToLaunch);
+        } else {
+            self.enter_mode(FlightMode::Land);
+        }
+    }
+
     fn guided_timeout(&mut self, out: &mut Vec<MavMessage>) {
         let now = self.now;
         if self.flavour() == Flavour::ArduPilot

@@ -243,6 +243,12 @@ impl std::fmt::Debug for Control {
 }
 
 impl SimHandle {
+    /// Stops the simulated autopilot at once, as a killed process: it sends and answers nothing
+    /// more.
+    pub fn kill(&self) {
+        self.task.abort();
+    }
+
     /// The address the sim listens on.
     pub fn local_addr(&self) -> SocketAddr {
         self.addr
