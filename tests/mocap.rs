@@ -239,6 +239,114 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
     .await;
 }
 
+/// The poses stop once the vehicle has climbed, before offboard: the flight gives up, and lands
+/// the vehicle it took off instead of leaving it in the air (PX4 v1.16 SITL was left hovering
+/// until its own failsafe brought it down).
+#[tokio::test(start_paused = true)]
+async fn a_mocap_dropout_after_the_takeoff_lands_before_offboard() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (sim, vehicle) = start(flavour, true).await;
+            let (stop_tx, stop) = watch::channel(false);
+            let mut truth = sim.truth();
+            tokio::spawn(async move {
+                while truth.changed().await.is_ok() {
+                    let t = truth.borrow().clone();
+                    if t.armed && t.position_m.z < -0.7 && t.velocity_m_s.norm() < 0.1 {
+                        let _ = stop_tx.send(true);
+                        return;
+                    }
+                }
+            });
+            let (watch, bridge, _feeder) = bridge_with_mocap(&sim, &vehicle, stop).await;
+            let e = fly_with(&vehicle, Some(watch), None).await.unwrap_err();
+            let FlightError::AfterTakeoff { cause, action } = &e else {
+                panic!("{flavour:?}: {e}");
+            };
+            assert!(cause.to_string().contains("mocap"), "{flavour:?}: {e}");
+            assert!(
+                action.name == "land" && action.confirmed(),
+                "{flavour:?}: {e}"
+            );
+            assert!(e.is_refusal(), "exit 2, as an abort");
+            sim.wait_for(Duration::from_secs(30), |t| !t.armed)
+                .await
+                .expect("the vehicle landed and disarmed");
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
+/// Poses forwarded to an autopilot that does not fuse them (the mocap settings missing; on PX4
+/// v1.16 also MOCAP odometry, or LOCAL_FRD without GNSS): its estimate never sits on them, and
+/// the flight is refused before arming (it armed and flew on the GNSS-grade estimate).
+#[tokio::test(start_paused = true)]
+async fn poses_the_autopilot_does_not_fuse_refuse_the_flight_before_arming() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (sim, vehicle) = start(flavour, false).await;
+            let never = watch::channel(false).1;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+            let e = fly_with(&vehicle, Some(watch), None).await.unwrap_err();
+            assert!(
+                matches!(&e, FlightError::NoExternalPose(why) if why.contains("does not fuse")),
+                "{flavour:?}: {e}"
+            );
+            assert!(!sim.truth().borrow().armed, "{flavour:?}: nothing armed");
+            feeder.abort();
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
+/// The EKF stops fusing the poses mid-kineme while the bridge goes on forwarding them (here its
+/// vision setting is turned off): the estimate leaves the poses and the flight aborts and lands
+/// (PX4 v1.16 SITL flew on 4 s of dead reckoning, watched only by the bridge's forwarding).
+#[tokio::test(start_paused = true)]
+async fn an_ekf_that_stops_fusing_mid_flight_aborts_it() {
+    limited(async {
+        for (flavour, setting) in [
+            (Flavour::Px4, "EKF2_EV_CTRL"),
+            (Flavour::ArduPilot, "VISO_TYPE"),
+        ] {
+            let (sim, vehicle) = start(flavour, true).await;
+            let (progress, mut flown) = mpsc::unbounded_channel::<SegmentFlown>();
+            let never = watch::channel(false).1;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+            let flight = fly_with(&vehicle, Some(watch), Some(progress));
+            let fault = async {
+                while let Some(seg) = flown.recv().await {
+                    if seg.step == 2 {
+                        assert!(sim.set_param(setting, 0.0).await, "{setting} set");
+                        return;
+                    }
+                }
+            };
+            let (summary, ()) = tokio::join!(flight, fault);
+            let summary = summary.unwrap();
+            assert!(
+                matches!(
+                    summary.outcome,
+                    Outcome::Aborted(Abort::EstimateOffPoses { .. })
+                ),
+                "{flavour:?}: {summary}"
+            );
+            assert!(
+                summary
+                    .end_action
+                    .as_ref()
+                    .is_some_and(|a| a.name == "land" && a.confirmed()),
+                "{summary}"
+            );
+            feeder.abort();
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
 #[tokio::test(start_paused = true)]
 async fn without_poses_a_mocap_flight_is_refused_before_arming() {
     common::limited(async {

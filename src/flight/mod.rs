@@ -101,6 +101,15 @@ pub enum FlightError {
     /// The vehicle is not in the state the script's start needs.
     #[error("cannot start: {0}")]
     BadStart(String),
+    /// The flight armed the vehicle for its takeoff, then failed before offboard: the script's
+    /// abort action ran, so that it is not left in the air.
+    #[error("{cause}; after the takeoff the abort action ran: {action}")]
+    AfterTakeoff {
+        /// Why the flight did not go on.
+        cause: Box<FlightError>,
+        /// The abort action and whether the autopilot confirmed it.
+        action: EndAction,
+    },
     /// A vehicle action failed (arm, takeoff, mode change).
     #[error("{action} failed: {source}{}", said(autopilot_said))]
     Vehicle {
@@ -143,6 +152,15 @@ async fn vehicle_action<T, E: Into<VehicleError>>(
     }
 }
 
+impl fmt::Display for EndAction {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.failure {
+            None => write!(f, "{} (confirmed)", self.name),
+            Some(why) => write!(f, "{} (NOT confirmed: {why})", self.name),
+        }
+    }
+}
+
 impl FlightError {
     /// True when the flight was refused (its plan, estimate, parameters or start state, or the
     /// autopilot denying an action): the exit status 2 of `fly` and `send`. False for errors
@@ -155,6 +173,8 @@ impl FlightError {
             | Self::NoExternalPose(_)
             | Self::BadStart(_) => true,
             Self::NoPosition(_) => false,
+            // Aborted after the takeoff, like an abort in flight: exit 2.
+            Self::AfterTakeoff { .. } => true,
             Self::Vehicle { source, .. } => match source {
                 VehicleError::Command(c) => c.is_refusal(),
                 VehicleError::NoSuchMode(..) | VehicleError::ModeNotConfirmed { .. } => true,
@@ -254,16 +274,8 @@ impl fmt::Display for FlightSummary {
             let how = if *ok { "restored" } else { "NOT restored" };
             writeln!(f, "  parameter    {change} for the takeoff, {how}")?;
         }
-        match &self.end_action {
-            Some(EndAction {
-                name,
-                failure: None,
-            }) => writeln!(f, "  end          {name} (confirmed)")?,
-            Some(EndAction {
-                name,
-                failure: Some(why),
-            }) => writeln!(f, "  end          {name} (NOT confirmed: {why})")?,
-            None => {}
+        if let Some(action) = &self.end_action {
+            writeln!(f, "  end          {action}")?;
         }
         Ok(())
     }
@@ -294,26 +306,54 @@ pub struct MocapWatch {
     pub stale_after: Duration,
 }
 
+/// In flight, an estimate further than this from the poses (m) means the EKF no longer fuses
+/// them. Between the last pose and the last LOCAL_POSITION_NED lie a few tens of milliseconds:
+/// at a kineme's 1 m/s, a few centimetres.
+pub const FUSION_GAP_MAX_M: f64 = 0.25;
+/// Before arming, the estimate must hold within this of the poses (m) ...
+pub const FUSION_GAP_ARM_M: f64 = 0.1;
+/// ... for this many checks in a row, one every 100 ms ...
+const FUSION_CHECKS: u32 = 5;
+/// ... within this long of the first fresh pose.
+const FUSION_WAIT: Duration = Duration::from_secs(5);
+
 impl MocapWatch {
     /// How long since the bridge forwarded a pose (`None`: never).
     pub fn age(&self) -> Option<Duration> {
         self.status.borrow().last_forwarded.map(|t| t.elapsed())
     }
 
-    /// The abort when the poses are too old.
-    pub fn check(&self) -> Result<(), Abort> {
+    /// How far the autopilot's estimate in `state` is from the last pose forwarded (m); `None`
+    /// until both exist.
+    pub fn fusion_gap_m(&self, state: &crate::mav::telemetry::VehicleState) -> Option<f64> {
+        let pose = self.status.borrow().last_pose_m?;
+        let estimate = state.position.as_ref()?.value.position_m;
+        Some((estimate - pose).norm())
+    }
+
+    /// The abort when the poses are too old, or the autopilot's estimate has left them.
+    pub fn check(&self, state: &crate::mav::telemetry::VehicleState) -> Result<(), Abort> {
         match self.age() {
-            Some(a) if a <= self.stale_after => Ok(()),
-            age => Err(Abort::ExternalPoseLost {
-                age,
-                max: self.stale_after,
+            Some(a) if a <= self.stale_after => {}
+            age => {
+                return Err(Abort::ExternalPoseLost {
+                    age,
+                    max: self.stale_after,
+                })
+            }
+        }
+        match self.fusion_gap_m(state) {
+            Some(gap_m) if gap_m > FUSION_GAP_MAX_M => Err(Abort::EstimateOffPoses {
+                gap_m,
+                max_m: FUSION_GAP_MAX_M,
             }),
+            _ => Ok(()),
         }
     }
 }
 
 /// Waits (up to 3 s) until the bridge forwards poses; refuses the flight if it does not.
-async fn check_mocap(opts: &FlyOptions) -> Result<(), FlightError> {
+async fn check_mocap(vehicle: &Vehicle, opts: &FlyOptions) -> Result<(), FlightError> {
     let Some(m) = &opts.mocap else {
         return Ok(());
     };
@@ -338,13 +378,39 @@ async fn check_mocap(opts: &FlyOptions) -> Result<(), FlightError> {
     if let Some(tx) = &opts.preflight {
         let _ = tx.send(line.clone());
     }
-    if ok {
-        Ok(())
-    } else {
-        Err(FlightError::NoExternalPose(format!(
+    if !ok {
+        return Err(FlightError::NoExternalPose(format!(
             "no fresh mocap / vision pose within 3 s ({line})"
-        )))
+        )));
     }
+    // Arm only once the autopilot fuses the poses: its estimate must sit on them (PX4 armed
+    // right after the first forwarded pose, before EKF2 had fused any).
+    let mut gap = None;
+    let fused = tokio::time::timeout(FUSION_WAIT, async {
+        let mut agreeing = 0;
+        while agreeing < FUSION_CHECKS {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            gap = m.fusion_gap_m(&vehicle.state().borrow());
+            agreeing = match gap {
+                Some(g) if g <= FUSION_GAP_ARM_M => agreeing + 1,
+                _ => 0,
+            };
+        }
+    })
+    .await
+    .is_ok();
+    if fused {
+        return Ok(());
+    }
+    let how_far = gap.map_or("no position estimate".to_string(), |g| {
+        format!("its estimate is {g:.2} m from them")
+    });
+    Err(FlightError::NoExternalPose(format!(
+        "the autopilot does not fuse the mocap / vision poses: after {} s {how_far} (needs <= \
+         {FUSION_GAP_ARM_M:.2} m); check its settings (firmware_params/*_mocap.*) and that no \
+         camera offset (PX4 EKF2_EV_POS_*, ArduPilot VISO_POS_*) is set",
+        FUSION_WAIT.as_secs()
+    )))
 }
 
 /// A segment streamed to its end.
@@ -596,7 +662,7 @@ pub async fn fly(
     fence: &Geofence,
     opts: FlyOptions,
 ) -> Result<FlightSummary, FlightError> {
-    check_mocap(&opts).await?;
+    check_mocap(&vehicle, &opts).await?;
     let ground = wait_position(&vehicle, Duration::from_secs(5)).await?;
     check_start_state(&vehicle, script)?;
     // The estimate first: a coarse one also misplaces the start point the route is planned from.
@@ -604,9 +670,14 @@ pub async fn fly(
     let route = plan_checked(script, ground, limits, fence)?;
     check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
     let (hover_point, params_restored) =
-        start_flight(&vehicle, script, &route, opts.takeoff_timeout).await?;
+        match start_flight(&vehicle, script, &route, opts.takeoff_timeout).await {
+            Ok(started) => started,
+            Err(cause) => return Err(safe_after(&vehicle, script, cause).await),
+        };
     let mut streamer = spawn_streamer(&vehicle, script, limits, fence, &opts, hover_point);
-    enter_offboard(&vehicle, &mut streamer).await?;
+    if let Err(cause) = enter_offboard(&vehicle, &mut streamer).await {
+        return Err(safe_after(&vehicle, script, cause).await);
+    }
     let offboard_at = Instant::now();
     let (flown, outcome) = fly_segments(&vehicle, &route, fence, &mut streamer, &opts).await;
     let offboard_s = offboard_at.elapsed().as_secs_f64();
@@ -624,6 +695,22 @@ pub async fn fly(
         params_restored,
         estimate,
     })
+}
+
+/// A flight that failed before offboard: if it armed the vehicle for its own takeoff, the
+/// script's abort action runs, so that the vehicle is never left in the air (or armed) by a
+/// flight that gave up. A pilot's hover (start = "hover") was never ours and is left alone.
+async fn safe_after(vehicle: &Vehicle, script: &FlightScript, cause: FlightError) -> FlightError {
+    let armed = vehicle.state().borrow().armed == Some(true);
+    if script.flight.start != Start::Takeoff || !armed {
+        return cause;
+    }
+    tracing::error!("{cause}: running the abort action");
+    let action = run_action(vehicle, script.flight.abort).await;
+    FlightError::AfterTakeoff {
+        cause: Box::new(cause),
+        action,
+    }
 }
 
 /// Plans every segment from the vehicle's real start point; refuses before arming if any fails.

@@ -82,6 +82,15 @@ pub enum Abort {
         /// The limit.
         max: Duration,
     },
+    /// The autopilot's estimate has left the poses the bridge forwards: its EKF no longer
+    /// fuses them (PX4 v1.16 SITL flew on 4 s of dead reckoning after a timesync jump while
+    /// the bridge kept forwarding).
+    EstimateOffPoses {
+        /// Distance between the estimate and the last pose (m).
+        gap_m: f64,
+        /// The limit (m).
+        max_m: f64,
+    },
 }
 
 impl Abort {
@@ -131,6 +140,11 @@ impl fmt::Display for Abort {
                 ),
                 None => write!(f, "no mocap / vision pose ever came"),
             },
+            Abort::EstimateOffPoses { gap_m, max_m } => write!(
+                f,
+                "the autopilot's estimate is {gap_m:.2} m from the mocap / vision poses (limit \
+                 {max_m:.2} m): its EKF no longer fuses them"
+            ),
         }
     }
 }

@@ -201,7 +201,7 @@ async fn run(
         };
         let verdict = if *cfg.interrupt.borrow() {
             Err(Abort::Interrupted)
-        } else if let Some(Err(lost)) = cfg.mocap.as_ref().map(super::MocapWatch::check) {
+        } else if let Some(Err(lost)) = cfg.mocap.as_ref().map(|m| m.check(&state)) {
             Err(lost)
         } else {
             monitor::check(

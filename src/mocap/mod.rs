@@ -89,6 +89,10 @@ pub struct BridgeStatus {
     pub waited: u64,
     /// The firmware the ODOMETRY is written for, once its HEARTBEAT came.
     pub firmware: Option<Flavour>,
+    /// The position of the last pose forwarded (NED, m): once the autopilot fuses the poses,
+    /// its estimate is this (both firmwares reset their position to the first fused pose and
+    /// then fuse without a bias, as long as the camera offsets are 0).
+    pub last_pose_m: Option<nalgebra::Point3<f64>>,
     /// The reset counter sent (jumps seen, wrapping at 256).
     pub reset_counter: u8,
     /// The autopilot's clock minus ours (ns), once synced.
@@ -256,6 +260,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                     }
                     prev = Some(pose);
                     status.send_modify(|s| {
+                        s.last_pose_m = Some(pose.position_m);
                         s.forwarded += 1;
                         s.reset_counter = resets;
                         s.last_forwarded = Some(Instant::now());

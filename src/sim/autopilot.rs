@@ -217,7 +217,9 @@ impl SimAutopilot {
             next_heartbeat: 0.0,
             noise: Noise::new(cfg.seed),
             wander_std_m: cfg.estimate_wander_m,
-            wander_m: Vector3::zeros(),
+            // A GNSS-grade EKF is already off the truth when it boots: start the wander in its
+            // stationary spread (a seeded draw of its own, so the sim's noise stream is unchanged).
+            wander_m: Noise::new(cfg.seed ^ 0x5741_4e44).vec3(cfg.estimate_wander_m),
             vision: Default::default(),
             vision_sigma_m: None,
             geo: cfg.geo_origin,

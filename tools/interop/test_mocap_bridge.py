@@ -1,8 +1,10 @@
 """Interoperability: the ODOMETRY that `swarmsign mocap` sends, decoded by pymavlink.
 
-pymavlink plays the autopilot: it answers TIMESYNC with a boot clock of its own and collects the
-ODOMETRY frames, while the test sends ROS-convention (ENU, body FLU) poses to the bridge's UDP
-port at 50 Hz. Checked: the frames and their ids, the position and attitude turned into NED / FRD,
+pymavlink plays the autopilot, as PX4 or as ArduPilot: it sends its HEARTBEAT, answers TIMESYNC
+with a boot clock of its own and collects the ODOMETRY frames, while the test sends ROS-convention
+(ENU, body FLU) poses to the bridge's UDP port at 50 Hz. Checked: the frames each firmware fuses
+(PX4 LOCAL_NED, ArduPilot LOCAL_FRD; estimator VISION) and the ids, the position and attitude
+turned into NED / FRD,
 the covariance, the timestamps on the autopilot's clock, one ODOMETRY per pose at the source's
 rate, and the reset counter on a jump.
 
@@ -15,6 +17,8 @@ import os
 import socket
 import subprocess
 import time
+
+import pytest
 
 os.environ["MAVLINK20"] = "1"  # pymavlink speaks MAVLink 2 only when this is set before import
 
@@ -29,7 +33,11 @@ def autopilot_clock_ns() -> int:
     return time.monotonic_ns() + BOOT_OFFSET_NS
 
 
-def test_bridge_odometry_content_rate_and_clock():
+@pytest.mark.parametrize("autopilot, frame", [
+    (M.MAV_AUTOPILOT_PX4, M.MAV_FRAME_LOCAL_NED),
+    (M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_FRAME_LOCAL_FRD),
+], ids=["px4", "ardupilot"])
+def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     ap_port, pose_port = free_udp_port(), free_udp_port()
     ap = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ap_port}", source_system=1,
                                     source_component=1)
@@ -41,12 +49,14 @@ def test_bridge_odometry_content_rate_and_clock():
     poses = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     odometry = []  # (message, autopilot clock at arrival, ns)
     try:
-        # Answer TIMESYNC until the bridge has synced (it asks once a second).
+        # Answer TIMESYNC until the bridge has synced (it asks once a second), with a heartbeat
+        # that says which firmware this is (udpin answers once the bridge has spoken).
         deadline = time.monotonic() + 5
         answered = 0
         while time.monotonic() < deadline and answered < 2:
             m = ap.recv_match(type="TIMESYNC", blocking=True, timeout=0.5)
             if m is not None and m.tc1 == 0:
+                ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, autopilot, 0, 0, M.MAV_STATE_STANDBY)
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
                 answered += 1
         assert answered >= 1, "the bridge sent no TIMESYNC request"
@@ -81,9 +91,10 @@ def test_bridge_odometry_content_rate_and_clock():
     # one ODOMETRY per pose (none waited: the bridge had synced before the first pose)
     assert len(odometry) >= 0.95 * sent, f"{len(odometry)} ODOMETRY for {sent} poses"
     first, _ = odometry[0]
-    assert first.frame_id == M.MAV_FRAME_LOCAL_FRD
+    assert first.frame_id == frame
     assert first.child_frame_id == M.MAV_FRAME_BODY_FRD
-    assert first.estimator_type == M.MAV_ESTIMATOR_TYPE_MOCAP
+    # PX4 sends MOCAP to a topic EKF2 never reads; ArduPilot does not look
+    assert first.estimator_type == M.MAV_ESTIMATOR_TYPE_VISION
     # ENU (1, 2, 0.5) is NED (2, 1, -0.5); facing north is the identity attitude in NED / FRD
     assert abs(first.x - 2.0) < 1e-4 and abs(first.y - 1.0) < 0.01 and abs(first.z + 0.5) < 1e-4
     assert abs(abs(first.q[0]) - 1.0) < 1e-4, first.q
