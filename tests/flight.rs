@@ -10,11 +10,13 @@ use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
 use tokio::sync::watch;
+use tokio::time::Instant;
 
 use swarmsign::fence::{self, Geofence};
 use swarmsign::flight::monitor::Abort;
+use swarmsign::flight::route::SegmentKind;
 use swarmsign::flight::script::FlightScript;
-use swarmsign::flight::{fly, FlightError, FlightSummary, FlyOptions, Outcome};
+use swarmsign::flight::{fly, FlightError, FlightSummary, FlyOptions, Outcome, SegmentFlown};
 use swarmsign::mav::dialect::MavCmd;
 use swarmsign::mav::frame::Decoder;
 use swarmsign::mav::link::Impairment;
@@ -208,13 +210,10 @@ async fn full_script_flies_to_the_end(flavours: &[Flavour]) {
             assert_all_setpoints_inside(&run.tlog, &fence::lab());
             // The flight leaves the autopilot's parameters as it found them, and says what it
             // changed: PX4's takeoff height (default 2.5 m) is the one it needs.
-            // The estimate was judged before arming: the sim's is mocap-grade; ArduPilot has
-            // no figure in metres.
+            // The estimate was judged before arming: the sim's is mocap-grade (ArduPilot on
+            // GPS: by its receiver's GPS_RAW_INT).
             let estimate = summary.estimate.to_string();
-            match flavour {
-                Flavour::Px4 => assert!(estimate.ends_with(": ok"), "{estimate}"),
-                Flavour::ArduPilot => assert!(estimate.contains("not reported"), "{estimate}"),
-            }
+            assert!(estimate.ends_with(": ok"), "{flavour:?}: {estimate}");
             if flavour == Flavour::Px4 {
                 let restored: Vec<_> = summary
                     .params_restored
@@ -371,6 +370,75 @@ async fn a_hover_start_on_the_ground_is_refused_as_landed_not_as_a_fence_breach(
     .await;
 }
 
+/// Kinemes are flown where the script puts them: a gust during the hover before the circle
+/// pushes the vehicle aside, and the circle's setpoints are still the planned ones (each segment
+/// used to be re-anchored on the vehicle's position at its start, which carried the push into
+/// the kineme: PX4 SITL flew a circle 0.15 m off its centre).
+#[tokio::test(start_paused = true)]
+async fn a_kineme_is_flown_where_planned_after_a_gust() {
+    limited(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let (progress, mut flown) = tokio::sync::mpsc::unbounded_channel::<SegmentFlown>();
+        let opts = FlyOptions {
+            interrupt: run.interrupt.subscribe(),
+            takeoff_timeout: Duration::from_secs(20),
+            progress: Some(progress),
+            preflight: None,
+            mocap: None,
+        };
+        let (plan, limits, lab) = (script(SHORT), VehicleLimits::default_quad(), fence::lab());
+        let flight = fly(run.vehicle.clone(), &plan, &limits, &lab, opts);
+        let gust = async {
+            in_offboard_for(&run.sim, 0.3).await;
+            run.sim
+                .push(Vector3::new(0.0, 3.0, 0.0), Duration::from_millis(400))
+                .await;
+        };
+        // The kineme's time span on the tlog's clock.
+        let span = async {
+            while let Some(seg) = flown.recv().await {
+                if matches!(seg.kind, SegmentKind::Kineme(_)) {
+                    let now_us = swarmsign::mav::tlog::now_us();
+                    let ago_us = |i: Instant| (Instant::now() - i).as_micros() as u64;
+                    return Some((now_us - ago_us(seg.started), now_us - ago_us(seg.ended)));
+                }
+            }
+            None
+        };
+        let (summary, (), span) = tokio::join!(flight, gust, span);
+        let summary = summary.unwrap();
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+        let (from_us, to_us) = span.expect("the kineme was flown");
+        let kineme = summary
+            .route
+            .segments
+            .iter()
+            .find(|s| matches!(s.kind, SegmentKind::Kineme(_)))
+            .expect("a kineme in the route");
+        let t = &kineme.trajectory;
+        let planned: Vec<Vector3<f64>> = (0..=5000)
+            .map(|k| t.eval(t.duration() * k as f64 / 5000.0, 0))
+            .collect();
+        let sent: Vec<_> = sent_setpoints(&run.tlog)
+            .into_iter()
+            .filter(|(t, _)| *t > from_us + 60_000 && *t + 60_000 < to_us)
+            .collect();
+        assert!(sent.len() > 50, "{} setpoints in the kineme", sent.len());
+        let off_plan = |p: &Point3<f64>| {
+            planned
+                .iter()
+                .map(|q| (p.coords - q).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let worst = sent.iter().map(|(_, p)| off_plan(p)).fold(0.0, f64::max);
+        assert!(
+            worst < 0.005,
+            "the circle's setpoints lie up to {worst:.3} m off the plan"
+        );
+    })
+    .await;
+}
+
 /// A denied arm refuses the flight with the autopilot's own reason (its STATUSTEXT), on both
 /// firmwares: "arm failed: ... denied" alone does not say what to fix.
 #[tokio::test(start_paused = true)]
@@ -397,21 +465,25 @@ async fn a_denied_arm_refuses_the_flight_with_the_autopilots_reason() {
 
 #[tokio::test(start_paused = true)]
 async fn a_gnss_grade_estimate_refuses_a_kineme_flight_before_arming() {
-    limited(async {
-        let mut cfg = SimConfig::new(Flavour::Px4);
-        cfg.estimate_wander_m = 0.5;
-        let run = start_sim(cfg).await;
-        let err = fly_script(&run, SHORT).await.unwrap_err();
-        let msg = err.to_string();
-        assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
-        // The figures: ~0.5 m reported against the 0.25 m that a 0.5 m threshold allows.
-        assert!(
-            msg.contains("ESTIMATOR_STATUS") && msg.contains("<= 0.250 m"),
-            "{msg}"
-        );
-        tokio::time::sleep(Duration::from_millis(300)).await;
-        assert!(!run.sim.truth().borrow().armed, "never armed");
-        assert!(sent_setpoints(&run.tlog).is_empty());
+    limited_long(async {
+        // PX4 reports its EKF's accuracy; ArduPilot on GPS reports its receiver's (it flew:
+        // "ArduPilot gives no metres").
+        for (flavour, source) in [
+            (Flavour::Px4, "ESTIMATOR_STATUS"),
+            (Flavour::ArduPilot, "GPS_RAW_INT"),
+        ] {
+            let mut cfg = SimConfig::new(flavour);
+            cfg.estimate_wander_m = 0.5;
+            let run = start_sim(cfg).await;
+            let err = fly_script(&run, SHORT).await.unwrap_err();
+            let msg = err.to_string();
+            assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
+            // The figures: ~0.5 m reported against the 0.25 m that a 0.5 m threshold allows.
+            assert!(msg.contains(source) && msg.contains("<= 0.250 m"), "{msg}");
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            assert!(!run.sim.truth().borrow().armed, "never armed");
+            assert!(sent_setpoints(&run.tlog).is_empty());
+        }
     })
     .await;
 }

@@ -53,9 +53,14 @@ pub struct FlightLinkArgs {
     /// (or --dry-run).
     #[arg(long, conflicts_with = "dry_run")]
     pub connect: Option<LinkAddress>,
-    /// Fly against the simulated autopilot, started in-process on loopback.
+    /// Fly against the simulated autopilot, started in-process on loopback. The flight and the
+    /// simulated vehicle step on one simulated clock, as fast as the CPU allows, as `demo` does
+    /// (with --realtime, or --mocap-udp whose poses come from outside, on the wall clock).
     #[arg(long)]
     pub dry_run: bool,
+    /// With --dry-run: fly at the pace of the wall clock, as a real vehicle would.
+    #[arg(long, requires = "dry_run")]
+    pub realtime: bool,
     /// Firmware of the simulated autopilot (with --dry-run).
     #[arg(long, default_value = "px4")]
     pub flavour: Flavour,
@@ -77,6 +82,14 @@ pub struct FlightLinkArgs {
     /// The bridge's options.
     #[command(flatten)]
     pub mocap: super::mocap::MocapArgs,
+}
+
+impl FlightLinkArgs {
+    /// Whether the flight runs in lockstep: a dry run, not asked for the wall clock, and fed by
+    /// nothing outside the process.
+    pub fn lockstep(&self) -> bool {
+        self.dry_run && !self.realtime && self.mocap_udp.is_none()
+    }
 }
 
 /// Script, limits and fence, with the script's paths resolved against its folder.
@@ -147,6 +160,7 @@ pub(super) async fn fly_script(
 ) -> Result<ExitCode> {
     std::fs::create_dir_all(&args.log_dir)
         .with_context(|| format!("cannot create {}", args.log_dir.display()))?;
+    let (wall, simulated) = (std::time::Instant::now(), tokio::time::Instant::now());
     // The sim (dry run) lives as long as this function.
     let (_sim, address) = match (&args.connect, args.dry_run) {
         (_, true) => {
@@ -248,6 +262,14 @@ pub(super) async fn fly_script(
         "  log          {} (.tlog, .csv, .svg, .txt)",
         args.log_dir.display()
     );
+    if args.lockstep() {
+        println!(
+            "  lockstep     {:.0} s of flight simulated in {:.1} s (--realtime flies at the wall \
+             clock's pace)",
+            simulated.elapsed().as_secs_f64(),
+            wall.elapsed().as_secs_f64()
+        );
+    }
     Ok(match summary.outcome {
         Outcome::Completed => ExitCode::SUCCESS,
         _ => ExitCode::from(EXIT_REFUSED),

@@ -81,19 +81,25 @@ pub enum Command {
 }
 
 impl Cli {
-    /// The runtime the command runs on. `demo` (unless `--realtime`) runs in lockstep: one
-    /// thread and a paused clock that jumps to the next timer whenever every task waits, so the
-    /// vehicles, the observers, the flight code and the decoders all step on one simulated
-    /// clock (as PX4 SITL does with its simulator) and a seed gives the same readings on every
-    /// run, as fast as the CPU allows. Everything else runs on the wall clock, multi-threaded.
+    /// The runtime the command runs on. `demo` and the dry runs of `fly` and `send` (unless
+    /// `--realtime`) run in lockstep: one thread and a paused clock that jumps to the next timer
+    /// whenever every task waits, so the vehicles, the observers, the flight code and the
+    /// decoders all step on one simulated clock (as PX4 SITL does with its simulator) and a
+    /// seed gives the same readings on every run, as fast as the CPU allows. Everything else
+    /// runs on the wall clock, multi-threaded.
     pub fn runtime(&self) -> tokio::runtime::Builder {
-        let mut b = match &self.command {
-            Command::Demo(a) if !a.realtime => {
-                let mut b = tokio::runtime::Builder::new_current_thread();
-                b.start_paused(true);
-                b
-            }
-            _ => tokio::runtime::Builder::new_multi_thread(),
+        let lockstep = match &self.command {
+            Command::Demo(a) => !a.realtime,
+            Command::Fly(a) => a.link.lockstep(),
+            Command::Send(a) => a.link.lockstep(),
+            _ => false,
+        };
+        let mut b = if lockstep {
+            let mut b = tokio::runtime::Builder::new_current_thread();
+            b.start_paused(true);
+            b
+        } else {
+            tokio::runtime::Builder::new_multi_thread()
         };
         b.enable_all();
         b

@@ -104,25 +104,42 @@ impl fmt::Display for EstimateVerdict {
             ),
             EstimateVerdict::NotReported { threshold_m } => write!(
                 f,
-                "position estimate accuracy: not reported by the autopilot (ArduPilot gives no \
-                 metres); tracking_error_max_m {threshold_m:.2} m assumes a mocap or VIO estimate"
+                "position estimate accuracy: not reported by the autopilot (ArduPilot off GPS \
+                 gives no metres); tracking_error_max_m {threshold_m:.2} m assumes a mocap or \
+                 VIO estimate"
             ),
         }
     }
 }
 
-/// Judges the autopilot's accuracy report; on PX4, which sends one, waits up to [`REPORT_WAIT`]
-/// for it.
-pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict {
-    let wait = match vehicle.autopilot().flavour() {
-        Flavour::Px4 => REPORT_WAIT,
-        Flavour::ArduPilot => Duration::ZERO,
-    };
-    let report = vehicle
-        .wait_for(wait, |s| s.estimate_accuracy.is_some())
+/// Whether ArduPilot's EKF takes its horizontal position from GPS (EK3_SRC1_POSXY 3, the
+/// default); an unreadable parameter counts as not.
+async fn ardupilot_on_gps(vehicle: &Vehicle) -> bool {
+    vehicle
+        .params()
+        .read("EK3_SRC1_POSXY")
         .await
-        .and_then(|s| s.estimate_accuracy)
-        .map(|a| a.value);
+        .is_ok_and(|p| p.value == 3.0)
+}
+
+/// Judges the autopilot's accuracy report (PX4 ESTIMATOR_STATUS or ODOMETRY, ArduPilot on GPS
+/// its receiver's GPS_RAW_INT), waiting up to [`REPORT_WAIT`] for it.
+pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict {
+    let report = match vehicle.autopilot().flavour() {
+        Flavour::Px4 => vehicle
+            .wait_for(REPORT_WAIT, |s| s.estimate_accuracy.is_some())
+            .await
+            .and_then(|s| s.estimate_accuracy),
+        // ArduPilot sends no accuracy of its EKF in metres. On GPS (EK3_SRC1_POSXY 3) the
+        // receiver's GPS_RAW_INT.h_acc is the estimate's; on ExternalNav the mocap bridge's own
+        // check (the estimate sits on the poses) stands for it.
+        Flavour::ArduPilot if ardupilot_on_gps(vehicle).await => vehicle
+            .wait_for(REPORT_WAIT, |s| s.gnss_accuracy.is_some())
+            .await
+            .and_then(|s| s.gnss_accuracy),
+        Flavour::ArduPilot => None,
+    }
+    .map(|a| a.value);
     let kinemes = script
         .steps
         .iter()

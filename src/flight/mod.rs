@@ -10,8 +10,9 @@
 //! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
 //! 4. Stream hold setpoints for 2 s, then request OFFBOARD / GUIDED and confirm it from the
 //!    heartbeat (PX4 refuses offboard without a setpoint stream); one retry after 2 s more.
-//! 5. Fly each segment, re-anchored on the vehicle's actual position at its start, with the
-//!    monitors checked every tick ([`monitor`]).
+//! 5. Fly each segment as planned from the one start point (kinemes where the script puts
+//!    them, drift corrected rather than carried on), with the monitors checked every tick
+//!    ([`monitor`]).
 //! 6. End in a hold or a landing. An abort hovers, then runs the configured action; a pilot who
 //!    takes over gets the vehicle at once and is never fought.
 
@@ -37,7 +38,6 @@ use crate::mav::telemetry::Landed;
 use crate::mav::vehicle::{ParamChange, Vehicle, VehicleError};
 use crate::mav::{Flavour, FlightMode};
 use crate::traj::feasibility::VehicleLimits;
-use crate::traj::poly::PiecewisePoly;
 use monitor::{Abort, MonitorConfig};
 use route::{plan_route, Route, SegmentKind};
 use script::{AbortAction, FlightScript, ParamPolicy, Start};
@@ -679,7 +679,7 @@ pub async fn fly(
         return Err(safe_after(&vehicle, script, cause).await);
     }
     let offboard_at = Instant::now();
-    let (flown, outcome) = fly_segments(&vehicle, &route, fence, &mut streamer, &opts).await;
+    let (flown, outcome) = fly_segments(&route, &mut streamer, &opts).await;
     let offboard_s = offboard_at.elapsed().as_secs_f64();
     let end_action = finish(&vehicle, script, &route, &outcome, &mut streamer).await;
     let _ = streamer.target.send(Target::Stop);
@@ -799,9 +799,7 @@ async fn enter_offboard(
 /// Flies the route's segments in order until the end or the first abort; returns how many
 /// were flown to their end and how the flight ended.
 async fn fly_segments(
-    vehicle: &Vehicle,
     route: &Route,
-    fence: &Geofence,
     streamer: &mut StreamerHandle,
     opts: &FlyOptions,
 ) -> (usize, Outcome) {
@@ -813,7 +811,12 @@ async fn fly_segments(
         let started = Instant::now();
         let _ = streamer.target.send(Target::Follow {
             id: id as u64,
-            trajectory: Arc::new(re_anchored(vehicle, &seg.trajectory, fence, id)),
+            // As planned: one anchor per flight (the start point the route was planned from), so
+            // kinemes are flown where the script puts them and drift is corrected, not carried
+            // into the next segment (re-anchoring each one moved a circle 0.15 m off its centre
+            // in PX4 SITL and reset the tracking error). Segments join end to start, so the
+            // setpoint never jumps.
+            trajectory: Arc::new(seg.trajectory.clone()),
         });
         match wait_segment(streamer, id as u64).await {
             Ok(()) => {
@@ -833,33 +836,6 @@ async fn fly_segments(
         }
     }
     (flown, Outcome::Completed)
-}
-
-/// The planned segment moved to start where the vehicle really is, so the setpoint never jumps
-/// away from it; if the shifted segment would leave the fence, the plan as it was.
-fn re_anchored(
-    vehicle: &Vehicle,
-    planned: &PiecewisePoly,
-    fence: &Geofence,
-    id: usize,
-) -> PiecewisePoly {
-    let here = vehicle
-        .state()
-        .borrow()
-        .position
-        .map(|p| p.value.position_m);
-    let shift = here.map_or(nalgebra::Vector3::zeros(), |p| {
-        p.coords - planned.eval(0.0, 0)
-    });
-    let shifted = planned.translated(shift);
-    if fence.check_trajectory(&shifted, 0.0).is_inside() {
-        return shifted;
-    }
-    tracing::warn!(
-        "segment {id} re-anchored by {:.2} m would leave the fence: flying it as planned",
-        shift.norm()
-    );
-    planned.clone()
 }
 
 /// Runs the end of the flight: nothing after a hand-off, the script's abort action after an

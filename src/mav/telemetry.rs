@@ -8,7 +8,7 @@ use nalgebra::{Point3, UnitQuaternion, Vector3};
 use tokio::sync::watch;
 use tokio::time::Instant;
 
-use super::dialect::{MavLandedState, MavModeFlag, MavState, MavType};
+use super::dialect::{GpsFixType, MavLandedState, MavModeFlag, MavState, MavType};
 use super::link::Subscription;
 use super::{Autopilot, Flavour, FlightMode, MavMessage};
 
@@ -117,6 +117,9 @@ pub struct VehicleState {
     pub battery: Option<Stamped<Battery>>,
     /// Last position-accuracy report of the autopilot's estimator.
     pub estimate_accuracy: Option<Stamped<EstimateAccuracy>>,
+    /// Last GNSS receiver accuracy (GPS_RAW_INT h_acc / v_acc, with a 3D fix): the estimate's,
+    /// where the EKF's position source is that receiver (ArduPilot reports none of its own).
+    pub gnss_accuracy: Option<Stamped<EstimateAccuracy>>,
     /// Last autopilot HEARTBEAT.
     pub last_heartbeat: Option<Instant>,
     /// No autopilot heartbeat for longer than the link-lost timeout (3 s by default).
@@ -145,6 +148,7 @@ impl VehicleState {
             landed: None,
             battery: None,
             estimate_accuracy: None,
+            gnss_accuracy: None,
             last_heartbeat: None,
             link_lost: false,
             last_status_text: None,
@@ -231,6 +235,23 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
                 at,
                 time_boot_ms: None,
             })
+        }
+        MavMessage::GPS_RAW_INT(g) => {
+            // h_acc / v_acc in mm; 0 and u32::MAX mean unknown.
+            let known = |mm: u32| (mm != 0 && mm != u32::MAX).then(|| mm as f64 / 1000.0);
+            let fix = g.fix_type as u8 >= GpsFixType::GPS_FIX_TYPE_3D_FIX as u8;
+            let Some(h) = known(g.h_acc).filter(|_| fix) else {
+                return false;
+            };
+            s.gnss_accuracy = Some(Stamped {
+                value: EstimateAccuracy {
+                    horizontal_m: h,
+                    vertical_m: known(g.v_acc).unwrap_or(f64::NAN),
+                    source: "GPS_RAW_INT",
+                },
+                at,
+                time_boot_ms: None,
+            });
         }
         MavMessage::ESTIMATOR_STATUS(e) => {
             let (h, v) = (e.pos_horiz_accuracy as f64, e.pos_vert_accuracy as f64);
