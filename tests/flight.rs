@@ -198,13 +198,7 @@ async fn full_script_flies_to_the_end(flavours: &[Flavour]) {
             assert_eq!(summary.segments_flown, 3);
             assert!(summary.log.max_error_m() < 0.5, "{summary}");
             assert_eq!(summary.ticks.bunched, 0);
-            assert!(
-                summary
-                    .end_action
-                    .as_ref()
-                    .is_some_and(|a| a.name == "land" && a.confirmed()),
-                "{summary}"
-            );
+            common::assert_landing_confirmed(&summary);
             let truth = run.sim.truth().borrow().clone();
             assert!(truth.mode != FlightMode::Offboard, "not left in offboard");
             assert_all_setpoints_inside(&run.tlog, &fence::lab());
@@ -677,13 +671,7 @@ async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
             matches!(summary.outcome, Outcome::Aborted(Abort::BatteryLow { .. })),
             "{summary}"
         );
-        assert!(
-            summary
-                .end_action
-                .as_ref()
-                .is_some_and(|a| a.name == "land" && a.confirmed()),
-            "{summary}"
-        );
+        common::assert_landing_confirmed(&summary);
         assert_ne!(run.sim.truth().borrow().mode, FlightMode::Offboard);
         assert_all_setpoints_inside(&run.tlog, &fence::lab());
 
@@ -701,13 +689,7 @@ async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
             Outcome::Aborted(Abort::Interrupted),
             "{summary}"
         );
-        assert!(
-            summary
-                .end_action
-                .as_ref()
-                .is_some_and(|a| a.name == "land" && a.confirmed()),
-            "{summary}"
-        );
+        common::assert_landing_confirmed(&summary);
         assert_ne!(
             run.sim.truth().borrow().mode,
             FlightMode::Offboard,

@@ -222,13 +222,7 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
                 panic!("{flavour:?}: {summary}");
             };
             assert!(age.is_some_and(|a| a >= *max), "{summary}");
-            assert!(
-                summary
-                    .end_action
-                    .as_ref()
-                    .is_some_and(|a| a.name == "land" && a.confirmed()),
-                "{summary}"
-            );
+            common::assert_landing_confirmed(&summary);
             // it lands and disarms
             sim.wait_for(Duration::from_secs(30), |t| !t.armed)
                 .await
@@ -333,13 +327,7 @@ async fn an_ekf_that_stops_fusing_mid_flight_aborts_it() {
                 ),
                 "{flavour:?}: {summary}"
             );
-            assert!(
-                summary
-                    .end_action
-                    .as_ref()
-                    .is_some_and(|a| a.name == "land" && a.confirmed()),
-                "{summary}"
-            );
+            common::assert_landing_confirmed(&summary);
             feeder.abort();
             bridge.task.abort();
         }

@@ -8,6 +8,7 @@ pub use models::*;
 
 use std::time::Duration;
 
+use swarmsign::flight::FlightSummary;
 use swarmsign::mav::command::CommandConfig;
 use swarmsign::mav::link::LinkConfig;
 use swarmsign::mav::vehicle::{Setpoint, Vehicle, VehicleConfig};
@@ -100,4 +101,15 @@ pub async fn limited_for<F: std::future::Future<Output = ()>>(limit: Duration, f
     tokio::time::timeout(limit, f)
         .await
         .expect("test exceeded its time limit");
+}
+
+/// The flight ended in a landing that the autopilot confirmed.
+pub fn assert_landing_confirmed(summary: &FlightSummary) {
+    assert!(
+        summary
+            .end_action
+            .as_ref()
+            .is_some_and(|a| a.name == "land" && a.confirmed()),
+        "{summary}"
+    );
 }
