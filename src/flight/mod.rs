@@ -522,8 +522,9 @@ fn check_start_state(vehicle: &Vehicle, script: &FlightScript) -> Result<(), Fli
     }
 }
 
-/// Arms and takes off (script start = takeoff) or checks the pilot's hover; returns the point to
-/// start streaming from, and the parameters the takeoff changed and put back.
+/// Arms and takes off (script start = takeoff; a pilot's hover was checked by
+/// [`check_start_state`]); returns the point to start streaming from, and the parameters the
+/// takeoff changed and put back.
 async fn start_flight(
     vehicle: &Vehicle,
     script: &FlightScript,
