@@ -23,10 +23,10 @@ async fn arm_denied_by_pre_arm_checks_then_accepted() {
             other => panic!("expected a PX4 refusal, got {other:?}"),
         }
         let s = v
-            .wait_for(Duration::from_secs(2), |s| s.last_status_text.is_some())
+            .wait_for(Duration::from_secs(2), |s| s.last_status_text().is_some())
             .await
             .expect("statustext");
-        assert!(s.last_status_text.unwrap().starts_with("PreArm"));
+        assert!(s.last_status_text().unwrap().starts_with("PreArm"));
         sim.set_deny_arm(false).await;
         // Low battery is a pre-arm failure too.
         sim.set_battery_pct(5.0).await;

@@ -55,7 +55,7 @@ async fn px4_offboard_loss_lands_after_com_of_loss_t() {
             "{dt:?}"
         );
         assert!(s
-            .last_status_text
+            .last_status_text()
             .unwrap_or_default()
             .contains("offboard lost"));
         // And it really descends (LAND at MPC_LAND_SPEED).
@@ -228,7 +228,10 @@ async fn px4_geofence_holds_on_breach() {
             .wait_for(Duration::from_secs(6), |s| s.mode == Some(FlightMode::Hold))
             .await
             .expect("fence action");
-        assert!(s.last_status_text.unwrap_or_default().contains("Geofence"));
+        assert!(s
+            .last_status_text()
+            .unwrap_or_default()
+            .contains("Geofence"));
         tokio::time::sleep(Duration::from_millis(1500)).await;
         let t = sim.truth().borrow().clone();
         assert!(

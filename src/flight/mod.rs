@@ -171,10 +171,10 @@ impl FlightError {
             | Self::EstimateTooCoarse(_)
             | Self::Params(..)
             | Self::NoExternalPose(_)
-            | Self::BadStart(_) => true,
+            | Self::BadStart(_)
+            // aborted after the takeoff, like an abort in flight
+            | Self::AfterTakeoff { .. } => true,
             Self::NoPosition(_) => false,
-            // Aborted after the takeoff, like an abort in flight: exit 2.
-            Self::AfterTakeoff { .. } => true,
             Self::Vehicle { source, .. } => match source {
                 VehicleError::Command(c) => c.is_refusal(),
                 VehicleError::NoSuchMode(..) | VehicleError::ModeNotConfirmed { .. } => true,

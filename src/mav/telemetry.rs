@@ -124,8 +124,6 @@ pub struct VehicleState {
     pub last_heartbeat: Option<Instant>,
     /// No autopilot heartbeat for longer than the link-lost timeout (3 s by default).
     pub link_lost: bool,
-    /// Last STATUSTEXT from the autopilot (e.g. "PreArm: ...").
-    pub last_status_text: Option<String>,
     /// The last [`RECENT_STATUS_TEXTS`] STATUSTEXTs with when they came: the reasons around a
     /// refused command ([`VehicleState::status_texts_since`]).
     pub recent_status_texts: std::collections::VecDeque<(Instant, String)>,
@@ -151,9 +149,13 @@ impl VehicleState {
             gnss_accuracy: None,
             last_heartbeat: None,
             link_lost: false,
-            last_status_text: None,
             recent_status_texts: Default::default(),
         }
+    }
+
+    /// The last STATUSTEXT from the autopilot (e.g. "PreArm: ...").
+    pub fn last_status_text(&self) -> Option<&str> {
+        self.recent_status_texts.back().map(|(_, t)| t.as_str())
     }
 
     /// What the autopilot said (its STATUSTEXTs) from `since` on, oldest first.
@@ -290,8 +292,7 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
             if s.recent_status_texts.len() == RECENT_STATUS_TEXTS {
                 s.recent_status_texts.pop_front();
             }
-            s.recent_status_texts.push_back((at, text.clone()));
-            s.last_status_text = Some(text);
+            s.recent_status_texts.push_back((at, text));
         }
         _ => return false,
     }
