@@ -218,7 +218,7 @@ fn a_flight_refused_before_arming_exits_2_from_fly_as_from_check() {
     ]);
     assert_eq!(code, 2, "{out}{err}");
     assert!(
-        err.contains("refused: flight refused before arming"),
+        err.contains("refused: flight refused before it started"),
         "{err}"
     );
     // bad input stays 1

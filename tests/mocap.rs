@@ -121,12 +121,22 @@ async fn fly_with(
     mocap: Option<MocapWatch>,
     progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
 ) -> Result<FlightSummary, FlightError> {
+    fly_reporting(vehicle, mocap, progress, None).await
+}
+
+/// [`fly_with`], the preflight lines sent to `preflight`.
+async fn fly_reporting(
+    vehicle: &Arc<Vehicle>,
+    mocap: Option<MocapWatch>,
+    progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
+    preflight: Option<mpsc::UnboundedSender<String>>,
+) -> Result<FlightSummary, FlightError> {
     let script = FlightScript::from_toml_str(CIRCLE, "mocap.toml", PathBuf::from(".")).unwrap();
     let opts = FlyOptions {
         interrupt: watch::channel(false).1,
         takeoff_timeout: Duration::from_secs(60),
         progress,
-        preflight: None,
+        preflight,
         mocap,
     };
     fly(
@@ -155,6 +165,7 @@ async fn bridge_with_mocap(
     let watch = MocapWatch {
         status: bridge.status.clone(),
         stale_after,
+        origin: swarmsign::flight::origin::DEFAULT_ORIGIN,
     };
     (watch, bridge, feeder)
 }
@@ -189,6 +200,51 @@ async fn a_kineme_on_mocap_tracks_far_better_than_on_the_gnss_grade_estimate() {
             let s = bridge.status.borrow().clone();
             assert!(s.forwarded > 500 && s.offset_ns.is_some(), "{s:?}");
             assert_eq!(sim.truth().borrow().vision_rejected, 0, "{s:?}");
+            feeder.abort();
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
+/// Indoors, without GNSS, neither firmware has a global origin: PX4 then refuses Hold (where it
+/// arms after a companion's landing) and ArduPilot GUIDED. The first flight on the bridge sets
+/// the origin (home follows), the second finds it and sets nothing, and both fly.
+#[tokio::test(start_paused = true)]
+async fn without_gnss_the_first_flight_sets_the_origin_and_a_second_flight_flies_too() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (sim, vehicle) = start(flavour, true).await;
+            assert!(!sim.truth().borrow().origin_set, "{flavour:?}: no origin at boot");
+            let never = watch::channel(false).1;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+            for flight in 1..=2 {
+                let (tx, mut rx) = mpsc::unbounded_channel();
+                let summary = fly_reporting(&vehicle, Some(watch.clone()), None, Some(tx)).await;
+                let summary = summary.unwrap_or_else(|e| panic!("{flavour:?} flight {flight}: {e}"));
+                assert_eq!(summary.outcome, Outcome::Completed, "{flavour:?} {flight}: {summary}");
+                common::assert_landing_confirmed(&summary);
+                let mut lines = Vec::new();
+                while let Ok(l) = rx.try_recv() {
+                    lines.push(l);
+                }
+                let origin = lines.iter().find(|l| l.starts_with("global origin")).cloned();
+                let origin = origin.unwrap_or_else(|| panic!("{flavour:?}: {lines:?}"));
+                // PX4's accuracy is judged on a report sent after the poses were fused (the
+                // first flight read a 0.5 m GNSS-grade report from before them).
+                if flavour == Flavour::Px4 {
+                    let sigma = lines
+                        .iter()
+                        .find_map(|l| l.strip_prefix("position estimate 1-sigma "))
+                        .and_then(|rest| rest.split(' ').next()?.parse::<f64>().ok());
+                    assert!(sigma.is_some_and(|s| s < 0.05), "flight {flight}: {lines:?}");
+                }
+                let by_us = origin.contains("set by this flight");
+                assert_eq!(by_us, flight == 1, "{flavour:?} flight {flight}: {origin}");
+                // Disarmed on the ground between the flights, with the time the sim needs.
+                tokio::time::sleep(Duration::from_secs(3)).await;
+            }
+            assert!(sim.truth().borrow().origin_set);
             feeder.abort();
             bridge.task.abort();
         }
@@ -369,7 +425,7 @@ fn fly_with_a_silent_mocap_bridge_refuses_before_arming() {
         "{stdout}"
     );
     assert!(
-        stderr.contains("refused before arming: no fresh mocap / vision pose"),
+        stderr.contains("refused before it started: no fresh mocap / vision pose"),
         "{stderr}"
     );
 }

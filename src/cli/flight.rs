@@ -232,6 +232,10 @@ pub(super) async fn fly_script(
             .map(|(b, stale_after)| flight_lib::MocapWatch {
                 status: b.status.clone(),
                 stale_after: *stale_after,
+                origin: args
+                    .mocap
+                    .mocap_origin
+                    .unwrap_or(flight_lib::origin::DEFAULT_ORIGIN),
             }),
     };
     let summary = match flight_lib::fly(vehicle, script, limits, fence, opts).await {

@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use swarmsign::fence::GeoOrigin;
 use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
 use swarmsign::mocap::pose::PoseFrame;
 use swarmsign::mocap::{self, MocapConfig};
@@ -34,6 +35,39 @@ pub struct MocapArgs {
     /// A flight on the bridge aborts after this long without a pose (ms).
     #[arg(long, default_value_t = 300.0)]
     pub mocap_stale_ms: f64,
+    /// The global origin a flight sets when the autopilot has none (no GNSS: PX4 then has no
+    /// global position and refuses Hold, ArduPilot refuses GUIDED): LAT,LON in degrees, and
+    /// optionally ,ALT in metres above sea level. Never sent when the autopilot has an origin.
+    /// Default: PX4 SITL's home, 47.397742,8.545594, altitude 0
+    #[arg(long, value_name = "LAT,LON[,ALT]", value_parser = parse_origin)]
+    pub mocap_origin: Option<GeoOrigin>,
+}
+
+/// `LAT,LON` or `LAT,LON,ALT`, within the globe.
+fn parse_origin(text: &str) -> std::result::Result<GeoOrigin, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if !(2..=3).contains(&parts.len()) {
+        return Err(format!("want LAT,LON or LAT,LON,ALT, got {text:?}"));
+    }
+    let num = |what: &str, t: &str| {
+        t.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{what} {t:?} is not a number"))
+    };
+    let lat_deg = num("latitude", parts[0])?;
+    let lon_deg = num("longitude", parts[1])?;
+    let alt_m = parts.get(2).map_or(Ok(0.0), |t| num("altitude", t))?;
+    if lat_deg.abs() > 90.0 || lon_deg.abs() > 180.0 {
+        return Err(format!(
+            "latitude must be within +-90 and longitude +-180 degrees, got {lat_deg}, {lon_deg}"
+        ));
+    }
+    Ok(GeoOrigin {
+        lat_deg,
+        lon_deg,
+        alt_m,
+    })
 }
 
 impl MocapArgs {

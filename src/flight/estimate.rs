@@ -10,7 +10,7 @@ use std::fmt;
 use std::time::Duration;
 
 use crate::flight::script::{FlightScript, StepSpec};
-use crate::mav::telemetry::EstimateAccuracy;
+use crate::mav::telemetry::{EstimateAccuracy, Stamped};
 use crate::mav::vehicle::Vehicle;
 use crate::mav::Flavour;
 
@@ -124,17 +124,22 @@ async fn ardupilot_on_gps(vehicle: &Vehicle) -> bool {
 
 /// Judges the autopilot's accuracy report (PX4 ESTIMATOR_STATUS or ODOMETRY, ArduPilot on GPS
 /// its receiver's GPS_RAW_INT), waiting up to [`REPORT_WAIT`] for it.
+///
+/// Only a report sent after the survey began counts: an older one may describe the estimate
+/// before the mocap bridge's poses were fused (a GNSS-grade 0.5 m that would refuse the flight).
 pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict {
+    let since = tokio::time::Instant::now();
+    let fresh = |r: &Option<Stamped<EstimateAccuracy>>| r.is_some_and(|r| r.at >= since);
     let report = match vehicle.autopilot().flavour() {
         Flavour::Px4 => vehicle
-            .wait_for(REPORT_WAIT, |s| s.estimate_accuracy.is_some())
+            .wait_for(REPORT_WAIT, |s| fresh(&s.estimate_accuracy))
             .await
             .and_then(|s| s.estimate_accuracy),
         // ArduPilot sends no accuracy of its EKF in metres. On GPS (EK3_SRC1_POSXY 3) the
         // receiver's GPS_RAW_INT.h_acc is the estimate's; on ExternalNav the mocap bridge's own
         // check (the estimate sits on the poses) stands for it.
         Flavour::ArduPilot if ardupilot_on_gps(vehicle).await => vehicle
-            .wait_for(REPORT_WAIT, |s| s.gnss_accuracy.is_some())
+            .wait_for(REPORT_WAIT, |s| fresh(&s.gnss_accuracy))
             .await
             .and_then(|s| s.gnss_accuracy),
         Flavour::ArduPilot => None,

@@ -20,6 +20,7 @@ pub mod estimate;
 pub mod log;
 pub mod message;
 pub mod monitor;
+pub mod origin;
 pub mod route;
 pub mod script;
 pub mod stream;
@@ -77,7 +78,7 @@ pub fn mocap_params(flavour: Flavour) -> Vec<ParamEntry> {
 #[derive(Debug, thiserror::Error)]
 pub enum FlightError {
     /// The plan failed a check: nothing was armed.
-    #[error("flight refused before arming: step {step} ({segment}): {reasons}")]
+    #[error("flight refused before it started: step {step} ({segment}): {reasons}")]
     Refused {
         /// Script step.
         step: usize,
@@ -87,17 +88,20 @@ pub enum FlightError {
         reasons: String,
     },
     /// The position estimate is too coarse for the script's kinemes: nothing was armed.
-    #[error("flight refused before arming: {0}")]
+    #[error("flight refused before it started: {0}")]
     EstimateTooCoarse(String),
     /// Parameters differ from the firmware file and the policy is to refuse.
-    #[error("flight refused before arming: {0} parameter(s) differ from the firmware file: {1}")]
+    #[error("flight refused before it started: {0} parameter(s) differ from the firmware file: {1}")]
     Params(usize, String),
     /// No position telemetry to start from.
     #[error("no position telemetry from the autopilot within {0:?}")]
     NoPosition(Duration),
     /// The flight flies on a mocap / vision bridge that has no poses: nothing was armed.
-    #[error("flight refused before arming: {0}")]
+    #[error("flight refused before it started: {0}")]
     NoExternalPose(String),
+    /// The autopilot has no global origin or home and would not take one: nothing was armed.
+    #[error("flight refused before it started: {0}")]
+    NoOrigin(String),
     /// The vehicle is not in the state the script's start needs.
     #[error("cannot start: {0}")]
     BadStart(String),
@@ -171,6 +175,7 @@ impl FlightError {
             | Self::EstimateTooCoarse(_)
             | Self::Params(..)
             | Self::NoExternalPose(_)
+            | Self::NoOrigin(_)
             | Self::BadStart(_)
             // aborted after the takeoff, like an abort in flight
             | Self::AfterTakeoff { .. } => true,
@@ -304,6 +309,9 @@ pub struct MocapWatch {
     pub status: watch::Receiver<crate::mocap::BridgeStatus>,
     /// No pose for this long aborts the flight.
     pub stale_after: Duration,
+    /// The global origin to set when the autopilot has none (no GNSS): [`origin::DEFAULT_ORIGIN`]
+    /// unless the user knows the site's.
+    pub origin: crate::fence::GeoOrigin,
 }
 
 /// In flight, an estimate further than this from the poses (m) means the EKF no longer fuses
@@ -382,6 +390,14 @@ async fn check_mocap(vehicle: &Vehicle, opts: &FlyOptions) -> Result<(), FlightE
         return Err(FlightError::NoExternalPose(format!(
             "no fresh mocap / vision pose within 3 s ({line})"
         )));
+    }
+    // Without GNSS the autopilot needs an origin and a home before its modes work (before the
+    // fusion check: an origin that moves the local frame would show there).
+    let report = origin::ensure_origin_and_home(vehicle, &m.origin)
+        .await
+        .map_err(FlightError::NoOrigin)?;
+    if let Some(tx) = &opts.preflight {
+        let _ = tx.send(report.to_string());
     }
     // Arm only once the autopilot fuses the poses: its estimate must sit on them (PX4 armed
     // right after the first forwarded pose, before EKF2 had fused any).

@@ -95,15 +95,14 @@ impl Autopilot for Px4 {
         ParamEncoding::Bytewise
     }
 
-    /// PX4 arms in Hold (or Position, which wants a manual control input); OFFBOARD follows once
-    /// setpoints stream. Land, Return and Mission refuse arming, so a landed vehicle left in one
-    /// of them is put in Hold first.
+    /// A companion flight arms in Hold (or Position, where a pilot with a manual control input
+    /// left it); OFFBOARD follows once setpoints stream. Every other mode is left for Hold first:
+    /// Land and Return refuse arming, Mission needs a mission, Takeoff would climb at once, and
+    /// OFFBOARD, where v1.16 goes back to on disarming after a companion's landing
+    /// (UserModeIntention::onDisarm), refuses arming without a setpoint stream.
     fn pre_arm_mode(&self, current: Option<FlightMode>) -> Option<FlightMode> {
-        matches!(
-            current,
-            Some(FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission)
-        )
-        .then_some(FlightMode::Hold)
+        (!matches!(current, Some(FlightMode::Hold | FlightMode::Position)))
+            .then_some(FlightMode::Hold)
     }
 }
 
@@ -136,5 +135,15 @@ mod tests {
             assert_eq!(Px4.decode_mode(Px4.encode_mode(m).unwrap()), m);
         }
         assert_eq!(Px4.decode_mode(9 << 16), FlightMode::Other(9 << 16));
+    }
+
+    #[test]
+    fn arms_in_hold_unless_a_pilot_left_it_in_hold_or_position() {
+        for m in [FlightMode::Hold, FlightMode::Position] {
+            assert_eq!(Px4.pre_arm_mode(Some(m)), None);
+        }
+        for m in [FlightMode::Offboard, FlightMode::Land, FlightMode::Takeoff] {
+            assert_eq!(Px4.pre_arm_mode(Some(m)), Some(FlightMode::Hold));
+        }
     }
 }

@@ -11,6 +11,7 @@ use tokio::time::Instant;
 use super::dialect::{GpsFixType, MavLandedState, MavModeFlag, MavState, MavType};
 use super::link::Subscription;
 use super::{Autopilot, Flavour, FlightMode, MavMessage};
+use crate::fence::GeoOrigin;
 
 /// A value and when it arrived.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -120,6 +121,11 @@ pub struct VehicleState {
     /// Last GNSS receiver accuracy (GPS_RAW_INT h_acc / v_acc, with a 3D fix): the estimate's,
     /// where the EKF's position source is that receiver (ArduPilot reports none of its own).
     pub gnss_accuracy: Option<Stamped<EstimateAccuracy>>,
+    /// The geodetic point of the local origin (GPS_GLOBAL_ORIGIN): `None` until the autopilot
+    /// has announced one. Without GNSS neither firmware has one until a client sets it.
+    pub global_origin: Option<Stamped<GeoOrigin>>,
+    /// The home position in the local frame (HOME_POSITION x, y, z).
+    pub home_ned_m: Option<Stamped<Point3<f64>>>,
     /// Last autopilot HEARTBEAT.
     pub last_heartbeat: Option<Instant>,
     /// No autopilot heartbeat for longer than the link-lost timeout (3 s by default).
@@ -147,6 +153,8 @@ impl VehicleState {
             battery: None,
             estimate_accuracy: None,
             gnss_accuracy: None,
+            global_origin: None,
+            home_ned_m: None,
             last_heartbeat: None,
             link_lost: false,
             recent_status_texts: Default::default(),
@@ -283,6 +291,24 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
                     vertical_m: zz.max(0.0).sqrt(),
                     source: "ODOMETRY",
                 },
+                at,
+                time_boot_ms: None,
+            });
+        }
+        MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+            s.global_origin = Some(Stamped {
+                value: GeoOrigin {
+                    lat_deg: o.latitude as f64 * 1e-7,
+                    lon_deg: o.longitude as f64 * 1e-7,
+                    alt_m: o.altitude as f64 * 1e-3,
+                },
+                at,
+                time_boot_ms: None,
+            });
+        }
+        MavMessage::HOME_POSITION(h) => {
+            s.home_ned_m = Some(Stamped {
+                value: Point3::new(h.x as f64, h.y as f64, h.z as f64),
                 at,
                 time_boot_ms: None,
             });

@@ -12,6 +12,7 @@ use super::dialect::{
     MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavState, MavType, PositionTargetTypemask,
     HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
+use crate::fence::GeoOrigin;
 use super::link::{Link, LinkConfig, LinkError};
 use super::params::{self, ParamClient, ParamError};
 use super::telemetry::{AutopilotInfo, VehicleState};
@@ -391,6 +392,41 @@ impl Vehicle {
     /// unless setpoints have streamed for about a second.
     pub async fn set_mode_offboard(&self) -> Result<(), VehicleError> {
         self.set_mode(FlightMode::Offboard).await
+    }
+
+    /// MAV_CMD_REQUEST_MESSAGE: send message `id` once (the answer arrives as telemetry).
+    pub async fn request_message(&self, id: u32) -> Result<(), CommandError> {
+        self.command_long(CommandSpec::new(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [id as f32, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ))
+        .await
+    }
+
+    /// SET_GPS_GLOBAL_ORIGIN: the geodetic point of the local origin, for an EKF without GNSS.
+    /// No ack: the autopilot announces the origin it took as GPS_GLOBAL_ORIGIN
+    /// ([`VehicleState::global_origin`]).
+    // Deprecated for MAV_CMD_DO_SET_GLOBAL_ORIGIN (2025), which PX4 v1.16 and ArduPilot 4.5 do
+    // not handle.
+    #[allow(deprecated)]
+    pub async fn set_global_origin(&self, origin: &GeoOrigin) -> Result<(), LinkError> {
+        let msg = MavMessage::SET_GPS_GLOBAL_ORIGIN(super::dialect::SET_GPS_GLOBAL_ORIGIN_DATA {
+            latitude: (origin.lat_deg * 1e7).round() as i32,
+            longitude: (origin.lon_deg * 1e7).round() as i32,
+            altitude: (origin.alt_m * 1e3).round() as i32,
+            target_system: self.target.0,
+            time_usec: self.boot.elapsed().as_micros() as u64,
+        });
+        self.link.send(msg).await
+    }
+
+    /// MAV_CMD_DO_SET_HOME with param1 = 1: home is where the vehicle is now.
+    pub async fn set_home_here(&self) -> Result<(), CommandError> {
+        self.command_long(CommandSpec::new(
+            MavCmd::MAV_CMD_DO_SET_HOME,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ))
+        .await
     }
 
     /// Hold position (PX4 AUTO.LOITER, ArduPilot LOITER).

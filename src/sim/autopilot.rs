@@ -108,8 +108,13 @@ pub struct SimAutopilot {
     pub faults: Faults,
     /// Sim time now, s.
     pub now: f64,
-    /// EKF origin set (ArduPilot GUIDED needs it).
+    /// EKF origin set (ArduPilot GUIDED and PX4 Hold need it).
     pub origin_set: bool,
+    /// How far the reported local z sits from the truth's frame (m): PX4 on vision height moves
+    /// it by the altitude of an origin it is given ([`SimAutopilot::set_origin`]).
+    frame_shift_z_m: f64,
+    /// PX4: the mode it returns to on disarming ([`SimAutopilot::intend_mode`]).
+    px4_mode_after_disarm: FlightMode,
     /// Battery remaining, percent.
     pub battery_pct: f64,
     /// Extra acceleration (gust) and until when.
@@ -177,6 +182,8 @@ impl SimAutopilot {
         for (k, v) in &cfg.params {
             params.set(k, *v);
         }
+        // Without GNSS aiding neither EKF has a geodetic origin until a client sets one.
+        let origin_set = cfg.origin_set && super::vision::gnss_aiding(&params, cfg.flavour);
         let quad = Quad::new(cfg.ground_z_m);
         let home = quad.p;
         let mode = match cfg.flavour {
@@ -196,7 +203,9 @@ impl SimAutopilot {
             armed: false,
             faults: cfg.faults.clone(),
             now: 0.0,
-            origin_set: cfg.origin_set,
+            origin_set,
+            frame_shift_z_m: 0.0,
+            px4_mode_after_disarm: mode,
             battery_pct: 100.0,
             external: (Vector3::zeros(), 0.0),
             home,
@@ -326,6 +335,10 @@ impl SimAutopilot {
             (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
                 Some("PreArm: EKF origin not set".into())
             }
+            // Hold (AUTO_LOITER) requires a global position (v1.16 mode_requirements.cpp).
+            (Flavour::Px4, FlightMode::Hold) if !self.has_global_position() => {
+                Some("Navigation error: No valid global position estimate".into())
+            }
             (Flavour::Px4, _)
                 if self
                     .vision
@@ -439,8 +452,13 @@ impl SimAutopilot {
                     None => MAV_RESULT_DENIED,
                 }
             }
-            MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN => {
-                self.origin_set = true;
+            // MAV_CMD_DO_SET_GLOBAL_ORIGIN, SET_GPS_GLOBAL_ORIGIN's successor, is handled by
+            // neither PX4 v1.16 nor ArduPilot 4.5: it falls to UNSUPPORTED below.
+            MavCmd::MAV_CMD_DO_SET_HOME if c.param1 > 0.5 => {
+                if !self.has_global_position() {
+                    return self.refusal();
+                }
+                self.home = self.quad.p;
                 MAV_RESULT_ACCEPTED
             }
             _ => MAV_RESULT_UNSUPPORTED,
@@ -504,13 +522,13 @@ impl SimAutopilot {
     }
 
     /// What MAV_CMD_REQUEST_MESSAGE answers: any stream, the heartbeat, AUTOPILOT_VERSION, and
-    /// ArduPilot's GPS_GLOBAL_ORIGIN once the origin is set.
+    /// GPS_GLOBAL_ORIGIN once the origin is set (refused before, as both firmwares do).
     fn requested_message(&mut self, id: u32) -> Option<MavMessage> {
         match id {
             0 => Some(self.heartbeat()),
             148 => Some(self.version()),
-            49 if self.flavour() == Flavour::ArduPilot && self.origin_set => Some(
-                geo::gps_global_origin(&self.geo, self.time_boot_ms() as u64 * 1000),
+            49 if self.origin_set => Some(
+                geo::gps_global_origin(&self.announced_origin(), self.time_boot_ms() as u64 * 1000),
             ),
             _ => self.stream_message(id),
         }
@@ -536,11 +554,26 @@ impl SimAutopilot {
                 );
                 return self.refusal();
             }
-            (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
+            (Flavour::ArduPilot, FlightMode::Offboard | FlightMode::Hold) if !self.origin_set => {
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Mode change to GUIDED failed: requires position".into(),
+                    format!(
+                        "Mode change to {} failed: requires position",
+                        if mode == FlightMode::Hold { "LOITER" } else { "GUIDED" }
+                    ),
+                );
+                return self.refusal();
+            }
+            // Hold, RTL and missions need a global position on PX4.
+            (
+                Flavour::Px4,
+                FlightMode::Hold | FlightMode::ReturnToLaunch | FlightMode::Mission,
+            ) if !self.has_global_position() => {
+                self.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!("Switching to {mode} is currently not available: no global position"),
                 );
                 return self.refusal();
             }
@@ -551,6 +584,7 @@ impl SimAutopilot {
             (_, FlightMode::Mission) if !self.armed => return self.refusal(),
             _ => {}
         }
+        self.intend_mode(mode);
         self.enter_mode(mode);
         MAV_RESULT_ACCEPTED
     }
@@ -589,7 +623,10 @@ impl SimAutopilot {
         }
         let z = self.home.z - alt;
         match self.flavour() {
-            Flavour::Px4 => self.enter_mode(FlightMode::Takeoff),
+            Flavour::Px4 => {
+                self.intend_mode(FlightMode::Takeoff);
+                self.enter_mode(FlightMode::Takeoff);
+            }
             Flavour::ArduPilot => {}
         }
         self.takeoff_z = Some(z);
@@ -602,6 +639,19 @@ impl SimAutopilot {
         self.armed_at = None;
         self.takeoff_z = None;
         self.event(out, MavSeverity::MAV_SEVERITY_INFO, why.to_owned());
+        // PX4 v1.16 (UserModeIntention::onDisarm) goes back to the last mode a client asked
+        // for that does not prevent arming: after a companion's landing, OFFBOARD.
+        if self.flavour() == Flavour::Px4 && self.mode != self.px4_mode_after_disarm {
+            self.enter_mode(self.px4_mode_after_disarm);
+        }
+    }
+
+    /// A mode a client asked for (not a failsafe's): PX4 remembers it for after disarming unless
+    /// it prevents arming (Land, Return).
+    fn intend_mode(&mut self, mode: FlightMode) {
+        if !matches!(mode, FlightMode::Land | FlightMode::ReturnToLaunch) {
+            self.px4_mode_after_disarm = mode;
+        }
     }
 
     fn handle_setpoint(&mut self, s: &dialect::SET_POSITION_TARGET_LOCAL_NED_DATA) {
@@ -609,7 +659,9 @@ impl SimAutopilot {
             return; // the sim (like the companion) uses LOCAL_NED only
         }
         let m = s.type_mask.bits();
-        let pos = (m & 0b111 == 0).then(|| Point3::new(s.x as f64, s.y as f64, s.z as f64));
+        // Setpoints are in the reported frame, which a PX4 re-origin may have moved.
+        let pos = (m & 0b111 == 0)
+            .then(|| Point3::new(s.x as f64, s.y as f64, s.z as f64 - self.frame_shift_z_m));
         let vel = if m & 0b111000 == 0 {
             Vector3::new(s.vx as f64, s.vy as f64, s.vz as f64)
         } else {
@@ -640,6 +692,46 @@ impl SimAutopilot {
             type_mask: m,
             at: self.now,
         });
+    }
+
+    /// SET_GPS_GLOBAL_ORIGIN. ArduPilot takes the first origin only (AP_AHRS::set_origin fails
+    /// once the EKF has one); PX4 takes every one. On PX4 with vision as the height reference
+    /// (EKF2_HGT_REF 3) the origin's altitude moves the local z: in v1.16 SITL an origin at
+    /// 489 m AMSL put local z at about +489 m, so the sim shifts what it reports by the
+    /// origin's altitude (a flight sets altitude 0, and checks the estimate against the poses
+    /// after setting it). Both announce the origin they hold as GPS_GLOBAL_ORIGIN.
+    #[allow(deprecated)]
+    fn set_origin(&mut self, o: &dialect::SET_GPS_GLOBAL_ORIGIN_DATA, out: &mut Vec<MavMessage>) {
+        if self.flavour() == Flavour::ArduPilot && self.origin_set {
+            out.push(geo::gps_global_origin(&self.announced_origin(), o.time_usec));
+            return;
+        }
+        // ArduPilot says so (GCS_SEND_TEXT); PX4 only logs to its console.
+        if !self.origin_set && self.flavour() == Flavour::ArduPilot {
+            let text = "EKF3 IMU0 origin set".into();
+            self.event(out, MavSeverity::MAV_SEVERITY_INFO, text);
+        }
+        self.origin_set = true;
+        let alt_amsl_m = o.altitude as f64 / 1000.0;
+        let ev_height = self.params.get_or("EKF2_HGT_REF", 1.0) == 3.0;
+        if self.flavour() == Flavour::Px4 && ev_height {
+            self.frame_shift_z_m = alt_amsl_m;
+        }
+        // `geo` is the origin of the sim's own (true) frame.
+        self.geo = GeoOrigin {
+            lat_deg: o.latitude as f64 / 1e7,
+            lon_deg: o.longitude as f64 / 1e7,
+            alt_amsl_m: alt_amsl_m - self.frame_shift_z_m,
+        };
+        out.push(geo::gps_global_origin(&self.announced_origin(), o.time_usec));
+    }
+
+    /// The origin the autopilot announces: the sim's own, plus PX4's frame shift.
+    fn announced_origin(&self) -> GeoOrigin {
+        GeoOrigin {
+            alt_amsl_m: self.geo.alt_amsl_m + self.frame_shift_z_m,
+            ..self.geo
+        }
     }
 
     fn param_value(&self, i: usize) -> Option<MavMessage> {
@@ -721,21 +813,7 @@ impl SimAutopilot {
                 }));
             }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
-                self.origin_set = true;
-                self.geo = GeoOrigin {
-                    lat_deg: o.latitude as f64 / 1e7,
-                    lon_deg: o.longitude as f64 / 1e7,
-                    alt_amsl_m: o.altitude as f64 / 1000.0,
-                };
-                self.event(
-                    &mut out,
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    "EKF origin set".into(),
-                );
-                // ArduPilot confirms the new origin.
-                if self.flavour() == Flavour::ArduPilot {
-                    out.push(geo::gps_global_origin(&self.geo, o.time_usec));
-                }
+                self.set_origin(o, &mut out);
             }
             MavMessage::PARAM_REQUEST_READ(r) if for_us(r.target_system) => {
                 let idx = if r.param_index >= 0 {
@@ -833,7 +911,8 @@ impl SimAutopilot {
                 },
             }),
             32 => {
-                let p = self.quad.p.coords + self.wander_m + self.noise.vec3(POSITION_NOISE_M);
+                let mut p = self.quad.p.coords + self.wander_m + self.noise.vec3(POSITION_NOISE_M);
+                p.z += self.frame_shift_z_m;
                 let v = self.quad.v + self.noise.vec3(0.02);
                 MavMessage::LOCAL_POSITION_NED(dialect::LOCAL_POSITION_NED_DATA {
                     time_boot_ms: t,
@@ -877,7 +956,8 @@ impl SimAutopilot {
                 t as u64 * 1000,
             ),
             242 if self.has_global_position() => {
-                geo::home_position(&self.geo, &self.home, t as u64 * 1000)
+                let local = self.home + Vector3::z() * self.frame_shift_z_m;
+                geo::home_position(&self.geo, &self.home, &local, t as u64 * 1000)
             }
             230 if self.flavour() == Flavour::Px4 => {
                 let sigma = self
@@ -908,10 +988,11 @@ impl SimAutopilot {
         })
     }
 
-    /// A geodetic fix exists: always on PX4 (the sim has GNSS), on ArduPilot once the EKF origin
-    /// is set (indoors it waits for SET_GPS_GLOBAL_ORIGIN).
+    /// A global position exists once the EKF has an origin: at boot with GNSS aiding, otherwise
+    /// after SET_GPS_GLOBAL_ORIGIN. Home follows at once, as both firmwares set it by themselves
+    /// once there is a global position (PX4 Commander, ArduCopter `update_home_from_EKF`).
     fn has_global_position(&self) -> bool {
-        self.flavour() == Flavour::Px4 || self.origin_set
+        self.origin_set
     }
 
     /// SYS_STATUS sensor bits: (present = enabled, health). Health carries PREARM_CHECK while
@@ -1210,14 +1291,9 @@ impl SimAutopilot {
                     Flavour::ArduPilot => 2.0,
                 };
                 if now - since > limit {
+                    // ArduPilot stays in LAND, which is not armable; PX4 changes mode in disarm.
                     self.disarm(out, "Landed, disarmed");
                     self.took_off = false;
-                    if self.mode == FlightMode::Land || self.mode == FlightMode::ReturnToLaunch {
-                        self.enter_mode(match self.flavour() {
-                            Flavour::Px4 => FlightMode::Position,
-                            Flavour::ArduPilot => FlightMode::Land,
-                        });
-                    }
                 }
             }
         } else if !self.quad.on_ground {
@@ -1554,7 +1630,7 @@ mod tests {
     }
 
     #[test]
-    fn arducopter_brake_holds_but_is_not_armable_and_the_origin_is_confirmed() {
+    fn arducopter_brake_holds_but_is_not_armable_and_the_first_origin_is_kept() {
         let mut ap = sim(Flavour::ArduPilot);
         let brake = [1.0, ARDUCOPTER_BRAKE as f32, 0., 0., 0., 0., 0.];
         assert_eq!(
@@ -1568,19 +1644,88 @@ mod tests {
         );
         assert_eq!(r, MavResult::MAV_RESULT_FAILED);
         #[allow(deprecated)]
-        let out = ap.handle(
-            GCS,
-            &MavMessage::SET_GPS_GLOBAL_ORIGIN(dialect::SET_GPS_GLOBAL_ORIGIN_DATA {
-                latitude: 515_000_000,
+        let origin = |latitude: i32| {
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(dialect::SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude,
                 longitude: -1_000_000,
                 altitude: 30_000,
                 target_system: 1,
                 time_usec: 7,
-            }),
+            })
+        };
+        let announced = |out: &[MavMessage]| {
+            out.iter().find_map(|m| match m {
+                MavMessage::GPS_GLOBAL_ORIGIN(o) => Some(o.latitude),
+                _ => None,
+            })
+        };
+        // With GNSS the EKF has its origin: EKF3's setOrigin refuses another one.
+        assert_ne!(announced(&ap.handle(GCS, &origin(515_000_000))), Some(515_000_000));
+        let mut cfg = SimConfig::new(Flavour::ArduPilot);
+        cfg.origin_set = false;
+        let mut ap = SimAutopilot::new(&cfg);
+        assert_eq!(announced(&ap.handle(GCS, &origin(515_000_000))), Some(515_000_000));
+        assert_eq!(announced(&ap.handle(GCS, &origin(10))), Some(515_000_000));
+    }
+
+    /// PX4 v1.16 without GNSS (EKF2_GPS_CTRL 0, vision height): no origin, so no global
+    /// position, no home, no Hold and no arming in it, until SET_GPS_GLOBAL_ORIGIN; the origin's
+    /// altitude then moves the local z, as it did in SITL.
+    #[test]
+    fn px4_without_gnss_needs_an_origin_and_its_altitude_moves_local_z() {
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.params = vec![("EKF2_GPS_CTRL".into(), 0.0), ("EKF2_HGT_REF".into(), 3.0)];
+        let mut ap = SimAutopilot::new(&cfg);
+        let request = |ap: &mut SimAutopilot, id: u32| {
+            command(ap, MavCmd::MAV_CMD_REQUEST_MESSAGE, [id as f32, 0., 0., 0., 0., 0., 0.]).0
+        };
+        assert_eq!(request(&mut ap, 49), MavResult::MAV_RESULT_DENIED);
+        assert_eq!(request(&mut ap, 242), MavResult::MAV_RESULT_DENIED);
+        let hold = [1.0, 4.0, 3.0, 0., 0., 0., 0.]; // AUTO.LOITER
+        let (r, said) = command(&mut ap, MavCmd::MAV_CMD_DO_SET_MODE, hold);
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, "{said:?}");
+        // In Hold already (after a landing, say), arming is refused with PX4's reason.
+        ap.enter_mode(FlightMode::Hold);
+        let arm = [1.0, 0., 0., 0., 0., 0., 0.];
+        let (r, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        assert!(
+            said.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(t)
+                if crate::mav::params::id_to_string(&t.text[..]).contains("No valid global position"))),
+            "{said:?}"
         );
-        assert!(out
-            .iter()
-            .any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(o) if o.latitude == 515_000_000)));
+        let z_before = local_z(&run(&mut ap, 0.2));
+        #[allow(deprecated)]
+        let origin = |alt_mm: i32| {
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(dialect::SET_GPS_GLOBAL_ORIGIN_DATA {
+                latitude: 473_977_420,
+                longitude: 85_455_940,
+                altitude: alt_mm,
+                target_system: 1,
+                time_usec: 0,
+            })
+        };
+        let out = ap.handle(GCS, &origin(0));
+        assert!(out.iter().any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(o) if o.altitude == 0)));
+        assert_eq!(request(&mut ap, 49), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(request(&mut ap, 242), MavResult::MAV_RESULT_ACCEPTED);
+        assert!((local_z(&run(&mut ap, 0.2)) - z_before).abs() < 0.05, "altitude 0 keeps z");
+        let (r, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED, "{said:?}");
+        // An origin at 489 m AMSL puts local z near +489 m.
+        ap.handle(GCS, &origin(489_000));
+        assert!((local_z(&run(&mut ap, 0.2)) - z_before - 489.0).abs() < 0.05);
+    }
+
+    /// The newest LOCAL_POSITION_NED's z in `out`.
+    fn local_z(out: &[MavMessage]) -> f64 {
+        out.iter()
+            .rev()
+            .find_map(|m| match m {
+                MavMessage::LOCAL_POSITION_NED(p) => Some(p.z as f64),
+                _ => None,
+            })
+            .expect("a LOCAL_POSITION_NED")
     }
 
     #[test]

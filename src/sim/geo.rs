@@ -107,16 +107,22 @@ pub fn gps_raw_int(
     })
 }
 
-/// HOME_POSITION at the local point `home`.
-pub fn home_position(origin: &GeoOrigin, home: &Point3<f64>, time_usec: u64) -> MavMessage {
+/// HOME_POSITION of the point `home` (in the frame of `origin`), reported at the local point
+/// `local` (the same unless the autopilot's local frame has moved).
+pub fn home_position(
+    origin: &GeoOrigin,
+    home: &Point3<f64>,
+    local: &Point3<f64>,
+    time_usec: u64,
+) -> MavMessage {
     let (lat, lon, alt) = origin.to_global(home);
     MavMessage::HOME_POSITION(dialect::HOME_POSITION_DATA {
         latitude: deg_e7(lat),
         longitude: deg_e7(lon),
         altitude: (alt * 1000.0).round() as i32,
-        x: home.x as f32,
-        y: home.y as f32,
-        z: home.z as f32,
+        x: local.x as f32,
+        y: local.y as f32,
+        z: local.z as f32,
         q: [1.0, 0.0, 0.0, 0.0],
         time_usec,
         ..Default::default()

@@ -80,7 +80,7 @@ pub fn configured(params: &ParamTable, flavour: Flavour) -> bool {
 }
 
 /// Whether GNSS still aids the position (the estimate does not dead-reckon without vision).
-fn gnss_aiding(params: &ParamTable, flavour: Flavour) -> bool {
+pub(super) fn gnss_aiding(params: &ParamTable, flavour: Flavour) -> bool {
     match flavour {
         Flavour::Px4 => params.get_or("EKF2_GPS_CTRL", 7.0) as i64 & 1 == 1,
         Flavour::ArduPilot => params.get_or("EK3_SRC1_POSXY", 3.0) == 3.0,
