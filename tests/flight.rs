@@ -364,6 +364,40 @@ async fn a_hover_start_on_the_ground_is_refused_as_landed_not_as_a_fence_breach(
     .await;
 }
 
+/// The fence's heights are above the ground the flight takes off from, not above local z = 0:
+/// PX4 SITL's ground sat at z = +0.39 to +0.58 m, which cost a fixed fence a third of its
+/// clearance. On ground at z = +0.6 m, a square at 0.8 m above it lies 0.2 m below the lab box's
+/// floor at z = 0, and 0.5 m above a floor moved to the ground (the margin is 0.3 m).
+#[tokio::test(start_paused = true)]
+async fn fence_heights_are_above_the_take_off_ground() {
+    limited(async {
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.ground_z_m = 0.6;
+        let run = start_sim(cfg).await;
+        let low = "[flight]\nname = \"low\"\nparams = \"skip\"\n\
+             [[step]]\ntype = \"takeoff\"\nalt_m = 1.1\n\
+             [[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\n";
+        let summary = fly_script(&run, low).await.unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+        common::assert_landing_confirmed(&summary);
+        // In the local frame as it is, the same flight leaves the box through its floor.
+        let local = fence::lab().with_altitudes(fence::Altitudes::Local);
+        let lowest = summary
+            .route
+            .segments
+            .iter()
+            .filter(|s| matches!(s.kind, SegmentKind::Kineme(_)))
+            .flat_map(|s| {
+                let t = &s.trajectory;
+                (0..=100).map(move |i| t.eval(t.duration() * i as f64 / 100.0, 0))
+            })
+            .map(|p| local.clearance(&Point3::from(p)))
+            .fold(f64::INFINITY, f64::min);
+        assert!(lowest < 0.3, "the kineme clears the unmoved floor by {lowest:.2} m");
+    })
+    .await;
+}
+
 /// Kinemes are flown where the script puts them: a gust during the hover before the circle
 /// pushes the vehicle aside, and the circle's setpoints are still the planned ones (each segment
 /// used to be re-anchored on the vehicle's position at its start, which carried the push into

@@ -3,6 +3,7 @@
 //!
 //! ```toml
 //! margin_m = 0.3                      # optional, default 0.3
+//! altitudes = "above_ground"          # optional: heights from the take-off ground, or "local"
 //! [[inclusion]]                       # the vehicle stays inside every inclusion zone
 //! type = "box"
 //! min_ned_m = [-2.0, -2.0, -2.5]
@@ -19,7 +20,7 @@ use serde::Deserialize;
 
 use super::error::{FenceError, Problem};
 use super::geometry::{AltBand, Region};
-use super::{Geofence, DEFAULT_MARGIN_M};
+use super::{Altitudes, Geofence, DEFAULT_MARGIN_M};
 
 /// The whole file.
 #[derive(Debug, Deserialize)]
@@ -28,6 +29,9 @@ struct FenceFile {
     /// Distance (m) kept from every boundary by default; 0.3 when absent.
     #[serde(default = "default_margin")]
     margin_m: f64,
+    /// What heights are measured from: "above_ground" (default) or "local".
+    #[serde(default)]
+    altitudes: Altitudes,
     /// Zones the vehicle must stay inside, all of them (each needs a finite altitude band).
     #[serde(default)]
     inclusion: Vec<ZoneSpec>,
@@ -131,7 +135,9 @@ pub(super) fn parse(text: &str, origin: &str) -> Result<Geofence, FenceError> {
     };
     let inclusion = regions(&file.inclusion, "inclusion")?;
     let exclusion = regions(&file.exclusion, "exclusion")?;
-    Geofence::new(inclusion, exclusion, file.margin_m).map_err(|p| invalid("fence".into(), p))
+    Geofence::new(inclusion, exclusion, file.margin_m)
+        .map(|f| f.with_altitudes(file.altitudes))
+        .map_err(|p| invalid("fence".into(), p))
 }
 
 #[cfg(test)]

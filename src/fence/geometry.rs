@@ -52,6 +52,14 @@ impl AltBand {
         self.min_alt_m.is_finite() && self.max_alt_m.is_finite()
     }
 
+    /// The band `up_m` higher (infinite ends stay).
+    fn raised(&self, up_m: f64) -> Self {
+        Self {
+            min_alt_m: self.min_alt_m + up_m,
+            max_alt_m: self.max_alt_m + up_m,
+        }
+    }
+
     /// Signed distance (m) of altitude `alt_m` to the band's ends, positive inside.
     fn signed_distance(&self, alt_m: f64) -> f64 {
         (alt_m - self.min_alt_m).min(self.max_alt_m - alt_m)
@@ -148,6 +156,40 @@ impl Region {
             },
             convex: true,
         })
+    }
+
+    /// The region moved `down_m` along `LOCAL_NED` z (negative: up).
+    pub fn lowered(&self, down_m: f64) -> Self {
+        let dz = nalgebra::Vector3::z() * down_m;
+        let shape = match &self.shape {
+            Shape::Box {
+                min_ned_m,
+                max_ned_m,
+            } => Shape::Box {
+                min_ned_m: min_ned_m + dz,
+                max_ned_m: max_ned_m + dz,
+            },
+            Shape::Polygon {
+                vertices_ne_m,
+                band,
+            } => Shape::Polygon {
+                vertices_ne_m: vertices_ne_m.clone(),
+                band: band.raised(-down_m),
+            },
+            Shape::Circle {
+                centre_ne_m,
+                radius_m,
+                band,
+            } => Shape::Circle {
+                centre_ne_m: *centre_ne_m,
+                radius_m: *radius_m,
+                band: band.raised(-down_m),
+            },
+        };
+        Self {
+            shape,
+            convex: self.convex,
+        }
     }
 
     /// The validated geometry.

@@ -1,5 +1,8 @@
 //! Geofence geometry in `LOCAL_NED` (x north, y east, z down, metres; altitude is `-z`).
 //!
+//! Heights are above the ground a flight starts from unless the fence says `altitudes =
+//! "local"` ([`Altitudes`]): a flight places the fence with [`Geofence::on_ground_at`].
+//!
 //! A [`Geofence`] is a list of inclusion zones, a list of exclusion zones and a margin. The allowed
 //! set is the intersection of the inclusion zones minus every exclusion zone. Intersection, not
 //! union, because it is the stricter of the two autopilot rules: ArduPilot intersects inclusion
@@ -54,6 +57,20 @@ pub struct Geofence {
     inclusion: Vec<Region>,
     exclusion: Vec<Region>,
     margin_m: f64,
+    altitudes: Altitudes,
+}
+
+/// What a fence's heights (altitude bands, box z) are measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Altitudes {
+    /// From the ground the flight starts from (default): a flight moves the fence by the
+    /// ground's local z ([`Geofence::on_ground_at`]). An EKF's local z on the ground is rarely 0
+    /// (PX4 SITL: +0.39 to +0.58 m), and a fence fixed to z = 0 lost a third of its clearance.
+    #[default]
+    AboveGround,
+    /// In the local frame as it is: for a mocap or VIO frame whose z = 0 is the floor.
+    Local,
 }
 
 /// The outcome of [`Geofence::check_trajectory`]. Callers must treat anything but `Inside` as a
@@ -144,7 +161,32 @@ impl Geofence {
             inclusion,
             exclusion,
             margin_m,
+            altitudes: Altitudes::default(),
         })
+    }
+
+    /// The same fence, its heights measured as `altitudes` says.
+    pub fn with_altitudes(self, altitudes: Altitudes) -> Self {
+        Self { altitudes, ..self }
+    }
+
+    /// What the heights are measured from.
+    pub fn altitudes(&self) -> Altitudes {
+        self.altitudes
+    }
+
+    /// The fence in the local frame of a flight whose ground lies at local z `ground_z`: moved
+    /// down by it when its heights are above the ground, as it is when they are local.
+    pub fn on_ground_at(&self, ground_z: f64) -> Geofence {
+        if self.altitudes == Altitudes::Local {
+            return self.clone();
+        }
+        let lower = |zones: &[Region]| zones.iter().map(|r| r.lowered(ground_z)).collect();
+        Geofence {
+            inclusion: lower(&self.inclusion),
+            exclusion: lower(&self.exclusion),
+            ..self.clone()
+        }
     }
 
     /// Parses a fence in the TOML format of `configs/fences/` (see `lab.toml`); errors name the
@@ -224,6 +266,29 @@ pub fn load(path: &Path) -> Result<Geofence, FenceError> {
 mod tests {
     use super::*;
     use nalgebra::Point2;
+
+    #[test]
+    fn heights_above_the_ground_move_with_it_and_local_ones_do_not() {
+        let text = |altitudes: &str| {
+            format!(
+                "{altitudes}\n[[inclusion]]\ntype = \"box\"\nmin_ned_m = [-2.0, -2.0, -2.5]\n\
+                 max_ned_m = [2.0, 2.0, 0.0]\n[[exclusion]]\ntype = \"circle\"\n\
+                 centre_ne_m = [1.0, 1.0]\nradius_m = 0.5\nmax_alt_m = 1.0\n"
+            )
+        };
+        let above = Geofence::from_toml_str(&text("")).unwrap();
+        assert_eq!(above.altitudes(), Altitudes::AboveGround);
+        let moved = above.on_ground_at(0.5);
+        // The floor is at the ground (z = 0.5), the ceiling 2.5 m above it.
+        assert!((moved.clearance(&Point3::new(0.0, 0.0, 0.2)) - 0.3).abs() < 1e-12);
+        assert!((moved.clearance(&Point3::new(0.0, 0.0, -1.9)) - 0.1).abs() < 1e-12);
+        // The exclusion's top moved too: 1 m above the ground is z = -0.5.
+        assert!(moved.clearance(&Point3::new(1.0, 1.0, -0.4)) < 0.0);
+        assert!(moved.clearance(&Point3::new(1.0, 1.0, -0.6)) > 0.0);
+        let local = Geofence::from_toml_str(&text("altitudes = \"local\"")).unwrap();
+        assert_eq!(local.on_ground_at(0.5), local);
+        assert!(Geofence::from_toml_str(&text("altitudes = \"agl\"")).is_err());
+    }
 
     fn lab() -> Geofence {
         let b = Region::aabb(Point3::new(-2.0, -2.0, -2.5), Point3::new(2.0, 2.0, 0.0)).unwrap();

@@ -684,6 +684,7 @@ pub async fn fly(
     check_start_state(&vehicle, script)?;
     // The estimate first: a coarse one also misplaces the start point the route is planned from.
     let estimate = check_estimate(&vehicle, script, &opts).await?;
+    let fence = &fence_for_flight(&vehicle, script, fence, ground, &opts).await;
     let route = plan_checked(script, ground, limits, fence)?;
     check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
     let (hover_point, params_restored) =
@@ -712,6 +713,46 @@ pub async fn fly(
         params_restored,
         estimate,
     })
+}
+
+/// The fence in this flight's local frame: heights above the ground are measured from the
+/// take-off point's z, or for a hover start from home's (HOME_POSITION), or, with neither, from
+/// z = 0. Said in the preflight lines.
+async fn fence_for_flight(
+    vehicle: &Vehicle,
+    script: &FlightScript,
+    fence: &Geofence,
+    start: Point3<f64>,
+    opts: &FlyOptions,
+) -> Geofence {
+    if fence.altitudes() == crate::fence::Altitudes::Local {
+        return fence.clone();
+    }
+    let (ground_z, from) = match script.flight.start {
+        Start::Takeoff => (Some(start.z), "the take-off point"),
+        Start::Hover => (home_z(vehicle).await, "home"),
+    };
+    let line = match ground_z {
+        Some(z) => format!("fence heights above the ground at local z {z:+.2} m ({from})"),
+        None => "fence heights above local z 0: no home position to measure the ground by".into(),
+    };
+    tracing::info!("{line}");
+    if let Some(tx) = &opts.preflight {
+        let _ = tx.send(line);
+    }
+    fence.on_ground_at(ground_z.unwrap_or(0.0))
+}
+
+/// Home's local z, asked for when none came yet (HOME_POSITION is streamed slowly, if at all).
+async fn home_z(vehicle: &Vehicle) -> Option<f64> {
+    if vehicle.state().borrow().home_ned_m.is_none() {
+        let _ = vehicle.request_message(origin::HOME_POSITION_ID).await;
+    }
+    vehicle
+        .wait_for(Duration::from_secs(1), |s| s.home_ned_m.is_some())
+        .await
+        .and_then(|s| s.home_ned_m)
+        .map(|h| h.value.z)
 }
 
 /// A flight that failed before offboard: if it armed the vehicle for its own takeoff, the

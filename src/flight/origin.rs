@@ -23,7 +23,7 @@ use crate::mav::vehicle::Vehicle;
 /// GPS_GLOBAL_ORIGIN's message id.
 const GPS_GLOBAL_ORIGIN_ID: u32 = 49;
 /// HOME_POSITION's message id.
-const HOME_POSITION_ID: u32 = 242;
+pub(crate) const HOME_POSITION_ID: u32 = 242;
 /// How long an announcement (origin, home) is waited for after each request. PX4 sends
 /// GPS_GLOBAL_ORIGIN on change from a 1 Hz stream, so a new origin shows within about a second.
 const ANNOUNCE_WAIT: Duration = Duration::from_secs(2);
