@@ -157,8 +157,11 @@ async fn guided_refused_until_the_ekf_origin_is_set() {
         // MAV_CMD_DO_SET_GLOBAL_ORIGIN is not handled by ArduPilot 4.5 (nor PX4 v1.16): the
         // deprecated message is what sets the origin.
         assert!(matches!(
-            v.command_long(CommandSpec::new(MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN, [0.0; 7]))
-                .await,
+            v.command_long(CommandSpec::new(
+                MavCmd::MAV_CMD_DO_SET_GLOBAL_ORIGIN,
+                [0.0; 7]
+            ))
+            .await,
             Err(CommandError::Unsupported(_))
         ));
         v.set_global_origin(&swarmsign::flight::origin::DEFAULT_ORIGIN)
@@ -172,7 +175,10 @@ async fn guided_refused_until_the_ekf_origin_is_set() {
             .await
             .and_then(|s| s.global_origin)
             .expect("GPS_GLOBAL_ORIGIN announced");
-        assert!((announced.value.lat_deg - 47.397742).abs() < 1e-6, "{announced:?}");
+        assert!(
+            (announced.value.lat_deg - 47.397742).abs() < 1e-6,
+            "{announced:?}"
+        );
         v.set_mode_offboard().await.expect("GUIDED now");
         v.wait_for(Duration::from_secs(2), |s| s.is_companion_control())
             .await

@@ -215,20 +215,31 @@ async fn without_gnss_the_first_flight_sets_the_origin_and_a_second_flight_flies
     limited(async {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
             let (sim, vehicle) = start(flavour, true).await;
-            assert!(!sim.truth().borrow().origin_set, "{flavour:?}: no origin at boot");
+            assert!(
+                !sim.truth().borrow().origin_set,
+                "{flavour:?}: no origin at boot"
+            );
             let never = watch::channel(false).1;
             let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
             for flight in 1..=2 {
                 let (tx, mut rx) = mpsc::unbounded_channel();
                 let summary = fly_reporting(&vehicle, Some(watch.clone()), None, Some(tx)).await;
-                let summary = summary.unwrap_or_else(|e| panic!("{flavour:?} flight {flight}: {e}"));
-                assert_eq!(summary.outcome, Outcome::Completed, "{flavour:?} {flight}: {summary}");
+                let summary =
+                    summary.unwrap_or_else(|e| panic!("{flavour:?} flight {flight}: {e}"));
+                assert_eq!(
+                    summary.outcome,
+                    Outcome::Completed,
+                    "{flavour:?} {flight}: {summary}"
+                );
                 common::assert_landing_confirmed(&summary);
                 let mut lines = Vec::new();
                 while let Ok(l) = rx.try_recv() {
                     lines.push(l);
                 }
-                let origin = lines.iter().find(|l| l.starts_with("global origin")).cloned();
+                let origin = lines
+                    .iter()
+                    .find(|l| l.starts_with("global origin"))
+                    .cloned();
                 let origin = origin.unwrap_or_else(|| panic!("{flavour:?}: {lines:?}"));
                 // PX4's accuracy is judged on a report sent after the poses were fused (the
                 // first flight read a 0.5 m GNSS-grade report from before them).
@@ -237,7 +248,10 @@ async fn without_gnss_the_first_flight_sets_the_origin_and_a_second_flight_flies
                         .iter()
                         .find_map(|l| l.strip_prefix("position estimate 1-sigma "))
                         .and_then(|rest| rest.split(' ').next()?.parse::<f64>().ok());
-                    assert!(sigma.is_some_and(|s| s < 0.05), "flight {flight}: {lines:?}");
+                    assert!(
+                        sigma.is_some_and(|s| s < 0.05),
+                        "flight {flight}: {lines:?}"
+                    );
                 }
                 let by_us = origin.contains("set by this flight");
                 assert_eq!(by_us, flight == 1, "{flavour:?} flight {flight}: {origin}");

@@ -91,7 +91,9 @@ pub enum FlightError {
     #[error("flight refused before it started: {0}")]
     EstimateTooCoarse(String),
     /// Parameters differ from the firmware file and the policy is to refuse.
-    #[error("flight refused before it started: {0} parameter(s) differ from the firmware file: {1}")]
+    #[error(
+        "flight refused before it started: {0} parameter(s) differ from the firmware file: {1}"
+    )]
     Params(usize, String),
     /// No position telemetry to start from.
     #[error("no position telemetry from the autopilot within {0:?}")]

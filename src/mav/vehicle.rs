@@ -12,11 +12,11 @@ use super::dialect::{
     MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavState, MavType, PositionTargetTypemask,
     HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
-use crate::fence::GeoOrigin;
 use super::link::{Link, LinkConfig, LinkError};
 use super::params::{self, ParamClient, ParamError};
 use super::telemetry::{AutopilotInfo, VehicleState};
 use super::{adapter, arm_command, Autopilot, CommandSpec, Flavour, FlightMode, MavMessage, Step};
+use crate::fence::GeoOrigin;
 
 /// Telemetry rates to request with MAV_CMD_SET_MESSAGE_INTERVAL (Hz; 0 leaves the default).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,7 +1,11 @@
 //! The simulated autopilot's state machine: modes, arming and pre-arm checks, takeoff, land,
 //! hold, offboard / guided setpoints with their loss failsafes, geofence, parameters, message
 //! intervals, and the telemetry it streams. Pure logic over sim time in seconds: the I/O loop in
-//! `sim::mod` feeds it frames and ticks and sends what it returns.
+//! `sim::mod` feeds it frames and ticks and sends what it returns. What PX4 and ArduPilot do
+//! differently is in [`px4`] and [`ardupilot`], behind the [`Firmware`] trait.
+
+mod ardupilot;
+mod px4;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -32,22 +36,109 @@ pub const STREAMS: [(u32, f64); 8] = [
     (24, 1.0),  // GPS_RAW_INT
     (242, 0.5), // HOME_POSITION
 ];
-/// ArduCopter's BRAKE mode (MAVSDK's `hold()` and `offboard.stop()` ask for it).
-const ARDUCOPTER_BRAKE: u32 = 17;
-/// PX4's own streams beside [`STREAMS`]: ESTIMATOR_STATUS (ArduPilot has no such message).
-const PX4_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
 /// White noise on the reported position, 1-sigma, m (a mocap-grade estimate).
 const POSITION_NOISE_M: f64 = 0.01;
 /// Correlation time of the estimate's wander, s (a GNSS-aided EKF drifts over seconds).
 const WANDER_TAU_S: f64 = 5.0;
 
+/// What the two firmwares do differently, one implementation each: [`px4`] (PX4 v1.16) and
+/// [`ardupilot`] (ArduCopter 4.5). The state machine in this file asks at each such point; the
+/// state the rules need lives in [`SimAutopilot`].
+trait Firmware: Sync {
+    /// The mode at boot.
+    fn boot_mode(&self) -> FlightMode;
+    /// Streams beside [`STREAMS`], with their default rates (Hz).
+    fn own_streams(&self) -> &'static [(u32, f64)];
+    /// The result of a refused command.
+    fn refusal(&self) -> MavResult;
+    /// HEARTBEAT.autopilot.
+    fn mav_autopilot(&self) -> MavAutopilot;
+    /// The custom mode a DO_SET_MODE asks for.
+    fn commanded_mode(&self, c: &dialect::COMMAND_LONG_DATA) -> u32;
+    /// Below this battery percentage arming is refused.
+    fn battery_low_pct(&self, params: &ParamTable) -> f64;
+    /// The firmware's own reason not to arm now (after the common checks).
+    fn pre_arm_failure(&self, ap: &SimAutopilot) -> Option<String>;
+    /// A client's mode request, the firmware's checks: `Some(result)` answers it.
+    fn check_mode(
+        &self,
+        ap: &mut SimAutopilot,
+        mode: FlightMode,
+        out: &mut Vec<MavMessage>,
+    ) -> Option<MavResult>;
+    /// A client's mode request was taken.
+    fn mode_requested(&self, _ap: &mut SimAutopilot, _mode: FlightMode) {}
+    /// The entry action of a mode, once `ap.mode` is set.
+    fn entered(&self, _ap: &mut SimAutopilot, _previous: FlightMode) {}
+    /// NAV_TAKEOFF's height above home (m), or the refusal.
+    fn takeoff_height(
+        &self,
+        ap: &mut SimAutopilot,
+        param7: f32,
+        out: &mut Vec<MavMessage>,
+    ) -> Result<f64, MavResult>;
+    /// Whether NAV_TAKEOFF is taken while disarmed.
+    fn takes_off_disarmed(&self) -> bool;
+    /// A takeoff was accepted.
+    fn takeoff_started(&self, _ap: &mut SimAutopilot) {}
+    /// The takeoff reached its height.
+    fn takeoff_done(&self, _ap: &mut SimAutopilot) {}
+    /// DO_REPOSITION's mode change (the target is set by the caller).
+    fn reposition(
+        &self,
+        ap: &mut SimAutopilot,
+        c: &dialect::COMMAND_INT_DATA,
+    ) -> Result<(), MavResult>;
+    /// The vehicle was disarmed.
+    fn disarmed(&self, _ap: &mut SimAutopilot) {}
+    /// The landing descent, m/s.
+    fn land_speed(&self, params: &ParamTable) -> f64;
+    /// Seconds armed on the ground before disarming by itself: (never took off, landed).
+    fn auto_disarm_s(&self, params: &ParamTable) -> (f64, f64);
+    /// The firmware's own reactions to a silent companion, each cycle.
+    fn failsafes(&self, ap: &mut SimAutopilot, out: &mut Vec<MavMessage>);
+    /// Its geofence at (horizontal, up) metres from home: `Some((mode, terminate))` on a breach.
+    fn fence_action(
+        &self,
+        params: &ParamTable,
+        hor: f64,
+        up: f64,
+    ) -> Option<(Option<FlightMode>, bool)>;
+    /// The vehicle model with the firmware's limit parameters.
+    fn limits(&self, params: &ParamTable, model: VehicleModel) -> VehicleModel;
+    /// What the controller tracks for a companion setpoint.
+    fn offboard_target(&self, sp: &SetpointIn) -> Target {
+        sp.target
+    }
+    /// SET_GPS_GLOBAL_ORIGIN.
+    #[allow(deprecated)]
+    fn set_origin(
+        &self,
+        ap: &mut SimAutopilot,
+        o: &dialect::SET_GPS_GLOBAL_ORIGIN_DATA,
+        out: &mut Vec<MavMessage>,
+    );
+    /// A HEARTBEAT from another system.
+    fn heartbeat_from(&self, _ap: &mut SimAutopilot, _from: (u8, u8), _out: &mut Vec<MavMessage>) {}
+    /// Whether it answers a PING request.
+    fn answers_ping(&self) -> bool;
+    /// Whether SYS_STATUS carries PREARM_CHECK in present and enabled too (not only health).
+    fn prearm_bit_present(&self) -> bool;
+}
+
+/// The rules of a flavour.
+fn firmware(flavour: Flavour) -> &'static dyn Firmware {
+    match flavour {
+        Flavour::Px4 => &px4::Px4,
+        Flavour::ArduPilot => &ardupilot::ArduCopter,
+    }
+}
+
 /// The streams a flavour sends, with their default rates (Hz).
 fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
-    let own: &[(u32, f64)] = match flavour {
-        Flavour::Px4 => &PX4_STREAMS,
-        Flavour::ArduPilot => &[],
-    };
-    STREAMS.into_iter().chain(own.iter().copied())
+    STREAMS
+        .into_iter()
+        .chain(firmware(flavour).own_streams().iter().copied())
 }
 /// Setpoints must keep coming at least this often to count as a stream (PX4: > 2 Hz).
 const STREAM_GAP_S: f64 = 0.5;
@@ -113,8 +204,9 @@ pub struct SimAutopilot {
     /// How far the reported local z sits from the truth's frame (m): PX4 on vision height moves
     /// it by the altitude of an origin it is given ([`SimAutopilot::set_origin`]).
     frame_shift_z_m: f64,
-    /// PX4: the mode it returns to on disarming ([`SimAutopilot::intend_mode`]).
-    px4_mode_after_disarm: FlightMode,
+    /// PX4: the mode it returns to on disarming (the last a client asked for that allows
+    /// arming).
+    mode_after_disarm: FlightMode,
     /// Battery remaining, percent.
     pub battery_pct: f64,
     /// Extra acceleration (gust) and until when.
@@ -155,14 +247,6 @@ pub struct SimAutopilot {
     boot_ms_offset: f64,
 }
 
-/// ArduCopter GUIDED, told to ignore the setpoint's yaw, steers the nose itself (WP_YAW_BEHAVIOR's
-/// default: look at the next waypoint), here along the target's horizontal velocity once it moves
-/// faster than 0.1 m/s. In 4.5.7 SITL the heading swung from -6 to 89 deg during a message script.
-fn arducopter_auto_yaw(t: &Target) -> Option<f64> {
-    let v = t.velocity;
-    (v.x.hypot(v.y) > 0.1).then(|| v.y.atan2(v.x))
-}
-
 fn ack(cmd: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
     MavMessage::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
         command: cmd,
@@ -186,10 +270,7 @@ impl SimAutopilot {
         let origin_set = cfg.origin_set && super::vision::gnss_aiding(&params, cfg.flavour);
         let quad = Quad::new(cfg.ground_z_m);
         let home = quad.p;
-        let mode = match cfg.flavour {
-            Flavour::Px4 => FlightMode::Position,
-            Flavour::ArduPilot => FlightMode::Manual,
-        };
+        let mode = firmware(cfg.flavour).boot_mode();
         let intervals = streams(cfg.flavour)
             .map(|(id, hz)| (id, 1.0 / hz))
             .collect();
@@ -205,7 +286,7 @@ impl SimAutopilot {
             now: 0.0,
             origin_set,
             frame_shift_z_m: 0.0,
-            px4_mode_after_disarm: mode,
+            mode_after_disarm: mode,
             battery_pct: 100.0,
             external: (Vector3::zeros(), 0.0),
             home,
@@ -243,6 +324,11 @@ impl SimAutopilot {
         self.ap.flavour()
     }
 
+    /// This flavour's rules (a `'static` reference, so that they can take `self` mutably).
+    fn fw(&self) -> &'static dyn Firmware {
+        firmware(self.flavour())
+    }
+
     fn event(&mut self, out: &mut Vec<MavMessage>, sev: MavSeverity, text: String) {
         tracing::info!("sim: {text}");
         out.push(crate::mav::statustext(sev, &text));
@@ -259,11 +345,7 @@ impl SimAutopilot {
         self.hold_point = self.quad.p;
         self.guided_timed_out = false;
         self.rtl_descending = false;
-        if mode == FlightMode::Offboard && previous != mode && self.flavour() == Flavour::ArduPilot
-        {
-            // GUIDED starts by holding where it is until a target arrives.
-            self.setpoint = None;
-        }
+        self.fw().entered(self, previous);
         // Any change of mode cancels a takeoff in progress; re-selecting the same mode does not
         // (an ArduPilot GUIDED takeoff goes on if GUIDED is requested again).
         if mode != previous && mode != FlightMode::Takeoff {
@@ -301,52 +383,25 @@ impl SimAutopilot {
     /// The result a refused command gets: PX4 answers TEMPORARILY_REJECTED (Commander.cpp), ArduPilot
     /// FAILED (GCS_Common.cpp `_set_mode_common`, arming and takeoff handlers).
     fn refusal(&self) -> MavResult {
-        match self.flavour() {
-            Flavour::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-            Flavour::ArduPilot => MavResult::MAV_RESULT_FAILED,
-        }
+        self.fw().refusal()
     }
 
     fn pre_arm_failure(&self) -> Option<String> {
         if self.faults.deny_arm {
             return Some("PreArm: simulated check failure".into());
         }
-        let low = match self.flavour() {
-            Flavour::Px4 => self.params.get_or("BAT_LOW_THR", 0.15) * 100.0,
-            Flavour::ArduPilot => 15.0,
-        };
+        let low = self.fw().battery_low_pct(&self.params);
         if self.battery_pct < low {
             return Some(format!(
                 "PreArm: battery {:.0}% below {low:.0}%",
                 self.battery_pct
             ));
         }
-        match (self.flavour(), self.mode) {
-            (_, FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission) => {
+        match self.mode {
+            FlightMode::Land | FlightMode::ReturnToLaunch | FlightMode::Mission => {
                 Some(format!("PreArm: mode {} not armable", self.mode))
             }
-            (Flavour::ArduPilot, FlightMode::Other(ARDUCOPTER_BRAKE)) => {
-                Some("PreArm: Mode BRAKE not armable".into())
-            }
-            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_stream_ok(0.0) => {
-                Some("PreArm: offboard without setpoints".into())
-            }
-            (Flavour::ArduPilot, _) if self.gcs_failsafe => Some("PreArm: GCS failsafe on".into()),
-            (Flavour::ArduPilot, FlightMode::Offboard) if !self.origin_set => {
-                Some("PreArm: EKF origin not set".into())
-            }
-            // Hold (AUTO_LOITER) requires a global position (v1.16 mode_requirements.cpp).
-            (Flavour::Px4, FlightMode::Hold) if !self.has_global_position() => {
-                Some("Navigation error: No valid global position estimate".into())
-            }
-            (Flavour::Px4, _)
-                if self
-                    .vision
-                    .north_unaligned(&self.params, Flavour::Px4, self.now) =>
-            {
-                Some("PreArm: no global position (vision yaw not aligned to north)".into())
-            }
-            _ => None,
+            _ => self.fw().pre_arm_failure(self),
         }
     }
 
@@ -399,11 +454,7 @@ impl SimAutopilot {
                 {
                     return MAV_RESULT_UNSUPPORTED;
                 }
-                let custom = match self.flavour() {
-                    Flavour::Px4 => crate::mav::px4::custom_mode(c.param2 as u32, c.param3 as u32),
-                    Flavour::ArduPilot => c.param2 as u32,
-                };
-                let mode = self.ap.decode_mode(custom);
+                let mode = self.ap.decode_mode(self.fw().commanded_mode(c));
                 self.request_mode(mode, out)
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.request_takeoff(c.param7, out),
@@ -500,15 +551,8 @@ impl SimAutopilot {
         if c.param1 > 0.0 {
             self.auto_speed_m_s = Some(c.param1 as f64);
         }
-        match self.flavour() {
-            Flavour::Px4 => self.enter_mode(FlightMode::Hold),
-            Flavour::ArduPilot => {
-                if self.mode != FlightMode::Offboard && (c.param2 as u32) & 1 == 0 {
-                    return self.refusal();
-                }
-                self.enter_mode(FlightMode::Offboard);
-                self.setpoint = None; // the new target replaces the companion's
-            }
+        if let Err(refused) = self.fw().reposition(self, c) {
+            return refused;
         }
         self.hold_point = target;
         MavResult::MAV_RESULT_ACCEPTED
@@ -527,73 +571,30 @@ impl SimAutopilot {
         match id {
             0 => Some(self.heartbeat()),
             148 => Some(self.version()),
-            49 if self.origin_set => Some(
-                geo::gps_global_origin(&self.announced_origin(), self.time_boot_ms() as u64 * 1000),
-            ),
+            49 if self.origin_set => Some(geo::gps_global_origin(
+                &self.announced_origin(),
+                self.time_boot_ms() as u64 * 1000,
+            )),
             _ => self.stream_message(id),
         }
     }
 
     /// A mode change by command (preconditions checked).
     fn request_mode(&mut self, mode: FlightMode, out: &mut Vec<MavMessage>) -> MavResult {
-        use MavResult::*;
-        match (self.flavour(), mode) {
-            // PX4 acks an unknown custom mode as accepted and changes nothing (the mode must be
-            // confirmed from the heartbeat); ArduPilot refuses it.
-            (Flavour::Px4, FlightMode::Other(_)) => return MAV_RESULT_ACCEPTED,
-            // BRAKE stops and holds; like GUIDED it needs a position estimate.
-            (Flavour::ArduPilot, FlightMode::Other(ARDUCOPTER_BRAKE)) if self.origin_set => {}
-            (Flavour::ArduPilot, FlightMode::Other(_)) => return self.refusal(),
-            // PX4's offboard check: the newest setpoint is younger than COM_OF_LOSS_T (one
-            // setpoint is enough, as MAVSDK sends before offboard.start()).
-            (Flavour::Px4, FlightMode::Offboard) if !self.setpoint_recent() => {
-                self.event(
-                    out,
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    "Switching to Offboard is currently not available".into(),
-                );
-                return self.refusal();
-            }
-            (Flavour::ArduPilot, FlightMode::Offboard | FlightMode::Hold) if !self.origin_set => {
-                self.event(
-                    out,
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    format!(
-                        "Mode change to {} failed: requires position",
-                        if mode == FlightMode::Hold { "LOITER" } else { "GUIDED" }
-                    ),
-                );
-                return self.refusal();
-            }
-            // Hold, RTL and missions need a global position on PX4.
-            (
-                Flavour::Px4,
-                FlightMode::Hold | FlightMode::ReturnToLaunch | FlightMode::Mission,
-            ) if !self.has_global_position() => {
-                self.event(
-                    out,
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    format!("Switching to {mode} is currently not available: no global position"),
-                );
-                return self.refusal();
-            }
-            (Flavour::Px4, FlightMode::Takeoff) => {
-                return self.request_takeoff(f32::NAN, out);
-            }
-            // A mission needs an armed vehicle (and a mission, which the sim does not model).
-            (_, FlightMode::Mission) if !self.armed => return self.refusal(),
-            _ => {}
+        if let Some(answer) = self.fw().check_mode(self, mode, out) {
+            return answer;
         }
-        self.intend_mode(mode);
+        // A mission needs an armed vehicle (and a mission, which the sim does not model).
+        if mode == FlightMode::Mission && !self.armed {
+            return self.refusal();
+        }
+        self.fw().mode_requested(self, mode);
         self.enter_mode(mode);
-        MAV_RESULT_ACCEPTED
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     fn request_takeoff(&mut self, param7: f32, out: &mut Vec<MavMessage>) -> MavResult {
-        use MavResult::*;
-        // PX4 accepts a takeoff while disarmed (it selects AUTO.TAKEOFF and climbs once armed);
-        // ArduPilot needs the motors armed.
-        let armed_ok = self.armed || self.flavour() == Flavour::Px4;
+        let armed_ok = self.armed || self.fw().takes_off_disarmed();
         if !armed_ok || !self.quad.on_ground {
             self.event(
                 out,
@@ -602,36 +603,16 @@ impl SimAutopilot {
             );
             return self.refusal();
         }
-        let alt = match self.flavour() {
-            // PX4 param7 is AMSL: the height above home is what lies above home's altitude.
-            Flavour::Px4 if param7.is_finite() => param7 as f64 - self.geo.to_global(&self.home).2,
-            Flavour::Px4 => self.params.get_or("MIS_TAKEOFF_ALT", 2.5),
-            Flavour::ArduPilot => {
-                if self.mode != FlightMode::Offboard {
-                    self.event(
-                        out,
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Takeoff denied: not in GUIDED".into(),
-                    );
-                    return self.refusal();
-                }
-                param7 as f64
-            }
+        let alt = match self.fw().takeoff_height(self, param7, out) {
+            Ok(alt) if alt > 0.0 => alt,
+            Ok(_) => return self.refusal(), // NaN or not above home
+            Err(refused) => return refused,
         };
-        if alt.is_nan() || alt <= 0.0 {
-            return self.refusal();
-        }
         let z = self.home.z - alt;
-        match self.flavour() {
-            Flavour::Px4 => {
-                self.intend_mode(FlightMode::Takeoff);
-                self.enter_mode(FlightMode::Takeoff);
-            }
-            Flavour::ArduPilot => {}
-        }
+        self.fw().takeoff_started(self);
         self.takeoff_z = Some(z);
         self.hold_point = Point3::new(self.quad.p.x, self.quad.p.y, z);
-        MAV_RESULT_ACCEPTED
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     fn disarm(&mut self, out: &mut Vec<MavMessage>, why: &str) {
@@ -639,19 +620,7 @@ impl SimAutopilot {
         self.armed_at = None;
         self.takeoff_z = None;
         self.event(out, MavSeverity::MAV_SEVERITY_INFO, why.to_owned());
-        // PX4 v1.16 (UserModeIntention::onDisarm) goes back to the last mode a client asked
-        // for that does not prevent arming: after a companion's landing, OFFBOARD.
-        if self.flavour() == Flavour::Px4 && self.mode != self.px4_mode_after_disarm {
-            self.enter_mode(self.px4_mode_after_disarm);
-        }
-    }
-
-    /// A mode a client asked for (not a failsafe's): PX4 remembers it for after disarming unless
-    /// it prevents arming (Land, Return).
-    fn intend_mode(&mut self, mode: FlightMode) {
-        if !matches!(mode, FlightMode::Land | FlightMode::ReturnToLaunch) {
-            self.px4_mode_after_disarm = mode;
-        }
+        self.fw().disarmed(self);
     }
 
     fn handle_setpoint(&mut self, s: &dialect::SET_POSITION_TARGET_LOCAL_NED_DATA) {
@@ -692,38 +661,6 @@ impl SimAutopilot {
             type_mask: m,
             at: self.now,
         });
-    }
-
-    /// SET_GPS_GLOBAL_ORIGIN. ArduPilot takes the first origin only (AP_AHRS::set_origin fails
-    /// once the EKF has one); PX4 takes every one. On PX4 with vision as the height reference
-    /// (EKF2_HGT_REF 3) the origin's altitude moves the local z: in v1.16 SITL an origin at
-    /// 489 m AMSL put local z at about +489 m, so the sim shifts what it reports by the
-    /// origin's altitude (a flight sets altitude 0, and checks the estimate against the poses
-    /// after setting it). Both announce the origin they hold as GPS_GLOBAL_ORIGIN.
-    #[allow(deprecated)]
-    fn set_origin(&mut self, o: &dialect::SET_GPS_GLOBAL_ORIGIN_DATA, out: &mut Vec<MavMessage>) {
-        if self.flavour() == Flavour::ArduPilot && self.origin_set {
-            out.push(geo::gps_global_origin(&self.announced_origin(), o.time_usec));
-            return;
-        }
-        // ArduPilot says so (GCS_SEND_TEXT); PX4 only logs to its console.
-        if !self.origin_set && self.flavour() == Flavour::ArduPilot {
-            let text = "EKF3 IMU0 origin set".into();
-            self.event(out, MavSeverity::MAV_SEVERITY_INFO, text);
-        }
-        self.origin_set = true;
-        let alt_amsl_m = o.altitude as f64 / 1000.0;
-        let ev_height = self.params.get_or("EKF2_HGT_REF", 1.0) == 3.0;
-        if self.flavour() == Flavour::Px4 && ev_height {
-            self.frame_shift_z_m = alt_amsl_m;
-        }
-        // `geo` is the origin of the sim's own (true) frame.
-        self.geo = GeoOrigin {
-            lat_deg: o.latitude as f64 / 1e7,
-            lon_deg: o.longitude as f64 / 1e7,
-            alt_amsl_m: alt_amsl_m - self.frame_shift_z_m,
-        };
-        out.push(geo::gps_global_origin(&self.announced_origin(), o.time_usec));
     }
 
     /// The origin the autopilot announces: the sim's own, plus PX4's frame shift.
@@ -768,7 +705,7 @@ impl SimAutopilot {
             }
             // PX4 answers a PING request (target 0/0) addressed back to its sender; ArduPilot
             // ignores PING.
-            MavMessage::PING(p) if p.target_system == 0 && self.flavour() == Flavour::Px4 => {
+            MavMessage::PING(p) if p.target_system == 0 && self.fw().answers_ping() => {
                 out.push(MavMessage::PING(dialect::PING_DATA {
                     time_usec: p.time_usec,
                     seq: p.seq,
@@ -783,22 +720,7 @@ impl SimAutopilot {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) if for_us(s.target_system) => {
                 self.handle_setpoint(s);
             }
-            // ArduPilot's GCS failsafe timer: any HEARTBEAT from system SYSID_MYGCS, whatever
-            // its component and type (GCS_Common.cpp handle_heartbeat, 4.5.7).
-            MavMessage::HEARTBEAT(_)
-                if self.flavour() == Flavour::ArduPilot
-                    && from.0 as f64 == self.params.get_or("SYSID_MYGCS", 255.0) =>
-            {
-                self.gcs_seen_at = Some(self.now);
-                if self.gcs_failsafe {
-                    self.gcs_failsafe = false;
-                    self.event(
-                        &mut out,
-                        MavSeverity::MAV_SEVERITY_INFO,
-                        "GCS Failsafe Cleared".into(),
-                    );
-                }
-            }
+            MavMessage::HEARTBEAT(_) => self.fw().heartbeat_from(self, from, &mut out),
             MavMessage::ODOMETRY(o) => {
                 let boot_s = self.now + self.boot_ms_offset;
                 self.vision.accept(o, self.now, boot_s, self.flavour());
@@ -813,7 +735,7 @@ impl SimAutopilot {
                 }));
             }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
-                self.set_origin(o, &mut out);
+                self.fw().set_origin(self, o, &mut out);
             }
             MavMessage::PARAM_REQUEST_READ(r) if for_us(r.target_system) => {
                 let idx = if r.param_index >= 0 {
@@ -865,10 +787,7 @@ impl SimAutopilot {
         MavMessage::HEARTBEAT(dialect::HEARTBEAT_DATA {
             custom_mode: self.ap.encode_mode(self.mode).unwrap_or(0),
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: match self.flavour() {
-                Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-                Flavour::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-            },
+            autopilot: self.fw().mav_autopilot(),
             base_mode: base,
             system_status: if self.armed {
                 MavState::MAV_STATE_ACTIVE
@@ -959,7 +878,7 @@ impl SimAutopilot {
                 let local = self.home + Vector3::z() * self.frame_shift_z_m;
                 geo::home_position(&self.geo, &self.home, &local, t as u64 * 1000)
             }
-            230 if self.flavour() == Flavour::Px4 => {
+            230 if self.fw().own_streams().iter().any(|(id, _)| *id == 230) => {
                 let sigma = self
                     .vision_sigma_m
                     .unwrap_or((POSITION_NOISE_M.powi(2) + self.wander_std_m.powi(2)).sqrt())
@@ -1010,7 +929,7 @@ impl SimAutopilot {
             present |= S::MAV_SYS_STATUS_SENSOR_GPS;
         }
         let armable = self.armed || self.pre_arm_failure().is_none();
-        if self.flavour() == Flavour::ArduPilot {
+        if self.fw().prearm_bit_present() {
             present |= S::MAV_SYS_STATUS_PREARM_CHECK;
         }
         let mut health = present;
@@ -1033,15 +952,7 @@ impl SimAutopilot {
                     return t;
                 }
                 match (&self.setpoint, self.guided_timed_out) {
-                    (Some(sp), false)
-                        if sp.target.yaw.is_none() && self.flavour() == Flavour::ArduPilot =>
-                    {
-                        Target {
-                            yaw: arducopter_auto_yaw(&sp.target),
-                            ..sp.target
-                        }
-                    }
-                    (Some(sp), false) => sp.target,
+                    (Some(sp), false) => self.fw().offboard_target(sp),
                     _ => hold,
                 }
             }
@@ -1088,17 +999,12 @@ impl SimAutopilot {
     }
 
     fn land_speed(&self) -> f64 {
-        match self.flavour() {
-            Flavour::Px4 => self.params.get_or("MPC_LAND_SPEED", 0.7),
-            Flavour::ArduPilot => self.params.get_or("LAND_SPEED", 50.0) / 100.0,
-        }
+        self.fw().land_speed(&self.params)
     }
 
     /// The firmware's own reactions, in the order it runs them each cycle.
     fn failsafes(&mut self, out: &mut Vec<MavMessage>) {
-        self.offboard_loss(out);
-        self.guided_timeout(out);
-        self.gcs_failsafe(out);
+        self.fw().failsafes(self, out);
         self.geofence(out);
         self.takeoff_progress(out);
         self.landing_and_auto_disarm(out);
@@ -1112,121 +1018,13 @@ impl SimAutopilot {
         }
     }
 
-    /// PX4 offboard loss: no setpoint for COM_OF_LOSS_T, then COM_OBL_RC_ACT.
-    fn offboard_loss(&mut self, out: &mut Vec<MavMessage>) {
-        let now = self.now;
-        if self.flavour() == Flavour::Px4 && self.mode == FlightMode::Offboard {
-            let age = self.setpoint.map_or(f64::INFINITY, |s| now - s.at);
-            if age > self.params.get_or("COM_OF_LOSS_T", 1.0) {
-                let next = match self.params.get_or("COM_OBL_RC_ACT", 0.0) as i64 {
-                    1 => FlightMode::Altitude,
-                    2 => FlightMode::Manual,
-                    3 => FlightMode::ReturnToLaunch,
-                    4 => FlightMode::Land,
-                    5 => FlightMode::Hold,
-                    _ => FlightMode::Position,
-                };
-                self.enter_mode(next);
-                self.event(
-                    out,
-                    MavSeverity::MAV_SEVERITY_CRITICAL,
-                    format!("Failsafe: offboard lost, {next}"),
-                );
-            }
-        }
-    }
-
-    /// ArduPilot GUIDED: no target for GUID_TIMEOUT -> stop and hold position (stays GUIDED).
-    /// ArduCopter 4.5.7's GCS failsafe (events.cpp failsafe_gcs_check / failsafe_gcs_on_event):
-    /// with FS_GCS_ENABLE set, once a heartbeat from SYSID_MYGCS has been seen, FS_GCS_TIMEOUT
-    /// seconds (default 5) without one trigger it: disarmed, only announced; landed, disarm;
-    /// flying (GUIDED included: no option exempts it), 1 RTL, 5 Land (the others, all ending in
-    /// RTL or Land, taken here as Land).
-    fn gcs_failsafe(&mut self, out: &mut Vec<MavMessage>) {
-        let action = self.params.get_or("FS_GCS_ENABLE", 0.0);
-        let Some(seen) = self.gcs_seen_at else { return };
-        if self.flavour() != Flavour::ArduPilot || action == 0.0 || self.gcs_failsafe {
-            return;
-        }
-        if self.now - seen <= self.params.get_or("FS_GCS_TIMEOUT", 5.0) {
-            return;
-        }
-        self.gcs_failsafe = true;
-        self.event(
-            out,
-            MavSeverity::MAV_SEVERITY_WARNING,
-            "GCS Failsafe".into(),
-        );
-        if !self.armed {
-            return;
-        }
-        if self.quad.on_ground {
-            self.disarm(out, "Disarmed: GCS failsafe on the ground");
-        } else if action == 1.0 {
-            self.enter_mode(FlightMode::ReturnToLaunch);
-        } else {
-            self.enter_mode(FlightMode::Land);
-        }
-    }
-
-    fn guided_timeout(&mut self, out: &mut Vec<MavMessage>) {
-        let now = self.now;
-        if self.flavour() == Flavour::ArduPilot
-            && self.mode == FlightMode::Offboard
-            && !self.guided_timed_out
-        {
-            if let Some(sp) = self.setpoint {
-                if now - sp.at > self.params.get_or("GUID_TIMEOUT", 3.0) {
-                    self.guided_timed_out = true;
-                    self.hold_point = self.quad.p;
-                    self.event(
-                        out,
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Guided: target timeout, holding".into(),
-                    );
-                }
-            }
-        }
-    }
-
     /// The firmware's own geofence (PX4 GF_*, ArduPilot FENCE_*): one event per breach.
     fn geofence(&mut self, out: &mut Vec<MavMessage>) {
         if self.armed && !self.quad.on_ground {
             let d = self.quad.p - self.home;
             let hor = d.xy().norm();
             let up = -d.z;
-            let action = match self.flavour() {
-                Flavour::Px4 => {
-                    let a = self.params.get_or("GF_ACTION", 1.0) as i64;
-                    let h = self.params.get_or("GF_MAX_HOR_DIST", 0.0);
-                    let v = self.params.get_or("GF_MAX_VER_DIST", 0.0);
-                    let breach = (h > 0.0 && hor > h) || (v > 0.0 && up > v);
-                    breach
-                        .then_some(match a {
-                            2 => Some(FlightMode::Hold),
-                            3 => Some(FlightMode::ReturnToLaunch),
-                            5 => Some(FlightMode::Land),
-                            4 => Some(FlightMode::Manual), // terminate: handled below
-                            _ => None,
-                        })
-                        .map(|m| (m, a == 4))
-                }
-                Flavour::ArduPilot => {
-                    let on = self.params.get_or("FENCE_ENABLE", 0.0) > 0.5;
-                    let ty = self.params.get_or("FENCE_TYPE", 7.0) as i64;
-                    let r = self.params.get_or("FENCE_RADIUS", 300.0);
-                    let alt = self.params.get_or("FENCE_ALT_MAX", 100.0);
-                    let breach = on && ((ty & 2 != 0 && hor > r) || (ty & 1 != 0 && up > alt));
-                    breach
-                        .then_some(match self.params.get_or("FENCE_ACTION", 1.0) as i64 {
-                            0 => None,
-                            2 => Some(FlightMode::Land),
-                            4 => Some(FlightMode::Hold),
-                            _ => Some(FlightMode::ReturnToLaunch),
-                        })
-                        .map(|m| (m, false))
-                }
-            };
+            let action = self.fw().fence_action(&self.params, hor, up);
             match action {
                 Some((mode, terminate)) if !self.fence_breached => {
                     self.fence_breached = true;
@@ -1254,9 +1052,7 @@ impl SimAutopilot {
                 self.takeoff_z = None;
                 self.took_off = true;
                 self.hold_point = Point3::new(self.quad.p.x, self.quad.p.y, z);
-                if self.flavour() == Flavour::Px4 {
-                    self.mode = FlightMode::Hold;
-                }
+                self.fw().takeoff_done(self);
                 self.event(
                     out,
                     MavSeverity::MAV_SEVERITY_INFO,
@@ -1272,10 +1068,7 @@ impl SimAutopilot {
         if self.quad.on_ground && self.armed {
             if !self.took_off && self.takeoff_z.is_none() && self.quad.p.z >= self.home.z - 1e-6 {
                 // Armed on the ground without taking off: PX4 COM_DISARM_PRFLT / ArduPilot DISARM_DELAY.
-                let limit = match self.flavour() {
-                    Flavour::Px4 => self.params.get_or("COM_DISARM_PRFLT", 10.0),
-                    Flavour::ArduPilot => self.params.get_or("DISARM_DELAY", 10.0),
-                };
+                let limit = self.fw().auto_disarm_s(&self.params).0;
                 let since = self.armed_at.unwrap_or(now);
                 let moving_up = self.mode == FlightMode::Offboard
                     && self.setpoint.is_some_and(|s| {
@@ -1286,10 +1079,7 @@ impl SimAutopilot {
                 }
             } else if self.took_off {
                 let since = *self.landed_since.get_or_insert(now);
-                let limit = match self.flavour() {
-                    Flavour::Px4 => self.params.get_or("COM_DISARM_LAND", 2.0),
-                    Flavour::ArduPilot => 2.0,
-                };
+                let limit = self.fw().auto_disarm_s(&self.params).1;
                 if now - since > limit {
                     // ArduPilot stays in LAND, which is not armable; PX4 changes mode in disarm.
                     self.disarm(out, "Landed, disarmed");
@@ -1348,16 +1138,7 @@ impl SimAutopilot {
         } else {
             Vector3::zeros()
         };
-        let mut model = self.model;
-        if self.flavour() == Flavour::Px4 {
-            model.vel_hor_max = self.params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
-            model.vel_up_max = self.params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
-            model.vel_down_max = self.params.get_or("MPC_Z_VEL_MAX_DN", model.vel_down_max);
-            model.acc_hor_max = self.params.get_or("MPC_ACC_HOR_MAX", model.acc_hor_max);
-            model.tilt_max_rad = self.params.get_or("MPC_TILTMAX_AIR", 45.0).to_radians();
-        } else {
-            model.tilt_max_rad = (self.params.get_or("ANGLE_MAX", 3000.0) / 100.0).to_radians();
-        }
+        let mut model = self.fw().limits(&self.params, self.model);
         // DO_CHANGE_SPEED applies to the automatic modes, not to the companion's setpoints.
         if let Some(v) = self
             .auto_speed_m_s
@@ -1632,7 +1413,7 @@ mod tests {
     #[test]
     fn arducopter_brake_holds_but_is_not_armable_and_the_first_origin_is_kept() {
         let mut ap = sim(Flavour::ArduPilot);
-        let brake = [1.0, ARDUCOPTER_BRAKE as f32, 0., 0., 0., 0., 0.];
+        let brake = [1.0, ardupilot::BRAKE as f32, 0., 0., 0., 0., 0.];
         assert_eq!(
             command(&mut ap, MavCmd::MAV_CMD_DO_SET_MODE, brake).0,
             MavResult::MAV_RESULT_ACCEPTED
@@ -1660,11 +1441,17 @@ mod tests {
             })
         };
         // With GNSS the EKF has its origin: EKF3's setOrigin refuses another one.
-        assert_ne!(announced(&ap.handle(GCS, &origin(515_000_000))), Some(515_000_000));
+        assert_ne!(
+            announced(&ap.handle(GCS, &origin(515_000_000))),
+            Some(515_000_000)
+        );
         let mut cfg = SimConfig::new(Flavour::ArduPilot);
         cfg.origin_set = false;
         let mut ap = SimAutopilot::new(&cfg);
-        assert_eq!(announced(&ap.handle(GCS, &origin(515_000_000))), Some(515_000_000));
+        assert_eq!(
+            announced(&ap.handle(GCS, &origin(515_000_000))),
+            Some(515_000_000)
+        );
         assert_eq!(announced(&ap.handle(GCS, &origin(10))), Some(515_000_000));
     }
 
@@ -1677,7 +1464,12 @@ mod tests {
         cfg.params = vec![("EKF2_GPS_CTRL".into(), 0.0), ("EKF2_HGT_REF".into(), 3.0)];
         let mut ap = SimAutopilot::new(&cfg);
         let request = |ap: &mut SimAutopilot, id: u32| {
-            command(ap, MavCmd::MAV_CMD_REQUEST_MESSAGE, [id as f32, 0., 0., 0., 0., 0., 0.]).0
+            command(
+                ap,
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [id as f32, 0., 0., 0., 0., 0., 0.],
+            )
+            .0
         };
         assert_eq!(request(&mut ap, 49), MavResult::MAV_RESULT_DENIED);
         assert_eq!(request(&mut ap, 242), MavResult::MAV_RESULT_DENIED);
@@ -1706,10 +1498,15 @@ mod tests {
             })
         };
         let out = ap.handle(GCS, &origin(0));
-        assert!(out.iter().any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(o) if o.altitude == 0)));
+        assert!(out
+            .iter()
+            .any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(o) if o.altitude == 0)));
         assert_eq!(request(&mut ap, 49), MavResult::MAV_RESULT_ACCEPTED);
         assert_eq!(request(&mut ap, 242), MavResult::MAV_RESULT_ACCEPTED);
-        assert!((local_z(&run(&mut ap, 0.2)) - z_before).abs() < 0.05, "altitude 0 keeps z");
+        assert!(
+            (local_z(&run(&mut ap, 0.2)) - z_before).abs() < 0.05,
+            "altitude 0 keeps z"
+        );
         let (r, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
         assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED, "{said:?}");
         // An origin at 489 m AMSL puts local z near +489 m.

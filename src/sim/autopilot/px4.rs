@@ -1,0 +1,249 @@
+//! PX4 v1.16 as the simulated autopilot plays it: Commander's mode and arming rules, the
+//! takeoff in AUTO.TAKEOFF, offboard loss, GF_* fence, MPC_* limits, and EKF2's origin.
+
+use super::{Firmware, SimAutopilot};
+use crate::mav::dialect::{self, MavAutopilot, MavResult, MavSeverity};
+use crate::mav::{FlightMode, MavMessage};
+use crate::sim::dynamics::VehicleModel;
+use crate::sim::geo::{self, GeoOrigin};
+use crate::sim::params::ParamTable;
+
+/// PX4's rules.
+pub(super) struct Px4;
+
+/// ESTIMATOR_STATUS at 1 Hz: PX4's accuracy report (ArduPilot has no such message).
+const OWN_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
+
+impl Firmware for Px4 {
+    fn boot_mode(&self) -> FlightMode {
+        FlightMode::Position
+    }
+
+    fn own_streams(&self) -> &'static [(u32, f64)] {
+        &OWN_STREAMS
+    }
+
+    fn refusal(&self) -> MavResult {
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+    }
+
+    fn mav_autopilot(&self) -> MavAutopilot {
+        MavAutopilot::MAV_AUTOPILOT_PX4
+    }
+
+    fn commanded_mode(&self, c: &dialect::COMMAND_LONG_DATA) -> u32 {
+        crate::mav::px4::custom_mode(c.param2 as u32, c.param3 as u32)
+    }
+
+    fn battery_low_pct(&self, params: &ParamTable) -> f64 {
+        params.get_or("BAT_LOW_THR", 0.15) * 100.0
+    }
+
+    fn pre_arm_failure(&self, ap: &SimAutopilot) -> Option<String> {
+        match ap.mode {
+            FlightMode::Offboard if !ap.setpoint_stream_ok(0.0) => {
+                Some("PreArm: offboard without setpoints".into())
+            }
+            // Hold (AUTO_LOITER) requires a global position (v1.16 mode_requirements.cpp).
+            FlightMode::Hold if !ap.has_global_position() => {
+                Some("Navigation error: No valid global position estimate".into())
+            }
+            _ if ap.vision.north_unaligned(&ap.params, ap.flavour(), ap.now) => {
+                Some("PreArm: no global position (vision yaw not aligned to north)".into())
+            }
+            _ => None,
+        }
+    }
+
+    fn check_mode(
+        &self,
+        ap: &mut SimAutopilot,
+        mode: FlightMode,
+        out: &mut Vec<MavMessage>,
+    ) -> Option<MavResult> {
+        match mode {
+            // PX4 acks an unknown custom mode as accepted and changes nothing (the mode must be
+            // confirmed from the heartbeat).
+            FlightMode::Other(_) => Some(MavResult::MAV_RESULT_ACCEPTED),
+            // The offboard check: the newest setpoint is younger than COM_OF_LOSS_T (one
+            // setpoint is enough, as MAVSDK sends before offboard.start()).
+            FlightMode::Offboard if !ap.setpoint_recent() => {
+                ap.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available".into(),
+                );
+                Some(self.refusal())
+            }
+            // Hold, RTL and missions need a global position.
+            FlightMode::Hold | FlightMode::ReturnToLaunch | FlightMode::Mission
+                if !ap.has_global_position() =>
+            {
+                ap.event(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    format!("Switching to {mode} is currently not available: no global position"),
+                );
+                Some(self.refusal())
+            }
+            FlightMode::Takeoff => Some(ap.request_takeoff(f32::NAN, out)),
+            _ => None,
+        }
+    }
+
+    /// Commander remembers a client's mode for after disarming unless it prevents arming
+    /// (Land, Return): UserModeIntention in v1.16.
+    fn mode_requested(&self, ap: &mut SimAutopilot, mode: FlightMode) {
+        if !matches!(mode, FlightMode::Land | FlightMode::ReturnToLaunch) {
+            ap.mode_after_disarm = mode;
+        }
+    }
+
+    /// NAV_TAKEOFF is taken while disarmed too (it selects AUTO.TAKEOFF and climbs once armed);
+    /// param7 is AMSL, NaN for MIS_TAKEOFF_ALT.
+    fn takeoff_height(
+        &self,
+        ap: &mut SimAutopilot,
+        param7: f32,
+        _out: &mut Vec<MavMessage>,
+    ) -> Result<f64, MavResult> {
+        if param7.is_finite() {
+            Ok(param7 as f64 - ap.geo.to_global(&ap.home).2)
+        } else {
+            Ok(ap.params.get_or("MIS_TAKEOFF_ALT", 2.5))
+        }
+    }
+
+    fn takes_off_disarmed(&self) -> bool {
+        true
+    }
+
+    fn takeoff_started(&self, ap: &mut SimAutopilot) {
+        self.mode_requested(ap, FlightMode::Takeoff);
+        ap.enter_mode(FlightMode::Takeoff);
+    }
+
+    /// At the takeoff height PX4 holds in AUTO.LOITER.
+    fn takeoff_done(&self, ap: &mut SimAutopilot) {
+        ap.mode = FlightMode::Hold;
+    }
+
+    /// MAVSDK's goto: PX4 flies there in Hold.
+    fn reposition(
+        &self,
+        ap: &mut SimAutopilot,
+        _c: &dialect::COMMAND_INT_DATA,
+    ) -> Result<(), MavResult> {
+        ap.enter_mode(FlightMode::Hold);
+        Ok(())
+    }
+
+    /// UserModeIntention::onDisarm: back to the last mode a client asked for that does not
+    /// prevent arming; after a companion's landing, OFFBOARD.
+    fn disarmed(&self, ap: &mut SimAutopilot) {
+        if ap.mode != ap.mode_after_disarm {
+            ap.enter_mode(ap.mode_after_disarm);
+        }
+    }
+
+    fn land_speed(&self, params: &ParamTable) -> f64 {
+        params.get_or("MPC_LAND_SPEED", 0.7)
+    }
+
+    fn auto_disarm_s(&self, params: &ParamTable) -> (f64, f64) {
+        (
+            params.get_or("COM_DISARM_PRFLT", 10.0),
+            params.get_or("COM_DISARM_LAND", 2.0),
+        )
+    }
+
+    /// Offboard loss: no setpoint for COM_OF_LOSS_T, then COM_OBL_RC_ACT.
+    fn failsafes(&self, ap: &mut SimAutopilot, out: &mut Vec<MavMessage>) {
+        if ap.mode != FlightMode::Offboard {
+            return;
+        }
+        let age = ap.setpoint.map_or(f64::INFINITY, |s| ap.now - s.at);
+        if age <= ap.params.get_or("COM_OF_LOSS_T", 1.0) {
+            return;
+        }
+        let next = match ap.params.get_or("COM_OBL_RC_ACT", 0.0) as i64 {
+            1 => FlightMode::Altitude,
+            2 => FlightMode::Manual,
+            3 => FlightMode::ReturnToLaunch,
+            4 => FlightMode::Land,
+            5 => FlightMode::Hold,
+            _ => FlightMode::Position,
+        };
+        ap.enter_mode(next);
+        ap.event(
+            out,
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            format!("Failsafe: offboard lost, {next}"),
+        );
+    }
+
+    /// GF_ACTION on a breach of GF_MAX_HOR_DIST / GF_MAX_VER_DIST (4 = terminate).
+    fn fence_action(
+        &self,
+        params: &ParamTable,
+        hor: f64,
+        up: f64,
+    ) -> Option<(Option<FlightMode>, bool)> {
+        let a = params.get_or("GF_ACTION", 1.0) as i64;
+        let h = params.get_or("GF_MAX_HOR_DIST", 0.0);
+        let v = params.get_or("GF_MAX_VER_DIST", 0.0);
+        let breach = (h > 0.0 && hor > h) || (v > 0.0 && up > v);
+        breach
+            .then_some(match a {
+                2 => Some(FlightMode::Hold),
+                3 => Some(FlightMode::ReturnToLaunch),
+                5 => Some(FlightMode::Land),
+                4 => Some(FlightMode::Manual), // terminate: handled by the caller
+                _ => None,
+            })
+            .map(|m| (m, a == 4))
+    }
+
+    fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
+        model.vel_hor_max = params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
+        model.vel_up_max = params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
+        model.vel_down_max = params.get_or("MPC_Z_VEL_MAX_DN", model.vel_down_max);
+        model.acc_hor_max = params.get_or("MPC_ACC_HOR_MAX", model.acc_hor_max);
+        model.tilt_max_rad = params.get_or("MPC_TILTMAX_AIR", 45.0).to_radians();
+        model
+    }
+
+    /// EKF2 takes every origin. With vision as the height reference (EKF2_HGT_REF 3) the
+    /// origin's altitude moves the local z: in v1.16 SITL an origin at 489 m AMSL put local z at
+    /// about +489 m, so the sim shifts what it reports by the origin's altitude (a flight sets
+    /// altitude 0, and checks the estimate against the poses after setting it). PX4 logs the
+    /// new origin to its console only, and announces it as GPS_GLOBAL_ORIGIN.
+    #[allow(deprecated)]
+    fn set_origin(
+        &self,
+        ap: &mut SimAutopilot,
+        o: &dialect::SET_GPS_GLOBAL_ORIGIN_DATA,
+        out: &mut Vec<MavMessage>,
+    ) {
+        ap.origin_set = true;
+        let alt_amsl_m = o.altitude as f64 / 1000.0;
+        if ap.params.get_or("EKF2_HGT_REF", 1.0) == 3.0 {
+            ap.frame_shift_z_m = alt_amsl_m;
+        }
+        // `geo` is the origin of the sim's own (true) frame.
+        ap.geo = GeoOrigin {
+            lat_deg: o.latitude as f64 / 1e7,
+            lon_deg: o.longitude as f64 / 1e7,
+            alt_amsl_m: alt_amsl_m - ap.frame_shift_z_m,
+        };
+        out.push(geo::gps_global_origin(&ap.announced_origin(), o.time_usec));
+    }
+
+    fn answers_ping(&self) -> bool {
+        true
+    }
+
+    fn prearm_bit_present(&self) -> bool {
+        false
+    }
+}
