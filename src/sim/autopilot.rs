@@ -1295,6 +1295,92 @@ mod tests {
         );
     }
 
+    /// How late the vehicle follows a 0.75 m vertical circle in 8 s streamed at 20 Hz (position,
+    /// velocity and acceleration, PX4's type mask 0x0800), the script PX4 v1.16 SIH was measured
+    /// on: the time shift of the plan that best fits the true path, s.
+    fn circle_lag_s(flavour: Flavour, params: &[(&str, f64)]) -> f64 {
+        let mut ap = airborne(flavour);
+        for (name, value) in params {
+            ap.params.set(name, *value);
+        }
+        let centre = ap.quad.p - Vector3::new(0.375, 0.0, 0.0);
+        let (r, w) = (0.375, std::f64::consts::TAU / 8.0);
+        let plan = |t: f64| {
+            let (c, s) = ((w * t).cos(), (w * t).sin());
+            (
+                centre + Vector3::new(r * c, 0.0, r * s),
+                Vector3::new(-r * w * s, 0.0, r * w * c),
+                Vector3::new(-r * w * w * c, 0.0, -r * w * w * s),
+            )
+        };
+        let mut truth = Vec::new();
+        for i in 0..2400 {
+            let t = i as f64 * 0.01;
+            if i % 5 == 0 {
+                let (p, v, a) = plan(t);
+                ap.handle(
+                    GCS,
+                    &MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                        dialect::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                            x: p.x as f32,
+                            y: p.y as f32,
+                            z: p.z as f32,
+                            vx: v.x as f32,
+                            vy: v.y as f32,
+                            vz: v.z as f32,
+                            afx: a.x as f32,
+                            afy: a.y as f32,
+                            afz: a.z as f32,
+                            coordinate_frame: dialect::MavFrame::MAV_FRAME_LOCAL_NED,
+                            type_mask: dialect::PositionTargetTypemask::from_bits_truncate(0x0800),
+                            target_system: 1,
+                            target_component: 1,
+                            ..Default::default()
+                        },
+                    ),
+                );
+                if i == 20 {
+                    ap.request_mode(FlightMode::Offboard, &mut Vec::new());
+                }
+            }
+            ap.tick(0.01);
+            truth.push((t, ap.quad.p));
+        }
+        assert_eq!(ap.mode, FlightMode::Offboard);
+        // After one lap, the shift (10 ms steps) of least RMS.
+        let rms_at = |shift: f64| {
+            let e: Vec<f64> = truth[800..]
+                .iter()
+                .map(|(t, p)| (p - plan(t - shift).0).norm_squared())
+                .collect();
+            (e.iter().sum::<f64>() / e.len() as f64).sqrt()
+        };
+        (0..=100)
+            .map(|k| k as f64 * 0.01)
+            .min_by(|a, b| rms_at(*a).total_cmp(&rms_at(*b)))
+            .expect("shifts")
+    }
+
+    /// PX4 v1.16 SIH followed that circle 0.33 s late with the default gains and 0.18 s late
+    /// with swarmsign's (firmware_params/px4_offboard.params); the sim must lag within a factor
+    /// of 1.5 of each (it followed within 0.01 s before).
+    #[test]
+    fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
+        let tuned = [
+            ("MPC_XY_P", 1.8),
+            ("MPC_Z_P", 1.5),
+            ("MPC_XY_VEL_P_ACC", 3.0),
+            ("MPC_XY_VEL_D_ACC", 0.4),
+        ];
+        for (params, measured_s) in [(&[][..], 0.33), (&tuned[..], 0.18)] {
+            let lag = circle_lag_s(Flavour::Px4, params);
+            assert!(
+                lag >= measured_s / 1.5 && lag <= measured_s * 1.5,
+                "{params:?}: lag {lag:.2} s, PX4 {measured_s} s"
+            );
+        }
+    }
+
     fn airborne(flavour: Flavour) -> SimAutopilot {
         let mut ap = sim(flavour);
         if flavour == Flavour::ArduPilot {

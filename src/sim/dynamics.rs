@@ -15,10 +15,14 @@ pub const G: f64 = 9.80665;
 /// Controller limits and gains (defaults: PX4 v1.16 multicopter defaults, see shared/NOTES.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleModel {
-    /// Position gain, 1/s (MPC_XY_P 0.95).
+    /// Horizontal position gain, 1/s (PX4 MPC_XY_P 0.95).
     pub kp_pos: f64,
-    /// Velocity gain, 1/s (MPC_XY_VEL_P_ACC 1.8 ... 4).
+    /// Horizontal velocity gain, 1/s (PX4 MPC_XY_VEL_P_ACC 1.8).
     pub kp_vel: f64,
+    /// Vertical position gain, 1/s (PX4 MPC_Z_P 1.0).
+    pub kp_pos_z: f64,
+    /// Vertical velocity gain, 1/s (PX4 MPC_Z_VEL_P_ACC 4.0).
+    pub kp_vel_z: f64,
     /// Maximum horizontal speed, m/s (MPC_XY_VEL_MAX).
     pub vel_hor_max: f64,
     /// Maximum climb rate, m/s (MPC_Z_VEL_MAX_UP).
@@ -39,13 +43,19 @@ pub struct VehicleModel {
     pub drag: f64,
     /// Maximum yaw rate, rad/s.
     pub yaw_rate_max: f64,
+    /// Share of a setpoint's velocity and acceleration feed-forward that takes effect (1: all
+    /// of it). Below 1 the vehicle lags a moving setpoint by about `(1 - share) / kp_pos`: see
+    /// the firmware's figure where it is set.
+    pub feed_forward: f64,
 }
 
 impl Default for VehicleModel {
     fn default() -> Self {
         Self {
             kp_pos: 0.95,
-            kp_vel: 3.0,
+            kp_vel: 1.8,
+            kp_pos_z: 1.0,
+            kp_vel_z: 4.0,
             vel_hor_max: 12.0,
             vel_up_max: 3.0,
             vel_down_max: 1.5,
@@ -56,6 +66,7 @@ impl Default for VehicleModel {
             delay_s: 0.02,
             drag: 0.05,
             yaw_rate_max: 90f64.to_radians(),
+            feed_forward: 1.0,
         }
     }
 }
@@ -175,9 +186,11 @@ impl Quad {
 
     /// The cascaded controller: acceleration command (thrust-produced, i.e. gravity compensated).
     fn control(&self, m: &VehicleModel, t: &Target) -> Vector3<f64> {
-        let mut v_cmd = t.velocity;
+        let kp_pos = Vector3::new(m.kp_pos, m.kp_pos, m.kp_pos_z);
+        let kp_vel = Vector3::new(m.kp_vel, m.kp_vel, m.kp_vel_z);
+        let mut v_cmd = t.velocity * m.feed_forward;
         if let Some(p) = t.position {
-            v_cmd += (p - self.p) * m.kp_pos;
+            v_cmd += (p - self.p).component_mul(&kp_pos);
         }
         if let Some(vz) = t.vz_override {
             v_cmd.z = vz;
@@ -190,7 +203,7 @@ impl Quad {
             v_cmd.y *= s;
         }
         v_cmd.z = v_cmd.z.clamp(-m.vel_up_max, m.vel_down_max);
-        let mut a = t.acceleration + (v_cmd - self.v) * m.kp_vel;
+        let mut a = t.acceleration * m.feed_forward + (v_cmd - self.v).component_mul(&kp_vel);
         a.z = a.z.clamp(-m.acc_vert_max, m.acc_vert_max);
         // Tilt limit: horizontal specific force may be at most tan(tilt) of the vertical one.
         let vert = (G - a.z).max(0.5);
@@ -277,14 +290,17 @@ mod tests {
             position: Some(Point3::new(100.0, 0.0, -50.0)),
             ..Default::default()
         };
-        let mut max_tilt: f64 = 0.0;
+        let (mut max_tilt, mut max_climb): (f64, f64) = (0.0, 0.0);
         for _ in 0..1000 {
             q.step(&m, &t, 0.01, true, Vector3::zeros());
             let bz = q.q * Vector3::z();
             max_tilt = max_tilt.max(bz.angle(&Vector3::z()));
-            assert!(-q.v.z <= m.vel_up_max + 1e-6);
+            // The commands are clamped; the attitude lag lets the climb overshoot a little,
+            // as on the real vehicle.
+            max_climb = max_climb.max(-q.v.z);
             assert!(q.v.xy().norm() <= m.vel_hor_max + 1e-6);
         }
+        assert!(max_climb <= m.vel_up_max * 1.05, "climbed at {max_climb} m/s");
         assert!(max_tilt <= m.tilt_max_rad + 1e-3, "{max_tilt}");
         assert!(max_tilt > 0.1);
     }
@@ -339,3 +355,4 @@ mod tests {
         assert!(q.on_ground);
     }
 }
+

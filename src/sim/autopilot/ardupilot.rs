@@ -156,7 +156,12 @@ impl Firmware for ArduCopter {
             .map(|m| (m, false))
     }
 
+    /// PSC_* gains, ANGLE_MAX.
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
+        model.kp_pos = params.get_or("PSC_POSXY_P", model.kp_pos);
+        model.kp_vel = params.get_or("PSC_VELXY_P", model.kp_vel);
+        model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);
+        model.kp_vel_z = params.get_or("PSC_VELZ_P", model.kp_vel_z);
         model.tilt_max_rad = (params.get_or("ANGLE_MAX", 3000.0) / 100.0).to_radians();
         model
     }

@@ -11,6 +11,14 @@ use crate::sim::params::ParamTable;
 /// PX4's rules.
 pub(super) struct Px4;
 
+/// How much of a setpoint's velocity and acceleration feed-forward shows in PX4's response. PX4
+/// v1.16 SIH on a vision estimate followed a 20 Hz position + velocity + acceleration stream (a
+/// 0.75 m vertical circle in 8 s) 0.33 s late with the default gains and 0.18 s late with
+/// MPC_XY_P 1.8, MPC_Z_P 1.5, MPC_XY_VEL_P_ACC 3.0 (issue 26, truth from the ULog); a share of
+/// 0.7 gives the sim's vehicle the same two lags (0.33 s and 0.18 s) with the same gains, where
+/// full feed-forward follows within 0.01 s.
+const FEED_FORWARD: f64 = 0.7;
+
 /// ESTIMATOR_STATUS at 1 Hz: PX4's accuracy report (ArduPilot has no such message).
 const OWN_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
 
@@ -204,7 +212,13 @@ impl Firmware for Px4 {
             .map(|m| (m, a == 4))
     }
 
+    /// MPC_* gains and limits, and [`FEED_FORWARD`].
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
+        model.kp_pos = params.get_or("MPC_XY_P", model.kp_pos);
+        model.kp_vel = params.get_or("MPC_XY_VEL_P_ACC", model.kp_vel);
+        model.kp_pos_z = params.get_or("MPC_Z_P", model.kp_pos_z);
+        model.kp_vel_z = params.get_or("MPC_Z_VEL_P_ACC", model.kp_vel_z);
+        model.feed_forward = FEED_FORWARD;
         model.vel_hor_max = params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
         model.vel_up_max = params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
         model.vel_down_max = params.get_or("MPC_Z_VEL_MAX_DN", model.vel_down_max);
