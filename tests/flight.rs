@@ -491,6 +491,30 @@ async fn a_denied_arm_refuses_the_flight_with_the_autopilots_reason() {
     .await;
 }
 
+/// An estimate that passes the 1-sigma check can still make the flight abort on its own
+/// threshold: PX4 on GNSS reported 0.204 m ("needs <= 0.250 m: ok") and aborted mid-kineme on
+/// 0.51 m. The forecast (2.5 sigma plus the firmware's lag at the route's top speed) refuses it
+/// before arming; the same script on a mocap-grade estimate flies.
+#[tokio::test(start_paused = true)]
+async fn an_estimate_that_would_abort_its_own_threshold_is_refused_before_arming() {
+    limited_long(async {
+        let mut cfg = SimConfig::new(Flavour::Px4);
+        cfg.estimate_wander_m = 0.2;
+        let run = start_sim(cfg).await;
+        let err = fly_script(&run, SHORT).await.unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
+        assert!(msg.contains("forecast") && msg.contains("would abort"), "{msg}");
+        assert!(err.is_refusal());
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!run.sim.truth().borrow().armed, "never armed");
+        let fine = start(Flavour::Px4, Faults::default()).await;
+        let summary = fly_script(&fine, SHORT).await.unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+    })
+    .await;
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_gnss_grade_estimate_refuses_a_kineme_flight_before_arming() {
     limited_long(async {

@@ -16,6 +16,9 @@ use crate::mav::Flavour;
 
 /// A 2-sigma excursion of the estimate must stay inside the tracking threshold.
 pub const SIGMAS_INSIDE: f64 = 2.0;
+/// At its worst in a flight the estimate's error reaches about this many times its reported
+/// 1-sigma: PX4 v1.16 SITL on GNSS reported 0.204 m and aborted a kineme on 0.51 m (2.5 sigma).
+pub const PEAK_SIGMAS: f64 = 2.5;
 /// How long to wait for the first accuracy report (PX4 sends ESTIMATOR_STATUS at 1 Hz).
 pub const REPORT_WAIT: Duration = Duration::from_millis(2500);
 
@@ -108,6 +111,69 @@ impl fmt::Display for EstimateVerdict {
                  gives no metres); tracking_error_max_m {threshold_m:.2} m assumes a mocap or \
                  VIO estimate"
             ),
+        }
+    }
+}
+
+/// The tracking error a planned flight should reach at its worst on this estimate: the
+/// estimate's peak excursion plus the firmware's lag at the route's top speed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Forecast {
+    /// The estimate's reported 1-sigma, m.
+    pub sigma_m: f64,
+    /// The route's top speed, m/s.
+    pub speed_m_s: f64,
+    /// The firmware's follow lag, s.
+    pub lag_s: f64,
+    /// [`PEAK_SIGMAS`] sigma plus speed times lag, m.
+    pub peak_m: f64,
+    /// The script's tracking threshold, m.
+    pub threshold_m: f64,
+}
+
+impl Forecast {
+    /// The forecast for a verdict that fits (`None` for the others: refused already, or no
+    /// figure to forecast from).
+    pub fn new(verdict: &EstimateVerdict, speed_m_s: f64, lag_s: f64) -> Option<Self> {
+        let EstimateVerdict::Fits {
+            accuracy,
+            threshold_m,
+            ..
+        } = verdict
+        else {
+            return None;
+        };
+        let sigma_m = accuracy.horizontal_m;
+        Some(Self {
+            sigma_m,
+            speed_m_s,
+            lag_s,
+            peak_m: PEAK_SIGMAS * sigma_m + speed_m_s * lag_s,
+            threshold_m: *threshold_m,
+        })
+    }
+
+    /// Whether the flight would abort on its own threshold.
+    pub fn aborts(&self) -> bool {
+        self.peak_m > self.threshold_m
+    }
+}
+
+impl fmt::Display for Forecast {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + top speed {:.2} m/s              x follow lag {:.2} s) against tracking_error_max_m {:.2} m",
+            self.peak_m, self.sigma_m, self.speed_m_s, self.lag_s, self.threshold_m
+        )?;
+        if self.aborts() {
+            write!(
+                f,
+                ": {:.2} m over, the flight would abort on its own threshold; fly slower                  (longer duration_s), on a finer estimate, or raise the threshold knowingly",
+                self.peak_m - self.threshold_m
+            )
+        } else {
+            write!(f, ": ok")
         }
     }
 }

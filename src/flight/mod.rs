@@ -2,11 +2,16 @@
 //! monitors, wired together by [`fly`].
 //!
 //! The order of a flight, and why:
-//! 1. Judge the autopilot's position estimate against the tracking threshold ([`estimate`]): a
-//!    kineme flight on an estimate that wanders as much as the threshold is refused.
-//! 2. Plan every segment from the vehicle's real start point and refuse before arming if any
-//!    fails ([`route`]): an infeasible or fence-crossing kineme never arms the motors. Then check
-//!    the autopilot's parameters against the firmware file (refuse or warn by policy).
+//! 1. On the mocap / vision bridge: wait for poses, set a global origin and home where the
+//!    autopilot has none ([`origin`]), and wait until it fuses the poses. Judge the autopilot's
+//!    position estimate against the tracking threshold ([`estimate`]): a kineme flight on an
+//!    estimate that wanders as much as the threshold is refused.
+//! 2. Plan every segment from the vehicle's real start point (the fence placed on the ground it
+//!    starts from) and refuse before arming if any fails ([`route`]): an infeasible or
+//!    fence-crossing kineme never arms the motors. Refuse a route whose tracking error forecast
+//!    on this estimate and this firmware's lag exceeds its threshold ([`estimate::Forecast`]).
+//!    Then check the autopilot's parameters against the firmware file (refuse or warn by
+//!    policy).
 //! 3. Arm and take off with the autopilot's own takeoff, or start from a pilot's hover.
 //! 4. Stream hold setpoints for 2 s, then request OFFBOARD / GUIDED and confirm it from the
 //!    heartbeat (PX4 refuses offboard without a setpoint stream); one retry after 2 s more.
@@ -514,6 +519,29 @@ async fn check_estimate(
     }
 }
 
+/// Refuses a flight that would abort on its own tracking threshold on this estimate and this
+/// firmware's lag ([`estimate::Forecast`]): PX4 on GNSS passed the 1-sigma check with 0.204 m,
+/// then aborted mid-kineme on 0.51 m.
+fn check_forecast(
+    vehicle: &Vehicle,
+    estimate: &estimate::EstimateVerdict,
+    route: &Route,
+    opts: &FlyOptions,
+) -> Result<(), FlightError> {
+    let lag_s = vehicle.autopilot().follow_lag_s();
+    let Some(forecast) = estimate::Forecast::new(estimate, route.top_speed_m_s(), lag_s) else {
+        return Ok(());
+    };
+    tracing::info!("{forecast}");
+    if let Some(tx) = &opts.preflight {
+        let _ = tx.send(forecast.to_string());
+    }
+    if forecast.aborts() {
+        return Err(FlightError::EstimateTooCoarse(forecast.to_string()));
+    }
+    Ok(())
+}
+
 /// Whether the vehicle is where the script's start needs it: in the air for `start = "hover"`,
 /// disarmed on the ground for a takeoff. Checked before the route is planned from its position:
 /// planned from the ground, a hover start's kineme lies under the floor, and the refusal would
@@ -688,6 +716,7 @@ pub async fn fly(
     let estimate = check_estimate(&vehicle, script, &opts).await?;
     let fence = &fence_for_flight(&vehicle, script, fence, ground, &opts).await;
     let route = plan_checked(script, ground, limits, fence)?;
+    check_forecast(&vehicle, &estimate, &route, &opts)?;
     check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
     let (hover_point, params_restored) =
         match start_flight(&vehicle, script, &route, opts.takeoff_timeout).await {

@@ -113,6 +113,16 @@ impl Route {
         self.segments.iter().map(|s| s.trajectory.duration()).sum()
     }
 
+    /// The highest speed the companion's setpoints ask for [m/s] (the autopilot's own takeoff
+    /// is not streamed).
+    pub fn top_speed_m_s(&self) -> f64 {
+        self.segments
+            .iter()
+            .filter(|s| s.kind != SegmentKind::Takeoff)
+            .map(|s| s.feasibility.get(Limit::Speed).peak)
+            .fold(0.0, f64::max)
+    }
+
     /// The first refused segment and its reasons, for the error message.
     pub fn first_failure(&self) -> Option<(&Segment, Vec<String>)> {
         self.segments

@@ -33,6 +33,9 @@ fn number(mode: FlightMode) -> Option<u32> {
     })
 }
 
+/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints (docs/sitl/).
+const ARDUPILOT_FOLLOW_LAG_S: f64 = 0.2;
+
 impl Autopilot for ArduPilot {
     fn flavour(&self) -> Flavour {
         Flavour::ArduPilot
@@ -81,6 +84,11 @@ impl Autopilot for ArduPilot {
 
     fn param_encoding(&self) -> ParamEncoding {
         ParamEncoding::CCast
+    }
+
+    /// 4.5.7 SITL on GPS with firmware_params/ardupilot_guided.parm (docs/sitl/).
+    fn follow_lag_s(&self) -> f64 {
+        ARDUPILOT_FOLLOW_LAG_S
     }
 
     /// Copter arms in GUIDED for a companion flight (and needs it for NAV_TAKEOFF); its own

@@ -95,6 +95,12 @@ impl Autopilot for Px4 {
         ParamEncoding::Bytewise
     }
 
+    /// v1.16 SIH with its default gains, on a vision estimate (0.18 s with
+    /// firmware_params/px4_offboard.params): the larger, as the gains are not read here.
+    fn follow_lag_s(&self) -> f64 {
+        0.33
+    }
+
     /// A companion flight arms in Hold (or Position, where a pilot with a manual control input
     /// left it); OFFBOARD follows once setpoints stream. Every other mode is left for Hold first:
     /// Land and Return refuse arming, Mission needs a mission, Takeoff would climb at once, and

@@ -668,6 +668,13 @@ class Harness:
         res["armed_ever"] = any(a for _, _, a in seg.modes)
         res["stdout"] = (fdir / "swarmsign.stdout").read_text(errors="replace")
         res["stderr"] = (fdir / "swarmsign.stderr").read_text(errors="replace")
+        for ln in res["stdout"].splitlines():
+            m = re.match(r"\s+(outcome|end)\s+(.*)", ln)
+            if m:
+                res["notes"].append(f"swarmsign {m.group(1)}: {m.group(2).strip()}")
+        for ln in res["stderr"].splitlines():
+            if re.search(r"ERROR|error:", ln):
+                res["notes"].append("swarmsign stderr: " + re.sub(r"\x1b\[[0-9;]*m", "", ln).strip()[:240])
         ulog = None
         if self.fw == "px4":
             time.sleep(1.0)
