@@ -398,6 +398,40 @@ async fn fence_heights_are_above_the_take_off_ground() {
     .await;
 }
 
+/// A tracking abort's figure is the summary's largest error too: the sample that aborted is
+/// logged (a summary said "max error 0.491 m" beside its abort "0.50 m exceeds 0.50 m").
+#[tokio::test(start_paused = true)]
+async fn a_tracking_abort_names_the_error_the_log_shows() {
+    limited_long(async {
+        let run = start(Flavour::Px4, Faults::default()).await;
+        let tight = SHORT.replace("tracking_error_max_m = 0.5", "tracking_error_max_m = 0.3");
+        let gust = async {
+            let offboard = |t: &swarmsign::sim::SimTruth| {
+                t.mode == FlightMode::Offboard && t.setpoints_received >= 70
+            };
+            if run.sim.wait_for(Duration::from_secs(30), offboard).await.is_some() {
+                run.sim
+                    .push(Vector3::new(0.0, 3.0, 0.0), Duration::from_millis(500))
+                    .await;
+            }
+        };
+        let (summary, ()) = tokio::join!(fly_script(&run, &tight), gust);
+        let summary = summary.unwrap_or_else(|e| panic!("{e}"));
+        let Outcome::Aborted(Abort::TrackingError { error_m, max_m }) = summary.outcome else {
+            panic!("{summary}");
+        };
+        let logged = summary.log.max_error_m();
+        assert!(error_m > max_m && logged >= error_m - 1e-9, "{summary}");
+        let aborting_row = summary.log.rows.iter().any(|r| {
+            r.in_control && r.error_m().is_some_and(|e| (e - error_m).abs() < 1e-9)
+        });
+        assert!(aborting_row, "the sample that aborted is in the log");
+        let text = summary.to_string();
+        assert!(text.contains(&format!("{error_m:.3} m exceeds 0.300 m")), "{text}");
+    })
+    .await;
+}
+
 /// Kinemes are flown where the script puts them: a gust during the hover before the circle
 /// pushes the vehicle aside, and the circle's setpoints are still the planned ones (each segment
 /// used to be re-anchored on the vehicle's position at its start, which carried the push into
@@ -505,6 +539,7 @@ async fn an_estimate_that_would_abort_its_own_threshold_is_refused_before_arming
         let msg = err.to_string();
         assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
         assert!(msg.contains("forecast") && msg.contains("would abort"), "{msg}");
+        assert!(!msg.contains("  "), "one sentence: {msg}");
         assert!(err.is_refusal());
         tokio::time::sleep(Duration::from_millis(300)).await;
         assert!(!run.sim.truth().borrow().armed, "never armed");

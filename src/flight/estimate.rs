@@ -163,13 +163,15 @@ impl fmt::Display for Forecast {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + top speed {:.2} m/s              x follow lag {:.2} s) against tracking_error_max_m {:.2} m",
+            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + top speed {:.2} m/s \
+             x follow lag {:.2} s) against tracking_error_max_m {:.2} m",
             self.peak_m, self.sigma_m, self.speed_m_s, self.lag_s, self.threshold_m
         )?;
         if self.aborts() {
             write!(
                 f,
-                ": {:.2} m over, the flight would abort on its own threshold; fly slower                  (longer duration_s), on a finer estimate, or raise the threshold knowingly",
+                ": {:.2} m over, the flight would abort on its own threshold; fly slower \
+                 (longer duration_s), on a finer estimate, or raise the threshold knowingly",
                 self.peak_m - self.threshold_m
             )
         } else {

@@ -120,7 +120,7 @@ impl fmt::Display for Abort {
                 p.x, p.y, p.z
             ),
             Abort::TrackingError { error_m, max_m } => {
-                write!(f, "tracking error {error_m:.2} m exceeds {max_m:.2} m")
+                write!(f, "tracking error {error_m:.3} m exceeds {max_m:.3} m")
             }
             Abort::ModeChanged { mode } => {
                 let now = mode.map_or("unknown".to_string(), |m| m.to_string());

@@ -214,6 +214,9 @@ async fn run(
             )
         };
         if let Err(abort) = verdict {
+            // The sample that aborted is logged too (its setpoint never went out), so that the
+            // log's largest error is the one the abort names.
+            log.record(&sp, &state, *in_control.borrow());
             let hands_off = abort.hands_off();
             status.send_modify(|s| s.abort = Some(abort));
             if hands_off {

@@ -399,6 +399,7 @@ class FlightSpec:
     event: str | None = None  # takeover | kill_autopilot | kill_companion
     event_after_s: float = 8.0
     kind: str = "fly"  # fly | fence | informational
+    takeoff_alt: float = 1.3  # the script's take-off height (m): ArduPilot's script control begins there
     restart_after: bool = False
 
     @property
@@ -427,7 +428,7 @@ def flight_specs(firmware: str) -> list[FlightSpec]:
                        event="takeover", event_after_s=8.0, restart_after=False),
             FlightSpec("companion_killed", est, sq,
                        f"kill -9 swarmsign mid-kineme: firmware failsafe ({land_mode}), disarmed within 60 s",
-                       event="kill_companion", event_after_s=5.0, restart_after=True),
+                       event="kill_companion", event_after_s=6.0, restart_after=True, takeoff_alt=1.2),
             FlightSpec("autopilot_killed", est, msgs,
                        "kill -9 SITL 8 s into control: swarmsign reports the heartbeat gone, exits non-zero within 5 s",
                        event="kill_autopilot", event_after_s=8.0, restart_after=True),
@@ -475,6 +476,7 @@ class Harness:
         self.results: list[dict] = []
         self.sessions: list[dict] = []
         self.estimate = None
+        self.boot_used = False
 
     # ---- swarmsign
     def run_swarmsign(self, argv: list[str], out_base: Path, timeout: float) -> dict:
@@ -539,7 +541,30 @@ class Harness:
         self.rec.reset_link_state()
         time.sleep(1)
         self.sitl.start(clean)
-        return self.wait_ready(vision)
+        self.boot_used = False
+        info = self.wait_ready(vision)
+        if vision and not clean and self.args.vision_prime > 0:
+            info["prime"] = self.prime_vision()
+        return info
+
+    def prime_vision(self) -> dict:
+        """Runs the bridge alone (`swarmsign mocap`) for a while, as a mocap system that streams
+        from power-on would, so that the EKF has fused the poses before the flight's bridge starts."""
+        n = self.args.vision_prime
+        base = self.run_dir / f"prime-{self.sitl.starts:02d}"
+        origin = self.args.prime_origin
+        if origin is None:
+            origin = "47.397742,8.545594,0" if self.fw == "px4" else "none"
+        if origin != "none":
+            lat, lon, alt = (float(v) for v in origin.split(","))
+            with self.rec.send_lock:
+                self.rec.conn.mav.set_gps_global_origin_send(1, int(lat * 1e7), int(lon * 1e7), int(alt * 1e3), int(time.time() * 1e6))
+            log(f"vision prime: SET_GPS_GLOBAL_ORIGIN {lat}, {lon}, {alt} m sent by the harness")
+        argv = ["mocap", "--connect", COMPANION_URL, "--udp", f"{MOCAP_ADDR[0]}:{MOCAP_ADDR[1]}", "--duration", str(n)]
+        log(f"vision prime: swarmsign {' '.join(argv)}")
+        r = self.run_swarmsign(argv, base, n + 30)
+        log(f"vision prime: rc {r['rc']}: {(r['stdout'] + r['stderr']).strip()[-300:]}")
+        return {"cmd": r["cmd"], "rc": r["rc"], "out": (r["stdout"] + r["stderr"])[-2000:]}
 
     # ---- session
     def session(self, estimate: str) -> dict:
@@ -580,7 +605,12 @@ class Harness:
     # ---- one flight
     def fly(self, spec: FlightSpec) -> dict:
         vision = spec.estimate == "vision"
+        if self.fw == "px4" and self.boot_used and self.sitl.alive():
+            # PX4 logs one ULog per boot (SDLOG_MODE all): one boot per flight gives each flight its
+            # own closed ULog, and puts the vehicle back on its spawn point (inside the fence).
+            self.restart(clean=False, vision=vision)
         self.ensure_sitl(vision)
+        self.boot_used = True
         fdir = self.run_dir / spec.key.replace("@", "-")
         shutil.rmtree(fdir, ignore_errors=True)
         fdir.mkdir(parents=True)
@@ -591,12 +621,12 @@ class Harness:
                "expected": spec.expected, "kind": spec.kind, "uptime": uptime(), "loadavg": loadavg(),
                "cmd": " ".join([self.swarmsign] + argv), "dir": str(fdir), "notes": []}
         log(f"--- flight {spec.key}: {res['cmd']}   ({res['uptime']})")
-        ulogs_before = set(self.sitl.ulog_dir().glob("**/*.ulg")) if self.fw == "px4" else set()
         seg = self.rec.begin(fdir / "gcs.tlog")
         t0 = time.time()
         so, se = open(fdir / "swarmsign.stdout", "w"), open(fdir / "swarmsign.stderr", "w")
         proc = subprocess.Popen([self.swarmsign] + argv, cwd=REPO, stdout=so, stderr=se, start_new_session=True)
         control_since = None
+        z_arm = None
         event_done = False
         ev = {}
         deadline = t0 + self.args.flight_timeout
@@ -610,8 +640,14 @@ class Harness:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                 break
-            if self.rec.armed and self.rec.in_control_mode():
-                control_since = control_since or now
+            lp = self.rec.last_lpos
+            if self.rec.armed and z_arm is None and lp is not None:
+                z_arm = lp[3]
+            if self.rec.armed and self.rec.in_control_mode() and control_since is None:
+                # the script's control: PX4 enters OFFBOARD after its own takeoff; ArduPilot takes
+                # off in GUIDED, and the script's setpoints begin once it is at the take-off height
+                if self.fw == "px4" or (z_arm is not None and lp is not None and z_arm - lp[3] >= 0.9 * spec.takeoff_alt):
+                    control_since = now
             if spec.event and not event_done and control_since and now - control_since >= spec.event_after_s:
                 event_done = True
                 if spec.event == "takeover":
@@ -677,8 +713,10 @@ class Harness:
                 res["notes"].append("swarmsign stderr: " + re.sub(r"\x1b\[[0-9;]*m", "", ln).strip()[:240])
         ulog = None
         if self.fw == "px4":
-            time.sleep(1.0)
-            new = sorted(set(self.sitl.ulog_dir().glob("**/*.ulg")) - ulogs_before, key=lambda p: p.stat().st_mtime)
+            boot_t = self.sitl.t_start
+            self.sitl.stop()  # closes this boot's ULog
+            new = sorted((p for p in self.sitl.ulog_dir().glob("**/*.ulg") if p.stat().st_mtime >= boot_t - 2),
+                         key=lambda p: p.stat().st_mtime)
             ulog = new[-1] if new else None
             res["ulog"] = str(ulog) if ulog else None
         res.update(analyse(self.fw, spec, res, seg, fdir, ulog, self.rec.truth_ref if spec.estimate == "vision" else None))
@@ -890,6 +928,14 @@ def analyse(fw: str, spec: FlightSpec, res: dict, seg: Segment, fdir: Path, ulog
         if spec.estimate == "vision" and len(seg.truth) > 20 and vision_ref is not None:
             tr["recorder_truth"] = shift_rms(spc, llh_to_ned(seg.truth, vision_ref))
     out["_truth"] = truth
+    if len(seg.truth) > 20 and seg.modes:
+        ref0 = seg.truth[0][1:]
+        T = llh_to_ned(seg.truth, ref0)
+        arm_t = next((t for t, m, a in seg.modes if a), None)
+        if arm_t is not None:
+            i = min(np.searchsorted(T[:, 0], arm_t), len(T) - 1)
+            d = T[-1, 1:3] - T[i, 1:3]
+            out["landing_offset_m"] = float(np.hypot(*d))
     if truth is not None and len(truth) > 20:
         tr.update(shift_rms(spc, truth))
         # the estimate against truth (a check of the frames)
@@ -999,7 +1045,12 @@ def table(results: list[dict], fw_label: str) -> str:
     rows = ["| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
     for r in results:
         tr = r.get("tracking", {})
-        notes = "; ".join(n.replace("\n", " ")[:200] for n in r.get("notes", []) if not n.startswith("Traceback"))
+        extra = []
+        if tr.get("est_vs_truth_rms_m") is not None:
+            extra.append(f"estimate vs truth {tr['est_vs_truth_rms_m']:.3f} m RMS")
+        if r.get("landing_offset_m") is not None and r.get("armed_ever") and r.get("t_disarmed"):
+            extra.append(f"came down {r['landing_offset_m']:.2f} m (horizontal) from where it armed")
+        notes = "; ".join([n.replace("\n", " ")[:200] for n in r.get("notes", []) if not n.startswith("Traceback")] + extra)
         cells = [r["flight"], fw_label, r["estimate"], fmt(r.get("rc")), r["expected"], r.get("outcome", ""),
                  r.get("verdict", ""), fmt(tr.get("rms_est_m")), fmt(tr.get("rms_truth_m")), fmt(tr.get("max_truth_m")),
                  fmt(tr.get("lag_s"), 2), fmt(tr.get("rms_best_lag_m")), notes]
@@ -1024,6 +1075,12 @@ def main() -> int:
     ap.add_argument("--run-dir", help="scratch folder for logs (default /tmp/swarmsign-sitl/FW-STAMP)")
     ap.add_argument("--out-dir", default=str(REPO / "docs/sitl"), help="where the table (.md) and figures (.json) go [%(default)s]")
     ap.add_argument("--label", help="firmware label for the output names, e.g. px4-v1.16 (default: from the firmware)")
+    ap.add_argument("--vision-prime", type=float, default=30.0,
+                    help="seconds the bridge runs alone (`swarmsign mocap`) after each vision boot, before the flight "
+                         "(0: none; the flight's own bridge then starts the EKF's fusion) [%(default)s]")
+    ap.add_argument("--prime-origin", help="LAT,LON,ALT the harness sets as the global origin (SET_GPS_GLOBAL_ORIGIN) "
+                    "before each vision prime, or none. Default: PX4 47.397742,8.545594,0 (the origin swarmsign "
+                    "itself would set; PX4 v1.16 refuses to arm for some seconds after an origin is set), ArduPilot none")
     ap.add_argument("--flight-timeout", type=float, default=240.0, help="seconds one flight may take [%(default)s]")
     args = ap.parse_args()
 
