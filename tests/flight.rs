@@ -409,7 +409,12 @@ async fn a_tracking_abort_names_the_error_the_log_shows() {
             let offboard = |t: &swarmsign::sim::SimTruth| {
                 t.mode == FlightMode::Offboard && t.setpoints_received >= 70
             };
-            if run.sim.wait_for(Duration::from_secs(30), offboard).await.is_some() {
+            if run
+                .sim
+                .wait_for(Duration::from_secs(30), offboard)
+                .await
+                .is_some()
+            {
                 run.sim
                     .push(Vector3::new(0.0, 3.0, 0.0), Duration::from_millis(500))
                     .await;
@@ -422,12 +427,17 @@ async fn a_tracking_abort_names_the_error_the_log_shows() {
         };
         let logged = summary.log.max_error_m();
         assert!(error_m > max_m && logged >= error_m - 1e-9, "{summary}");
-        let aborting_row = summary.log.rows.iter().any(|r| {
-            r.in_control && r.error_m().is_some_and(|e| (e - error_m).abs() < 1e-9)
-        });
+        let aborting_row = summary
+            .log
+            .rows
+            .iter()
+            .any(|r| r.in_control && r.error_m().is_some_and(|e| (e - error_m).abs() < 1e-9));
         assert!(aborting_row, "the sample that aborted is in the log");
         let text = summary.to_string();
-        assert!(text.contains(&format!("{error_m:.3} m exceeds 0.300 m")), "{text}");
+        assert!(
+            text.contains(&format!("{error_m:.3} m exceeds 0.300 m")),
+            "{text}"
+        );
     })
     .await;
 }
@@ -538,13 +548,18 @@ async fn an_estimate_that_would_abort_its_own_threshold_is_refused_before_arming
         let err = fly_script(&run, SHORT).await.unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
-        assert!(msg.contains("forecast") && msg.contains("would abort"), "{msg}");
+        assert!(
+            msg.contains("forecast") && msg.contains("would abort"),
+            "{msg}"
+        );
         assert!(!msg.contains("  "), "one sentence: {msg}");
         assert!(err.is_refusal());
         tokio::time::sleep(Duration::from_millis(300)).await;
         assert!(!run.sim.truth().borrow().armed, "never armed");
         let fine = start(Flavour::Px4, Faults::default()).await;
-        let summary = fly_script(&fine, SHORT).await.unwrap_or_else(|e| panic!("{e}"));
+        let summary = fly_script(&fine, SHORT)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
     })
     .await;

@@ -19,6 +19,7 @@ use swarmsign::flight::{self as flight_lib, FlyOptions, Outcome};
 use swarmsign::mav::link::{LinkAddress, LinkConfig};
 use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
 use swarmsign::mav::Flavour;
+use swarmsign::sim::record::TruthRecorder;
 use swarmsign::sim::{self, SimConfig};
 use swarmsign::traj::feasibility::VehicleLimits;
 
@@ -67,7 +68,8 @@ pub struct FlightLinkArgs {
     /// Sign the link with this key file (MAVLink 2 signing).
     #[arg(long)]
     pub sign_key: Option<PathBuf>,
-    /// Folder for the flight log: flight.tlog, flight.csv (planned vs actual), flight.svg.
+    /// Folder for the flight log: flight.tlog, flight.csv (planned vs actual), flight.svg,
+    /// flight.txt; a dry run adds sim_truth.csv (the simulated vehicle's true path, 50 Hz).
     #[arg(long, default_value = "out/flight")]
     pub log_dir: PathBuf,
     /// Seconds the autopilot's takeoff may take.
@@ -162,16 +164,16 @@ pub(super) async fn fly_script(
         .with_context(|| format!("cannot create {}", args.log_dir.display()))?;
     let (wall, simulated) = (std::time::Instant::now(), tokio::time::Instant::now());
     // The sim (dry run) lives as long as this function.
-    let (_sim, address) = match (&args.connect, args.dry_run) {
+    let (sim, address) = match (&args.connect, args.dry_run) {
         (_, true) => {
             let mut cfg = SimConfig::new(args.flavour);
+            // As if the firmware files had been applied (firmware_params/), as on a vehicle
+            // set up for swarmsign; with the bridge the sim fuses its poses.
+            let mut entries = flight_lib::firmware_params(args.flavour);
             if args.mocap_udp.is_some() {
-                // As if the firmware file had been applied: the sim fuses the bridge's poses.
-                cfg.params = flight_lib::mocap_params(args.flavour)
-                    .into_iter()
-                    .map(|e| (e.name, e.value))
-                    .collect();
+                entries.extend(flight_lib::mocap_params(args.flavour));
             }
+            cfg.params = entries.into_iter().map(|e| (e.name, e.value)).collect();
             let sim = sim::spawn(cfg)
                 .await
                 .context("starting the simulated autopilot")?;
@@ -238,6 +240,7 @@ pub(super) async fn fly_script(
                     .unwrap_or(flight_lib::origin::DEFAULT_ORIGIN),
             }),
     };
+    let truth = sim.as_ref().map(|s| TruthRecorder::start(s.truth()));
     let summary = match flight_lib::fly(vehicle, script, limits, fence, opts).await {
         Ok(s) => s,
         Err(e) if e.is_refusal() => {
@@ -246,6 +249,13 @@ pub(super) async fn fly_script(
         }
         Err(e) => return Err(e.into()),
     };
+    // A dry run keeps the simulated vehicle's true path too, on the tlog's clock.
+    if let Some(rec) = truth {
+        let path = args.log_dir.join("sim_truth.csv");
+        let file =
+            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        sim::record::write_csv(&rec.finish().await, BufWriter::new(file))?;
+    }
     if let Some((bridge, _)) = &mocap {
         println!("{}", super::mocap::describe(&bridge.status.borrow()));
         bridge.task.abort();
@@ -263,7 +273,7 @@ pub(super) async fn fly_script(
     std::fs::write(&txt, format!("{}{summary}", summary.route))
         .with_context(|| format!("cannot write {}", txt.display()))?;
     println!(
-        "  log          {} (.tlog, .csv, .svg, .txt)",
+        "  log          {} (.tlog, .csv, .svg, .txt; a dry run's sim_truth.csv)",
         args.log_dir.display()
     );
     if args.lockstep() {

@@ -61,8 +61,8 @@ pub struct SendArgs {
     #[arg(long)]
     pub vehicle: Option<PathBuf>,
     /// What to do when the autopilot's parameters differ from the firmware file
-    /// (firmware_params/): refuse, warn or skip. Default: refuse; warn with --dry-run (the
-    /// simulated autopilot starts from the firmware's defaults).
+    /// (firmware_params/): refuse, warn or skip. Default: refuse (a dry run's simulated
+    /// autopilot starts with the file applied).
     #[arg(long, value_parser = ["refuse", "warn", "skip"])]
     pub params: Option<String>,
     /// Plan the flight and print the message's expansion; fly nothing.
@@ -93,11 +93,7 @@ fn one_shot_script(args: &SendArgs, book: &Codebook, takeoff: Option<f64>) -> Re
         Some(_) => ("takeoff", "land"),
         None => ("hover", "hold"),
     };
-    let params = match (&args.params, args.link.dry_run) {
-        (Some(p), _) => p.as_str(),
-        (None, true) => "warn",
-        (None, false) => "refuse",
-    };
+    let params = args.params.as_deref().unwrap_or("refuse");
     let mut s = format!(
         "[flight]\nname = {}\nframe = \"start\"\nstart = \"{start}\"\nend = \"{end}\"\nparams = \"{params}\"\n",
         quoted(&format!(

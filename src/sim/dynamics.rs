@@ -300,7 +300,10 @@ mod tests {
             max_climb = max_climb.max(-q.v.z);
             assert!(q.v.xy().norm() <= m.vel_hor_max + 1e-6);
         }
-        assert!(max_climb <= m.vel_up_max * 1.05, "climbed at {max_climb} m/s");
+        assert!(
+            max_climb <= m.vel_up_max * 1.05,
+            "climbed at {max_climb} m/s"
+        );
         assert!(max_tilt <= m.tilt_max_rad + 1e-3, "{max_tilt}");
         assert!(max_tilt > 0.1);
     }
@@ -355,4 +358,3 @@ mod tests {
         assert!(q.on_ground);
     }
 }
-
