@@ -33,8 +33,10 @@ fn number(mode: FlightMode) -> Option<u32> {
     })
 }
 
-/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints (docs/sitl/).
-const ARDUPILOT_FOLLOW_LAG_S: f64 = 0.2;
+/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints with ardupilot_guided.parm,
+/// truth (SIM_STATE) against the setpoints sent: 0.04 s on one_square, 0.12 s on messages, 0.03
+/// s on send (docs/sitl/ardupilot-4.5.7.md); the largest.
+const ARDUPILOT_FOLLOW_LAG_S: f64 = 0.12;
 
 impl Autopilot for ArduPilot {
     fn flavour(&self) -> Flavour {
@@ -86,7 +88,7 @@ impl Autopilot for ArduPilot {
         ParamEncoding::CCast
     }
 
-    /// 4.5.7 SITL on GPS with firmware_params/ardupilot_guided.parm (docs/sitl/).
+    /// 4.5.7 SITL on GPS with firmware_params/ardupilot_guided.parm.
     fn follow_lag_s(&self) -> f64 {
         ARDUPILOT_FOLLOW_LAG_S
     }
