@@ -1147,6 +1147,7 @@ impl SimAutopilot {
             model.vel_hor_max = model.vel_hor_max.min(v);
         }
         let thrust = self.armed && !(self.quad.on_ground && self.target_keeps_on_ground(&target));
+        self.quad.estimate_error = self.wander_m;
         self.quad.step(
             &model,
             &target,

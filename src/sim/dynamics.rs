@@ -105,6 +105,9 @@ pub struct Quad {
     pub ground_z: f64,
     /// On the ground.
     pub on_ground: bool,
+    /// Where the autopilot's estimate puts the vehicle, less the truth (m): the controller acts
+    /// on the estimate, so the vehicle flies off its setpoint by the estimate's error.
+    pub estimate_error: Vector3<f64>,
     pipeline: VecDeque<Vector3<f64>>,
 }
 
@@ -120,6 +123,7 @@ impl Quad {
             rates: Vector3::zeros(),
             ground_z,
             on_ground: true,
+            estimate_error: Vector3::zeros(),
             pipeline: VecDeque::new(),
         }
     }
@@ -190,7 +194,7 @@ impl Quad {
         let kp_vel = Vector3::new(m.kp_vel, m.kp_vel, m.kp_vel_z);
         let mut v_cmd = t.velocity * m.feed_forward;
         if let Some(p) = t.position {
-            v_cmd += (p - self.p).component_mul(&kp_pos);
+            v_cmd += (p - (self.p + self.estimate_error)).component_mul(&kp_pos);
         }
         if let Some(vz) = t.vz_override {
             v_cmd.z = vz;

@@ -1023,8 +1023,8 @@ def judge(fw: str, spec: FlightSpec, res: dict) -> None:
             ok = rc == 0 and landed
             res["outcome"] = f"exit {rc}; {'landed and disarmed' if landed else 'NOT disarmed after the flight'}"
             if rc != 0:
-                for ln in text.splitlines():
-                    if re.search(r"refused|abort|error|outcome", ln, re.I):
+                for ln in res.get("stdout", "").splitlines():
+                    if ln.startswith("refused") or ln.startswith("preflight: position estimate"):
                         res["notes"].append(ln.strip()[:300])
     res["verdict"] = "PASS" if ok else "FAIL"
     if spec.kind == "informational":
@@ -1050,18 +1050,34 @@ def table(results: list[dict], fw_label: str) -> str:
             extra.append(f"estimate vs truth {tr['est_vs_truth_rms_m']:.3f} m RMS")
         if r.get("landing_offset_m") is not None and r.get("armed_ever") and r.get("t_disarmed"):
             extra.append(f"came down {r['landing_offset_m']:.2f} m (horizontal) from where it armed")
-        notes = "; ".join([n.replace("\n", " ")[:200] for n in r.get("notes", []) if not n.startswith("Traceback")] + extra)
+        kept = [n.replace("\n", " ")[:200] for n in r.get("notes", [])
+                if not n.startswith("Traceback") and not re.match(r"(outcome|tracking|estimate)\s{2,}", n)]
+        notes = "; ".join(kept + extra)
         cells = [r["flight"], fw_label, r["estimate"], fmt(r.get("rc")), r["expected"], r.get("outcome", ""),
                  r.get("verdict", ""), fmt(tr.get("rms_est_m")), fmt(tr.get("rms_truth_m")), fmt(tr.get("max_truth_m")),
-                 fmt(tr.get("lag_s"), 2), fmt(tr.get("rms_best_lag_m")), notes]
+                 (fmt(tr.get("lag_s"), 2) + (" (search edge)" if tr.get("lag_s") is not None and abs(tr["lag_s"]) >= 0.995 else "")),
+                 fmt(tr.get("rms_best_lag_m")), notes]
         rows.append("| " + " | ".join(str(c).replace("|", "/") for c in cells) + " |")
     return "\n".join(rows)
+
+
+def write_md(path: Path, meta: dict, md_table: str) -> None:
+    label = meta["firmware"]
+    md = [f"# swarmsign acceptance on {label} SITL", "",
+          f"Run {meta['date_utc']} UTC, {meta['wall_min']} min, swarmsign `{meta['swarmsign']}` "
+          f"({meta['swarmsign_path']}, repo HEAD {meta['repo_head']}), `{' '.join(meta['argv'])}`.", "",
+          "Load (1/5/15-min load average) at the start of each session: "
+          + "; ".join(f"{s['estimate']}: {s['loadavg']}" for s in meta["sessions"]), "",
+          md_table, "",
+          f"Raw figures, mode sequences, STATUSTEXT and commands: `{path.with_suffix('.json').name}`. "
+          f"Logs: `{meta['run_dir']}`.", ""]
+    path.write_text("\n".join(md))
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("firmware", choices=["ardupilot", "px4"], help="which SITL to start and fly")
+    ap.add_argument("firmware", nargs="?", choices=["ardupilot", "px4"], help="which SITL to start and fly")
     ap.add_argument("--px4-build", default="/work/sitl/px4/build/px4_sitl_default",
                     help="PX4's build/px4_sitl_default folder (bin/px4, etc/, rootfs/) [%(default)s]")
     ap.add_argument("--ardupilot", default="/work/sitl/ardupilot",
@@ -1081,9 +1097,18 @@ def main() -> int:
     ap.add_argument("--prime-origin", help="LAT,LON,ALT the harness sets as the global origin (SET_GPS_GLOBAL_ORIGIN) "
                     "before each vision prime, or none. Default: PX4 47.397742,8.545594,0 (the origin swarmsign "
                     "itself would set; PX4 v1.16 refuses to arm for some seconds after an origin is set), ArduPilot none")
+    ap.add_argument("--from-json", metavar="FILE", help="rebuild the markdown table from a results JSON and exit")
     ap.add_argument("--flight-timeout", type=float, default=240.0, help="seconds one flight may take [%(default)s]")
     args = ap.parse_args()
 
+    if args.from_json:
+        meta = json.loads(Path(args.from_json).read_text())
+        md_table = table(meta["results"], meta["firmware"])
+        print(md_table)
+        write_md(Path(args.from_json).with_suffix(".md"), meta, md_table)
+        return 0
+    if not args.firmware:
+        ap.error("say which firmware: ardupilot or px4")
     specs = flight_specs(args.firmware)
     if args.list:
         for s in specs:
@@ -1113,13 +1138,7 @@ def main() -> int:
             "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(t0)), "sessions": h.sessions,
             "results": h.results}
     (out_dir / f"{label}.json").write_text(json.dumps(meta, indent=1, default=str))
-    md = [f"# swarmsign acceptance on {label} SITL", "",
-          f"Run {meta['date_utc']} UTC, {meta['wall_min']} min, swarmsign `{ver}` (repo HEAD {rev}), "
-          f"`{' '.join(sys.argv)}`.", "",
-          "Load at the start of each session: " + "; ".join(f"{s['estimate']}: {s['loadavg']}" for s in h.sessions), "",
-          md_table, "",
-          f"Raw figures, mode sequences, STATUSTEXT and commands: `{label}.json`. Logs: `{h.run_dir}`.", ""]
-    (out_dir / f"{label}.md").write_text("\n".join(md))
+    write_md(out_dir / f"{label}.md", meta, md_table)
     log(f"wrote {out_dir / (label + '.md')} and .json")
     return 0 if all(r.get("verdict", "").endswith("PASS") for r in h.results) else 1
 
