@@ -188,11 +188,15 @@ impl Drop for Vehicle {
     }
 }
 
-/// Our HEARTBEAT: an onboard controller, not an autopilot.
+/// Our HEARTBEAT: the companion, typed as a ground station (why: below), not an autopilot.
 pub fn companion_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        // A ground station's type, as MAVSDK's default: PX4 v1.16 sends STATUSTEXT (the reason
+        // an arm or a mode was refused) only on a link that hears MAV_TYPE_GCS
+        // (streams/STATUSTEXT.hpp, `is_gcs_connected`); as an onboard controller swarmsign
+        // got "temporarily rejected" and no reason in SITL.
+        mavtype: MavType::MAV_TYPE_GCS,
         autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
         base_mode: MavModeFlag::empty(),
         system_status: MavState::MAV_STATE_ACTIVE,

@@ -122,6 +122,8 @@ trait Firmware: Sync {
     fn heartbeat_from(&self, _ap: &mut SimAutopilot, _from: (u8, u8), _out: &mut Vec<MavMessage>) {}
     /// Whether it answers a PING request.
     fn answers_ping(&self) -> bool;
+    /// Whether its STATUSTEXTs go out on the link now.
+    fn sends_statustext(&self, ap: &SimAutopilot) -> bool;
     /// Whether SYS_STATUS carries PREARM_CHECK in present and enabled too (not only health).
     fn prearm_bit_present(&self) -> bool;
 }
@@ -204,6 +206,8 @@ pub struct SimAutopilot {
     /// How far the reported local z sits from the truth's frame (m): PX4 on vision height moves
     /// it by the altitude of an origin it is given ([`SimAutopilot::set_origin`]).
     frame_shift_z_m: f64,
+    /// When the last heartbeat of type MAV_TYPE_GCS came (PX4 sends STATUSTEXT only then).
+    gcs_heartbeat_at: Option<f64>,
     /// PX4: the mode it returns to on disarming (the last a client asked for that allows
     /// arming).
     mode_after_disarm: FlightMode,
@@ -286,6 +290,7 @@ impl SimAutopilot {
             now: 0.0,
             origin_set,
             frame_shift_z_m: 0.0,
+            gcs_heartbeat_at: None,
             mode_after_disarm: mode,
             battery_pct: 100.0,
             external: (Vector3::zeros(), 0.0),
@@ -331,8 +336,15 @@ impl SimAutopilot {
 
     fn event(&mut self, out: &mut Vec<MavMessage>, sev: MavSeverity, text: String) {
         tracing::info!("sim: {text}");
-        out.push(crate::mav::statustext(sev, &text));
+        if self.fw().sends_statustext(self) {
+            out.push(crate::mav::statustext(sev, &text));
+        }
         Arc::make_mut(&mut self.events).push(text);
+    }
+
+    /// Whether a ground station's heartbeat (MAV_TYPE_GCS) came within the last 3 s.
+    fn gcs_heard(&self) -> bool {
+        self.gcs_heartbeat_at.is_some_and(|t| self.now - t <= 3.0)
     }
 
     /// Switch mode (no checks), with the entry actions of the new mode.
@@ -720,7 +732,12 @@ impl SimAutopilot {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) if for_us(s.target_system) => {
                 self.handle_setpoint(s);
             }
-            MavMessage::HEARTBEAT(_) => self.fw().heartbeat_from(self, from, &mut out),
+            MavMessage::HEARTBEAT(h) => {
+                if h.mavtype == MavType::MAV_TYPE_GCS {
+                    self.gcs_heartbeat_at = Some(self.now);
+                }
+                self.fw().heartbeat_from(self, from, &mut out);
+            }
             MavMessage::ODOMETRY(o) => {
                 let boot_s = self.now + self.boot_ms_offset;
                 self.vision.accept(o, self.now, boot_s, self.flavour());
@@ -1550,6 +1567,7 @@ mod tests {
         let mut cfg = SimConfig::new(Flavour::Px4);
         cfg.params = vec![("EKF2_GPS_CTRL".into(), 0.0), ("EKF2_HGT_REF".into(), 3.0)];
         let mut ap = SimAutopilot::new(&cfg);
+        ap.handle(GCS, &crate::mav::vehicle::companion_heartbeat());
         let request = |ap: &mut SimAutopilot, id: u32| {
             command(
                 ap,
@@ -1599,6 +1617,38 @@ mod tests {
         // An origin at 489 m AMSL puts local z near +489 m.
         ap.handle(GCS, &origin(489_000));
         assert!((local_z(&run(&mut ap, 0.2)) - z_before - 489.0).abs() < 0.05);
+    }
+
+    /// PX4 sends STATUSTEXT only to a link that hears a ground station (MAV_TYPE_GCS), as
+    /// v1.16's stream does; ArduPilot to any.
+    #[test]
+    fn px4_tells_its_reasons_only_to_a_ground_station() {
+        let arm = [1.0, 0., 0., 0., 0., 0., 0.];
+        let texts = |out: &[MavMessage]| {
+            out.iter()
+                .filter(|m| matches!(m, MavMessage::STATUSTEXT(_)))
+                .count()
+        };
+        let onboard = MavMessage::HEARTBEAT(dialect::HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..Default::default()
+        });
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let mut cfg = SimConfig::new(flavour);
+            cfg.faults.deny_arm = true;
+            let mut ap = SimAutopilot::new(&cfg);
+            ap.handle(GCS, &onboard);
+            let (_, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+            assert_eq!(
+                texts(&said),
+                usize::from(flavour == Flavour::ArduPilot),
+                "{flavour:?}"
+            );
+            ap.handle(GCS, &crate::mav::vehicle::companion_heartbeat());
+            let (_, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+            assert_eq!(texts(&said), 1, "{flavour:?} with a GCS heartbeat");
+        }
     }
 
     /// The newest LOCAL_POSITION_NED's z in `out`.

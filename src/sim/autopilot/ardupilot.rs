@@ -228,6 +228,11 @@ impl Firmware for ArduCopter {
         false
     }
 
+    /// To every link.
+    fn sends_statustext(&self, _ap: &SimAutopilot) -> bool {
+        true
+    }
+
     fn prearm_bit_present(&self) -> bool {
         true
     }

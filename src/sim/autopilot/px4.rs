@@ -257,6 +257,14 @@ impl Firmware for Px4 {
         true
     }
 
+    /// Only to a link that hears a ground station: v1.16's STATUSTEXT stream sends nothing
+    /// unless `is_gcs_connected()` (a MAV_TYPE_GCS heartbeat within the last seconds), so a
+    /// client that calls itself an onboard controller never reads why an arm was denied (seen in
+    /// SITL: "Arming denied: Resolve system health failures first" reached the GCS port only).
+    fn sends_statustext(&self, ap: &SimAutopilot) -> bool {
+        ap.gcs_heard()
+    }
+
     fn prearm_bit_present(&self) -> bool {
         false
     }
