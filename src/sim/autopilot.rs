@@ -1313,29 +1313,31 @@ mod tests {
         );
     }
 
-    /// How late the vehicle follows a 0.75 m vertical circle in 8 s streamed at 20 Hz (position,
-    /// velocity and acceleration, PX4's type mask 0x0800), the script PX4 v1.16 SIH was measured
-    /// on: the time shift of the plan that best fits the true path, s.
-    fn circle_lag_s(flavour: Flavour, params: &[(&str, f64)]) -> f64 {
+    /// How the vehicle follows a reference `plan(t)` = (position offset from where it hovers,
+    /// velocity, acceleration) streamed at 20 Hz for `seconds` (PX4's type mask 0x0800): the
+    /// largest distance from the plan after the first `settle_s`, and the time shift of the plan
+    /// that best fits the true path (s).
+    fn follow(
+        flavour: Flavour,
+        params: &[(&str, f64)],
+        plan: impl Fn(f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>),
+        seconds: f64,
+        settle_s: f64,
+    ) -> (f64, f64) {
         let mut ap = airborne(flavour);
         for (name, value) in params {
             ap.params.set(name, *value);
         }
-        let centre = ap.quad.p - Vector3::new(0.375, 0.0, 0.0);
-        let (r, w) = (0.375, std::f64::consts::TAU / 8.0);
-        let plan = |t: f64| {
-            let (c, s) = ((w * t).cos(), (w * t).sin());
-            (
-                centre + Vector3::new(r * c, 0.0, r * s),
-                Vector3::new(-r * w * s, 0.0, r * w * c),
-                Vector3::new(-r * w * w * c, 0.0, -r * w * w * s),
-            )
+        let origin = ap.quad.p;
+        let at = |t: f64| {
+            let (p, v, a) = plan(t);
+            (origin + p, v, a)
         };
         let mut truth = Vec::new();
-        for i in 0..2400 {
+        for i in 0..(seconds * 100.0) as usize {
             let t = i as f64 * 0.01;
             if i % 5 == 0 {
-                let (p, v, a) = plan(t);
+                let (p, v, a) = at(t);
                 ap.handle(
                     GCS,
                     &MavMessage::SET_POSITION_TARGET_LOCAL_NED(
@@ -1357,7 +1359,7 @@ mod tests {
                         },
                     ),
                 );
-                if i == 20 {
+                if i == 20 && flavour == Flavour::Px4 {
                     ap.request_mode(FlightMode::Offboard, &mut Vec::new());
                 }
             }
@@ -1365,18 +1367,65 @@ mod tests {
             truth.push((t, ap.quad.p));
         }
         assert_eq!(ap.mode, FlightMode::Offboard);
-        // After one lap, the shift (10 ms steps) of least RMS.
+        let settled = &truth[(settle_s * 100.0) as usize..];
+        let worst = settled
+            .iter()
+            .map(|(t, p)| (p - at(*t).0).norm())
+            .fold(0.0, f64::max);
         let rms_at = |shift: f64| {
-            let e: Vec<f64> = truth[800..]
+            let e: Vec<f64> = settled
                 .iter()
-                .map(|(t, p)| (p - plan(t - shift).0).norm_squared())
+                .map(|(t, p)| (p - at(t - shift).0).norm_squared())
                 .collect();
             (e.iter().sum::<f64>() / e.len() as f64).sqrt()
         };
-        (0..=100)
+        let lag = (0..=100)
             .map(|k| k as f64 * 0.01)
             .min_by(|a, b| rms_at(*a).total_cmp(&rms_at(*b)))
-            .expect("shifts")
+            .expect("shifts");
+        (worst, lag)
+    }
+
+    /// A 0.75 m vertical circle in 8 s, streamed for two laps: the script PX4 v1.16 SIH was
+    /// measured on. The lag of the vehicle's path.
+    fn circle_lag_s(flavour: Flavour, params: &[(&str, f64)]) -> f64 {
+        let (r, w) = (0.375, std::f64::consts::TAU / 8.0);
+        let plan = |t: f64| {
+            let (c, s) = ((w * t).cos(), (w * t).sin());
+            (
+                Vector3::new(r * (c - 1.0), 0.0, r * s),
+                Vector3::new(-r * w * s, 0.0, r * w * c),
+                Vector3::new(-r * w * w * c, 0.0, -r * w * w * s),
+            )
+        };
+        follow(flavour, params, plan, 24.0, 8.0).1
+    }
+
+    /// ArduCopter 4.5.7 SITL flew the orbit message's circle (0.75 m, 8 s, vertical) 0.46 m off
+    /// at worst with GUIDED's vertical defaults (WPNAV_ACCEL_Z 100 cm/s^2, PSC_JERK_Z 5 m/s^3),
+    /// 0.18 m with ardupilot_guided.parm's 300 and 20. The sim's worst must show the same order.
+    #[test]
+    fn ardupilot_vertical_limits_cost_an_orbit_its_shape() {
+        let spec = crate::kineme::KinemeSpec::new(
+            crate::kineme::Shape::Circle,
+            0.75,
+            Vector3::y(),
+            0.0,
+            8.0,
+            Point3::origin(),
+        )
+        .unwrap();
+        let traj = crate::traj::plan_kineme(&spec).unwrap();
+        let start = traj.eval(0.0, 0);
+        let plan = |t: f64| {
+            let t = t.clamp(0.0, traj.duration());
+            (traj.eval(t, 0) - start, traj.eval(t, 1), traj.eval(t, 2))
+        };
+        let worst = |params: &[(&str, f64)]| follow(Flavour::ArduPilot, params, &plan, 10.0, 0.0).0;
+        let defaults = worst(&[("WPNAV_ACCEL_Z", 100.0), ("PSC_JERK_Z", 5.0)]);
+        let shipped = worst(&[("WPNAV_ACCEL_Z", 300.0), ("PSC_JERK_Z", 20.0)]);
+        eprintln!("worst: defaults {defaults:.3} m, shipped {shipped:.3} m");
+        assert!(defaults > 2.0 * shipped, "defaults {defaults:.3} m, shipped {shipped:.3} m");
     }
 
     /// PX4 v1.16 SIH followed that circle 0.33 s late with the default gains and 0.18 s late

@@ -33,6 +33,8 @@ pub struct VehicleModel {
     pub acc_hor_max: f64,
     /// Maximum vertical acceleration either way, m/s^2.
     pub acc_vert_max: f64,
+    /// Maximum rate of change of the vertical acceleration command, m/s^3 (infinite: none).
+    pub jerk_vert_max: f64,
     /// Maximum tilt, rad (MPC_TILTMAX_AIR).
     pub tilt_max_rad: f64,
     /// Attitude / thrust response time constant, s (about 10 rad/s bandwidth).
@@ -61,6 +63,7 @@ impl Default for VehicleModel {
             vel_down_max: 1.5,
             acc_hor_max: 5.0,
             acc_vert_max: 4.0,
+            jerk_vert_max: f64::INFINITY,
             tilt_max_rad: 45f64.to_radians(),
             tau_s: 0.1,
             delay_s: 0.02,
@@ -108,6 +111,8 @@ pub struct Quad {
     /// Where the autopilot's estimate puts the vehicle, less the truth (m): the controller acts
     /// on the estimate, so the vehicle flies off its setpoint by the estimate's error.
     pub estimate_error: Vector3<f64>,
+    /// The last vertical acceleration command (for the jerk limit).
+    a_cmd_z: f64,
     pipeline: VecDeque<Vector3<f64>>,
 }
 
@@ -124,6 +129,7 @@ impl Quad {
             ground_z,
             on_ground: true,
             estimate_error: Vector3::zeros(),
+            a_cmd_z: 0.0,
             pipeline: VecDeque::new(),
         }
     }
@@ -139,8 +145,14 @@ impl Quad {
         external: Vector3<f64>,
     ) {
         let a_cmd = if thrust {
-            self.control(m, t)
+            let mut a = self.control(m, t);
+            // The vertical command moves at most jerk_vert_max per second.
+            let step = m.jerk_vert_max * dt;
+            a.z = a.z.clamp(self.a_cmd_z - step, self.a_cmd_z + step);
+            self.a_cmd_z = a.z;
+            a
         } else {
+            self.a_cmd_z = 0.0;
             Vector3::new(0.0, 0.0, G)
         };
         // Dead time: a FIFO of commands, delay_s long.

@@ -156,8 +156,12 @@ impl Firmware for ArduCopter {
             .map(|m| (m, false))
     }
 
-    /// PSC_* gains, ANGLE_MAX.
+    /// PSC_* gains, ANGLE_MAX, and GUIDED's vertical limits: WPNAV_ACCEL_Z (cm/s^2) and
+    /// PSC_JERK_Z (m/s^3) bound its position controller's vertical acceleration; with the
+    /// defaults (100, 5) 4.5.7 SITL overshot an orbit's circle by 0.46 m, with 300 and 20 by 0.18 m.
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
+        model.acc_vert_max = params.get_or("WPNAV_ACCEL_Z", 100.0) / 100.0;
+        model.jerk_vert_max = params.get_or("PSC_JERK_Z", 5.0);
         model.kp_pos = params.get_or("PSC_POSXY_P", model.kp_pos);
         model.kp_vel = params.get_or("PSC_VELXY_P", model.kp_vel);
         model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);
