@@ -305,6 +305,51 @@ async fn a_mocap_dropout_mid_flight_aborts_and_lands() {
     .await;
 }
 
+/// A pilot who takes over a flight on the bridge flies on its poses too: the flight returns at
+/// the hand-off, and `until_disarmed` (which `fly --mocap-udp` waits on before its bridge
+/// stops) holds until the pilot has landed and the vehicle disarmed.
+#[tokio::test(start_paused = true)]
+async fn after_a_takeover_the_bridge_waits_for_the_pilots_landing() {
+    limited(async {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let (sim, vehicle) = start(flavour, true).await;
+            let never = watch::channel(false).1;
+            let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+            let pilot = async {
+                // Into the circle: offboard, and 4 s of setpoints beyond the 2 s before it.
+                let circling = |t: &SimTruth| {
+                    t.mode == swarmsign::mav::FlightMode::Offboard && t.setpoints_received >= 120
+                };
+                sim.wait_for(Duration::from_secs(60), circling)
+                    .await
+                    .expect("in the circle");
+                sim.pilot_set_mode(swarmsign::mav::FlightMode::Position)
+                    .await;
+            };
+            let (summary, ()) = tokio::join!(fly_with(&vehicle, Some(watch), None), pilot);
+            let summary = summary.unwrap();
+            assert!(
+                matches!(summary.outcome, Outcome::HandedOff(_)),
+                "{summary}"
+            );
+            assert_eq!(
+                sim.truth().borrow().armed,
+                true,
+                "{flavour:?}: hovering under the pilot"
+            );
+            // Not disarmed while the pilot hovers ...
+            assert!(!swarmsign::flight::until_disarmed(&vehicle, Duration::from_secs(5)).await);
+            // ... and released once the pilot has landed.
+            sim.pilot_set_mode(swarmsign::mav::FlightMode::Land).await;
+            assert!(swarmsign::flight::until_disarmed(&vehicle, Duration::from_secs(60)).await);
+            assert!(!sim.truth().borrow().armed);
+            feeder.abort();
+            bridge.task.abort();
+        }
+    })
+    .await;
+}
+
 /// The poses stop once the vehicle has climbed, before offboard: the flight gives up, and lands
 /// the vehicle it took off instead of leaving it in the air (PX4 v1.16 SITL was left hovering
 /// until its own failsafe brought it down).

@@ -154,6 +154,30 @@ pub async fn run_fly(args: FlyArgs) -> Result<ExitCode> {
 }
 
 /// Flies a loaded script on the link `args` names (or a simulated autopilot), writes the log.
+/// The vehicle flies on the bridge's poses until it is disarmed, landing or hovering under a
+/// pilot: the bridge stays up until then (at most [`BRIDGE_AFTER_FLIGHT`]), or Ctrl-C.
+/// The bridge is the caller's: it runs for as long as this waits.
+async fn keep_bridge_until_disarmed(vehicle: &Vehicle) {
+    if vehicle.state().borrow().armed != Some(true) {
+        return;
+    }
+    println!(
+        "mocap bridge: kept up until the vehicle is disarmed (it flies on the poses); Ctrl-C \
+         stops it"
+    );
+    tokio::select! {
+        done = flight_lib::until_disarmed(vehicle, BRIDGE_AFTER_FLIGHT) => {
+            if !done {
+                eprintln!("mocap bridge: still armed after {BRIDGE_AFTER_FLIGHT:?}; stopping the bridge");
+            }
+        }
+        _ = tokio::signal::ctrl_c() => eprintln!("mocap bridge: stopped by Ctrl-C, the vehicle still armed"),
+    }
+}
+
+/// How long a bridge stays up after a flight for a vehicle that is still armed.
+const BRIDGE_AFTER_FLIGHT: Duration = Duration::from_secs(15 * 60);
+
 pub(super) async fn fly_script(
     script: &FlightScript,
     limits: &VehicleLimits,
@@ -241,7 +265,11 @@ pub(super) async fn fly_script(
             }),
     };
     let truth = sim.as_ref().map(|s| TruthRecorder::start(s.truth()));
-    let summary = match flight_lib::fly(vehicle, script, limits, fence, opts).await {
+    let flown = flight_lib::fly(vehicle.clone(), script, limits, fence, opts).await;
+    if mocap.is_some() {
+        keep_bridge_until_disarmed(&vehicle).await;
+    }
+    let summary = match flown {
         Ok(s) => s,
         Err(e) if e.is_refusal() => {
             eprintln!("refused: {e}");

@@ -786,6 +786,18 @@ async fn home_z(vehicle: &Vehicle) -> Option<f64> {
         .map(|h| h.value.z)
 }
 
+/// Waits, at most `limit`, until the vehicle is disarmed (or its heartbeat is gone); true when
+/// it was. A flight on the mocap / vision bridge calls it before the bridge stops: after an
+/// abort or a pilot's takeover the vehicle still flies on the poses (PX4 v1.16 SITL, left
+/// without them when swarmsign exited at the start of its landing, drifted 1.3 to 4 m as its
+/// estimate's accuracy grew to 17.8 m, and landed outside the fence).
+pub async fn until_disarmed(vehicle: &Vehicle, limit: Duration) -> bool {
+    vehicle
+        .wait_for(limit, |s| s.armed == Some(false) || s.link_lost)
+        .await
+        .is_some()
+}
+
 /// A flight that failed before offboard: if it armed the vehicle for its own takeoff, the
 /// script's abort action runs, so that the vehicle is never left in the air (or armed) by a
 /// flight that gave up. A pilot's hover (start = "hover") was never ours and is left alone.

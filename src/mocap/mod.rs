@@ -203,7 +203,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                         if let Some(answer) = sync.handle(m, clock_ns()) {
                             let _ = link.send(MavMessage::TIMESYNC(answer)).await;
                         }
-                        status.send_modify(|s| s.offset_ns = sync.offset_ns());
+                        status.send_modify(|s| s.offset_ns = sync.offset_ns(clock_ns()));
                     }
                     MavMessage::HEARTBEAT(h) if firmware.is_none() => {
                         firmware = Flavour::from_autopilot(h.autopilot);
@@ -236,7 +236,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                         continue;
                     };
                     let taken_ns = arrived_ns - cfg.latency.as_nanos() as i64;
-                    let time_ns = match sync.offset_ns() {
+                    let time_ns = match sync.offset_ns(arrived_ns) {
                         Some(off) => taken_ns + off,
                         None if epoch.elapsed() < SYNC_WAIT => {
                             status.send_modify(|s| s.waited += 1);

@@ -1425,7 +1425,10 @@ mod tests {
         let defaults = worst(&[("WPNAV_ACCEL_Z", 100.0), ("PSC_JERK_Z", 5.0)]);
         let shipped = worst(&[("WPNAV_ACCEL_Z", 300.0), ("PSC_JERK_Z", 20.0)]);
         eprintln!("worst: defaults {defaults:.3} m, shipped {shipped:.3} m");
-        assert!(defaults > 2.0 * shipped, "defaults {defaults:.3} m, shipped {shipped:.3} m");
+        assert!(
+            defaults > 2.0 * shipped,
+            "defaults {defaults:.3} m, shipped {shipped:.3} m"
+        );
     }
 
     /// PX4 v1.16 SIH followed that circle 0.33 s late with the default gains and 0.18 s late
