@@ -19,6 +19,8 @@ pub const SIGMAS_INSIDE: f64 = 2.0;
 /// At its worst in a flight the estimate's error reaches about this many times its reported
 /// 1-sigma: PX4 v1.16 SITL on GNSS reported 0.204 m and aborted a kineme on 0.51 m (2.5 sigma).
 pub const PEAK_SIGMAS: f64 = 2.5;
+/// GPS_RAW_INT's message id.
+const GPS_RAW_INT_ID: u32 = 24;
 /// How long to wait for the first accuracy report (PX4 sends ESTIMATOR_STATUS at 1 Hz).
 pub const REPORT_WAIT: Duration = Duration::from_millis(2500);
 
@@ -60,13 +62,11 @@ pub fn judge(
     let needed_m = threshold_m / SIGMAS_INSIDE;
     match accuracy {
         None => EstimateVerdict::NotReported { threshold_m },
-        Some(accuracy) if kinemes && accuracy.horizontal_m > needed_m => {
-            EstimateVerdict::TooCoarse {
-                accuracy,
-                needed_m,
-                threshold_m,
-            }
-        }
+        Some(accuracy) if kinemes && accuracy.worst_m() > needed_m => EstimateVerdict::TooCoarse {
+            accuracy,
+            needed_m,
+            threshold_m,
+        },
         Some(accuracy) => EstimateVerdict::Fits {
             accuracy,
             needed_m,
@@ -103,7 +103,7 @@ impl fmt::Display for EstimateVerdict {
                  (<= {needed_m:.3} m): a kineme would abort on the estimate's wander; fuse \
                  mocap or VIO (README: \"Tracking threshold and the estimator\"), or raise the threshold knowingly",
                 reported(accuracy),
-                accuracy.horizontal_m - needed_m
+                accuracy.worst_m() - needed_m
             ),
             EstimateVerdict::NotReported { threshold_m } => write!(
                 f,
@@ -143,7 +143,7 @@ impl Forecast {
         else {
             return None;
         };
-        let sigma_m = accuracy.horizontal_m;
+        let sigma_m = accuracy.worst_m();
         Some(Self {
             sigma_m,
             speed_m_s,
@@ -206,10 +206,14 @@ pub async fn survey(vehicle: &Vehicle, script: &FlightScript) -> EstimateVerdict
         // ArduPilot sends no accuracy of its EKF in metres. On GPS (EK3_SRC1_POSXY 3) the
         // receiver's GPS_RAW_INT.h_acc is the estimate's; on ExternalNav the mocap bridge's own
         // check (the estimate sits on the poses) stands for it.
-        Flavour::ArduPilot if ardupilot_on_gps(vehicle).await => vehicle
-            .wait_for(REPORT_WAIT, |s| fresh(&s.gnss_accuracy))
-            .await
-            .and_then(|s| s.gnss_accuracy),
+        // Asked for: ArduPilot streams nothing to a port whose SRn_* rates are 0.
+        Flavour::ArduPilot if ardupilot_on_gps(vehicle).await => {
+            let _ = vehicle.request_message(GPS_RAW_INT_ID).await;
+            vehicle
+                .wait_for(REPORT_WAIT, |s| fresh(&s.gnss_accuracy))
+                .await
+                .and_then(|s| s.gnss_accuracy)
+        }
         Flavour::ArduPilot => None,
     }
     .map(|a| a.value);
@@ -230,6 +234,28 @@ mod tests {
             vertical_m: h,
             source: "ESTIMATOR_STATUS",
         }
+    }
+
+    /// PX4 on GNSS reported 0.209 m horizontal, 0.311 m vertical, and the gate said ok on the
+    /// horizontal figure alone; a kineme in a vertical plane needs both.
+    #[test]
+    fn the_coarser_of_horizontal_and_vertical_is_judged() {
+        let a = EstimateAccuracy {
+            horizontal_m: 0.209,
+            vertical_m: 0.311,
+            source: "ESTIMATOR_STATUS",
+        };
+        let v = judge(Some(a), 0.5, true);
+        assert!(matches!(v, EstimateVerdict::TooCoarse { .. }), "{v}");
+        assert!(v.to_string().contains("0.061 m coarser"), "{v}");
+        let unknown_vertical = EstimateAccuracy {
+            vertical_m: f64::NAN,
+            ..a
+        };
+        assert!(matches!(
+            judge(Some(unknown_vertical), 0.5, true),
+            EstimateVerdict::Fits { .. }
+        ));
     }
 
     #[test]

@@ -587,6 +587,7 @@ async fn start_flight(
             if let Some(mode) = vehicle.autopilot().pre_arm_mode(state.mode) {
                 vehicle_action(vehicle, "the mode to arm in", vehicle.set_mode(mode)).await?;
             }
+            wait_armable(vehicle).await;
             vehicle_action(vehicle, "arm", vehicle.arm()).await?;
             // Judge the takeoff by the telemetry, not the ack: on a lossy link a retried takeoff
             // can be refused ("already taking off") while the first one is climbing.
@@ -630,6 +631,23 @@ async fn start_flight(
         wait_position(vehicle, Duration::from_secs(1)).await?,
         restored,
     ))
+}
+
+/// How long arming waits for the autopilot's pre-arm checks to pass.
+const ARMABLE_WAIT: Duration = Duration::from_secs(20);
+
+/// Waits, up to [`ARMABLE_WAIT`], until the autopilot says arming would pass (SYS_STATUS's
+/// PREARM_CHECK health bit), where it says so at all: PX4 v1.16 refused an arm right after a
+/// new global origin ("Preflight Fail: horizontal position unstable") and took one later. The
+/// arm that follows a timeout carries the autopilot's reason.
+async fn wait_armable(vehicle: &Vehicle) {
+    if vehicle.state().borrow().prearm_ok != Some(false) {
+        return;
+    }
+    tracing::info!("waiting up to {ARMABLE_WAIT:?} for the autopilot's pre-arm checks");
+    vehicle
+        .wait_for(ARMABLE_WAIT, |s| s.prearm_ok != Some(false))
+        .await;
 }
 
 /// Waits for the streamer to report `id` done, an abort, or its end.

@@ -8,7 +8,9 @@ use nalgebra::{Point3, UnitQuaternion, Vector3};
 use tokio::sync::watch;
 use tokio::time::Instant;
 
-use super::dialect::{GpsFixType, MavLandedState, MavModeFlag, MavState, MavType};
+use super::dialect::{
+    GpsFixType, MavLandedState, MavModeFlag, MavState, MavSysStatusSensor, MavType,
+};
 use super::link::Subscription;
 use super::{Autopilot, Flavour, FlightMode, MavMessage};
 use crate::fence::GeoOrigin;
@@ -67,6 +69,18 @@ pub struct EstimateAccuracy {
     pub source: &'static str,
 }
 
+impl EstimateAccuracy {
+    /// The coarser of the two (the vertical one where it is known): a kineme in a vertical plane
+    /// needs both.
+    pub fn worst_m(&self) -> f64 {
+        if self.vertical_m.is_finite() {
+            self.horizontal_m.max(self.vertical_m)
+        } else {
+            self.horizontal_m
+        }
+    }
+}
+
 /// LANDED state (EXTENDED_SYS_STATE).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Landed {
@@ -116,6 +130,9 @@ pub struct VehicleState {
     pub landed: Option<Landed>,
     /// Last battery report.
     pub battery: Option<Stamped<Battery>>,
+    /// Whether the autopilot's pre-arm checks pass (SYS_STATUS health bit PREARM_CHECK, which
+    /// MAVSDK reads as `is_armable`); `None` until a SYS_STATUS that reports it came.
+    pub prearm_ok: Option<bool>,
     /// Last position-accuracy report of the autopilot's estimator.
     pub estimate_accuracy: Option<Stamped<EstimateAccuracy>>,
     /// Last GNSS receiver accuracy (GPS_RAW_INT h_acc / v_acc, with a 3D fix): the estimate's,
@@ -151,6 +168,7 @@ impl VehicleState {
             attitude: None,
             landed: None,
             battery: None,
+            prearm_ok: None,
             estimate_accuracy: None,
             gnss_accuracy: None,
             global_origin: None,
@@ -235,6 +253,11 @@ pub fn apply(s: &mut VehicleState, ap: &dyn Autopilot, msg: &MavMessage, at: Ins
             })
         }
         MavMessage::SYS_STATUS(b) => {
+            // PX4 sets the bit in health only; ArduPilot also marks it present.
+            let prearm = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+            let reported = s.autopilot.flavour == Flavour::Px4
+                || b.onboard_control_sensors_present.contains(prearm);
+            s.prearm_ok = reported.then(|| b.onboard_control_sensors_health.contains(prearm));
             s.battery = Some(Stamped {
                 value: Battery {
                     voltage_v: (b.voltage_battery != u16::MAX)

@@ -49,6 +49,8 @@ trait Firmware: Sync {
     fn boot_mode(&self) -> FlightMode;
     /// Streams beside [`STREAMS`], with their default rates (Hz).
     fn own_streams(&self) -> &'static [(u32, f64)];
+    /// Whether the streams go out before anyone asks (else only at SET_MESSAGE_INTERVAL).
+    fn streams_unasked(&self) -> bool;
     /// The result of a refused command.
     fn refusal(&self) -> MavResult;
     /// HEARTBEAT.autopilot.
@@ -208,6 +210,8 @@ pub struct SimAutopilot {
     frame_shift_z_m: f64,
     /// When the last heartbeat of type MAV_TYPE_GCS came (PX4 sends STATUSTEXT only then).
     gcs_heartbeat_at: Option<f64>,
+    /// When a client set the first global origin (PX4's position checks settle after it).
+    origin_set_at: Option<f64>,
     /// PX4: the mode it returns to on disarming (the last a client asked for that allows
     /// arming).
     mode_after_disarm: FlightMode,
@@ -276,6 +280,7 @@ impl SimAutopilot {
         let home = quad.p;
         let mode = firmware(cfg.flavour).boot_mode();
         let intervals = streams(cfg.flavour)
+            .filter(|_| firmware(cfg.flavour).streams_unasked())
             .map(|(id, hz)| (id, 1.0 / hz))
             .collect();
         Self {
@@ -291,6 +296,7 @@ impl SimAutopilot {
             origin_set,
             frame_shift_z_m: 0.0,
             gcs_heartbeat_at: None,
+            origin_set_at: None,
             mode_after_disarm: mode,
             battery_pct: 100.0,
             external: (Vector3::zeros(), 0.0),
@@ -1522,6 +1528,11 @@ mod tests {
             // Home is on the ground, 0.2 m below the local origin at 488 m AMSL.
             assert_eq!(h.altitude, 487_800);
             assert_eq!(h.latitude, 473_977_420);
+            // ArduPilot streams to the companion's port only what was asked for.
+            for id in [1, 33] {
+                let hz = [id as f32, 200_000.0, 0., 0., 0., 0., 0.];
+                command(&mut ap, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, hz);
+            }
             let streamed = run(&mut ap, 1.0);
             let sys = streamed.iter().find_map(|m| match m {
                 MavMessage::SYS_STATUS(s) => Some(s.clone()),
@@ -1535,6 +1546,16 @@ mod tests {
             assert!(streamed
                 .iter()
                 .any(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_))));
+            let unasked = sim(flavour)
+                .tick(0.01)
+                .into_iter()
+                .chain(run(&mut sim(flavour), 1.0))
+                .any(|m| matches!(m, MavMessage::GPS_RAW_INT(_)));
+            assert_eq!(
+                unasked,
+                flavour == Flavour::Px4,
+                "{flavour:?} streams unasked"
+            );
         }
     }
 
@@ -1664,6 +1685,10 @@ mod tests {
             (local_z(&run(&mut ap, 0.2)) - z_before).abs() < 0.05,
             "altitude 0 keeps z"
         );
+        // EKF2's position checks settle first.
+        let (r, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, "{said:?}");
+        run(&mut ap, 5.0);
         let (r, said) = command(&mut ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
         assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED, "{said:?}");
         // An origin at 489 m AMSL puts local z near +489 m.

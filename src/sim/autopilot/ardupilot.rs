@@ -24,6 +24,12 @@ impl Firmware for ArduCopter {
         &[]
     }
 
+    /// A companion's serial port streams nothing until asked (its SRn_* rates are 0): in 4.5.7
+    /// SITL the companion's port carried only what swarmsign had asked for, and no GPS_RAW_INT.
+    fn streams_unasked(&self) -> bool {
+        false
+    }
+
     fn refusal(&self) -> MavResult {
         MavResult::MAV_RESULT_FAILED
     }

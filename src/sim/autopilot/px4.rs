@@ -19,6 +19,11 @@ pub(super) struct Px4;
 /// full feed-forward follows within 0.01 s.
 const FEED_FORWARD: f64 = 0.7;
 
+/// After a first global origin, EKF2's position checks fail for a while: in v1.16 SITL an arm
+/// 3 s after it was refused ("Preflight Fail: horizontal position unstable") and one 30 s after
+/// it was taken. The sim takes this long (within those bounds; not measured closer).
+const ORIGIN_SETTLE_S: f64 = 5.0;
+
 /// ESTIMATOR_STATUS at 1 Hz: PX4's accuracy report (ArduPilot has no such message).
 const OWN_STREAMS: [(u32, f64); 1] = [(230, 1.0)];
 
@@ -29,6 +34,11 @@ impl Firmware for Px4 {
 
     fn own_streams(&self) -> &'static [(u32, f64)] {
         &OWN_STREAMS
+    }
+
+    /// The onboard link's mode (`mavlink start -m onboard`) streams its set at once.
+    fn streams_unasked(&self) -> bool {
+        true
     }
 
     fn refusal(&self) -> MavResult {
@@ -55,6 +65,12 @@ impl Firmware for Px4 {
             // Hold (AUTO_LOITER) requires a global position (v1.16 mode_requirements.cpp).
             FlightMode::Hold if !ap.has_global_position() => {
                 Some("Navigation error: No valid global position estimate".into())
+            }
+            _ if ap
+                .origin_set_at
+                .is_some_and(|t| ap.now - t < ORIGIN_SETTLE_S) =>
+            {
+                Some("Preflight Fail: horizontal position unstable".into())
             }
             _ if ap.vision.north_unaligned(&ap.params, ap.flavour(), ap.now) => {
                 Some("PreArm: no global position (vision yaw not aligned to north)".into())
@@ -239,6 +255,9 @@ impl Firmware for Px4 {
         o: &dialect::SET_GPS_GLOBAL_ORIGIN_DATA,
         out: &mut Vec<MavMessage>,
     ) {
+        if !ap.origin_set {
+            ap.origin_set_at = Some(ap.now);
+        }
         ap.origin_set = true;
         let alt_amsl_m = o.altitude as f64 / 1000.0;
         if ap.params.get_or("EKF2_HGT_REF", 1.0) == 3.0 {
