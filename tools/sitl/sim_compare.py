@@ -28,8 +28,13 @@ from pymavlink import mavutil  # noqa: E402
 
 # Companion control: PX4 OFFBOARD is main mode 6 (bits 16-23); ArduCopter GUIDED is 4.
 CONTROL = {"px4": lambda cm: (cm >> 16) & 0xFF == 6, "ardupilot": lambda cm: cm == 4}
-# The acceptance flights whose scripts a dry run can fly, by the name acceptance.py gives them.
-FLIGHTS = {"one_square": "configs/scripts/one_square.toml", "messages": "configs/scripts/messages.toml"}
+# The acceptance flights whose scripts a dry run can fly, by the name acceptance.py gives them
+# ("vision" is messages.toml on the bridge; the dry run's estimate is mocap-grade either way).
+FLIGHTS = {
+    "one_square": "configs/scripts/one_square.toml",
+    "messages": "configs/scripts/messages.toml",
+    "vision": "configs/scripts/messages.toml",
+}
 
 
 def control_window(tlog: Path, flavour: str) -> tuple[float, float] | None:
@@ -61,11 +66,12 @@ def measure(flavour: str, script: str, swarmsign: str) -> dict:
         return shift_rms(sp, truth)
 
 
-def firmware_figures(path: Path) -> dict:
-    """acceptance.py's results by flight name (those that flew and were measured)."""
+def firmware_figures(path: Path, estimate: str | None) -> dict:
+    """acceptance.py's tracking figures by flight name, of the flights on `estimate` (gnss or
+    vision; any when None)."""
     data = json.loads(path.read_text())
-    results = data["results"] if isinstance(data, dict) else data
-    return {r["flight"]: r.get("tracking", r) for r in results if isinstance(r, dict) and "flight" in r}
+    return {r["flight"]: r.get("tracking", {}) for r in data["results"]
+            if estimate in (None, r.get("estimate"))}
 
 
 def main() -> int:
@@ -73,9 +79,10 @@ def main() -> int:
     ap.add_argument("--flavour", choices=["px4", "ardupilot"], required=True)
     ap.add_argument("--swarmsign", default=str(REPO / "target/debug/swarmsign"), help="the binary")
     ap.add_argument("--sitl", type=Path, help="acceptance.py's JSON for the same firmware")
+    ap.add_argument("--estimate", choices=["gnss", "vision"], help="compare with the SITL flights on this estimate only")
     ap.add_argument("--flights", default=",".join(FLIGHTS), help="comma-separated: " + ", ".join(FLIGHTS))
     args = ap.parse_args()
-    fw = firmware_figures(args.sitl) if args.sitl else {}
+    fw = firmware_figures(args.sitl, args.estimate) if args.sitl else {}
     keys = ["rms_truth_m", "max_truth_m", "lag_s", "rms_best_lag_m"]
     print(f"| flight | source | {' | '.join(keys)} |")
     print("|---|---|" + "---|" * len(keys))
