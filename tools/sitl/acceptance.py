@@ -578,6 +578,7 @@ class Harness:
         files = ["firmware_params/px4_offboard.params"] if self.fw == "px4" else ["firmware_params/ardupilot_guided.parm"]
         if vision:
             files.append("firmware_params/px4_mocap.params" if self.fw == "px4" else "firmware_params/ardupilot_mocap.parm")
+        files += list(self.args.extra_params or [])  # experiments: applied after the repository's files
         sess["params_apply"] = []
         sdir = self.run_dir / f"session-{estimate}"
         sdir.mkdir(exist_ok=True)
@@ -1065,7 +1066,8 @@ def write_md(path: Path, meta: dict, md_table: str) -> None:
     label = meta["firmware"]
     md = [f"# swarmsign acceptance on {label} SITL", "",
           f"Run {meta['date_utc']} UTC, {meta['wall_min']} min, swarmsign `{meta['swarmsign']}` "
-          f"({meta['swarmsign_path']}, repo HEAD {meta['repo_head']}), `{' '.join(meta['argv'])}`.", "",
+          f"({meta['swarmsign_path']}, sha256 {meta.get('swarmsign_sha256', 'not recorded')[:16]}, repo HEAD {meta['repo_head']}), "
+          f"`{' '.join(meta['argv'])}`.", "",
           "Load (1/5/15-min load average) at the start of each session: "
           + "; ".join(f"{s['estimate']}: {s['loadavg']}" for s in meta["sessions"]), "",
           md_table, "",
@@ -1098,6 +1100,9 @@ def main() -> int:
                     "before each vision prime, or none. Default: PX4 47.397742,8.545594,0 (the origin swarmsign "
                     "itself would set; PX4 v1.16 refuses to arm for some seconds after an origin is set), ArduPilot none")
     ap.add_argument("--from-json", metavar="FILE", help="rebuild the markdown table from a results JSON and exit")
+    ap.add_argument("--extra-params", action="append", metavar="FILE",
+                    help="a further parameter file (swarmsign params format) applied and checked after the "
+                         "repository's, in every session; repeatable (for tuning experiments)")
     ap.add_argument("--flight-timeout", type=float, default=240.0, help="seconds one flight may take [%(default)s]")
     args = ap.parse_args()
 
@@ -1133,7 +1138,9 @@ def main() -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     ver = subprocess.run([h.swarmsign, "--version"], capture_output=True, text=True).stdout.strip()
     rev = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    meta = {"firmware": label, "swarmsign": ver, "swarmsign_path": h.swarmsign, "repo_head": rev,
+    import hashlib
+    sha = hashlib.sha256(Path(h.swarmsign).read_bytes()).hexdigest()
+    meta = {"firmware": label, "swarmsign": ver, "swarmsign_path": h.swarmsign, "swarmsign_sha256": sha, "repo_head": rev,
             "argv": sys.argv, "run_dir": str(h.run_dir), "wall_min": round((time.time() - t0) / 60, 1),
             "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(t0)), "sessions": h.sessions,
             "results": h.results}
