@@ -1344,26 +1344,15 @@ mod tests {
             let t = i as f64 * 0.01;
             if i % 5 == 0 {
                 let (p, v, a) = at(t);
+                let sp = crate::mav::vehicle::Setpoint {
+                    position_m: p,
+                    velocity_m_s: v,
+                    acceleration_m_s2: a,
+                    yaw_rad: 0.0,
+                };
                 ap.handle(
                     GCS,
-                    &MavMessage::SET_POSITION_TARGET_LOCAL_NED(
-                        dialect::SET_POSITION_TARGET_LOCAL_NED_DATA {
-                            x: p.x as f32,
-                            y: p.y as f32,
-                            z: p.z as f32,
-                            vx: v.x as f32,
-                            vy: v.y as f32,
-                            vz: v.z as f32,
-                            afx: a.x as f32,
-                            afy: a.y as f32,
-                            afz: a.z as f32,
-                            coordinate_frame: dialect::MavFrame::MAV_FRAME_LOCAL_NED,
-                            type_mask: dialect::PositionTargetTypemask::from_bits_truncate(0x0800),
-                            target_system: 1,
-                            target_component: 1,
-                            ..Default::default()
-                        },
-                    ),
+                    &crate::mav::vehicle::setpoint_message(&sp, 0x0800, (1, 1), 0),
                 );
                 if i == 20 && flavour == Flavour::Px4 {
                     ap.request_mode(FlightMode::Offboard, &mut Vec::new());
