@@ -64,6 +64,7 @@ impl ParamTable {
                 p("EKF2_HGT_REF", 1.0, I32),
                 p("EKF2_GPS_CTRL", 7.0, I32),
                 p("EKF2_EV_DELAY", 0.0, F32),
+                p("EKF2_EVP_NOISE", 0.1, F32),
             ],
             Flavour::ArduPilot => vec![
                 p("GUID_TIMEOUT", 3.0, F32),
