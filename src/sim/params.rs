@@ -75,6 +75,7 @@ impl ParamTable {
                 p("WP_YAW_BEHAVIOR", 2.0, I8),
                 p("WPNAV_ACCEL_Z", 100.0, F32),
                 p("PSC_JERK_Z", 5.0, F32),
+                p("PSC_JERK_XY", 5.0, F32),
                 p("PSC_POSXY_P", 1.0, F32),
                 p("PSC_VELXY_P", 2.0, F32),
                 p("PSC_POSZ_P", 1.0, F32),
