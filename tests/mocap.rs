@@ -350,6 +350,52 @@ async fn after_a_takeover_the_bridge_waits_for_the_pilots_landing() {
     .await;
 }
 
+/// PX4 v1.16 reads ODOMETRY's `time_usec` on the sender's clock and carries it into its own with
+/// the offset it learns from TIMESYNC, once 500 answers (50 s) have come. A bridge that stamped
+/// on PX4's clock had its poses jump 22 s ahead 50 s after connecting in SITL, and EKF2 dropped
+/// them: a flight that lasts past that point must keep its poses.
+#[tokio::test(start_paused = true)]
+async fn poses_stay_fused_after_px4s_timesync_converges() {
+    limited_for_long(async {
+        let (sim, vehicle) = start(Flavour::Px4, true).await;
+        let never = watch::channel(false).1;
+        let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
+        let long = CIRCLE.replace(
+            "duration_s = 1\n[[step]]\ntype = \"kineme\"",
+            "duration_s = 60\n[[step]]\ntype = \"kineme\"",
+        );
+        assert_ne!(long, CIRCLE);
+        let script = FlightScript::from_toml_str(&long, "long.toml", PathBuf::from(".")).unwrap();
+        let opts = FlyOptions {
+            interrupt: watch::channel(false).1,
+            takeoff_timeout: Duration::from_secs(60),
+            progress: None,
+            preflight: None,
+            mocap: Some(watch),
+        };
+        let summary = fly(
+            vehicle.clone(),
+            &script,
+            &VehicleLimits::default_quad(),
+            &wide_fence(),
+            opts,
+        )
+        .await
+        .unwrap();
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+        assert!(summary.offboard_s > 60.0, "{summary}");
+        assert_eq!(sim.truth().borrow().vision_rejected, 0);
+        feeder.abort();
+        bridge.task.abort();
+    })
+    .await;
+}
+
+/// A long test's own limit (sim time).
+async fn limited_for_long<F: std::future::Future<Output = ()>>(f: F) {
+    common::limited_for(Duration::from_secs(240), f).await
+}
+
 /// The poses stop once the vehicle has climbed, before offboard: the flight gives up, and lands
 /// the vehicle it took off instead of leaving it in the air (PX4 v1.16 SITL was left hovering
 /// until its own failsafe brought it down).

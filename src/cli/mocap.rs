@@ -155,7 +155,7 @@ pub async fn run_mocap(args: MocapCmdArgs) -> Result<ExitCode> {
 /// One line of the bridge's counters.
 pub fn describe(s: &mocap::BridgeStatus) -> String {
     format!(
-        "mocap: {} forwarded, {} rejected, {} before TIMESYNC, {} resets; autopilot clock offset {}",
+        "mocap: {} forwarded, {} rejected, {} before the heartbeat, {} resets; autopilot clock offset {}",
         s.forwarded,
         s.rejected,
         s.waited,

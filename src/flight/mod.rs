@@ -383,7 +383,7 @@ async fn check_mocap(vehicle: &Vehicle, opts: &FlyOptions) -> Result<(), FlightE
     let s = m.status.borrow().clone();
     let line =
         format!(
-        "mocap bridge: {} pose(s) forwarded, {} rejected, {} waiting for TIMESYNC; clock offset {}",
+        "mocap bridge: {} pose(s) forwarded, {} rejected, {} before the heartbeat; clock offset {}",
         s.forwarded,
         s.rejected,
         s.waited,

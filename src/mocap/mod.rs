@@ -13,9 +13,13 @@
 //!   reads; ArduPilot ignores the field), and `reset_counter`
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
 //!   instead of rejecting the new pose as an outlier.
-//! - **Time**: `time_usec` is when the pose was taken, on the autopilot's boot clock
-//!   ([`timesync`]); poses wait for the first TIMESYNC answer, or after
-//!   [`SYNC_WAIT`] go out on our own clock (with a warning).
+//! - **Time**: `time_usec` is when the pose was taken, on the bridge's own clock, the clock it
+//!   answers the autopilot's TIMESYNC requests with: PX4 v1.16 converts it to its own clock with
+//!   the offset it learns from those exchanges (`Timesync::sync_stamp`, once 500 have come; until
+//!   then it stamps on arrival), and ArduPilot's jitter correction takes any steady clock. A
+//!   stamp already on the autopilot's clock got the offset twice: PX4 SITL's poses jumped 22 s
+//!   into the future 50 s after connecting, and EKF2 dropped them. The bridge's own TIMESYNC
+//!   requests measure the offset for its status line ([`timesync`]).
 //! - **Health**: [`BridgeStatus`] says when the last pose was forwarded; `fly --mocap-udp`
 //!   aborts the flight when it is older than [`MocapConfig::stale_after`].
 
@@ -36,9 +40,6 @@ use crate::mav::vehicle::companion_heartbeat;
 use crate::mav::{Flavour, MavMessage};
 use pose::{NedPose, PoseFrame};
 use timesync::TimeSync;
-
-/// How long poses wait for the autopilot's first TIMESYNC answer before going out on our clock.
-pub const SYNC_WAIT: Duration = Duration::from_secs(2);
 
 /// Bridge settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,7 +86,7 @@ pub struct BridgeStatus {
     /// Lines that were not poses, or came out of order.
     pub rejected: u64,
     /// Poses dropped while waiting for the autopilot's first HEARTBEAT (which says what it
-    /// fuses) and its first TIMESYNC answer.
+    /// fuses).
     pub waited: u64,
     /// The firmware the ODOMETRY is written for, once its HEARTBEAT came.
     pub firmware: Option<Flavour>,
@@ -187,7 +188,6 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
     let mut ticker = tokio::time::interval(Duration::from_secs(1));
     let mut buf = vec![0u8; 4096];
     let mut prev: Option<NedPose> = None;
-    let mut warned_unsynced = false;
     let mut firmware: Option<Flavour> = None;
     loop {
         tokio::select! {
@@ -235,21 +235,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                         status.send_modify(|s| s.waited += 1);
                         continue;
                     };
-                    let taken_ns = arrived_ns - cfg.latency.as_nanos() as i64;
-                    let time_ns = match sync.offset_ns(arrived_ns) {
-                        Some(off) => taken_ns + off,
-                        None if epoch.elapsed() < SYNC_WAIT => {
-                            status.send_modify(|s| s.waited += 1);
-                            continue;
-                        }
-                        None => {
-                            if !warned_unsynced {
-                                tracing::warn!("mocap: no TIMESYNC answer from the autopilot; ODOMETRY goes out on the companion's clock");
-                                warned_unsynced = true;
-                            }
-                            taken_ns
-                        }
-                    };
+                    let time_ns = arrived_ns - cfg.latency.as_nanos() as i64;
                     let mut resets = status.borrow().reset_counter;
                     if prev.is_some_and(|p| jumped(&p, &pose, &cfg)) {
                         resets = resets.wrapping_add(1);

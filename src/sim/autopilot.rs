@@ -124,6 +124,11 @@ trait Firmware: Sync {
     fn heartbeat_from(&self, _ap: &mut SimAutopilot, _from: (u8, u8), _out: &mut Vec<MavMessage>) {}
     /// Whether it answers a PING request.
     fn answers_ping(&self) -> bool;
+    /// Whether it sends TIMESYNC requests to learn its peer's clock.
+    fn asks_timesync(&self) -> bool;
+    /// An ODOMETRY's time on the boot clock as the firmware reads its `time_usec` (`None`: it
+    /// times the message by its arrival), at boot time `boot_s`.
+    fn odometry_stamp_s(&self, ap: &SimAutopilot, time_usec: u64, boot_s: f64) -> Option<f64>;
     /// Whether its STATUSTEXTs go out on the link now.
     fn sends_statustext(&self, ap: &SimAutopilot) -> bool;
     /// Whether SYS_STATUS carries PREARM_CHECK in present and enabled too (not only health).
@@ -144,6 +149,10 @@ fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
         .into_iter()
         .chain(firmware(flavour).own_streams().iter().copied())
 }
+/// How long the autopilot has been up when the sim starts (s): its boot clock is not the
+/// companion's (PX4 SITL's was 22 s ahead of swarmsign's bridge), so a stamp on the wrong clock
+/// shows.
+const BOOTED_BEFORE_S: f64 = 20.0;
 /// Setpoints must keep coming at least this often to count as a stream (PX4: > 2 Hz).
 const STREAM_GAP_S: f64 = 0.5;
 
@@ -212,6 +221,8 @@ pub struct SimAutopilot {
     gcs_heartbeat_at: Option<f64>,
     /// When a client set the first global origin (PX4's position checks settle after it).
     origin_set_at: Option<f64>,
+    /// The peer's clock, learnt from TIMESYNC (PX4).
+    peer_clock: super::peer_clock::PeerClock,
     /// PX4: the mode it returns to on disarming (the last a client asked for that allows
     /// arming).
     mode_after_disarm: FlightMode,
@@ -297,6 +308,7 @@ impl SimAutopilot {
             frame_shift_z_m: 0.0,
             gcs_heartbeat_at: None,
             origin_set_at: None,
+            peer_clock: Default::default(),
             mode_after_disarm: mode,
             battery_pct: 100.0,
             external: (Vector3::zeros(), 0.0),
@@ -327,7 +339,7 @@ impl SimAutopilot {
             auto_speed_m_s: None,
             rtl_descending: false,
             events: Arc::new(Vec::new()),
-            boot_ms_offset: 0.0,
+            boot_ms_offset: BOOTED_BEFORE_S,
         }
     }
 
@@ -746,7 +758,9 @@ impl SimAutopilot {
             }
             MavMessage::ODOMETRY(o) => {
                 let boot_s = self.now + self.boot_ms_offset;
-                self.vision.accept(o, self.now, boot_s, self.flavour());
+                let stamp_s = self.fw().odometry_stamp_s(self, o.time_usec, boot_s);
+                self.vision
+                    .accept(o, self.now, boot_s, stamp_s, self.flavour());
             }
             // Both firmwares answer a TIMESYNC request with their boot clock (ns).
             MavMessage::TIMESYNC(t) if t.tc1 == 0 && for_us(t.target_system) => {
@@ -756,6 +770,11 @@ impl SimAutopilot {
                     target_system: from.0,
                     target_component: from.1,
                 }));
+            }
+            // An answer to our own request (PX4 learns its peer's clock from them).
+            MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
+                let boot_s = self.now + self.boot_ms_offset;
+                self.peer_clock.answer(t, boot_s);
             }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
                 self.fw().set_origin(self, o, &mut out);
@@ -1207,8 +1226,17 @@ impl SimAutopilot {
         }
     }
 
-    /// The heartbeat (1 Hz) and the streams whose interval has come round.
+    /// The heartbeat (1 Hz), TIMESYNC requests where the firmware sends them, and the streams
+    /// whose interval has come round.
     fn telemetry_due(&mut self, out: &mut Vec<MavMessage>) {
+        if self.fw().asks_timesync() {
+            let boot_s = self.now + self.boot_ms_offset;
+            out.extend(
+                self.peer_clock
+                    .request_due(boot_s)
+                    .map(MavMessage::TIMESYNC),
+            );
+        }
         // Heartbeat at 1 Hz unless the fault stops it.
         let hb_stopped = self.faults.heartbeat_stop_at.is_some_and(|t| self.now >= t);
         if self.now >= self.next_heartbeat {

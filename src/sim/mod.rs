@@ -69,6 +69,7 @@ pub mod dynamics;
 pub mod geo;
 pub mod observer;
 pub mod params;
+pub mod peer_clock;
 pub mod record;
 pub mod version;
 pub mod vision;

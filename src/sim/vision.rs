@@ -7,9 +7,11 @@
 //!   `estimator_type` MOCAP to `vehicle_mocap_odometry`, which EKF2 never reads, so the sim
 //!   ignores it (UNKNOWN, NAIVE, VISION and VIO are fused); ArduPilot does not read the field.
 //! - **Accepted**: `frame_id` MAV_FRAME_LOCAL_FRD (both firmwares) or MAV_FRAME_LOCAL_NED (PX4
-//!   only), `child_frame_id` MAV_FRAME_BODY_FRD, and a `time_usec` within
-//!   [`MAX_TIME_ERROR_S`] of the autopilot's boot clock: a bridge without TIMESYNC, whose poses
-//!   would be fused at the wrong moment, is ignored (counted in [`Vision::rejected`]).
+//!   only), `child_frame_id` MAV_FRAME_BODY_FRD, and a stamp within [`MAX_TIME_ERROR_S`] of the
+//!   autopilot's boot clock as the firmware reads `time_usec` (PX4: on the bridge's clock,
+//!   carried by the offset it learnt from TIMESYNC, [`super::peer_clock`]; ArduPilot: timed by
+//!   arrival): poses it would fuse at the wrong moment are ignored (counted in
+//!   [`Vision::rejected`]).
 //! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's),
 //!   its 1-sigma the pose covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
 //!   aligned to north: without GNSS there is then no global position, and PX4 refuses to arm
@@ -89,7 +91,16 @@ pub(super) fn gnss_aiding(params: &ParamTable, flavour: Flavour) -> bool {
 
 impl Vision {
     /// Takes an ODOMETRY that arrived at boot time `boot_s`; false when it was ignored.
-    pub fn accept(&mut self, o: &ODOMETRY_DATA, now_s: f64, boot_s: f64, flavour: Flavour) -> bool {
+    /// `stamp_s` is the pose's time on the boot clock as the firmware reads its `time_usec`
+    /// (`None`: the firmware times it by its arrival).
+    pub fn accept(
+        &mut self,
+        o: &ODOMETRY_DATA,
+        now_s: f64,
+        boot_s: f64,
+        stamp_s: Option<f64>,
+        flavour: Flavour,
+    ) -> bool {
         let frame_ok = match o.frame_id {
             MavFrame::MAV_FRAME_LOCAL_FRD => true,
             MavFrame::MAV_FRAME_LOCAL_NED => flavour == Flavour::Px4,
@@ -97,7 +108,7 @@ impl Vision {
         } && o.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD;
         let routed = flavour == Flavour::ArduPilot
             || o.estimator_type != MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP;
-        let time_ok = (o.time_usec as f64 * 1e-6 - boot_s).abs() <= MAX_TIME_ERROR_S;
+        let time_ok = stamp_s.is_none_or(|s| (s - boot_s).abs() <= MAX_TIME_ERROR_S);
         let finite = [o.x, o.y, o.z].iter().all(|v| v.is_finite());
         if !(frame_ok && routed && time_ok && finite) {
             self.rejected += 1;
@@ -196,6 +207,7 @@ mod tests {
             &odo(1.01, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
+            Some(10_000_000 as f64 * 1e-6),
             Flavour::Px4
         ));
         let Estimate::External { error_m, .. } =
@@ -230,7 +242,7 @@ mod tests {
             ..odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED)
         };
         assert!(
-            !v.accept(&mocap, 10.0, 10.0, Flavour::Px4),
+            !v.accept(&mocap, 10.0, 10.0, None, Flavour::Px4),
             "MOCAP goes nowhere"
         );
         let mut v = Vision::default();
@@ -238,6 +250,7 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
+            Some(10_000_000 as f64 * 1e-6),
             Flavour::Px4
         ));
         assert!(v.north_unaligned(&p, Flavour::Px4, 10.1));
@@ -245,6 +258,7 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
+            Some(10_000_000 as f64 * 1e-6),
             Flavour::Px4
         ));
         assert!(!v.north_unaligned(&p, Flavour::Px4, 10.1));
@@ -258,6 +272,7 @@ mod tests {
             &odo(0.0, 7_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
+            Some(7_000_000 as f64 * 1e-6),
             Flavour::Px4
         ));
         // ArduPilot takes LOCAL_FRD only
@@ -265,12 +280,14 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
+            Some(10_000_000 as f64 * 1e-6),
             Flavour::ArduPilot
         ));
         assert!(v.accept(
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
+            Some(10_000_000 as f64 * 1e-6),
             Flavour::Px4
         ));
         assert_eq!(v.rejected, 2);

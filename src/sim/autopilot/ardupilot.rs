@@ -238,6 +238,16 @@ impl Firmware for ArduCopter {
         false
     }
 
+    fn asks_timesync(&self) -> bool {
+        false
+    }
+
+    /// Its jitter correction (`correct_offboard_timestamp_usec_to_ms`) follows any steady clock:
+    /// in effect the arrival.
+    fn odometry_stamp_s(&self, _ap: &SimAutopilot, _time_usec: u64, _boot_s: f64) -> Option<f64> {
+        None
+    }
+
     /// To every link.
     fn sends_statustext(&self, _ap: &SimAutopilot) -> bool {
         true

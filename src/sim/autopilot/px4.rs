@@ -276,6 +276,16 @@ impl Firmware for Px4 {
         true
     }
 
+    fn asks_timesync(&self) -> bool {
+        true
+    }
+
+    /// Timesync::sync_stamp: the stamp on the peer's clock, carried by the learnt offset once
+    /// it converged; the arrival before.
+    fn odometry_stamp_s(&self, ap: &SimAutopilot, time_usec: u64, boot_s: f64) -> Option<f64> {
+        Some(ap.peer_clock.local_s(time_usec, boot_s))
+    }
+
     /// Only to a link that hears a ground station: v1.16's STATUSTEXT stream sends nothing
     /// unless `is_gcs_connected()` (a MAV_TYPE_GCS heartbeat within the last seconds), so a
     /// client that calls itself an onboard controller never reads why an arm was denied (seen in
