@@ -1545,11 +1545,6 @@ mod tests {
             // Home is on the ground, 0.2 m below the local origin at 488 m AMSL.
             assert_eq!(h.altitude, 487_800);
             assert_eq!(h.latitude, 473_977_420);
-            // ArduPilot streams to the companion's port only what was asked for.
-            for id in [1, 33] {
-                let hz = [id as f32, 200_000.0, 0., 0., 0., 0., 0.];
-                command(&mut ap, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, hz);
-            }
             let streamed = run(&mut ap, 1.0);
             let sys = streamed.iter().find_map(|m| match m {
                 MavMessage::SYS_STATUS(s) => Some(s.clone()),
@@ -1563,16 +1558,6 @@ mod tests {
             assert!(streamed
                 .iter()
                 .any(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_))));
-            let unasked = sim(flavour)
-                .tick(0.01)
-                .into_iter()
-                .chain(run(&mut sim(flavour), 1.0))
-                .any(|m| matches!(m, MavMessage::GPS_RAW_INT(_)));
-            assert_eq!(
-                unasked,
-                flavour == Flavour::Px4,
-                "{flavour:?} streams unasked"
-            );
         }
     }
 

@@ -60,6 +60,20 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
                 answered += 1
         assert answered >= 1, "the bridge sent no TIMESYNC request"
+        # As PX4 does, ask the bridge for its clock: ODOMETRY must be stamped on it (PX4 v1.16
+        # carries such a stamp into its own clock with the offset it learns this way).
+        bridge_minus_ours = None
+        deadline = time.monotonic() + 3
+        while bridge_minus_ours is None and time.monotonic() < deadline:
+            asked = autopilot_clock_ns()
+            ap.mav.timesync_send(0, asked)
+            m = ap.recv_match(type="TIMESYNC", blocking=True, timeout=0.5)
+            if m is not None and m.tc1 != 0 and m.ts1 == asked:
+                now = autopilot_clock_ns()
+                bridge_minus_ours = m.tc1 - (asked + now) // 2
+            elif m is not None and m.tc1 == 0:
+                ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
+        assert bridge_minus_ours is not None, "the bridge did not answer TIMESYNC"
         # 150 poses at 50 Hz: 1 m east, 2 m north, 0.5 m up, facing north (ENU yaw +90°);
         # after 100 poses the source jumps 1 m east (a re-acquisition).
         sent = 0
@@ -102,8 +116,9 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     assert abs(first.pose_covariance[15] - math.radians(0.5) ** 2) < 1e-9
     assert first.pose_covariance[1] == 0.0
     assert math.isnan(first.velocity_covariance[0]) and math.isnan(first.vx)
-    # stamped on the autopilot's clock, within the loopback's few milliseconds
-    lags_ms = [(arrived - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
+    # stamped on the bridge's own clock (the one it answers TIMESYNC with), within the
+    # loopback's few milliseconds
+    lags_ms = [(arrived + bridge_minus_ours - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
     assert all(-5.0 < lag < 50.0 for lag in lags_ms), (min(lags_ms), max(lags_ms))
     # at the source's rate
     stamps = [m.time_usec for m, _ in odometry]

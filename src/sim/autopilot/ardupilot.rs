@@ -24,10 +24,13 @@ impl Firmware for ArduCopter {
         &[]
     }
 
-    /// A companion's serial port streams nothing until asked (its SRn_* rates are 0): in 4.5.7
-    /// SITL the companion's port carried only what swarmsign had asked for, and no GPS_RAW_INT.
+    /// Streams by default, as a GCS port (SR0_*) does for the MAVSDK and pymavlink clients the
+    /// interop tests fly. A companion's serial port may stream nothing until asked: in 4.5.7
+    /// SITL the companion's port (SR1_* 0) carried only what swarmsign asked for, and no
+    /// GPS_RAW_INT, which a flight therefore asks for. REQUEST_DATA_STREAM, with which such
+    /// clients set the SRn_* rates, is not modelled.
     fn streams_unasked(&self) -> bool {
-        false
+        true
     }
 
     fn refusal(&self) -> MavResult {
