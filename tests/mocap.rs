@@ -121,17 +121,18 @@ async fn fly_with(
     mocap: Option<MocapWatch>,
     progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
 ) -> Result<FlightSummary, FlightError> {
-    fly_reporting(vehicle, mocap, progress, None).await
+    fly_reporting(vehicle, CIRCLE, mocap, progress, None).await
 }
 
-/// [`fly_with`], the preflight lines sent to `preflight`.
+/// Flies the script `text`, the preflight lines sent to `preflight`.
 async fn fly_reporting(
     vehicle: &Arc<Vehicle>,
+    text: &str,
     mocap: Option<MocapWatch>,
     progress: Option<mpsc::UnboundedSender<SegmentFlown>>,
     preflight: Option<mpsc::UnboundedSender<String>>,
 ) -> Result<FlightSummary, FlightError> {
-    let script = FlightScript::from_toml_str(CIRCLE, "mocap.toml", PathBuf::from(".")).unwrap();
+    let script = FlightScript::from_toml_str(text, "mocap.toml", PathBuf::from(".")).unwrap();
     let opts = FlyOptions {
         interrupt: watch::channel(false).1,
         takeoff_timeout: Duration::from_secs(60),
@@ -225,7 +226,8 @@ async fn without_gnss_the_first_flight_sets_the_origin_and_a_second_flight_flies
             let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
             for flight in 1..=2 {
                 let (tx, mut rx) = mpsc::unbounded_channel();
-                let summary = fly_reporting(&vehicle, Some(watch.clone()), None, Some(tx)).await;
+                let summary =
+                    fly_reporting(&vehicle, CIRCLE, Some(watch.clone()), None, Some(tx)).await;
                 let summary =
                     summary.unwrap_or_else(|e| panic!("{flavour:?} flight {flight}: {e}"));
                 assert_eq!(
@@ -365,23 +367,9 @@ async fn poses_stay_fused_after_px4s_timesync_converges() {
             "duration_s = 60\n[[step]]\ntype = \"kineme\"",
         );
         assert_ne!(long, CIRCLE);
-        let script = FlightScript::from_toml_str(&long, "long.toml", PathBuf::from(".")).unwrap();
-        let opts = FlyOptions {
-            interrupt: watch::channel(false).1,
-            takeoff_timeout: Duration::from_secs(60),
-            progress: None,
-            preflight: None,
-            mocap: Some(watch),
-        };
-        let summary = fly(
-            vehicle.clone(),
-            &script,
-            &VehicleLimits::default_quad(),
-            &wide_fence(),
-            opts,
-        )
-        .await
-        .unwrap();
+        let summary = fly_reporting(&vehicle, &long, Some(watch), None, None)
+            .await
+            .unwrap();
         assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
         assert!(summary.offboard_s > 60.0, "{summary}");
         assert_eq!(sim.truth().borrow().vision_rejected, 0);
