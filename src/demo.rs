@@ -719,6 +719,7 @@ impl ReceiverRig {
             progress: None,
             preflight: None,
             mocap: None,
+            csv_log: None,
         };
         let flight =
             tokio::spawn(async move { fly(vehicle, &script, &limits, &fence::lab(), opts).await });
@@ -790,6 +791,7 @@ async fn transmit<F: FnMut(Live)>(
         progress: Some(progress_tx),
         preflight: None,
         mocap: None,
+        csv_log: None,
     };
     let vehicle = tx.vehicle.clone();
     let (s2, l2) = (script.clone(), limits.clone());

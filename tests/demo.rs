@@ -85,6 +85,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             progress: Some(progress_tx),
             preflight: None,
             mocap: None,
+            csv_log: None,
         };
         let summary = fly(Arc::new(tx), &script, &limits, &fence::lab(), opts)
             .await

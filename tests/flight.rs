@@ -102,6 +102,7 @@ async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError>
         progress: None,
         preflight: None,
         mocap: None,
+        csv_log: None,
     };
     fly(
         run.vehicle.clone(),
@@ -457,6 +458,7 @@ async fn a_kineme_is_flown_where_planned_after_a_gust() {
             progress: Some(progress),
             preflight: None,
             mocap: None,
+            csv_log: None,
         };
         let (plan, limits, lab) = (script(SHORT), VehicleLimits::default_quad(), fence::lab());
         let flight = fly(run.vehicle.clone(), &plan, &limits, &lab, opts);

@@ -221,7 +221,54 @@ fn a_flight_refused_before_arming_exits_2_from_fly_as_from_check() {
         err.contains("refused: flight refused before it started"),
         "{err}"
     );
+    // the log folder says why, not only the terminal
+    let journal = std::fs::read_to_string(log_dir.join("flight.txt")).unwrap();
+    assert!(
+        journal.contains("refused: flight refused before it started"),
+        "{journal}"
+    );
     // bad input stays 1
     let (code, _, err) = swarmsign(&["fly", "--dry-run", "no/such/script.toml"]);
     assert_eq!(code, 1, "{err}");
+}
+
+#[test]
+fn a_companion_killed_mid_flight_leaves_what_it_flew_and_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("log");
+    // On the wall clock, so that the flight is under way when it is killed.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+        .args(["fly", "--dry-run", "--realtime", "configs/scripts/one_square.toml"])
+        .arg("--log-dir")
+        .arg(&log)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("binary runs");
+    let csv = log.join("flight.csv");
+    let rows = |path: &std::path::Path| {
+        std::fs::read_to_string(path).map_or(0, |s| s.lines().count().saturating_sub(1))
+    };
+    // 2 s of setpoints at 20 Hz; a loaded machine gets a minute to reach them.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while rows(&csv) < 40 && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().expect("SIGKILL"); // as a power cut or the OOM killer would end it
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t_s,sp_x_m,sp_y_m,sp_z_m,x_m,y_m,z_m,error_m")
+    );
+    let flown: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(flown.len() >= 40, "{} rows", flown.len());
+    assert!(flown.iter().all(|r| r.len() == 8), "{text}");
+    assert!(flown.windows(2).all(|w| w[1][0] >= w[0][0]), "time runs forward");
+    let journal = std::fs::read_to_string(log.join("flight.txt")).unwrap();
+    assert!(journal.contains("preflight: "), "{journal}");
 }

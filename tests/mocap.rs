@@ -139,6 +139,7 @@ async fn fly_reporting(
         progress,
         preflight,
         mocap,
+        csv_log: None,
     };
     fly(
         vehicle.clone(),

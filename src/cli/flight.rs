@@ -1,7 +1,7 @@
 //! `swarmsign check` and `swarmsign fly`.
 
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -241,11 +241,18 @@ pub(super) async fn fly_script(
             let _ = interrupt_tx.send(true);
         }
     });
+    // flight.txt is written as the flight goes (a companion killed mid-flight leaves what it
+    // checked and why), the summary appended at the end.
+    let txt = args.log_dir.join("flight.txt");
+    let mut journal =
+        File::create(&txt).with_context(|| format!("cannot create {}", txt.display()))?;
     // What the flight checks before arming is printed as it happens, not after the flight.
     let (preflight, mut preflight_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let mut preflight_journal = journal.try_clone()?;
     tokio::spawn(async move {
         while let Some(line) = preflight_rx.recv().await {
             println!("preflight: {line}");
+            let _ = writeln!(preflight_journal, "preflight: {line}");
         }
     });
     let opts = FlyOptions {
@@ -253,6 +260,7 @@ pub(super) async fn fly_script(
         takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
         progress: None,
         preflight: Some(preflight),
+        csv_log: Some(args.log_dir.join("flight.csv")),
         mocap: mocap
             .as_ref()
             .map(|(b, stale_after)| flight_lib::MocapWatch {
@@ -273,9 +281,13 @@ pub(super) async fn fly_script(
         Ok(s) => s,
         Err(e) if e.is_refusal() => {
             eprintln!("refused: {e}");
+            writeln!(journal, "refused: {e}")?;
             return Ok(ExitCode::from(EXIT_REFUSED));
         }
-        Err(e) => return Err(e.into()),
+        Err(e) => {
+            writeln!(journal, "error: {e}")?;
+            return Err(e.into());
+        }
     };
     // A dry run keeps the simulated vehicle's true path too, on the tlog's clock.
     if let Some(rec) = truth {
@@ -290,15 +302,10 @@ pub(super) async fn fly_script(
     }
     print!("{}", summary.route);
     print!("{summary}");
-    let csv = args.log_dir.join("flight.csv");
-    summary.log.write_csv(BufWriter::new(
-        File::create(&csv).with_context(|| format!("cannot create {}", csv.display()))?,
-    ))?;
     let svg = args.log_dir.join("flight.svg");
     std::fs::write(&svg, summary.log.svg(&script.flight.name))?;
     // The summary as printed, parameters changed and restored included, beside the tlog.
-    let txt = args.log_dir.join("flight.txt");
-    std::fs::write(&txt, format!("{}{summary}", summary.route))
+    write!(journal, "{}{summary}", summary.route)
         .with_context(|| format!("cannot write {}", txt.display()))?;
     println!(
         "  log          {} (.tlog, .csv, .svg, .txt; a dry run's sim_truth.csv)",

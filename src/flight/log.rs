@@ -28,6 +28,49 @@ impl LogRow {
     pub fn error_m(&self) -> Option<f64> {
         self.position.map(|p| (p - self.setpoint).norm())
     }
+
+    /// One line of [`CSV_HEADER`]'s columns.
+    fn write_csv_line(&self, mut w: impl Write) -> std::io::Result<()> {
+        let p = self.position.map_or([f64::NAN; 3], |p| [p.x, p.y, p.z]);
+        writeln!(
+            w,
+            "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+            self.t_s,
+            self.setpoint.x,
+            self.setpoint.y,
+            self.setpoint.z,
+            p[0],
+            p[1],
+            p[2],
+            self.error_m().unwrap_or(f64::NAN)
+        )
+    }
+}
+
+/// The flight log's CSV columns (NED, m).
+pub const CSV_HEADER: &str = "t_s,sp_x_m,sp_y_m,sp_z_m,x_m,y_m,z_m,error_m";
+
+/// The flight log as a CSV file written while the vehicle flies, each row flushed as it is
+/// recorded: a companion that is killed (or loses power) mid-flight leaves what it flew.
+#[derive(Debug)]
+pub struct LiveCsv {
+    file: std::io::BufWriter<std::fs::File>,
+}
+
+impl LiveCsv {
+    /// Creates (truncates) `path` and writes the header.
+    pub fn create(path: &std::path::Path) -> std::io::Result<Self> {
+        let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(file, "{CSV_HEADER}")?;
+        file.flush()?;
+        Ok(Self { file })
+    }
+
+    /// Appends one row and flushes it to the OS (20 small writes a second).
+    pub fn push(&mut self, row: &LogRow) -> std::io::Result<()> {
+        row.write_csv_line(&mut self.file)?;
+        self.file.flush()
+    }
 }
 
 /// Rows in time order.
@@ -39,8 +82,8 @@ pub struct FlightLog {
 }
 
 impl FlightLog {
-    /// Records a sent setpoint.
-    pub fn record(&mut self, sp: &Setpoint, state: &VehicleState, in_control: bool) {
+    /// Records a sent setpoint and returns the row.
+    pub fn record(&mut self, sp: &Setpoint, state: &VehicleState, in_control: bool) -> &LogRow {
         let now = Instant::now();
         let start = *self.start.get_or_insert(now);
         self.rows.push(LogRow {
@@ -49,6 +92,7 @@ impl FlightLog {
             position: state.position.as_ref().map(|p| p.value.position_m),
             in_control,
         });
+        self.rows.last().expect("just pushed")
     }
 
     /// Largest tracking error while offboard control was ours (m).
@@ -72,27 +116,6 @@ impl FlightLog {
             return 0.0;
         }
         (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
-    }
-
-    /// Writes `t_s, sp_x, sp_y, sp_z, x, y, z, error_m` (NED, m).
-    pub fn write_csv(&self, mut w: impl Write) -> std::io::Result<()> {
-        writeln!(w, "t_s,sp_x_m,sp_y_m,sp_z_m,x_m,y_m,z_m,error_m")?;
-        for r in &self.rows {
-            let p = r.position.map_or([f64::NAN; 3], |p| [p.x, p.y, p.z]);
-            writeln!(
-                w,
-                "{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
-                r.t_s,
-                r.setpoint.x,
-                r.setpoint.y,
-                r.setpoint.z,
-                p[0],
-                p[1],
-                p[2],
-                r.error_m().unwrap_or(f64::NAN)
-            )?;
-        }
-        Ok(())
     }
 
     /// An SVG: the planned and flown paths (north, east, up) and the tracking error over time,

@@ -307,6 +307,8 @@ pub struct FlyOptions {
     /// The mocap / vision bridge the estimate depends on (`fly --mocap-udp`): the flight is
     /// refused without its poses and aborts when they stop.
     pub mocap: Option<MocapWatch>,
+    /// Where to write the flight log's CSV while the vehicle flies (see [`log::LiveCsv`]).
+    pub csv_log: Option<std::path::PathBuf>,
 }
 
 /// A mocap / vision bridge as a flight watches it.
@@ -872,6 +874,11 @@ fn spawn_streamer(
             interrupt: opts.interrupt.clone(),
             yaw_rad: script.flight.yaw_deg.to_radians(),
             mocap: opts.mocap.clone(),
+            live_csv: opts.csv_log.as_deref().and_then(|path| {
+                log::LiveCsv::create(path)
+                    .inspect_err(|e| tracing::warn!("flight log {}: {e}", path.display()))
+                    .ok()
+            }),
         },
         hover_point,
     )

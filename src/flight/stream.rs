@@ -22,9 +22,10 @@ use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio::time::{Instant, Interval, MissedTickBehavior};
 
-use super::log::FlightLog;
+use super::log::{FlightLog, LiveCsv};
 use super::monitor::{self, Abort, MonitorConfig};
 use crate::fence::Geofence;
+use crate::mav::telemetry::VehicleState;
 use crate::mav::vehicle::{Setpoint, Vehicle};
 use crate::traj::PiecewisePoly;
 
@@ -126,6 +127,8 @@ pub struct StreamerConfig {
     pub yaw_rad: f64,
     /// The mocap / vision bridge the estimate depends on.
     pub mocap: Option<super::MocapWatch>,
+    /// Where each logged row is also written as it happens.
+    pub live_csv: Option<LiveCsv>,
 }
 
 /// Starts streaming a hold at `hold` (with offboard not yet ours).
@@ -143,13 +146,22 @@ pub fn spawn(cfg: StreamerConfig, hold: Point3<f64>) -> StreamerHandle {
 }
 
 async fn run(
-    cfg: StreamerConfig,
+    mut cfg: StreamerConfig,
     target: watch::Receiver<Target>,
     in_control: watch::Receiver<bool>,
     status: watch::Sender<StreamStatus>,
 ) -> (TickStats, FlightLog) {
     let mut stats = TickStats::default();
     let mut log = FlightLog::default();
+    let mut live = cfg.live_csv.take();
+    let mut record = |sp: &Setpoint, state: &VehicleState, ours: bool| {
+        let row = log.record(sp, state, ours);
+        if let Some(Err(e)) = live.as_mut().map(|l| l.push(row)) {
+            // A full disk must not end a flight; the summary's figures come from memory.
+            tracing::warn!("flight log: {e}; the CSV stops here");
+            live = None;
+        }
+    };
     let mut ticker = setpoint_ticker();
     let mut segment: Option<(u64, Instant)> = None;
     let mut last_sp: Option<Setpoint> = None;
@@ -171,7 +183,7 @@ async fn run(
             let sp = still(p, cfg.yaw_rad);
             if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
                 stats.record(now);
-                log.record(&sp, &state, *in_control.borrow());
+                record(&sp, &state, *in_control.borrow());
             }
             continue;
         }
@@ -216,7 +228,7 @@ async fn run(
         if let Err(abort) = verdict {
             // The sample that aborted is logged too (its setpoint never went out), so that the
             // log's largest error is the one the abort names.
-            log.record(&sp, &state, *in_control.borrow());
+            record(&sp, &state, *in_control.borrow());
             let hands_off = abort.hands_off();
             status.send_modify(|s| s.abort = Some(abort));
             if hands_off {
@@ -233,7 +245,7 @@ async fn run(
         if cfg.vehicle.send_setpoint(&sp).await.is_ok() {
             stats.record(now);
             last_sp = Some(sp);
-            log.record(&sp, &state, *in_control.borrow());
+            record(&sp, &state, *in_control.borrow());
         }
     }
     status.send_modify(|s| s.stopped = true);
@@ -256,7 +268,7 @@ fn still(p: Point3<f64>, yaw_rad: f64) -> Setpoint {
     }
 }
 
-fn state_position(state: &crate::mav::telemetry::VehicleState) -> Option<Point3<f64>> {
+fn state_position(state: &VehicleState) -> Option<Point3<f64>> {
     state.position.as_ref().map(|p| p.value.position_m)
 }
 

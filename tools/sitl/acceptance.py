@@ -390,6 +390,11 @@ class Sitl:
 # flights
 
 
+# After a takeover the pilot hovers this long (watching that swarmsign does not take control
+# back), then lands.
+PILOT_LANDS_AFTER_S = 5.0
+
+
 @dataclass
 class FlightSpec:
     name: str
@@ -663,6 +668,14 @@ class Harness:
                     ev["t_kill"] = time.time()
                     os.kill(proc.pid, signal.SIGKILL)
                     log("companion killed (SIGKILL)")
+            if (spec.event == "takeover" and "t_land" not in ev and ev.get("t_command")
+                    and now - ev["t_command"] >= PILOT_LANDS_AFTER_S):
+                # The pilot lands while swarmsign still runs: on the bridge the vehicle flies on
+                # its poses, and swarmsign keeps the bridge up until the vehicle is disarmed.
+                ev["t_land"] = now
+                res["notes"].append(f"{PILOT_LANDS_AFTER_S:.0f} s after the takeover the harness (as the pilot) commanded a landing")
+                self.rec.land()
+                log("takeover: the pilot lands")
             time.sleep(0.02)
         t_exit = time.time()
         rc = proc.wait()
@@ -676,10 +689,6 @@ class Harness:
         post_wait = 60.0 if spec.event in ("kill_companion",) else 45.0
         t_disarm = None
         res["_origin"] = self.rec.origin
-        if spec.event == "takeover" and self.sitl.alive() and self.rec.armed:
-            time.sleep(2.0)  # watch that swarmsign does not take control back, then land as the pilot
-            res["notes"].append("after the hand-off the harness (as the pilot) commanded a landing")
-            self.rec.land()
         if self.sitl.alive():
             t_end = time.time() + post_wait
             while time.time() < t_end:
