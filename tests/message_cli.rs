@@ -238,7 +238,12 @@ fn a_companion_killed_mid_flight_leaves_what_it_flew_and_checked() {
     let log = dir.path().join("log");
     // On the wall clock, so that the flight is under way when it is killed.
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .args(["fly", "--dry-run", "--realtime", "configs/scripts/one_square.toml"])
+        .args([
+            "fly",
+            "--dry-run",
+            "--realtime",
+            "configs/scripts/one_square.toml",
+        ])
         .arg("--log-dir")
         .arg(&log)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
@@ -268,7 +273,81 @@ fn a_companion_killed_mid_flight_leaves_what_it_flew_and_checked() {
         .collect();
     assert!(flown.len() >= 40, "{} rows", flown.len());
     assert!(flown.iter().all(|r| r.len() == 8), "{text}");
-    assert!(flown.windows(2).all(|w| w[1][0] >= w[0][0]), "time runs forward");
+    assert!(
+        flown.windows(2).all(|w| w[1][0] >= w[0][0]),
+        "time runs forward"
+    );
     let journal = std::fs::read_to_string(log.join("flight.txt")).unwrap();
     assert!(journal.contains("preflight: "), "{journal}");
+}
+
+/// A flight's log cuts into its kinemes (segments.csv) and its true path reads back as the
+/// receiver would see it (`observe`, then `listen --replay`): the path `tools/sitl/readback.py`
+/// takes with a SITL's ground truth.
+#[test]
+fn a_dry_runs_true_path_reads_back_as_the_message_it_flew() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("log");
+    let (code, out, err) = swarmsign(&[
+        "fly",
+        "--dry-run",
+        "configs/scripts/messages.toml",
+        "--log-dir",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let segments = std::fs::read_to_string(log.join("segments.csv")).unwrap();
+    let kinemes: Vec<Vec<&str>> = segments
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .filter(|c: &Vec<&str>| c[2].starts_with("kineme"))
+        .collect();
+    assert_eq!(kinemes.len(), 2, "{segments}");
+    assert_eq!(kinemes[0][1], "2", "{segments}");
+    assert_eq!(kinemes[0][2], "kineme circle 0.75 m");
+    let span = |c: &Vec<&str>| c[4].parse::<f64>().unwrap() - c[3].parse::<f64>().unwrap();
+    assert!((span(&kinemes[0]) - 8.0).abs() < 0.2, "{segments}");
+    // The orbit's receiver, as flight.txt places it (4 m south of the take-off spot).
+    let journal = std::fs::read_to_string(log.join("flight.txt")).unwrap();
+    let receiver = journal
+        .lines()
+        .find(|l| l.contains("step 2: message \"orbit 2 right\""))
+        .and_then(|l| l.split("for the receiver at [").nth(1))
+        .and_then(|l| l.split(']').next())
+        .unwrap_or_else(|| panic!("{journal}"))
+        .replace(' ', "");
+    let poses = dir.path().join("poses.csv");
+    let (code, out, err) = swarmsign(&[
+        "observe",
+        "--truth",
+        log.join("sim_truth.csv").to_str().unwrap(),
+        &format!("--receiver={receiver}"),
+        "--out",
+        poses.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let (code, out, err) = swarmsign(&["listen", "--replay", poses.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    let start: f64 = kinemes[0][3].parse().unwrap();
+    let read = out
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|m| (m["start_s"].as_f64().unwrap() - start).abs() < 2.0)
+        .unwrap_or_else(|| panic!("no reading near the orbit's start {start}: {out}"));
+    assert_eq!(read["meaning"]["word"], "orbit", "{read}");
+    assert_eq!(read["meaning"]["direction"], "right", "{read}");
+    // bad input: a truth file without its header
+    std::fs::write(dir.path().join("bad.csv"), "1,2,3\n").unwrap();
+    let (code, _, err) = swarmsign(&[
+        "observe",
+        "--truth",
+        dir.path().join("bad.csv").to_str().unwrap(),
+        "--receiver=-4,0,-1",
+        "--out",
+        poses.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("expected the header"), "{err}");
 }

@@ -69,7 +69,8 @@ pub struct FlightLinkArgs {
     #[arg(long)]
     pub sign_key: Option<PathBuf>,
     /// Folder for the flight log: flight.tlog, flight.csv (planned vs actual), flight.svg,
-    /// flight.txt; a dry run adds sim_truth.csv (the simulated vehicle's true path, 50 Hz).
+    /// flight.txt, segments.csv (when each segment was flown); a dry run adds sim_truth.csv
+    /// (the simulated vehicle's true path, 50 Hz).
     #[arg(long, default_value = "out/flight")]
     pub log_dir: PathBuf,
     /// Seconds the autopilot's takeoff may take.
@@ -175,6 +176,31 @@ async fn keep_bridge_until_disarmed(vehicle: &Vehicle) {
     }
 }
 
+/// Writes each segment as it is flown to `path`: its script step, what it was and when it
+/// started and ended on the flight.tlog's clock (Unix seconds), so that a log can be cut into
+/// kinemes (`tools/sitl/readback.py` decodes them from the true path).
+fn segment_journal(
+    path: &Path,
+) -> Result<tokio::sync::mpsc::UnboundedSender<flight_lib::SegmentFlown>> {
+    let mut file =
+        File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    writeln!(file, "index,step,segment,start_unix_s,end_unix_s")?;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<flight_lib::SegmentFlown>();
+    tokio::spawn(async move {
+        while let Some(seg) = rx.recv().await {
+            let end = swarmsign::mav::tlog::now_us() as f64 * 1e-6;
+            let start = end - (seg.ended - seg.started).as_secs_f64();
+            let kind = seg.kind.to_string();
+            let _ = writeln!(
+                file,
+                "{},{},{kind},{start:.3},{end:.3}",
+                seg.index, seg.step
+            );
+        }
+    });
+    Ok(tx)
+}
+
 /// How long a bridge stays up after a flight for a vehicle that is still armed.
 const BRIDGE_AFTER_FLIGHT: Duration = Duration::from_secs(15 * 60);
 
@@ -255,10 +281,11 @@ pub(super) async fn fly_script(
             let _ = writeln!(preflight_journal, "preflight: {line}");
         }
     });
+    let progress = segment_journal(&args.log_dir.join("segments.csv"))?;
     let opts = FlyOptions {
         interrupt,
         takeoff_timeout: Duration::from_secs_f64(args.takeoff_timeout),
-        progress: None,
+        progress: Some(progress),
         preflight: Some(preflight),
         csv_log: Some(args.log_dir.join("flight.csv")),
         mocap: mocap
@@ -308,7 +335,7 @@ pub(super) async fn fly_script(
     write!(journal, "{}{summary}", summary.route)
         .with_context(|| format!("cannot write {}", txt.display()))?;
     println!(
-        "  log          {} (.tlog, .csv, .svg, .txt; a dry run's sim_truth.csv)",
+        "  log          {} (flight.tlog, .csv, .svg, .txt, segments.csv; a dry run's sim_truth.csv)",
         args.log_dir.display()
     );
     if args.lockstep() {

@@ -6,6 +6,7 @@ pub mod decode;
 pub mod flight;
 pub mod mav;
 pub mod mocap;
+pub mod observe;
 pub mod plan;
 pub mod receive;
 pub mod send;
@@ -58,6 +59,13 @@ pub enum Command {
     Decode(Box<decode::DecodeArgs>),
     /// Evaluate a model on a dataset: the paper's metrics, PCA baseline, heatmaps, offsets.
     Eval(Box<decode::EvalArgs>),
+    /// Observe a recorded true path (a dry run's sim_truth.csv, a SITL's ground truth) from a
+    /// receiver's camera, with the estimator noise the decoder was trained on: a pose stream for
+    /// `decode`.
+    ///
+    /// Example: `swarmsign observe --truth out/flight/sim_truth.csv --receiver -4,0,-1.3 --out
+    /// poses.csv && swarmsign decode --input poses.csv`.
+    Observe(Box<observe::ObserveArgs>),
     /// Listen for a neighbour's poses (MAVLink ODOMETRY, UDP JSON lines or a replay file) and
     /// print the messages it flies, decoded live by the ONNX model.
     Listen(Box<receive::ListenArgs>),
@@ -116,6 +124,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Dataset(a) => dataset::run_dataset(&a),
         Command::Decode(a) => decode::run_decode(&a),
         Command::Eval(a) => decode::run_eval(&a),
+        Command::Observe(a) => observe::run_observe(&a),
         Command::Listen(a) => receive::run_listen(*a).await,
         Command::Demo(a) => receive::run_demo(*a).await,
         Command::Mocap(a) => mocap::run_mocap(*a).await,

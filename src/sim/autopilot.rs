@@ -250,6 +250,9 @@ pub struct SimAutopilot {
     next_due: BTreeMap<u32, f64>,
     next_heartbeat: f64,
     noise: Noise,
+    /// Draws of the vehicle's stray (a stream of its own: the other noise is unchanged by it).
+    stray_noise: Noise,
+    ideal_vehicle: bool,
     wander_std_m: f64,
     /// The estimate's current offset from the truth (a Gauss-Markov process).
     wander_m: Vector3<f64>,
@@ -329,6 +332,8 @@ impl SimAutopilot {
             next_due: BTreeMap::new(),
             next_heartbeat: 0.0,
             noise: Noise::new(cfg.seed),
+            stray_noise: Noise::new(cfg.seed ^ 0x5354_5241),
+            ideal_vehicle: cfg.ideal_vehicle,
             wander_std_m: cfg.estimate_wander_m,
             // A GNSS-grade EKF is already off the truth when it boots: start the wander in its
             // stationary spread (a seeded draw of its own, so the sim's noise stream is unchanged).
@@ -1188,8 +1193,15 @@ impl SimAutopilot {
         {
             model.vel_hor_max = model.vel_hor_max.min(v);
         }
+        if self.ideal_vehicle {
+            model.stray = Default::default();
+        }
         let thrust = self.armed && !(self.quad.on_ground && self.target_keeps_on_ground(&target));
         self.quad.estimate_error = self.wander_m;
+        if !self.quad.on_ground {
+            let kick = self.stray_noise.vec3(1.0);
+            self.quad.stray_m = model.stray.step(self.quad.stray_m, dt, kick);
+        }
         self.quad.step(
             &model,
             &target,
@@ -1357,8 +1369,10 @@ mod tests {
         plan: impl Fn(f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>),
         seconds: f64,
         settle_s: f64,
-    ) -> (f64, f64) {
+        ideal_vehicle: bool,
+    ) -> Followed {
         let mut ap = airborne(flavour);
+        ap.ideal_vehicle = ideal_vehicle;
         for (name, value) in params {
             ap.params.set(name, *value);
         }
@@ -1406,12 +1420,24 @@ mod tests {
             .map(|k| k as f64 * 0.01)
             .min_by(|a, b| rms_at(*a).total_cmp(&rms_at(*b)))
             .expect("shifts");
-        (worst, lag)
+        Followed {
+            worst_m: worst,
+            lag_s: lag,
+            rms_at_lag_m: rms_at(lag),
+        }
+    }
+
+    /// How the vehicle followed a plan: its worst distance from the setpoint, the time shift of
+    /// least RMS, and the RMS at that shift.
+    struct Followed {
+        worst_m: f64,
+        lag_s: f64,
+        rms_at_lag_m: f64,
     }
 
     /// A 0.75 m vertical circle in 8 s, streamed for two laps: the script PX4 v1.16 SIH was
     /// measured on. The lag of the vehicle's path.
-    fn circle_lag_s(flavour: Flavour, params: &[(&str, f64)]) -> f64 {
+    fn circle(flavour: Flavour, params: &[(&str, f64)], ideal_vehicle: bool) -> Followed {
         let (r, w) = (0.375, std::f64::consts::TAU / 8.0);
         let plan = |t: f64| {
             let (c, s) = ((w * t).cos(), (w * t).sin());
@@ -1421,7 +1447,52 @@ mod tests {
                 Vector3::new(-r * w * w * c, 0.0, -r * w * w * s),
             )
         };
-        follow(flavour, params, plan, 24.0, 8.0).1
+        follow(flavour, params, plan, 24.0, 8.0, ideal_vehicle)
+    }
+
+    /// With the shipped parameters, the firmware strayed from the setpoints by this much RMS
+    /// (3D) once its lag and gain per axis were taken out (tools/sitl/response.py, SITL run 5,
+    /// docs/sitl/): PX4 v1.16 SIH on the vision bridge 0.092-0.099 m (one_square, messages,
+    /// send), ArduCopter 4.5.7 0.022-0.034 m (the same three on GNSS, messages on vision). The
+    /// sim, following a circle, must stray within a factor of 1.5 of the middle of each, and
+    /// does so by its stray: an ideal vehicle follows far closer.
+    #[test]
+    fn the_vehicle_strays_from_a_moving_setpoint_as_the_firmware_did() {
+        for (flavour, params, measured) in [
+            (Flavour::Px4, &shipped_px4_gains()[..], 0.095),
+            (Flavour::ArduPilot, &SHIPPED_ARDUPILOT_GAINS[..], 0.026),
+        ] {
+            let real = circle(flavour, params, false).rms_at_lag_m;
+            let ideal = circle(flavour, params, true).rms_at_lag_m;
+            assert!(
+                real >= measured / 1.5 && real <= measured * 1.5,
+                "{flavour:?}: RMS at the lag {real:.3} m, the firmware {measured} m"
+            );
+            assert!(
+                ideal < real / 2.0,
+                "{flavour:?}: ideal vehicle {ideal:.3} m, {real:.3} m"
+            );
+        }
+    }
+
+    /// firmware_params/ardupilot_guided.parm's position-control settings.
+    const SHIPPED_ARDUPILOT_GAINS: [(&str, f64); 6] = [
+        ("WPNAV_ACCEL_Z", 300.0),
+        ("PSC_JERK_Z", 20.0),
+        ("PSC_JERK_XY", 20.0),
+        ("WPNAV_ACCEL", 500.0),
+        ("PSC_POSXY_P", 1.5),
+        ("PSC_VELXY_P", 3.0),
+    ];
+
+    /// firmware_params/px4_offboard.params' position-control gains.
+    fn shipped_px4_gains() -> [(&'static str, f64); 4] {
+        [
+            ("MPC_XY_P", 1.8),
+            ("MPC_Z_P", 1.5),
+            ("MPC_XY_VEL_P_ACC", 3.0),
+            ("MPC_XY_VEL_D_ACC", 0.4),
+        ]
     }
 
     /// ArduCopter 4.5.7 SITL flew the orbit message's circle (0.75 m, 8 s, vertical) 0.46 m off
@@ -1444,7 +1515,9 @@ mod tests {
             let t = t.clamp(0.0, traj.duration());
             (traj.eval(t, 0) - start, traj.eval(t, 1), traj.eval(t, 2))
         };
-        let worst = |params: &[(&str, f64)]| follow(Flavour::ArduPilot, params, &plan, 10.0, 0.0).0;
+        let worst = |params: &[(&str, f64)]| {
+            follow(Flavour::ArduPilot, params, &plan, 10.0, 0.0, false).worst_m
+        };
         let defaults = worst(&[("WPNAV_ACCEL_Z", 100.0), ("PSC_JERK_Z", 5.0)]);
         let shipped = worst(&[("WPNAV_ACCEL_Z", 300.0), ("PSC_JERK_Z", 20.0)]);
         eprintln!("worst: defaults {defaults:.3} m, shipped {shipped:.3} m");
@@ -1454,19 +1527,15 @@ mod tests {
         );
     }
 
-    /// PX4 v1.16 SIH followed that circle 0.33 s late with the default gains and 0.18 s late
-    /// with swarmsign's (firmware_params/px4_offboard.params); the sim must lag within a factor
-    /// of 1.5 of each (it followed within 0.01 s before).
+    /// PX4 v1.16 SIH on the vision bridge (EKF2_EVP_NOISE 0.01) followed messages.toml and
+    /// one_square.toml 0.18-0.28 s late with the default gains (SITL run 6) and 0.11-0.20 s late
+    /// with swarmsign's (firmware_params/px4_offboard.params, run 5); the sim must lag within a
+    /// factor of 1.5 of the middle of each (it followed within 0.01 s before).
     #[test]
     fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
-        let tuned = [
-            ("MPC_XY_P", 1.8),
-            ("MPC_Z_P", 1.5),
-            ("MPC_XY_VEL_P_ACC", 3.0),
-            ("MPC_XY_VEL_D_ACC", 0.4),
-        ];
-        for (params, measured_s) in [(&[][..], 0.33), (&tuned[..], 0.18)] {
-            let lag = circle_lag_s(Flavour::Px4, params);
+        let tuned = shipped_px4_gains();
+        for (params, measured_s) in [(&[][..], 0.23), (&tuned[..], 0.16)] {
+            let lag = circle(Flavour::Px4, params, false).lag_s;
             assert!(
                 lag >= measured_s / 1.5 && lag <= measured_s * 1.5,
                 "{params:?}: lag {lag:.2} s, PX4 {measured_s} s"

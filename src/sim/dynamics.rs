@@ -49,6 +49,34 @@ pub struct VehicleModel {
     /// of it). Below 1 the vehicle lags a moving setpoint by about `(1 - share) / kp_pos`: see
     /// the firmware's figure where it is set.
     pub feed_forward: f64,
+    /// How far the vehicle strays from where this controller would hold it.
+    pub stray: Stray,
+}
+
+/// What a real vehicle adds to this linear model: it strays from where its controller holds it
+/// (the attitude loop's nonlinearity, the airframe, the estimator as the controller sees it), by
+/// a slowly varying offset per axis, a first-order Gauss-Markov process. Each firmware's figures
+/// were measured in its SITL (see where they are set); zero is an ideal vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Stray {
+    /// Stationary 1-sigma, north and east, m.
+    pub horizontal_m: f64,
+    /// Stationary 1-sigma, down, m.
+    pub vertical_m: f64,
+    /// Correlation time, s.
+    pub tau_s: f64,
+}
+
+impl Stray {
+    /// The offset `dt` later, from `unit_kick`: N(0, 1) per axis.
+    pub fn step(&self, offset: Vector3<f64>, dt: f64, unit_kick: Vector3<f64>) -> Vector3<f64> {
+        if self.tau_s <= 0.0 {
+            return Vector3::zeros();
+        }
+        let a = (dt / self.tau_s).min(1.0);
+        let sigma = Vector3::new(self.horizontal_m, self.horizontal_m, self.vertical_m);
+        offset * (1.0 - a) + unit_kick.component_mul(&sigma) * (2.0 * a).sqrt()
+    }
 }
 
 impl Default for VehicleModel {
@@ -70,6 +98,7 @@ impl Default for VehicleModel {
             drag: 0.05,
             yaw_rate_max: 90f64.to_radians(),
             feed_forward: 1.0,
+            stray: Stray::default(),
         }
     }
 }
@@ -111,6 +140,8 @@ pub struct Quad {
     /// Where the autopilot's estimate puts the vehicle, less the truth (m): the controller acts
     /// on the estimate, so the vehicle flies off its setpoint by the estimate's error.
     pub estimate_error: Vector3<f64>,
+    /// Where the vehicle holds itself, less where the controller would (m): [`Stray`].
+    pub stray_m: Vector3<f64>,
     /// The last vertical acceleration command (for the jerk limit).
     a_cmd_z: f64,
     pipeline: VecDeque<Vector3<f64>>,
@@ -129,6 +160,7 @@ impl Quad {
             ground_z,
             on_ground: true,
             estimate_error: Vector3::zeros(),
+            stray_m: Vector3::zeros(),
             a_cmd_z: 0.0,
             pipeline: VecDeque::new(),
         }
@@ -206,7 +238,7 @@ impl Quad {
         let kp_vel = Vector3::new(m.kp_vel, m.kp_vel, m.kp_vel_z);
         let mut v_cmd = t.velocity * m.feed_forward;
         if let Some(p) = t.position {
-            v_cmd += (p - (self.p + self.estimate_error)).component_mul(&kp_pos);
+            v_cmd += (p + self.stray_m - (self.p + self.estimate_error)).component_mul(&kp_pos);
         }
         if let Some(vz) = t.vz_override {
             v_cmd.z = vz;

@@ -142,6 +142,9 @@ pub struct SimConfig {
     pub estimate_wander_m: f64,
     /// The geodetic point of the local origin (default PX4 SITL's home, 488 m AMSL).
     pub geo_origin: geo::GeoOrigin,
+    /// An ideal vehicle: none of the firmware's measured stray from its setpoints
+    /// ([`dynamics::Stray`]; default false, the vehicle strays as the firmware's SITL did).
+    pub ideal_vehicle: bool,
 }
 
 impl SimConfig {
@@ -163,6 +166,7 @@ impl SimConfig {
             udp_peer: None,
             estimate_wander_m: 0.0,
             geo_origin: geo::GeoOrigin::default(),
+            ideal_vehicle: false,
         }
     }
 }

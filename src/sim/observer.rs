@@ -80,12 +80,68 @@ impl WorldVehicle {
 pub fn relative_pose(transmitter: &WorldVehicle, receiver: &WorldVehicle) -> Observed {
     let (p_t, q_t) = transmitter.pose();
     let (p_r, q_r) = receiver.pose();
-    let r = ned_to_camera(&q_r);
+    pose_in_camera(&p_t, &q_t, &p_r, &q_r)
+}
+
+/// A transmitter at `p_t` with attitude `q_t` (body FRD to NED) in the camera frame of a
+/// receiver at `p_r` with attitude `q_r` (positions NED, m).
+fn pose_in_camera(
+    p_t: &Vector3<f64>,
+    q_t: &UnitQuaternion<f64>,
+    p_r: &Vector3<f64>,
+    q_r: &UnitQuaternion<f64>,
+) -> Observed {
+    let r = ned_to_camera(q_r);
     Observed {
         pos: r * (p_t - p_r),
         // the decoder's orientation is body FLU -> camera, as in the dataset
         rot: r * q_t.to_rotation_matrix() * flu_to_frd(),
     }
+}
+
+/// A receiver watching a recorded true path ([`super::record::Sample`]s), offline: level at
+/// `position`, its camera (body x) turned towards `facing` (NED, m). Frames come at the
+/// observer's rate from the path's first sample to its last, the pose between samples
+/// interpolated, each through the noise and losses a live observer draws; times are the path's
+/// (s on its clock). So a path flown anywhere (a SITL's ground truth, a mocap recording) is read
+/// as the demo's receivers read the simulated one.
+pub fn observe_recorded(
+    path: &[super::record::Sample],
+    position: &Vector3<f64>,
+    facing: &Vector3<f64>,
+    cfg: ObserverConfig,
+) -> Vec<PoseSample> {
+    let Some(((t0, ..), (t1, ..))) = path.first().zip(path.last()) else {
+        return Vec::new();
+    };
+    let to = facing - position;
+    let q_r = UnitQuaternion::from_euler_angles(0.0, 0.0, to.y.atan2(to.x));
+    let (t0_s, t1_s) = (*t0 as f64 * 1e-6, *t1 as f64 * 1e-6);
+    let period = 1.0 / cfg.rate_hz;
+    let mut observer = Observer::new(cfg);
+    let mut next = 1;
+    let mut out = Vec::new();
+    for frame in 0.. {
+        let t = t0_s + frame as f64 * period;
+        if t > t1_s {
+            break;
+        }
+        while next < path.len() - 1 && (path[next].0 as f64 * 1e-6) < t {
+            next += 1;
+        }
+        let (a, b) = (&path[next.saturating_sub(1)], &path[next]);
+        let (ta, tb) = (a.0 as f64 * 1e-6, b.0 as f64 * 1e-6);
+        let k = if tb > ta {
+            ((t - ta) / (tb - ta)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let p_t = a.1.coords.lerp(&b.1.coords, k);
+        let q_t = a.2.slerp(&b.2, k);
+        let truth = pose_in_camera(&p_t, &q_t, position, &q_r);
+        out.extend(observer.observe(frame, t, &truth));
+    }
+    out
 }
 
 /// One observer's noise state.
@@ -172,7 +228,57 @@ pub fn spawn(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Rotation3;
+    use nalgebra::{Point3, Rotation3};
+
+    #[test]
+    fn a_recorded_path_is_seen_from_the_receivers_camera() {
+        // A transmitter 4 m north of the receiver, level, sliding 1 m east in 2 s (10 Hz
+        // samples); the receiver faces it, so east is its camera's right (x).
+        let path: Vec<crate::sim::record::Sample> = (0..=20)
+            .map(|k| {
+                let t = k as f64 * 0.1;
+                let p = Point3::new(4.0, 0.5 * t, -1.0);
+                (1_000_000 + k * 100_000, p, UnitQuaternion::identity())
+            })
+            .collect();
+        let cfg = ObserverConfig {
+            loss_prob: 0.0,
+            noise: NoiseSection::noiseless(),
+            ..ObserverConfig::default()
+        };
+        let receiver = Vector3::new(0.0, 0.0, -1.0);
+        let seen = observe_recorded(&path, &receiver, &Vector3::new(4.0, 0.0, -1.0), cfg);
+        assert_eq!(seen.len(), 61, "30 Hz over 2 s, both ends");
+        let (first, last) = (&seen[0], &seen[60]);
+        assert!((first.t_s - 1.0).abs() < 1e-9 && (last.t_s - 3.0).abs() < 1e-9);
+        for (s, east) in [(first, 0.0), (&seen[30], 0.5), (last, 1.0)] {
+            let [x, y, z] = s.position_m;
+            assert!(
+                (x - east).abs() < 1e-9 && y.abs() < 1e-9 && (z - 4.0).abs() < 1e-9,
+                "{s:?}"
+            );
+        }
+        // A level transmitter seen from a level camera: its body up (FLU z) is the camera's -y.
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            first.quat_wxyz[0],
+            first.quat_wxyz[1],
+            first.quat_wxyz[2],
+            first.quat_wxyz[3],
+        ));
+        assert!((q * Vector3::z() - (-Vector3::y())).norm() < 1e-9);
+        // Facing east instead, the same transmitter stands to the receiver's left.
+        let cfg = ObserverConfig {
+            loss_prob: 0.0,
+            noise: NoiseSection::noiseless(),
+            ..ObserverConfig::default()
+        };
+        let aside = observe_recorded(&path, &receiver, &Vector3::new(0.0, 4.0, -1.0), cfg);
+        assert!(
+            (aside[0].position_m[0] + 4.0).abs() < 1e-9,
+            "{:?}",
+            aside[0]
+        );
+    }
 
     #[test]
     fn noise_grows_with_range_and_losses_are_counted() {

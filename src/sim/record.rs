@@ -5,7 +5,7 @@
 use std::io::Write;
 use std::time::Duration;
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Quaternion, UnitQuaternion};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 
@@ -16,8 +16,8 @@ use crate::mav::tlog;
 pub const PERIOD: Duration = Duration::from_millis(20);
 
 /// One sample: the tlog clock (µs since the Unix epoch, as the flight's `.tlog` stamps its
-/// frames) and the true position, LOCAL_NED (m).
-pub type Sample = (u64, Point3<f64>);
+/// frames), the true position, LOCAL_NED (m), and the attitude (body FRD to NED).
+pub type Sample = (u64, Point3<f64>, UnitQuaternion<f64>);
 
 /// Samples the truth until [`TruthRecorder::finish`].
 pub struct TruthRecorder {
@@ -35,7 +35,8 @@ impl TruthRecorder {
             loop {
                 tokio::select! {
                     _ = tick.tick() => {
-                        samples.push((tlog::now_us(), truth.borrow().position_m));
+                        let t = truth.borrow();
+                        samples.push((tlog::now_us(), t.position_m, t.attitude));
                     }
                     _ = stopped.changed() => return samples,
                 }
@@ -51,13 +52,63 @@ impl TruthRecorder {
     }
 }
 
-/// Writes samples as CSV: `t_us,x_m,y_m,z_m`.
+/// The CSV columns: time (µs, the tlog clock), position LOCAL_NED (m), attitude body FRD to NED.
+pub const CSV_HEADER: &str = "t_us,x_m,y_m,z_m,qw,qx,qy,qz";
+
+/// Writes samples as CSV ([`CSV_HEADER`]).
 pub fn write_csv(samples: &[Sample], mut w: impl Write) -> std::io::Result<()> {
-    writeln!(w, "t_us,x_m,y_m,z_m")?;
-    for (t, p) in samples {
-        writeln!(w, "{t},{:.4},{:.4},{:.4}", p.x, p.y, p.z)?;
+    writeln!(w, "{CSV_HEADER}")?;
+    for (t, p, q) in samples {
+        writeln!(
+            w,
+            "{t},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5}",
+            p.x, p.y, p.z, q.w, q.i, q.j, q.k
+        )?;
     }
     Ok(())
+}
+
+/// Reads what [`write_csv`] wrote (or a SITL's ground truth in the same columns), in time order.
+pub fn read_csv(text: &str) -> Result<Vec<Sample>, String> {
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, header)) if header.trim() == CSV_HEADER => {}
+        other => {
+            return Err(format!(
+                "line 1: expected the header `{CSV_HEADER}`, found `{}`",
+                other.map_or("", |(_, h)| h)
+            ))
+        }
+    }
+    let mut out: Vec<Sample> = Vec::new();
+    for (i, line) in lines.filter(|(_, l)| !l.trim().is_empty()) {
+        let bad = |why: &str| format!("line {}: {why}: `{line}`", i + 1);
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        if cells.len() != 8 {
+            return Err(bad("expected 8 columns"));
+        }
+        let t: u64 = cells[0]
+            .parse()
+            .map_err(|_| bad("time is not whole microseconds"))?;
+        let v: Vec<f64> = cells[1..]
+            .iter()
+            .map(|c| c.parse::<f64>().ok().filter(|x| x.is_finite()))
+            .collect::<Option<_>>()
+            .ok_or_else(|| bad("not a finite number"))?;
+        if out.last().is_some_and(|(prev, _, _)| t <= *prev) {
+            return Err(bad("time does not increase"));
+        }
+        let q = Quaternion::new(v[3], v[4], v[5], v[6]);
+        if q.norm() < 0.5 {
+            return Err(bad("the attitude quaternion is not a rotation"));
+        }
+        out.push((
+            t,
+            Point3::new(v[0], v[1], v[2]),
+            UnitQuaternion::from_quaternion(q),
+        ));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -83,7 +134,35 @@ mod tests {
         let mut out = Vec::new();
         write_csv(&samples[..2], &mut out).unwrap();
         let text = String::from_utf8(out).unwrap();
-        assert!(text.starts_with("t_us,x_m,y_m,z_m\n"), "{text}");
+        assert!(text.starts_with("t_us,x_m,y_m,z_m,qw,qx,qy,qz\n"), "{text}");
         assert_eq!(text.lines().count(), 3);
+        // read back as written, to the precision written
+        let back = read_csv(&text).unwrap();
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[1].0, samples[1].0);
+        assert!((back[1].1 - samples[1].1).norm() < 1e-4);
+        assert!(back[1].2.angle_to(&samples[1].2) < 1e-4);
+    }
+
+    #[test]
+    fn a_bad_truth_file_is_named_by_line() {
+        let head = format!("{CSV_HEADER}\n");
+        let ok = "1000,0,0,0,1,0,0,0\n";
+        for (body, why) in [
+            ("1000,0,0,0,1,0,0\n", "line 2: expected 8 columns"),
+            ("1000,0,x,0,1,0,0,0\n", "line 2: not a finite number"),
+            ("1000,0,0,0,0,0,0,0\n", "line 2: the attitude quaternion"),
+            (
+                "1000,0,0,0,1,0,0,0\n900,0,0,0,1,0,0,0\n",
+                "line 3: time does not increase",
+            ),
+        ] {
+            let err = read_csv(&format!("{head}{body}")).unwrap_err();
+            assert!(err.starts_with(why), "{err}");
+        }
+        assert!(read_csv("t,x,y,z\n")
+            .unwrap_err()
+            .contains("expected the header"));
+        assert_eq!(read_csv(&format!("{head}{ok}")).unwrap().len(), 1);
     }
 }

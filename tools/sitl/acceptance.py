@@ -415,6 +415,7 @@ class FlightSpec:
 def flight_specs(firmware: str) -> list[FlightSpec]:
     sq = ["fly", "configs/scripts/one_square.toml"]
     msgs = ["fly", "configs/scripts/messages.toml"]
+    nine = ["fly", "configs/scripts/readback.toml"]
     send = ["send", "orbit", "2", "right", "--receiver", "-4,0,0", "--takeoff", "1.3"]
     # The brief's `send orbit 4 up` does not exist (levels 0..3); a 0.9 m vertical circle at 2.0 m
     # pokes 0.26 m through the lab fence's ceiling minus its margin.
@@ -437,11 +438,16 @@ def flight_specs(firmware: str) -> list[FlightSpec]:
             FlightSpec("autopilot_killed", est, msgs,
                        "kill -9 SITL 8 s into control: swarmsign reports the heartbeat gone, exits non-zero within 5 s",
                        event="kill_autopilot", event_after_s=8.0, restart_after=True),
+            FlightSpec("readback", est, nine,
+                       "exit 0, landed, disarmed (tools/sitl/readback.py then decodes its nine messages)",
+                       takeoff_alt=1.4),
         ]
 
     if firmware == "ardupilot":
         specs = common("gnss")
         specs.append(FlightSpec("vision", "vision", msgs, "exit 0, landed, disarmed"))
+        specs.append(FlightSpec("readback", "vision", nine, "exit 0, landed, disarmed (then read back)",
+                                takeoff_alt=1.4))
     else:
         specs = common("vision")
         specs.append(FlightSpec("one_square", "gnss", sq,

@@ -5,9 +5,19 @@
 use super::{Firmware, SetpointIn, SimAutopilot};
 use crate::mav::dialect::{self, MavAutopilot, MavResult, MavSeverity};
 use crate::mav::{FlightMode, MavMessage};
-use crate::sim::dynamics::{Target, VehicleModel};
+use crate::sim::dynamics::{Stray, Target, VehicleModel};
 use crate::sim::geo::{self, GeoOrigin};
 use crate::sim::params::ParamTable;
+
+/// How ArduCopter 4.5.7 SITL strayed from the sim's linear model with the shipped parameters:
+/// truth against setpoint, per axis, once the best lag and gain are taken out
+/// (tools/sitl/response.py on SITL run 5, docs/sitl/): 0.008-0.017 m north and east, 0.016-0.025
+/// m down, correlated over about 0.3 s, on GNSS and on the vision bridge alike.
+const STRAY: Stray = Stray {
+    horizontal_m: 0.015,
+    vertical_m: 0.02,
+    tau_s: 0.3,
+};
 
 /// ArduCopter's rules.
 pub(super) struct ArduCopter;
@@ -176,6 +186,7 @@ impl Firmware for ArduCopter {
         model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);
         model.kp_vel_z = params.get_or("PSC_VELZ_P", model.kp_vel_z);
         model.tilt_max_rad = (params.get_or("ANGLE_MAX", 3000.0) / 100.0).to_radians();
+        model.stray = STRAY;
         model
     }
 

@@ -4,7 +4,7 @@
 use super::{Firmware, SimAutopilot};
 use crate::mav::dialect::{self, MavAutopilot, MavResult, MavSeverity};
 use crate::mav::{FlightMode, MavMessage};
-use crate::sim::dynamics::VehicleModel;
+use crate::sim::dynamics::{Stray, VehicleModel};
 use crate::sim::geo::{self, GeoOrigin};
 use crate::sim::params::ParamTable;
 
@@ -18,6 +18,17 @@ pub(super) struct Px4;
 /// 0.7 gives the sim's vehicle the same two lags (0.33 s and 0.18 s) with the same gains, where
 /// full feed-forward follows within 0.01 s.
 const FEED_FORWARD: f64 = 0.7;
+
+/// How PX4 v1.16 SIH strayed from the sim's linear model, on the vision bridge with the shipped
+/// parameters (EKF2_EVP_NOISE 0.01): truth against setpoint, per axis, once the best lag and
+/// gain are taken out (tools/sitl/response.py on SITL run 5, docs/sitl/): 0.03 m north,
+/// 0.075-0.086 m east, 0.04 m down, correlated over about 1 s. North and east are taken alike
+/// here (SIH's east is the odd one out; a real airframe has no reason to prefer an axis).
+const STRAY: Stray = Stray {
+    horizontal_m: 0.06,
+    vertical_m: 0.04,
+    tau_s: 1.0,
+};
 
 /// After a first global origin, EKF2's position checks fail for a while: in v1.16 SITL an arm
 /// 3 s after it was refused ("Preflight Fail: horizontal position unstable") and one 30 s after
@@ -235,6 +246,7 @@ impl Firmware for Px4 {
         model.kp_pos_z = params.get_or("MPC_Z_P", model.kp_pos_z);
         model.kp_vel_z = params.get_or("MPC_Z_VEL_P_ACC", model.kp_vel_z);
         model.feed_forward = FEED_FORWARD;
+        model.stray = STRAY;
         model.vel_hor_max = params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
         model.vel_up_max = params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
         model.vel_down_max = params.get_or("MPC_Z_VEL_MAX_DN", model.vel_down_max);

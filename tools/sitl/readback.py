@@ -1,0 +1,185 @@
+#!/usr/bin/env python3
+"""Do the messages a flight flew read back? For each message step of a `swarmsign fly` flight,
+its receiver (where the script put it, facing the kineme) observes the vehicle's true path with
+the estimator noise the decoder was trained on (`swarmsign observe`), the live receiver decodes
+that (`swarmsign listen --replay`), and the reading whose span overlaps the kineme's (from the
+flight's segments.csv) by more than half is compared with what the step meant to say: exact
+(word, level and direction), and each of the three alone. Readings of a receiver that overlap
+no kineme count as spurious; the other steps' kinemes are not its to read and are ignored.
+
+The true path: a dry run's sim_truth.csv, or a SITL flight folder of acceptance.py (the
+simulator's ground truth in the recorder's gcs.tlog: PX4 SIH HIL_STATE_QUATERNION, ArduPilot
+SIM_STATE). A SITL's truth is in a frame of its own; it is moved onto the setpoints' frame by
+the mean offset between the two while the companion was in control (which also removes the
+flight's mean tracking offset, a few centimetres).
+
+  python tools/sitl/readback.py /work/sitl/runs/px4-7/readback-vision        # a SITL flight
+  python tools/sitl/readback.py out/flight --swarmsign target/debug/swarmsign  # a dry run
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from acceptance import REPO, read_tlog_setpoints  # noqa: E402
+from response import EARTH_M_PER_DEG, control_window  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+# A message step as flight.txt prints it (the route's description).
+MESSAGE_LINE = re.compile(
+    r'step (\d+): message "(\S+) (\d+) (\S+)" = .*? for the receiver at '
+    r'\[(-?[\d.]+), (-?[\d.]+), (-?[\d.]+)\] m NED')
+TRUTH_HEADER = "t_us,x_m,y_m,z_m,qw,qx,qy,qz"
+
+
+def log_dir(folder: Path) -> Path:
+    return folder / "log" if (folder / "log").is_dir() else folder
+
+
+def messages(folder: Path) -> list[dict]:
+    """The flight's message steps: what each meant and where its receiver was."""
+    text = (log_dir(folder) / "flight.txt").read_text()
+    out = {}
+    for m in MESSAGE_LINE.finditer(text):
+        step = int(m.group(1))
+        out[step] = {"step": step, "word": m.group(2), "level": int(m.group(3)), "direction": m.group(4),
+                     "receiver": [float(m.group(i)) for i in (5, 6, 7)]}
+    return [out[k] for k in sorted(out)]
+
+
+def kineme_windows(folder: Path) -> dict[int, tuple[float, float]]:
+    """When each step's kineme was flown (tlog clock, s)."""
+    with open(log_dir(folder) / "segments.csv") as f:
+        return {int(r["step"]): (float(r["start_unix_s"]), float(r["end_unix_s"]))
+                for r in csv.DictReader(f) if r["segment"].startswith("kineme")}
+
+
+def sitl_truth(folder: Path) -> np.ndarray:
+    """(t_us, n, e, d, qw, qx, qy, qz) of the simulator's truth, in the setpoints' frame."""
+    m = mavutil.mavlink_connection(str(folder / "gcs.tlog"), dialect="ardupilotmega")
+    rows = []
+    while (msg := m.recv_match(type=["HIL_STATE_QUATERNION", "SIM_STATE"])) is not None:
+        if msg.get_type() == "SIM_STATE":
+            lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt
+            q = (msg.q1, msg.q2, msg.q3, msg.q4)
+        else:
+            lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+            q = tuple(msg.attitude_quaternion)
+        rows.append((msg._timestamp, lat, lon, alt, *q))
+    a = np.array(rows)
+    lat0, lon0, alt0 = a[0, 1:4]
+    ned = np.column_stack([(a[:, 1] - lat0) * EARTH_M_PER_DEG,
+                           (a[:, 2] - lon0) * EARTH_M_PER_DEG * math.cos(math.radians(lat0)),
+                           -(a[:, 3] - alt0)])
+    flight = log_dir(folder) / "flight.tlog"
+    window = control_window(flight)
+    if window is None:
+        raise SystemExit(f"{folder}: the autopilot never followed the companion")
+    sp = np.array([r for r in read_tlog_setpoints(flight) if window[0] <= r[0] <= window[1]])
+    at_sp = np.column_stack([np.interp(sp[:, 0], a[:, 0], ned[:, i]) for i in range(3)])
+    ned += (sp[:, 1:4] - at_sp).mean(axis=0)
+    return np.column_stack([np.round(a[:, 0] * 1e6), ned, a[:, 4:8]])
+
+
+def truth_csv(folder: Path, scratch: Path) -> Path:
+    """The true path as `swarmsign observe` reads it."""
+    dry = log_dir(folder) / "sim_truth.csv"
+    if dry.exists():
+        return dry
+    t = sitl_truth(folder)
+    path = scratch / "truth.csv"
+    with open(path, "w") as f:
+        f.write(TRUTH_HEADER + "\n")
+        last = -1
+        for r in t:
+            if int(r[0]) <= last:
+                continue  # two samples in one microsecond: keep the first
+            last = int(r[0])
+            f.write(f"{last}," + ",".join(f"{v:.5f}" for v in r[1:]) + "\n")
+    return path
+
+
+def read_back(swarmsign: str, truth: Path, msg: dict, kinemes: dict, seed: int, scratch: Path) -> dict:
+    """One step's receiver observes and decodes the flight; its reading of the step's kineme."""
+    poses = scratch / f"poses-{msg['step']}.csv"
+    n, e, d = msg["receiver"]
+    # The receiver faces the middle of the kineme as it was flown.
+    path = np.loadtxt(truth, delimiter=",", skiprows=1)
+    mine = kinemes[msg["step"]]
+    during = path[(path[:, 0] * 1e-6 >= mine[0]) & (path[:, 0] * 1e-6 <= mine[1]), 1:4]
+    fn, fe, fd = (during.min(axis=0) + during.max(axis=0)) / 2
+    subprocess.run([swarmsign, "observe", "--truth", str(truth), f"--receiver={n},{e},{d}",
+                    f"--facing={fn:.3f},{fe:.3f},{fd:.3f}", "--seed", str(seed), "--out", str(poses)],
+                   cwd=REPO, check=True, capture_output=True, text=True)
+    out = subprocess.run([swarmsign, "listen", "--replay", str(poses)], cwd=REPO, check=True,
+                         capture_output=True, text=True).stdout
+    reports = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+    def overlap(a, b):
+        return (min(a[1], b[1]) - max(a[0], b[0])) / max(min(a[1] - a[0], b[1] - b[0]), 1e-9)
+
+    reading = next((r for r in reports if overlap(mine, (r["start_s"], r["end_s"])) > 0.5), None)
+    others = [w for s, w in kinemes.items() if s != msg["step"]]
+    spurious = sum(1 for r in reports if r is not reading
+                   and not any(overlap(w, (r["start_s"], r["end_s"])) > 0.5 for w in others))
+    got = (reading or {}).get("meaning") or {}
+    res = {**msg, "read": got or None, "size_m": (reading or {}).get("size_m"),
+           "class": (reading or {}).get("class_name"), "spurious": spurious}
+    for key in ("word", "level", "direction"):
+        res[f"{key}_ok"] = got.get(key) == msg[key]
+    res["exact"] = res["word_ok"] and res["level_ok"] and res["direction_ok"]
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("folders", nargs="+", type=Path, help="flight folders (SITL) or dry-run log folders")
+    ap.add_argument("--swarmsign", default=str(REPO / "target/debug/swarmsign"), help="the binary")
+    ap.add_argument("--seed", type=int, default=1, help="first noise seed (one per step after it)")
+    ap.add_argument("--json", type=Path, help="also write every reading here")
+    args = ap.parse_args()
+    results = []
+    with tempfile.TemporaryDirectory() as d:
+        for folder in args.folders:
+            scratch = Path(d) / str(len(results))
+            scratch.mkdir()
+            truth = truth_csv(folder, scratch)
+            kinemes = kineme_windows(folder)
+            for k, msg in enumerate(messages(folder)):
+                if msg["step"] not in kinemes:
+                    print(f"{folder}: step {msg['step']} was not flown to its end", file=sys.stderr)
+                    continue
+                r = read_back(args.swarmsign, truth, msg, kinemes, args.seed + k, scratch)
+                r["flight"] = str(folder)
+                results.append(r)
+    print("| flight | step | sent | read | size (m) | exact | spurious |")
+    print("|---|---:|---|---|---:|---|---:|")
+    for r in results:
+        read = r["read"]
+        said = f"{read['word']} {read['level']} {read['direction']}" if read else "-"
+        size = f"{r['size_m']:.2f}" if r["size_m"] is not None else "-"
+        print(f"| {Path(r['flight']).name} | {r['step']} | {r['word']} {r['level']} {r['direction']} | {said} "
+              f"| {size} | {'yes' if r['exact'] else 'no'} | {r['spurious']} |")
+    n = len(results)
+    if n:
+        pct = {k: 100.0 * sum(r[k] for r in results) / n for k in ("exact", "word_ok", "level_ok", "direction_ok")}
+        print(f"\n{n} messages: exact {pct['exact']:.0f} %, word {pct['word_ok']:.0f} %, level "
+              f"{pct['level_ok']:.0f} %, direction {pct['direction_ok']:.0f} %; "
+              f"{sum(r['spurious'] for r in results)} spurious readings")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
