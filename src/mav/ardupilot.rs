@@ -33,9 +33,10 @@ fn number(mode: FlightMode) -> Option<u32> {
     })
 }
 
-/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints with ardupilot_guided.parm,
-/// truth (SIM_STATE) against the setpoints sent: 0.04 s on one_square, 0.12 s on messages, 0.03
-/// s on send (docs/sitl/ardupilot-4.5.7.md); the largest.
+/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints, truth (SIM_STATE) against the
+/// setpoints sent: with ardupilot_guided.parm before its PSC_*/WPNAV_ACCEL tuning 0.04 s on
+/// one_square, 0.12 s on messages, 0.03 s on send (docs/sitl/ardupilot-4.5.7.md); with it
+/// 0.01-0.09 s (run 5). The largest, since the parameters are not read here.
 const ARDUPILOT_FOLLOW_LAG_S: f64 = 0.12;
 
 impl Autopilot for ArduPilot {

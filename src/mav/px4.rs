@@ -95,10 +95,11 @@ impl Autopilot for Px4 {
         ParamEncoding::Bytewise
     }
 
-    /// v1.16 SIH with its default gains, on a vision estimate (0.18 s with
-    /// firmware_params/px4_offboard.params): the larger, as the gains are not read here.
+    /// v1.16 SIH on the vision bridge: 0.18-0.28 s with its default gains, 0.11-0.20 s with
+    /// firmware_params/px4_offboard.params (docs/sitl/, runs 5 and 6): the largest, as the gains
+    /// are not read here.
     fn follow_lag_s(&self) -> f64 {
-        0.33
+        0.28
     }
 
     /// A companion flight arms in Hold (or Position, where a pilot with a manual control input

@@ -99,6 +99,7 @@ impl ParamTable {
                 p("SYSID_THISMAV", 1.0, I16),
                 // Estimator sources (sim::vision): no visual odometry, GPS and baro.
                 p("VISO_TYPE", 0.0, I8),
+                p("VISO_POS_M_NSE", 0.2, F32),
                 p("EK3_SRC1_POSXY", 3.0, I8),
                 p("EK3_SRC1_VELXY", 3.0, I8),
                 p("EK3_SRC1_POSZ", 1.0, I8),

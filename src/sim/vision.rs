@@ -12,8 +12,10 @@
 //!   carried by the offset it learnt from TIMESYNC, [`super::peer_clock`]; ArduPilot: timed by
 //!   arrival): poses it would fuse at the wrong moment are ignored (counted in
 //!   [`Vision::rejected`]).
-//! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's),
-//!   its 1-sigma the pose covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
+//! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's)
+//!   plus the EKF's own offset from it, which grows with the firmware's floor on the pose noise
+//!   (PX4 EKF2_EVP_NOISE, ArduPilot VISO_POS_M_NSE; measured in SITL), its 1-sigma the pose
+//!   covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
 //!   aligned to north: without GNSS there is then no global position, and PX4 refuses to arm
 //!   ([`Vision::north_unaligned`]; seen in v1.16 SITL).
 //! - **Lost** after being used, with no GNSS aiding (PX4 EKF2_GPS_CTRL bit 0 off, ArduPilot
@@ -37,6 +39,21 @@ pub const TIMEOUT_S: f64 = 0.5;
 pub const MAX_TIME_ERROR_S: f64 = 0.5;
 /// Velocity random walk of dead reckoning, m/s per sqrt(s) (a consumer-grade IMU's bias).
 const DRIFT_WALK: f64 = 0.3;
+/// Correlation time of the EKF's offset from the poses it fuses, s (SITL: 0.4-1.6 s).
+const FUSION_TAU_S: f64 = 1.0;
+
+/// How far the firmware's EKF sits off the poses it fuses, 1-sigma per axis (m). Each firmware
+/// fuses a pose with the larger of its covariance and a floor parameter, and the higher that
+/// floor the more the inertial prediction wins. Measured in SITL as the estimate against the true
+/// poses fed to it, mean offset removed (tools/sitl/, docs/sitl/): PX4 v1.16 with EKF2_EVP_NOISE
+/// 0.1 (its default) 0.058 m, with 0.01 0.025 m (a straight line through both); ArduPilot 4.5.7
+/// with VISO_POS_M_NSE 0.2 (its default) 0.009 m (taken as proportional to the floor).
+fn fusion_sigma_m(params: &ParamTable, flavour: Flavour) -> f64 {
+    match flavour {
+        Flavour::Px4 => 0.0213 + 0.367 * params.get_or("EKF2_EVP_NOISE", 0.1).max(0.01),
+        Flavour::ArduPilot => 0.045 * params.get_or("VISO_POS_M_NSE", 0.2).max(0.1),
+    }
+}
 
 /// The newest accepted pose.
 #[derive(Debug, Clone, Copy)]
@@ -53,6 +70,8 @@ pub struct Vision {
     last: Option<Fix>,
     drift_m: Vector3<f64>,
     drift_v: Vector3<f64>,
+    /// The EKF's offset from the poses while it fuses them ([`fusion_sigma_m`]).
+    fusion_m: Vector3<f64>,
     /// Poses ignored for their frame, their estimator type or their timestamp.
     pub rejected: u64,
 }
@@ -153,7 +172,10 @@ impl Vision {
         };
         let stale_s = now_s - fix.at_s;
         if stale_s <= TIMEOUT_S {
-            self.drift_m = fix.position_m - truth_m;
+            let a = (dt / FUSION_TAU_S).min(1.0);
+            let sigma = fusion_sigma_m(params, flavour) * (2.0 * a).sqrt();
+            self.fusion_m = self.fusion_m * (1.0 - a) + kick() * sigma;
+            self.drift_m = fix.position_m - truth_m + self.fusion_m;
             self.drift_v = Vector3::zeros();
             return Estimate::External {
                 error_m: self.drift_m,
@@ -231,6 +253,56 @@ mod tests {
             }
         }
         assert!(v.drift_m.x > 0.2 && sigma > 0.3, "{} {sigma}", v.drift_m);
+    }
+
+    /// PX4 v1.16 SIH sat 0.058 m per axis off the poses with EKF2_EVP_NOISE 0.1 and 0.025 m with
+    /// 0.01; ArduPilot 4.5.7 0.009 m with VISO_POS_M_NSE 0.2 (docs/sitl/, run 4 and 5). The sim
+    /// must within a factor of 1.5 (it sat on the poses exactly before).
+    #[test]
+    fn the_ekf_sits_off_the_poses_by_its_noise_floor() {
+        let mut ap = ParamTable::defaults(Flavour::ArduPilot);
+        ap.set("VISO_TYPE", 1.0);
+        ap.set("EK3_SRC1_POSXY", 6.0);
+        let cases = [
+            (Flavour::Px4, "EKF2_EVP_NOISE", 0.1, 0.058),
+            (Flavour::Px4, "EKF2_EVP_NOISE", 0.01, 0.025),
+            (Flavour::ArduPilot, "VISO_POS_M_NSE", 0.2, 0.009),
+        ];
+        for (flavour, name, floor, measured) in cases {
+            let mut p = if flavour == Flavour::Px4 {
+                px4_vision_only()
+            } else {
+                ap.clone()
+            };
+            p.set(name, floor);
+            let mut v = Vision::default();
+            let mut noise = crate::sim::autopilot::Noise::new(7);
+            let truth = Vector3::new(1.0, 2.0, -1.5);
+            let mut sum_sq = 0.0;
+            let steps = 60_000; // 10 min at 100 Hz: some 600 correlation times
+            for k in 0..steps {
+                let now = k as f64 * 0.01;
+                let pose = ODOMETRY_DATA {
+                    x: 1.0,
+                    y: 2.0,
+                    z: -1.5,
+                    ..odo(1.0, 0, MavFrame::MAV_FRAME_LOCAL_FRD)
+                };
+                assert!(v.accept(&pose, now, now, None, flavour));
+                let kick = || Vector3::new(noise.gauss(1.0), noise.gauss(1.0), noise.gauss(1.0));
+                let Estimate::External { error_m, .. } =
+                    v.step(&p, flavour, &truth, now, 0.01, kick)
+                else {
+                    panic!("vision is in charge");
+                };
+                sum_sq += error_m.norm_squared() / 3.0;
+            }
+            let per_axis = (sum_sq / steps as f64).sqrt();
+            assert!(
+                per_axis >= measured / 1.5 && per_axis <= measured * 1.5,
+                "{flavour:?} {name} {floor}: {per_axis:.4} m per axis, the firmware {measured} m"
+            );
+        }
     }
 
     #[test]

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import re
 import subprocess
 import sys
@@ -32,8 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import REPO, read_tlog_setpoints  # noqa: E402
-from response import EARTH_M_PER_DEG, control_window  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+from response import control_window, truth_from_gcs_tlog  # noqa: E402
 
 # A message step as flight.txt prints it (the route's description).
 MESSAGE_LINE = re.compile(
@@ -66,29 +64,16 @@ def kineme_windows(folder: Path) -> dict[int, tuple[float, float]]:
 
 def sitl_truth(folder: Path) -> np.ndarray:
     """(t_us, n, e, d, qw, qx, qy, qz) of the simulator's truth, in the setpoints' frame."""
-    m = mavutil.mavlink_connection(str(folder / "gcs.tlog"), dialect="ardupilotmega")
-    rows = []
-    while (msg := m.recv_match(type=["HIL_STATE_QUATERNION", "SIM_STATE"])) is not None:
-        if msg.get_type() == "SIM_STATE":
-            lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt
-            q = (msg.q1, msg.q2, msg.q3, msg.q4)
-        else:
-            lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-            q = tuple(msg.attitude_quaternion)
-        rows.append((msg._timestamp, lat, lon, alt, *q))
-    a = np.array(rows)
-    lat0, lon0, alt0 = a[0, 1:4]
-    ned = np.column_stack([(a[:, 1] - lat0) * EARTH_M_PER_DEG,
-                           (a[:, 2] - lon0) * EARTH_M_PER_DEG * math.cos(math.radians(lat0)),
-                           -(a[:, 3] - alt0)])
+    truth = truth_from_gcs_tlog(folder / "gcs.tlog")
     flight = log_dir(folder) / "flight.tlog"
     window = control_window(flight)
     if window is None:
         raise SystemExit(f"{folder}: the autopilot never followed the companion")
     sp = np.array([r for r in read_tlog_setpoints(flight) if window[0] <= r[0] <= window[1]])
-    at_sp = np.column_stack([np.interp(sp[:, 0], a[:, 0], ned[:, i]) for i in range(3)])
-    ned += (sp[:, 1:4] - at_sp).mean(axis=0)
-    return np.column_stack([np.round(a[:, 0] * 1e6), ned, a[:, 4:8]])
+    at_sp = np.column_stack([np.interp(sp[:, 0], truth[:, 0], truth[:, i]) for i in (1, 2, 3)])
+    truth[:, 1:4] += (sp[:, 1:4] - at_sp).mean(axis=0)
+    truth[:, 0] = np.round(truth[:, 0] * 1e6)
+    return truth
 
 
 def truth_csv(folder: Path, scratch: Path) -> Path:

@@ -44,20 +44,23 @@ def control_window(tlog: Path) -> tuple[float, float] | None:
 
 
 def truth_from_gcs_tlog(tlog: Path) -> np.ndarray:
-    """(t, n, e, d) from the simulator's ground truth, NED about its first sample (m)."""
+    """(t, n, e, d, qw, qx, qy, qz) from the simulator's ground truth: NED about its first sample
+    (m), attitude body FRD to NED."""
     m = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
     rows = []
     while (msg := m.recv_match(type=["HIL_STATE_QUATERNION", "SIM_STATE"])) is not None:
         if msg.get_type() == "SIM_STATE":
             lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt
+            q = (msg.q1, msg.q2, msg.q3, msg.q4)
         else:
             lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-        rows.append((msg._timestamp, lat, lon, alt))
+            q = tuple(msg.attitude_quaternion)
+        rows.append((msg._timestamp, lat, lon, alt, *q))
     a = np.array(rows)
-    lat0, lon0, alt0 = a[0, 1:]
+    lat0, lon0, alt0 = a[0, 1:4]
     n = (a[:, 1] - lat0) * EARTH_M_PER_DEG
     e = (a[:, 2] - lon0) * EARTH_M_PER_DEG * math.cos(math.radians(lat0))
-    return np.column_stack([a[:, 0], n, e, -(a[:, 3] - alt0)])
+    return np.column_stack([a[:, 0], n, e, -(a[:, 3] - alt0), a[:, 4:8]])
 
 
 def load(folder: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +74,7 @@ def load(folder: Path) -> tuple[np.ndarray, np.ndarray]:
         truth = np.loadtxt(folder / "sim_truth.csv", delimiter=",", skiprows=1)[:, :4]
         truth[:, 0] *= 1e-6
     else:
-        truth = truth_from_gcs_tlog(folder / "gcs.tlog")
+        truth = truth_from_gcs_tlog(folder / "gcs.tlog")[:, :4]
     return sp, truth
 
 
