@@ -94,6 +94,9 @@ pub struct DemoConfig {
     /// Write what each receiver's estimator reported to `DIR/rx{i}.jsonl` (replayable by
     /// `swarmsign listen --replay`; times share the summary's epoch).
     pub record: Option<PathBuf>,
+    /// Vehicles that fly exactly what their controller commands, without the firmware's measured
+    /// stray ([`crate::sim::SimConfig::ideal_vehicle`]): what the decoder makes of ideal kinemes.
+    pub ideal_vehicle: bool,
 }
 
 impl DemoConfig {
@@ -110,6 +113,7 @@ impl DemoConfig {
             flavour: Flavour::Px4,
             hover_s: 4.0,
             record: None,
+            ideal_vehicle: false,
         }
     }
 
@@ -433,9 +437,10 @@ struct Drone {
     vehicle: Arc<Vehicle>,
 }
 
-async fn drone(flavour: Flavour, seed: u64) -> Result<Drone, DemoError> {
-    let mut cfg = SimConfig::new(flavour);
+async fn drone(demo: &DemoConfig, seed: u64) -> Result<Drone, DemoError> {
+    let mut cfg = SimConfig::new(demo.flavour);
     cfg.seed = seed;
+    cfg.ideal_vehicle = demo.ideal_vehicle;
     let sim = sim::spawn(cfg).await.map_err(setup("starting a sim"))?;
     let vehicle = Vehicle::connect(VehicleConfig::new(LinkConfig::new(sim.companion_address())))
         .await
@@ -509,7 +514,7 @@ pub async fn run(
     let places = placements(&cfg.ranges_m, cfg.codebook.direction_frame);
     let decoders = load_decoders(cfg, places.len())?;
     let epoch = Instant::now();
-    let tx = drone(cfg.flavour, cfg.seed).await?;
+    let tx = drone(cfg, cfg.seed).await?;
     let mut rig = ReceiverRig::new(receiver_hover_s(cfg, &messages))?;
     for (i, (place, decoder)) in places.iter().zip(decoders).enumerate() {
         rig.spawn(cfg, i, place, decoder, &tx, epoch, &limits)
@@ -653,7 +658,7 @@ impl ReceiverRig {
         epoch: Instant,
         limits: &VehicleLimits,
     ) -> Result<(), DemoError> {
-        let d = drone(cfg.flavour, cfg.seed + 1 + i as u64).await?;
+        let d = drone(cfg, cfg.seed + 1 + i as u64).await?;
         let (ev_tx, ev_rx) = mpsc::channel(1024);
         let src = sources::start(
             &Source::Udp {

@@ -251,6 +251,11 @@ pub struct DemoArgs {
     /// and every one must read the same direction, using its own drone's attitude.
     #[arg(long)]
     pub world: bool,
+    /// Vehicles that fly exactly what their controller commands. By default the simulated
+    /// vehicles stray from their setpoints as PX4 and ArduPilot did in SITL, and lag as they
+    /// did; this shows what the decoder makes of ideal kinemes instead.
+    #[arg(long)]
+    pub ideal_vehicle: bool,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -279,6 +284,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.seed = args.seed;
     cfg.hover_s = args.hover;
     cfg.flavour = args.flavour;
+    cfg.ideal_vehicle = args.ideal_vehicle;
     cfg.backend = args.backend.choice();
     cfg.codebook = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
     if args.world {
@@ -289,7 +295,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     }
     cfg.record = args.record.clone();
     println!(
-        "demo: {} message(s), kinemes of {} s, {} directions, receivers at {} m; model {}",
+        "demo: {} message(s), kinemes of {} s, {} directions, receivers at {} m; model {}; {}",
         cfg.messages,
         cfg.codebook.duration_s,
         cfg.codebook.direction_frame.name(),
@@ -298,7 +304,15 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
             .map(|r| format!("{r:.1}"))
             .collect::<Vec<_>>()
             .join(", "),
-        cfg.model.display()
+        cfg.model.display(),
+        if cfg.ideal_vehicle {
+            format!("ideal {:?} vehicles (--ideal-vehicle)", cfg.flavour)
+        } else {
+            format!(
+                "{:?} vehicles lag and stray as the firmware did in SITL (--ideal-vehicle: not)",
+                cfg.flavour
+            )
+        }
     );
     let (wall, simulated) = (std::time::Instant::now(), Instant::now());
     let result = demo::run(&cfg, ctrl_c(), |ev| match ev {

@@ -13,9 +13,8 @@
 //!   arrival): poses it would fuse at the wrong moment are ignored (counted in
 //!   [`Vision::rejected`]).
 //! - **Fresh** (a pose within [`TIMEOUT_S`]): the estimate is the pose (its error is the mocap's)
-//!   plus the EKF's own offset from it, which grows with the firmware's floor on the pose noise
-//!   (PX4 EKF2_EVP_NOISE, ArduPilot VISO_POS_M_NSE; measured in SITL), its 1-sigma the pose
-//!   covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
+//!   plus the EKF's own offset from it (measured in SITL; on PX4 it grows with EKF2_EVP_NOISE,
+//!   the floor on the pose noise), its 1-sigma the pose covariance's. On PX4 a LOCAL_FRD pose is fused but its yaw is not
 //!   aligned to north: without GNSS there is then no global position, and PX4 refuses to arm
 //!   ([`Vision::north_unaligned`]; seen in v1.16 SITL).
 //! - **Lost** after being used, with no GNSS aiding (PX4 EKF2_GPS_CTRL bit 0 off, ArduPilot
@@ -47,11 +46,11 @@ const FUSION_TAU_S: f64 = 1.0;
 /// floor the more the inertial prediction wins. Measured in SITL as the estimate against the true
 /// poses fed to it, mean offset removed (tools/sitl/, docs/sitl/): PX4 v1.16 with EKF2_EVP_NOISE
 /// 0.1 (its default) 0.058 m, with 0.01 0.025 m (a straight line through both); ArduPilot 4.5.7
-/// with VISO_POS_M_NSE 0.2 (its default) 0.009 m (taken as proportional to the floor).
+/// 0.009 m with VISO_POS_M_NSE 0.2 (its default) and 0.1 (its least) alike.
 fn fusion_sigma_m(params: &ParamTable, flavour: Flavour) -> f64 {
     match flavour {
         Flavour::Px4 => 0.0213 + 0.367 * params.get_or("EKF2_EVP_NOISE", 0.1).max(0.01),
-        Flavour::ArduPilot => 0.045 * params.get_or("VISO_POS_M_NSE", 0.2).max(0.1),
+        Flavour::ArduPilot => 0.009,
     }
 }
 
@@ -256,8 +255,8 @@ mod tests {
     }
 
     /// PX4 v1.16 SIH sat 0.058 m per axis off the poses with EKF2_EVP_NOISE 0.1 and 0.025 m with
-    /// 0.01; ArduPilot 4.5.7 0.009 m with VISO_POS_M_NSE 0.2 (docs/sitl/, run 4 and 5). The sim
-    /// must within a factor of 1.5 (it sat on the poses exactly before).
+    /// 0.01; ArduPilot 4.5.7 0.009 m with VISO_POS_M_NSE 0.2 and 0.1 (docs/sitl/, runs 4 and 5).
+    /// The sim must sit within a factor of 1.5 of each (it sat on the poses exactly before).
     #[test]
     fn the_ekf_sits_off_the_poses_by_its_noise_floor() {
         let mut ap = ParamTable::defaults(Flavour::ArduPilot);
@@ -267,6 +266,7 @@ mod tests {
             (Flavour::Px4, "EKF2_EVP_NOISE", 0.1, 0.058),
             (Flavour::Px4, "EKF2_EVP_NOISE", 0.01, 0.025),
             (Flavour::ArduPilot, "VISO_POS_M_NSE", 0.2, 0.009),
+            (Flavour::ArduPilot, "VISO_POS_M_NSE", 0.1, 0.009),
         ];
         for (flavour, name, floor, measured) in cases {
             let mut p = if flavour == Flavour::Px4 {
