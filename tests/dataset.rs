@@ -398,6 +398,7 @@ fn impossible_config_files_are_refused_naming_the_key() {
         ("[kineme]\nsize_m = [0.5, 0.1]\n", "kineme.size_m"),
         ("[noise]\nsnr_min = 2.0\n", "noise.snr_min"),
         ("[sampling]\nwindow_s = 6.0\n", "kineme.t_exec_s"),
+        ("[kineme]\nflown_share = 1.5\n", "kineme.flown_share"),
     ];
     for (extra, key) in cases {
         let err = DatasetConfig::from_toml_str(&format!("{text}{extra}"), "tiny.toml")
@@ -409,6 +410,63 @@ fn impossible_config_files_are_refused_naming_the_key() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("speed"), "{err}");
+}
+
+/// Issue 27 item 1: kinemes as an autopilot flies them. A sample draws its kineme and its
+/// window before it draws whether it is flown, so sample i of a config with `flown_share = 1`
+/// holds the same kineme as sample i without, flown: off the plan by the firmware's lag and
+/// stray (centimetres to a decimetre; src/dataset/flown.rs checks the lag), with the plan's
+/// labels. A share of 0 leaves a
+/// config's samples and its serialised form as they were.
+#[test]
+fn flown_kinemes_stray_from_the_plan_and_keep_its_labels() {
+    let mut planned_cfg = tiny();
+    quiet_noise(&mut planned_cfg);
+    let mut flown_cfg = planned_cfg.clone();
+    flown_cfg.kineme.flown_share = 1.0;
+    let (planned, flown) = (Generator::new(&planned_cfg), Generator::new(&flown_cfg));
+    let mut compared = 0;
+    let mut rms_sum = 0.0;
+    for i in 0..40 {
+        let (a, b) = (planned.sample(i).unwrap(), flown.sample(i).unwrap());
+        let again = flown.sample(i).unwrap(); // (a class-0 sample's NaN SNR is never equal)
+        assert!(
+            (&b.poses, &b.true_positions) == (&again.poses, &again.true_positions),
+            "sample {i} is not repeatable"
+        );
+        // Retried samples drew another kineme: only first attempts are the same kineme.
+        if a.class == 0 || a.attempts.rejected() > 0 || b.attempts.rejected() > 0 {
+            continue;
+        }
+        assert_eq!(
+            (a.class, &a.seg, a.size_m, a.normal),
+            (b.class, &b.seg, b.size_m, b.normal)
+        );
+        let inside: Vec<usize> = (0..360).filter(|&t| a.seg[t] == a.class).collect();
+        let at = |s: &swarmsign::dataset::Sample, t: usize| {
+            let p = &s.true_positions[t * 3..t * 3 + 3];
+            nalgebra::Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+        };
+        let off: f64 = inside
+            .iter()
+            .map(|&t| (at(&a, t) - at(&b, t)).norm_squared())
+            .sum();
+        let rms = (off / inside.len() as f64).sqrt();
+        assert!(rms < 0.4, "sample {i}: flown {rms:.3} m RMS off the plan");
+        // the flown path is continuous: no jump at the window's start or anywhere
+        for t in 1..360 {
+            let step = (at(&b, t) - at(&b, t - 1)).norm();
+            assert!(step < 0.2, "sample {i}: a {step:.3} m jump at sample {t}");
+        }
+        rms_sum += rms;
+        compared += 1;
+    }
+    assert!(compared >= 10, "only {compared} samples compared");
+    let mean = rms_sum / compared as f64;
+    assert!(mean > 0.01, "flown kinemes are the plan: {mean:.4} m");
+    // A share of 0 is not written, so configs without it serialise as before.
+    let text = toml::to_string(&planned_cfg).unwrap();
+    assert!(!text.contains("flown_share"), "{text}");
 }
 
 /// Throughput: `cargo test --release --test dataset -- --ignored --nocapture speed`.

@@ -166,6 +166,11 @@ pub struct KinemeSection {
     pub controller_sigma_m: f64,
     /// Controller noise, part proportional to the kineme size (default 0.02: 2 % of the size).
     pub controller_sigma_rel: f64,
+    /// Share of samples whose stream is flown by a simulated autopilot, PX4 v1.16 or ArduPilot
+    /// 4.5.7 alike, with the shipped parameters: its lag and its stray from the setpoints, as
+    /// measured in SITL (default 0: the stream as planned). The labels stay the plan's.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub flown_share: f64,
 }
 
 impl Default for KinemeSection {
@@ -180,6 +185,7 @@ impl Default for KinemeSection {
             hover_max_s: None,
             controller_sigma_m: 0.0,
             controller_sigma_rel: 0.02,
+            flown_share: 0.0,
         }
     }
 }
@@ -490,6 +496,12 @@ impl DatasetConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(key, format!("must be ≥ 0, got {v}"));
             }
+        }
+        if !(0.0..=1.0).contains(&k.flown_share) {
+            return bad(
+                "kineme.flown_share",
+                format!("must be in [0, 1], got {}", k.flown_share),
+            );
         }
         let wk = &self.walk;
         range("walk.bounds_x_m", wk.bounds_x_m, any, false)?;

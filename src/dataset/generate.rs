@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::config::{DatasetConfig, YawPolicy};
+use super::flown;
 use super::labels;
 use super::motion::{uniform, walk, Stream};
 use super::noise::{observe, Observed};
@@ -20,6 +21,7 @@ use super::orientation::{attitude, gravity_observer, r6d};
 use super::shard::{self, Manifest, ShardData};
 use super::DatasetError;
 use crate::kineme::{KinemeSpec, Shape};
+use crate::mav::Flavour;
 use crate::traj::feasibility::is_feasible;
 use crate::traj::minsnap;
 
@@ -367,10 +369,24 @@ impl Generator {
             None => (centre, centre),
         };
 
+        // Flown by an autopilot? (No draw at all unless the config asks, so that other configs
+        // keep their bytes.) The vehicle then follows the stream from before the window.
+        let flown_by = (k.flown_share > 0.0 && rng.random::<f64>() < k.flown_share).then(|| {
+            if rng.random::<bool>() {
+                Flavour::Px4
+            } else {
+                Flavour::ArduPilot
+            }
+        });
+        let lead_in = if flown_by.is_some() {
+            flown::LEAD_IN_S
+        } else {
+            0.0
+        };
         // Random walks, only as long as the window needs (plus one sample of margin).
         let t_first = offset as f64 / f;
         let t_last = (offset + n - 1) as f64 / f;
-        let need_before = -hover_before - t_first + 1.0 / f;
+        let need_before = -hover_before - (t_first - lead_in) + 1.0 / f;
         let walk_before = if need_before > 0.0 {
             let w = walk(rng, start, need_before, &cfg.walk, true)?;
             if !feasible(&w, limits) {
@@ -400,13 +416,18 @@ impl Generator {
             hover_after_s: hover_after,
             walk_after,
         };
+        let flown =
+            flown_by.map(|flavour| flown::fly(&stream, t_first, n as usize, f, flavour, rng));
 
         // Sample the window (step 4), orientation, labels.
         let mut truth = Vec::with_capacity(self.window);
         let mut seg = Vec::with_capacity(self.window);
         for i in 0..n {
             let j = offset + i;
-            let st = stream.state(j as f64 / f);
+            let st = match &flown {
+                Some(path) => path[i as usize],
+                None => stream.state(j as f64 / f),
+            };
             if st.pos.z < cfg.sampling.min_depth_m {
                 return Err(Reject::TooClose);
             }

@@ -22,6 +22,7 @@
 //! ```
 
 pub mod config;
+mod flown;
 pub mod generate;
 pub mod inspect;
 pub mod labels;

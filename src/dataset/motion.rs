@@ -177,6 +177,8 @@ pub(crate) fn random_walk<R: Rng>(
 pub(crate) struct StreamState {
     /// Position [m].
     pub pos: Vector3<f64>,
+    /// Velocity [m/s].
+    pub vel: Vector3<f64>,
     /// Acceleration [m/s²].
     pub acc: Vector3<f64>,
 }
@@ -208,6 +210,7 @@ impl Stream {
     pub fn state(&self, t: f64) -> StreamState {
         let rest = |p: Point3<f64>| StreamState {
             pos: p.coords,
+            vel: Vector3::zeros(),
             acc: Vector3::zeros(),
         };
         let poly = |traj: &PiecewisePoly, local: f64| {
@@ -215,6 +218,7 @@ impl Stream {
             let piece = &traj.pieces()[i];
             StreamState {
                 pos: piece.eval(tau, 0),
+                vel: piece.eval(tau, 1),
                 acc: piece.eval(tau, 2),
             }
         };

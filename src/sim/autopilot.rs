@@ -143,6 +143,12 @@ fn firmware(flavour: Flavour) -> &'static dyn Firmware {
     }
 }
 
+/// How a flavour's vehicle flies with `params` set: its controller gains and limits, its lag
+/// and its stray from the setpoints (what the simulated autopilot flies with).
+pub fn vehicle_model(flavour: Flavour, params: &ParamTable) -> VehicleModel {
+    firmware(flavour).limits(params, VehicleModel::default())
+}
+
 /// The streams a flavour sends, with their default rates (Hz).
 fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
     STREAMS
