@@ -94,12 +94,13 @@ def truth_csv(folder: Path, scratch: Path) -> Path:
     return path
 
 
-def read_back(swarmsign: str, truth: Path, msg: dict, kinemes: dict, seed: int, scratch: Path) -> dict:
-    """One step's receiver observes and decodes the flight; its reading of the step's kineme."""
+def read_back(swarmsign: str, truth: Path, path: np.ndarray, msg: dict, kinemes: dict, seed: int,
+              scratch: Path) -> dict:
+    """One step's receiver observes and decodes the flight (`truth`, the file, holding `path`);
+    its reading of the step's kineme."""
     poses = scratch / f"poses-{msg['step']}.csv"
     n, e, d = msg["receiver"]
     # The receiver faces the middle of the kineme as it was flown.
-    path = np.loadtxt(truth, delimiter=",", skiprows=1)
     mine = kinemes[msg["step"]]
     during = path[(path[:, 0] * 1e-6 >= mine[0]) & (path[:, 0] * 1e-6 <= mine[1]), 1:4]
     fn, fe, fd = (during.min(axis=0) + during.max(axis=0)) / 2
@@ -139,12 +140,13 @@ def main() -> int:
             scratch = Path(d) / str(len(results))
             scratch.mkdir()
             truth = truth_csv(folder, scratch)
+            path = np.loadtxt(truth, delimiter=",", skiprows=1)
             kinemes = kineme_windows(folder)
             for k, msg in enumerate(messages(folder)):
                 if msg["step"] not in kinemes:
                     print(f"{folder}: step {msg['step']} was not flown to its end", file=sys.stderr)
                     continue
-                r = read_back(args.swarmsign, truth, msg, kinemes, args.seed + k, scratch)
+                r = read_back(args.swarmsign, truth, path, msg, kinemes, args.seed + k, scratch)
                 r["flight"] = str(folder)
                 results.append(r)
     print("| flight | step | sent | read | size (m) | exact | spurious |")
