@@ -64,19 +64,14 @@ pub fn run_observe(args: &ObserveArgs) -> Result<ExitCode> {
     if (facing - receiver).xy().norm() < 0.1 {
         bail!("the receiver stands under or over the point it faces: it cannot face it level");
     }
-    let cfg = if args.noiseless {
-        ObserverConfig {
-            loss_prob: 0.0,
-            noise: NoiseSection::noiseless(),
-            seed: args.seed,
-            ..ObserverConfig::default()
-        }
-    } else {
-        ObserverConfig {
-            seed: args.seed,
-            ..ObserverConfig::default()
-        }
+    let mut cfg = ObserverConfig {
+        seed: args.seed,
+        ..ObserverConfig::default()
     };
+    if args.noiseless {
+        cfg.loss_prob = 0.0;
+        cfg.noise = NoiseSection::noiseless();
+    }
     let poses = observe_recorded(&path, &receiver, &facing, cfg);
     let file = std::fs::File::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;

@@ -1371,7 +1371,7 @@ mod tests {
     /// that best fits the true path (s).
     fn follow(
         flavour: Flavour,
-        params: &[(&str, f64)],
+        params: &[(impl AsRef<str>, f64)],
         plan: impl Fn(f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>),
         seconds: f64,
         settle_s: f64,
@@ -1380,7 +1380,7 @@ mod tests {
         let mut ap = airborne(flavour);
         ap.ideal_vehicle = ideal_vehicle;
         for (name, value) in params {
-            ap.params.set(name, *value);
+            ap.params.set(name.as_ref(), *value);
         }
         let origin = ap.quad.p;
         let at = |t: f64| {
@@ -1443,7 +1443,11 @@ mod tests {
 
     /// A 0.75 m vertical circle in 8 s, streamed for two laps: the script PX4 v1.16 SIH was
     /// measured on. The lag of the vehicle's path.
-    fn circle(flavour: Flavour, params: &[(&str, f64)], ideal_vehicle: bool) -> Followed {
+    fn circle(
+        flavour: Flavour,
+        params: &[(impl AsRef<str>, f64)],
+        ideal_vehicle: bool,
+    ) -> Followed {
         let (r, w) = (0.375, std::f64::consts::TAU / 8.0);
         let plan = |t: f64| {
             let (c, s) = ((w * t).cos(), (w * t).sin());
@@ -1464,12 +1468,10 @@ mod tests {
     /// does so by its stray: an ideal vehicle follows far closer.
     #[test]
     fn the_vehicle_strays_from_a_moving_setpoint_as_the_firmware_did() {
-        for (flavour, params, measured) in [
-            (Flavour::Px4, &shipped_px4_gains()[..], 0.095),
-            (Flavour::ArduPilot, &SHIPPED_ARDUPILOT_GAINS[..], 0.026),
-        ] {
-            let real = circle(flavour, params, false).rms_at_lag_m;
-            let ideal = circle(flavour, params, true).rms_at_lag_m;
+        for (flavour, measured) in [(Flavour::Px4, 0.095), (Flavour::ArduPilot, 0.026)] {
+            let params = shipped(flavour);
+            let real = circle(flavour, &params, false).rms_at_lag_m;
+            let ideal = circle(flavour, &params, true).rms_at_lag_m;
             assert!(
                 real >= measured / 1.5 && real <= measured * 1.5,
                 "{flavour:?}: RMS at the lag {real:.3} m, the firmware {measured} m"
@@ -1481,24 +1483,12 @@ mod tests {
         }
     }
 
-    /// firmware_params/ardupilot_guided.parm's position-control settings.
-    const SHIPPED_ARDUPILOT_GAINS: [(&str, f64); 6] = [
-        ("WPNAV_ACCEL_Z", 300.0),
-        ("PSC_JERK_Z", 20.0),
-        ("PSC_JERK_XY", 20.0),
-        ("WPNAV_ACCEL", 500.0),
-        ("PSC_POSXY_P", 1.5),
-        ("PSC_VELXY_P", 3.0),
-    ];
-
-    /// firmware_params/px4_offboard.params' position-control gains.
-    fn shipped_px4_gains() -> [(&'static str, f64); 4] {
-        [
-            ("MPC_XY_P", 1.8),
-            ("MPC_Z_P", 1.5),
-            ("MPC_XY_VEL_P_ACC", 3.0),
-            ("MPC_XY_VEL_D_ACC", 0.4),
-        ]
+    /// The shipped firmware file's parameters (firmware_params/), as the SITL runs applied them.
+    fn shipped(flavour: Flavour) -> Vec<(String, f64)> {
+        crate::flight::firmware_params(flavour)
+            .into_iter()
+            .map(|e| (e.name, e.value))
+            .collect()
     }
 
     /// ArduCopter 4.5.7 SITL flew the orbit message's circle (0.75 m, 8 s, vertical) 0.46 m off
@@ -1539,9 +1529,9 @@ mod tests {
     /// factor of 1.5 of the middle of each (it followed within 0.01 s before).
     #[test]
     fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
-        let tuned = shipped_px4_gains();
-        for (params, measured_s) in [(&[][..], 0.23), (&tuned[..], 0.16)] {
-            let lag = circle(Flavour::Px4, params, false).lag_s;
+        let defaults: Vec<(String, f64)> = Vec::new();
+        for (params, measured_s) in [(defaults, 0.23), (shipped(Flavour::Px4), 0.16)] {
+            let lag = circle(Flavour::Px4, &params, false).lag_s;
             assert!(
                 lag >= measured_s / 1.5 && lag <= measured_s * 1.5,
                 "{params:?}: lag {lag:.2} s, PX4 {measured_s} s"
