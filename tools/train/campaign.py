@@ -33,7 +33,8 @@ KIT = Path(__file__).resolve().parent
 CAMPAIGN = KIT / "campaign"
 # (run folder under CAMPAIGN, its config), in training order
 PHASES = (("run", KIT / "config" / "campaign.py"),         # d64, 3 layers: 280 epochs (sessions 1-11)
-          ("run_l6", KIT / "config" / "campaign_l6.py"))  # grown to 6 layers (recipe_study --study next_phase)
+          ("run_l6", KIT / "config" / "campaign_l6.py"),  # grown to 6 layers (recipe_study --study next_phase)
+          ("run_flown", KIT / "config" / "campaign_flown.py"))  # issue 27: a quarter of the data flown by PX4/AP models
 SESSIONS = CAMPAIGN / "sessions.csv"
 SHIPPED = KIT.parents[1] / "models" / "trajdecoder.onnx"
 SESSION_FIELDS = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
@@ -65,11 +66,12 @@ def current_phase() -> int | None:
     return next((i for i, (run, config) in enumerate(PHASES) if trained_epochs(run) < planned_epochs(config)), None)
 
 
-def train_command(phase: int, minutes: float, start_from: Path | None) -> list[str]:
+def train_command(phase: int, minutes: float, start_from: Path | None, swarmsign_bin: str = "") -> list[str]:
     """train.py's command line for a phase: resume its run, or (its first session) start from `start_from`."""
     init = ["--init_from=resume"] if start_from is None else ["--init_from=finetune", f"--init_ckpt={start_from}"]
     configs = [str(config) for _, config in PHASES[:phase + 1]]  # each phase's config overrides the last's
-    return [sys.executable, str(KIT / "train.py"), *configs, *init, f"--session_minutes={float(minutes)}"]
+    binary = [f"--swarmsign_bin={Path(swarmsign_bin).resolve()}"] if swarmsign_bin else []
+    return [sys.executable, str(KIT / "train.py"), *configs, *init, f"--session_minutes={float(minutes)}", *binary]
 
 
 def record_session(phase: int, before: int, note: str) -> dict:
@@ -216,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=90.0, help="this session's training budget")
     ap.add_argument("--note", default="", help="what else ran on the machine (goes into sessions.csv)")
+    ap.add_argument("--swarmsign-bin", default="",
+                    help="the generator binary for the online data (default: target/release, else target/debug); "
+                         "a copy keeps a session's data fixed while cargo rebuilds the tree")
     ap.add_argument("--status", action="store_true", help="print where the campaign stands, train nothing")
     ap.add_argument("--best-ckpt", action="store_true", help="print the checkpoint to ship, train nothing")
     a = ap.parse_args(argv)
@@ -233,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     run.mkdir(parents=True, exist_ok=True)
     before = trained_epochs(PHASES[phase][0])
     start_from, imported = start_point(phase)
-    code = subprocess.run(train_command(phase, a.minutes, start_from), cwd=KIT).returncode
+    code = subprocess.run(train_command(phase, a.minutes, start_from, a.swarmsign_bin), cwd=KIT).returncode
     if imported:
         start_from.unlink(missing_ok=True)  # the run's checkpoints hold everything from here on
     if trained_epochs(PHASES[phase][0]) > before:

@@ -94,6 +94,14 @@ def test_every_shipped_phase_is_a_valid_train_py_command():
         assert cfg["online_config"] and cfg["val_dir"], "every phase keeps the first phase's data and validation"
 
 
+def test_a_session_can_pin_the_generator_binary(tmp_path):
+    cfg = dict(train.DEFAULTS)
+    configure(cfg, campaign.train_command(0, 90, None, str(tmp_path / "swarmsign"))[2:])
+    assert cfg["swarmsign_bin"] == str(tmp_path / "swarmsign")
+    configure(cfg := dict(train.DEFAULTS), campaign.train_command(0, 90, None)[2:])
+    assert cfg["swarmsign_bin"] == "", "no pin: online.py picks target/release, else target/debug"
+
+
 def test_the_plateau_reading_compares_the_best_before_and_after_the_last_two_sessions():
     rows = [{"session": str(i), "best_score": s} for i, s in enumerate(("0.6400", "0.6524", "0.6463", "0.6534"), 1)]
     assert campaign.plateau_line(rows) == ("+0.10 points over sessions 3–4 (best 0.6524 before them, 0.6534 after); "
