@@ -16,6 +16,7 @@
 #![deny(missing_docs)]
 
 pub mod bench;
+pub mod camera;
 pub mod dataset;
 pub mod decoder;
 pub mod demo;

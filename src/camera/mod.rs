@@ -1,0 +1,20 @@
+//! The receiver's eyes (issue 28): camera frames of a transmitter → its pose stream.
+//!
+//! The transmitter carries an AprilTag 36h11 on its rear face ([`tag`]); the receiver's
+//! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]), and [`estimate`] finds the
+//! tag in each and solves its 6-DoF pose, which the mount turns into the transmitter's body pose:
+//! the [`PoseSample`](crate::decoder::PoseSample) stream every later stage already takes (camera
+//! frame, the frame's exposure time). [`render`] draws such frames from known poses, for tests,
+//! for measuring the estimator, and for the demo.
+
+pub mod estimate;
+pub mod image;
+pub mod intrinsics;
+pub mod render;
+pub mod tag;
+
+pub use estimate::{TagDetection, TagEstimator};
+pub use image::GrayImage;
+pub use intrinsics::{CameraModel, Distortion};
+pub use render::{RenderSettings, Renderer};
+pub use tag::{TagBitmap, TagMount, TagPose};

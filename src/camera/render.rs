@@ -1,0 +1,277 @@
+//! Frames of a transmitter in the receiver's camera, for tests and the demo: its tag on a white
+//! plate, on the dark silhouette of a quadrotor seen from behind (arms, rotor discs, legs), over
+//! a textured background; with motion blur over the exposure, lens distortion, sensor noise,
+//! exposure changes and partial occlusion.
+//!
+//! Each pixel is ray-traced against the transmitter's plane (the tag, its plate and the airframe
+//! silhouette are flat, in the tag's plane) with `supersample`² rays, at `blur_steps` poses
+//! spread over the exposure; pixels outside the projected airframe keep the background, so a
+//! frame costs about as much as the transmitter is large in it.
+
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::image::GrayImage;
+use super::intrinsics::CameraModel;
+use super::tag::{TagBitmap, TagPose};
+
+/// How a frame is exposed and degraded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderSettings {
+    /// Rays per pixel along each axis (anti-aliasing).
+    pub supersample: u32,
+    /// Poses averaged over the exposure (motion blur); 1 is a still frame.
+    pub blur_steps: u32,
+    /// Sensor read noise, 1 sigma (grey levels).
+    pub noise_sigma: f64,
+    /// Exposure gain on the scene's radiance (1: nominal; the tag's white reads 215).
+    pub gain: f64,
+    /// A grey box over the frame, as fractions of the transmitter's extent in the image
+    /// (`[u0, v0, u1, v1]` in 0..1, e.g. a branch or another drone crossing it).
+    pub occlusion: Option<[f64; 4]>,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        Self {
+            supersample: 2,
+            blur_steps: 3,
+            noise_sigma: 2.0,
+            gain: 1.0,
+            occlusion: None,
+        }
+    }
+}
+
+const WHITE: f64 = 215.0;
+const BLACK: f64 = 25.0;
+const AIRFRAME: f64 = 45.0;
+
+/// Draws frames of one transmitter.
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    camera: CameraModel,
+    tag: TagBitmap,
+    tag_size_m: f64,
+    /// Each pixel's viewing ray (undistorted normalised x, y), row-major.
+    rays: Vec<(f32, f32)>,
+    background: GrayImage,
+}
+
+impl Renderer {
+    /// A renderer for `camera`, the tag `tag` of `tag_size_m`.
+    pub fn new(camera: CameraModel, tag: TagBitmap, tag_size_m: f64) -> Self {
+        let (w, h) = (camera.width, camera.height);
+        let rays = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .map(|(u, v)| {
+                let (x, y) = camera.ray(f64::from(u), f64::from(v));
+                (x as f32, y as f32)
+            })
+            .collect();
+        let background = GrayImage {
+            width: w,
+            height: h,
+            // a bright sky fading to darker ground, with soft clouds: texture but no edges
+            pixels: (0..h)
+                .flat_map(|v| (0..w).map(move |u| (u, v)))
+                .map(|(u, v)| {
+                    let (x, y) = (f64::from(u) / f64::from(w), f64::from(v) / f64::from(h));
+                    let sky = 170.0 - 60.0 * y;
+                    let clouds = 12.0 * (6.0 * x + 2.0 * y).sin() * (4.0 * y - 3.0 * x).cos();
+                    (sky + clouds).clamp(0.0, 255.0) as u8
+                })
+                .collect(),
+        };
+        Self {
+            camera,
+            tag,
+            tag_size_m,
+            rays,
+            background,
+        }
+    }
+
+    /// The camera it draws for.
+    pub fn camera(&self) -> &CameraModel {
+        &self.camera
+    }
+
+    /// The scene's radiance where the ray through normalised (x, y) meets the transmitter's
+    /// plane, `None` where it misses the transmitter.
+    fn radiance(&self, pose: &TagPose, x: f64, y: f64) -> Option<f64> {
+        let d = Vector3::new(x, y, 1.0);
+        let n = pose.rotation * Vector3::z();
+        let denom = n.dot(&d);
+        if denom.abs() < 1e-9 {
+            return None;
+        }
+        let s = n.dot(&pose.translation) / denom;
+        if s <= 0.0 {
+            return None;
+        }
+        let local = pose.rotation.inverse() * (d * s - pose.translation) / self.tag_size_m;
+        airframe(&self.tag, local.x, local.y)
+    }
+
+    /// The pixel box (u0, v0, u1, v1) the airframe can cover at these poses; empty if unseen.
+    fn footprint(&self, poses: &[TagPose]) -> (u32, u32, u32, u32) {
+        let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for pose in poses {
+            for (a, b) in [(-EXTENT_X, -EXTENT_Y), (EXTENT_X, -EXTENT_Y), (EXTENT_X, EXTENT_Y), (-EXTENT_X, EXTENT_Y)] {
+                let p = pose.rotation * Vector3::new(a, b, 0.0) * self.tag_size_m + pose.translation;
+                match self.camera.project(&p) {
+                    Some([u, v]) => {
+                        u0 = u0.min(u);
+                        v0 = v0.min(v);
+                        u1 = u1.max(u);
+                        v1 = v1.max(v);
+                    }
+                    // a corner behind the camera: the airframe may span the frame
+                    None => return (0, 0, self.camera.width, self.camera.height),
+                }
+            }
+        }
+        let clamp = |x: f64, n: u32| x.clamp(0.0, f64::from(n)) as u32;
+        (
+            clamp(u0.floor() - 2.0, self.camera.width),
+            clamp(v0.floor() - 2.0, self.camera.height),
+            clamp(u1.ceil() + 3.0, self.camera.width),
+            clamp(v1.ceil() + 3.0, self.camera.height),
+        )
+    }
+
+    /// A frame exposed over `poses` (the tag's poses spread over the exposure; one for a still
+    /// frame), degraded as `settings` says, with noise drawn from `seed`.
+    pub fn render(&self, poses: &[TagPose], settings: &RenderSettings, seed: u64) -> GrayImage {
+        let mut frame = self.background.clone();
+        let (w, fx, fy) = (self.camera.width as usize, self.camera.fx, self.camera.fy);
+        let (u0, v0, u1, v1) = if poses.is_empty() {
+            (0, 0, 0, 0)
+        } else {
+            self.footprint(poses)
+        };
+        let ss = settings.supersample.max(1);
+        let offsets: Vec<f64> = (0..ss).map(|i| (f64::from(i) + 0.5) / f64::from(ss) - 0.5).collect();
+        let rays_per_pixel = f64::from(ss * ss) * poses.len() as f64;
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let i = v as usize * w + u as usize;
+                let (x, y) = (f64::from(self.rays[i].0), f64::from(self.rays[i].1));
+                let back = f64::from(frame.pixels[i]);
+                let mut sum = 0.0;
+                for pose in poses {
+                    for dy in &offsets {
+                        for dx in &offsets {
+                            // a sub-pixel step is a step of 1/f in the ray (distortion is smooth)
+                            sum += self
+                                .radiance(pose, x + dx / fx, y + dy / fy)
+                                .map_or(back, |r| r * settings.gain);
+                        }
+                    }
+                }
+                frame.pixels[i] = (sum / rays_per_pixel).clamp(0.0, 255.0) as u8;
+            }
+        }
+        if let Some([a, b, c, d]) = settings.occlusion {
+            let lerp = |lo: u32, hi: u32, f: f64| (f64::from(lo) + f * f64::from(hi.saturating_sub(lo))) as u32;
+            for v in lerp(v0, v1, b)..lerp(v0, v1, d) {
+                for u in lerp(u0, u1, a)..lerp(u0, u1, c) {
+                    frame.pixels[v as usize * w + u as usize] = 90;
+                }
+            }
+        }
+        if settings.noise_sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let noise = Normal::new(0.0, settings.noise_sigma).expect("sigma > 0");
+            for p in &mut frame.pixels {
+                let n: f64 = noise.sample(&mut rng);
+                // sub-level dither keeps the mean unbiased by the rounding
+                *p = (f64::from(*p) + n + rng.random::<f64>() - 0.5).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        frame
+    }
+}
+
+/// The airframe's half extent in the tag plane, in tag sizes: arms 1.6 to each side, legs
+/// 0.9 down, rotor discs 0.7 up.
+const EXTENT_X: f64 = 1.8;
+const EXTENT_Y: f64 = 1.0;
+
+/// The radiance of the transmitter at (x, y) of its tag plane, in tag sizes from the tag's
+/// centre (x right, y down); `None` off the airframe.
+fn airframe(tag: &TagBitmap, x: f64, y: f64) -> Option<f64> {
+    if let Some(white) = tag.is_white(x, y) {
+        return Some(if white { WHITE } else { BLACK });
+    }
+    let plate = 0.5 * (tag.total_width as f64 + 1.0) / tag.width_at_border as f64;
+    if x.abs() <= plate && y.abs() <= plate {
+        return Some(WHITE); // the plate's margin: a second cell of quiet zone
+    }
+    let arm = x.abs() <= 1.6 && y.abs() <= 0.06;
+    let disc = {
+        // rotor discs seen from behind: flat ellipses at the arm tips
+        let (dx, dy) = ((x.abs() - 1.3) / 0.5, (y + 0.12) / 0.06);
+        dx * dx + dy * dy <= 1.0
+    };
+    let leg = (x.abs() - 0.55).abs() <= 0.04 && (0.0..=0.9).contains(&y);
+    let body = x.abs() <= 0.75 && (-0.7..=0.72).contains(&y);
+    (arm || disc || leg || body).then_some(AIRFRAME)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    fn square_on(z: f64) -> TagPose {
+        TagPose {
+            rotation: Rotation3::identity(),
+            translation: Vector3::new(0.0, 0.0, z),
+        }
+    }
+
+    #[test]
+    fn the_tag_is_drawn_where_it_projects() {
+        let cam = CameraModel::default_receiver();
+        let r = Renderer::new(cam.clone(), TagBitmap::tag36h11(3).unwrap(), 0.2);
+        let s = RenderSettings {
+            noise_sigma: 0.0,
+            ..Default::default()
+        };
+        let f = r.render(&[square_on(3.0)], &s, 1);
+        // the black border's top-left corner cell: 0.1 m left and up of the centre at 3 m
+        let px = cam.fx * 0.1 / 3.0;
+        let inside = |d: f64| (cam.cx - px + d, cam.cy - px + d);
+        let (u, v) = inside(2.0);
+        assert!(f.get(u as u32, v as u32) < 60, "black border");
+        let (u, v) = inside(-4.0);
+        assert!(f.get(u as u32, v as u32) > 180, "white ring");
+        assert_eq!(f.get(5, 5), r.background.get(5, 5), "background left alone");
+        assert_eq!(r.render(&[], &s, 1), r.background, "nothing in view");
+    }
+
+    #[test]
+    fn blur_noise_and_occlusion_change_the_frame() {
+        let cam = CameraModel::default_receiver();
+        let r = Renderer::new(cam, TagBitmap::tag36h11(3).unwrap(), 0.2);
+        let still = RenderSettings {
+            noise_sigma: 0.0,
+            ..Default::default()
+        };
+        let a = r.render(&[square_on(3.0)], &still, 1);
+        let moving = [square_on(3.0), TagPose { translation: Vector3::new(0.05, 0.0, 3.0), ..square_on(3.0) }];
+        assert_ne!(r.render(&moving, &still, 1), a);
+        let noisy = r.render(&[square_on(3.0)], &RenderSettings::default(), 1);
+        assert_eq!(noisy, r.render(&[square_on(3.0)], &RenderSettings::default(), 1), "seeded");
+        let occluded = RenderSettings { occlusion: Some([0.4, 0.4, 0.6, 0.6]), ..still.clone() };
+        let o = r.render(&[square_on(3.0)], &occluded, 1);
+        assert_eq!(o.get(320, 240), 90);
+        let dark = RenderSettings { gain: 0.5, ..still };
+        assert!(r.render(&[square_on(3.0)], &dark, 1).pixels.iter().map(|&p| u64::from(p)).sum::<u64>()
+            < a.pixels.iter().map(|&p| u64::from(p)).sum::<u64>());
+    }
+}
