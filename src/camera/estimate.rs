@@ -6,11 +6,15 @@
 //! (bilinear, about 1 ms a 640x480 frame) gives it one, and costs nothing for a pinhole camera,
 //! where it is skipped.
 //!
-//! Of the solver's two solutions (a small planar tag has a mirror-ambiguous pose) the one with
-//! the lower object-space error is kept.
+//! The pose: the library's homography decomposition starts it, and a Levenberg-Marquardt
+//! refinement of the four corners' reprojection error (pixels) finishes it, from that start and
+//! from its mirror about the line of sight (a small planar tag's pose is ambiguous between the
+//! two); the lower error wins. (The library's own orthogonal-iteration solver does the same but
+//! prints "Error, more than one new minimum found." on stderr whenever the mirror search is
+//! unsure, which a receiver's log should not fill with.)
 
-use apriltag::{DetectorBuilder, Family, Image, TagParams};
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use apriltag::{Detection, DetectorBuilder, Family, Image};
+use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
 use super::image::GrayImage;
 use super::intrinsics::CameraModel;
@@ -25,8 +29,11 @@ pub struct TagDetection {
     pub pose: TagPose,
     /// The detector's decision margin (higher is surer).
     pub margin: f32,
-    /// The pose solver's object-space error of the kept solution.
-    pub pose_error: f64,
+    /// The corners' RMS reprojection error of the kept pose (pixels).
+    pub reprojection_px: f64,
+    /// The other minimum (the pose mirrored about the line of sight, refined) and its error:
+    /// where the two errors are close, only the pose's history can tell them apart.
+    pub mirror: Option<(TagPose, f64)>,
     /// The four corners as detected (pixels of the undistorted frame).
     pub corners: [[f64; 2]; 4],
 }
@@ -124,34 +131,27 @@ impl TagEstimator {
         }
         self.fill_buffer(frame);
         let pin = self.camera.undistorted();
-        let params = TagParams {
-            tagsize: self.tag_size_m,
-            fx: pin.fx,
-            fy: pin.fy,
-            cx: pin.cx,
-            cy: pin.cy,
-        };
         let mut out = Vec::new();
         for det in self.detector.detect(&self.buffer) {
-            let solutions = det.estimate_tag_pose_orthogonal_iteration(&params, 40);
-            let Some(best) = solutions
-                .into_iter()
-                .filter(|s| s.error.is_finite())
-                .min_by(|a, b| a.error.total_cmp(&b.error))
-            else {
+            let corners = det.corners();
+            let id = det.id() as u32;
+            let margin = det.decision_margin();
+            let start = homography_pose(det, &pin, self.tag_size_m);
+            let object = tag_corners(self.tag_size_m);
+            let first = refine(start, &object, &corners, &pin);
+            let second = refine(mirrored(&start), &object, &corners, &pin);
+            let ((pose, err), other) = if second.1 < first.1 { (second, first) } else { (first, second) };
+            if !err.is_finite() || pose.translation.z <= 0.0 {
                 continue;
-            };
-            let r = Matrix3::from_row_slice(best.pose.rotation().data());
-            let t = best.pose.translation().data();
+            }
+            let distinct = (other.0.rotation.inverse() * pose.rotation).angle() > 1e-3;
             out.push(TagDetection {
-                id: det.id() as u32,
-                pose: TagPose {
-                    rotation: Rotation3::from_matrix(&r),
-                    translation: Vector3::new(t[0], t[1], t[2]),
-                },
-                margin: det.decision_margin(),
-                pose_error: best.error,
-                corners: det.corners(),
+                id,
+                pose,
+                margin,
+                reprojection_px: err,
+                corners,
+                mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0).then_some(other),
             });
         }
         Ok(out)
@@ -180,6 +180,130 @@ impl TagEstimator {
     }
 }
 
+/// The tag's corners in its own frame, in the detector's corner order (bottom-left,
+/// bottom-right, top-right, top-left; y down).
+fn tag_corners(size: f64) -> [Vector3<f64>; 4] {
+    let h = size / 2.0;
+    [
+        Vector3::new(-h, h, 0.0),
+        Vector3::new(h, h, 0.0),
+        Vector3::new(h, -h, 0.0),
+        Vector3::new(-h, -h, 0.0),
+    ]
+}
+
+/// The library's pose from the detection's homography (a start for [`refine`]).
+fn homography_pose(det: Detection, pin: &CameraModel, size: f64) -> TagPose {
+    let raw = det.into_raw();
+    let mut info = apriltag_sys::apriltag_detection_info_t {
+        det: raw.as_ptr(),
+        tagsize: size,
+        fx: pin.fx,
+        fy: pin.fy,
+        cx: pin.cx,
+        cy: pin.cy,
+    };
+    let mut sol = apriltag_sys::apriltag_pose_t {
+        R: std::ptr::null_mut(),
+        t: std::ptr::null_mut(),
+    };
+    // SAFETY: `raw` is a live detection (handed back to its owner below, which frees it); the
+    // solution's two matrices are allocated by the call, read, and freed here.
+    unsafe {
+        apriltag_sys::estimate_pose_for_tag_homography(&mut info, &mut sol);
+        let r = std::slice::from_raw_parts((*sol.R).data.as_ptr(), 9);
+        let t = std::slice::from_raw_parts((*sol.t).data.as_ptr(), 3);
+        let pose = TagPose {
+            rotation: Rotation3::from_matrix(&Matrix3::from_row_slice(r)),
+            translation: Vector3::new(t[0], t[1], t[2]),
+        };
+        apriltag_sys::matd_destroy(sol.R);
+        apriltag_sys::matd_destroy(sol.t);
+        drop(Detection::from_raw(raw.as_ptr()));
+        pose
+    }
+}
+
+/// The pose turned so that its normal is mirrored about the line of sight: the other minimum
+/// of a small planar target's reprojection error.
+fn mirrored(pose: &TagPose) -> TagPose {
+    let n = pose.rotation * Vector3::z();
+    let los = pose.translation.normalize();
+    let m = los * (2.0 * n.dot(&los)) - n;
+    let turn = Rotation3::rotation_between(&n, &m).unwrap_or_else(Rotation3::identity);
+    TagPose {
+        rotation: turn * pose.rotation,
+        translation: pose.translation,
+    }
+}
+
+/// Reprojection residuals (pixels) of the corners at a pose.
+fn residuals(pose: &TagPose, object: &[Vector3<f64>; 4], corners: &[[f64; 2]; 4], pin: &CameraModel) -> Option<[f64; 8]> {
+    let mut r = [0.0; 8];
+    for k in 0..4 {
+        let [u, v] = pin.project(&(pose.rotation * object[k] + pose.translation))?;
+        r[2 * k] = u - corners[k][0];
+        r[2 * k + 1] = v - corners[k][1];
+    }
+    Some(r)
+}
+
+fn perturbed(pose: &TagPose, d: &Vector6<f64>) -> TagPose {
+    TagPose {
+        rotation: Rotation3::new(Vector3::new(d[0], d[1], d[2])) * pose.rotation,
+        translation: pose.translation + Vector3::new(d[3], d[4], d[5]),
+    }
+}
+
+/// Levenberg-Marquardt on the corners' reprojection error from `start`: the pose and its RMS
+/// error (pixels; infinite where the pose puts a corner behind the camera).
+fn refine(start: TagPose, object: &[Vector3<f64>; 4], corners: &[[f64; 2]; 4], pin: &CameraModel) -> (TagPose, f64) {
+    let cost = |p: &TagPose| residuals(p, object, corners, pin).map_or(f64::INFINITY, |r| r.iter().map(|x| x * x).sum());
+    let (mut pose, mut c) = (start, cost(&start));
+    let mut lambda = 1e-3;
+    for _ in 0..30 {
+        let Some(r0) = residuals(&pose, object, corners, pin) else { break };
+        // numeric Jacobian: 6 parameters, 8 residuals
+        let mut jtj = Matrix6::zeros();
+        let mut jtr = Vector6::zeros();
+        let mut cols = [[0.0; 8]; 6];
+        for (i, col) in cols.iter_mut().enumerate() {
+            let mut d = Vector6::zeros();
+            d[i] = if i < 3 { 1e-6 } else { 1e-6 * pose.translation.norm().max(1e-3) };
+            let Some(r1) = residuals(&perturbed(&pose, &d), object, corners, pin) else { return (pose, c.sqrt() / 2.0) };
+            for k in 0..8 {
+                col[k] = (r1[k] - r0[k]) / d[i];
+            }
+        }
+        for i in 0..6 {
+            for j in 0..6 {
+                jtj[(i, j)] = (0..8).map(|k| cols[i][k] * cols[j][k]).sum();
+            }
+            jtr[i] = (0..8).map(|k| cols[i][k] * r0[k]).sum();
+        }
+        let mut damped = jtj;
+        for i in 0..6 {
+            damped[(i, i)] *= 1.0 + lambda;
+        }
+        let Some(step) = damped.lu().solve(&(-jtr)) else { break };
+        let next = perturbed(&pose, &step);
+        let cn = cost(&next);
+        if cn < c {
+            let done = c - cn < 1e-12 * c.max(1e-12);
+            (pose, c, lambda) = (next, cn, lambda * 0.3);
+            if done {
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if lambda > 1e8 {
+                break;
+            }
+        }
+    }
+    (pose, (c / 4.0).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -206,6 +330,7 @@ mod tests {
         assert!((d.translation - truth.translation).norm() < 0.01 * dist, "{} vs {}", d.translation, truth.translation);
         let angle = (d.rotation.inverse() * truth.rotation).angle().to_degrees();
         assert!(angle < 5.0, "rotation off by {angle} deg");
+        assert!(found[0].reprojection_px < 0.5, "{}", found[0].reprojection_px);
     }
 
     #[test]

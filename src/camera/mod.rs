@@ -4,17 +4,24 @@
 //! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]), and [`estimate`] finds the
 //! tag in each and solves its 6-DoF pose, which the mount turns into the transmitter's body pose:
 //! the [`PoseSample`](crate::decoder::PoseSample) stream every later stage already takes (camera
-//! frame, the frame's exposure time). [`render`] draws such frames from known poses, for tests,
-//! for measuring the estimator, and for the demo.
+//! frame, the frame's exposure time); [`track`] follows one transmitter through a sequence
+//! ([`sequence`]: a folder of frames and their times). [`render`] draws such frames from known
+//! poses, and [`film`] a whole pose stream, for tests, for measuring the estimator, and for the
+//! demo.
 
 pub mod estimate;
+pub mod film;
 pub mod image;
 pub mod intrinsics;
+pub mod measure;
 pub mod render;
+pub mod sequence;
 pub mod tag;
+pub mod track;
 
 pub use estimate::{TagDetection, TagEstimator};
 pub use image::GrayImage;
 pub use intrinsics::{CameraModel, Distortion};
 pub use render::{RenderSettings, Renderer};
 pub use tag::{TagBitmap, TagMount, TagPose};
+pub use track::{FrameReading, TagTracker};

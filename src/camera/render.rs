@@ -94,6 +94,11 @@ impl Renderer {
         }
     }
 
+    /// Draws another tag from now on (another id) with the same camera.
+    pub fn set_tag(&mut self, tag: TagBitmap) {
+        self.tag = tag;
+    }
+
     /// The camera it draws for.
     pub fn camera(&self) -> &CameraModel {
         &self.camera

@@ -1,6 +1,7 @@
 //! Command-line interface: clap structs per concern, converted once into library inputs. The
 //! binary's `main` only parses, calls [`run`], and maps the result to an exit status.
 
+pub mod camera;
 pub mod dataset;
 pub mod decode;
 pub mod flight;
@@ -66,6 +67,9 @@ pub enum Command {
     /// Example: `swarmsign observe --truth out/flight/sim_truth.csv --receiver -4,0,-1.3 --out
     /// poses.csv && swarmsign decode --input poses.csv`.
     Observe(Box<observe::ObserveArgs>),
+    /// The receiver's camera without a camera: film a pose stream into frames (for `listen
+    /// --frames`), or measure the tag pose estimator on rendered frames.
+    Camera(Box<camera::CameraArgs>),
     /// Listen for a neighbour's poses (MAVLink ODOMETRY, UDP JSON lines or a replay file) and
     /// print the messages it flies, decoded live by the ONNX model.
     Listen(Box<receive::ListenArgs>),
@@ -125,6 +129,7 @@ pub async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Decode(a) => decode::run_decode(&a),
         Command::Eval(a) => decode::run_eval(&a),
         Command::Observe(a) => observe::run_observe(&a),
+        Command::Camera(a) => camera::run_camera(&a),
         Command::Listen(a) => receive::run_listen(*a).await,
         Command::Demo(a) => receive::run_demo(*a).await,
         Command::Mocap(a) => mocap::run_mocap(*a).await,

@@ -20,11 +20,12 @@ use swarmsign::receiver::attitude::{CameraAttitude, CameraMount};
 use swarmsign::receiver::sources::{self, EstimatorId, Source};
 use swarmsign::receiver::{listen, ListenConfig, Sinks};
 
+use super::camera::CameraSetup;
 use super::decode::BackendArgs;
 
 /// `swarmsign listen`.
 #[derive(Args, Debug)]
-#[command(group(clap::ArgGroup::new("source").required(true).args(["mavlink", "udp", "replay"])))]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["mavlink", "udp", "replay", "frames"])))]
 pub struct ListenArgs {
     /// Take ODOMETRY (MAV_FRAME_BODY_FRD of this drone) from the pose estimator on this MAVLink
     /// link, e.g. udpin:0.0.0.0:14560.
@@ -40,8 +41,19 @@ pub struct ListenArgs {
     /// Replay a file: CSV t,x,y,z,qw,qx,qy,qz, JSON lines, or a .tlog with ODOMETRY.
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// With --replay: deliver the poses at the file's own pace.
-    #[arg(long, requires = "replay")]
+    /// Read camera frames instead: a folder of PGM frames and frames.csv (`file,t_s`), as
+    /// `swarmsign camera render` writes; the transmitter's AprilTag 36h11 is found in each and
+    /// its pose solved (--camera-info, --tag-size, --tag-id).
+    #[arg(long, value_name = "DIR")]
+    pub frames: Option<PathBuf>,
+    /// With --frames: the transmitter's tag id (default: the first seen).
+    #[arg(long, requires = "frames")]
+    pub tag_id: Option<u32>,
+    /// With --frames: the camera and the tag.
+    #[command(flatten)]
+    pub camera_setup: CameraSetup,
+    /// With --replay or --frames: deliver the poses at the file's own pace.
+    #[arg(long)]
     pub realtime: bool,
     /// The ONNX model.
     #[arg(long, default_value = "models/trajdecoder.onnx")]
@@ -166,8 +178,20 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
             estimator,
             realtime: args.realtime,
         },
-        _ => unreachable!("clap requires one source"),
+        _ => match &args.frames {
+            Some(dir) => Source::Frames {
+                dir: dir.clone(),
+                camera: args.camera_setup.camera()?,
+                mount: args.camera_setup.mount()?,
+                tag_id: args.tag_id,
+                realtime: args.realtime,
+            },
+            None => unreachable!("clap requires one source"),
+        },
     };
+    if args.realtime && args.replay.is_none() && args.frames.is_none() {
+        bail!("--realtime paces a --replay file or --frames folder; live sources have their own pace");
+    }
     let epoch = Instant::now();
     let (tx, rx) = mpsc::channel(4096);
     let running = sources::start(&source, tx, epoch).await?;

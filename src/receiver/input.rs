@@ -22,16 +22,22 @@ pub enum BadInput {
     Backwards,
     /// A sample that arrived too long after it was taken (live sources).
     Stale,
+    /// A camera frame with no tag of the transmitter in view.
+    NoTag,
+    /// A camera frame that cannot be read (corrupt, missing, another size than calibrated).
+    BadFrame,
 }
 
 impl BadInput {
     /// All kinds, in report order.
-    pub const ALL: [BadInput; 5] = [
+    pub const ALL: [BadInput; 7] = [
         BadInput::Malformed,
         BadInput::NonFinite,
         BadInput::WrongFrame,
         BadInput::Backwards,
         BadInput::Stale,
+        BadInput::NoTag,
+        BadInput::BadFrame,
     ];
 
     fn index(self) -> usize {
@@ -46,6 +52,8 @@ impl BadInput {
             BadInput::WrongFrame => "wrong frame",
             BadInput::Backwards => "backwards time",
             BadInput::Stale => "stale",
+            BadInput::NoTag => "no tag in view",
+            BadInput::BadFrame => "unreadable frame",
         }
     }
 }
@@ -56,7 +64,7 @@ pub struct InputStats {
     /// Samples accepted.
     pub accepted: u64,
     /// Samples skipped, per kind (order of [`BadInput::ALL`]).
-    pub skipped: [u64; 5],
+    pub skipped: [u64; BadInput::ALL.len()],
 }
 
 impl InputStats {

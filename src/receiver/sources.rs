@@ -11,6 +11,9 @@
 //! - **UDP**: datagrams of JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, camera frame.
 //! - **Replay**: a CSV (`t,x,y,z,qw,qx,qy,qz`), JSON-lines or `.tlog` file (its ODOMETRY
 //!   frames, filtered as for MAVLink), as fast as it can be read or at its own pace.
+//! - **Frames**: a folder of camera frames and their times ([`crate::camera::sequence`]); the
+//!   transmitter's tag is found in each and its pose solved ([`crate::camera::TagTracker`]) on a
+//!   blocking thread. A frame without the tag, or one that cannot be read, is bad input.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -22,6 +25,8 @@ use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::input::BadInput;
+use crate::camera::sequence::read_index;
+use crate::camera::{CameraModel, FrameReading, GrayImage, TagEstimator, TagMount, TagTracker};
 use crate::decoder::window::{parse_csv_line, parse_json_line, PoseFormat};
 use crate::decoder::PoseSample;
 use crate::frames::{camera_from_body, flu_to_frd};
@@ -81,6 +86,19 @@ pub enum Source {
         /// Deliver at the file's own pace instead of at once.
         realtime: bool,
     },
+    /// Camera frames of the transmitter.
+    Frames {
+        /// The folder (frames.csv and the frames).
+        dir: PathBuf,
+        /// The receiver's calibrated camera.
+        camera: CameraModel,
+        /// The transmitter's tag and where it sits.
+        mount: TagMount,
+        /// Which tag (`None`: the first seen).
+        tag_id: Option<u32>,
+        /// Deliver at the frames' own pace instead of as fast as they are read.
+        realtime: bool,
+    },
 }
 
 /// Why a source could not start.
@@ -97,6 +115,9 @@ pub enum SourceError {
         /// The cause.
         source: std::io::Error,
     },
+    /// The frame folder or the camera cannot be used.
+    #[error("camera frames: {0}")]
+    Frames(String),
     /// The replay file could not be read.
     #[error("cannot read {path}: {problem}")]
     Replay {
@@ -254,6 +275,50 @@ pub async fn start(
                     }
                 }
                 let _ = tx.send(SourceEvent::End).await;
+            });
+            Ok(RunningSource {
+                task,
+                local_addr: None,
+            })
+        }
+        Source::Frames {
+            dir,
+            camera,
+            mount,
+            tag_id,
+            realtime,
+        } => {
+            let frames = read_index(dir).map_err(SourceError::Frames)?;
+            // a bad calibration or tag size is refused here, before any frame is read
+            TagEstimator::new(camera.clone(), mount.size_m, 1).map_err(SourceError::Frames)?;
+            let (camera, mount, tag_id, realtime) = (camera.clone(), *mount, *tag_id, *realtime);
+            let task = tokio::task::spawn_blocking(move || {
+                let estimator = TagEstimator::new(camera, mount.size_m, 1).expect("checked above");
+                let mut tracker = TagTracker::new(estimator, mount, tag_id);
+                let start = std::time::Instant::now();
+                for f in &frames {
+                    if realtime {
+                        let due = Duration::from_secs_f64((f.t_s - frames[0].t_s).max(0.0));
+                        std::thread::sleep(due.saturating_sub(start.elapsed()));
+                    }
+                    let name = f.path.display();
+                    let image = GrayImage::read_pgm(&f.path).map_err(|e| format!("{name}: {e}"));
+                    let ev = match tracker.read(f.t_s, image) {
+                        FrameReading::Pose(sample) => SourceEvent::Pose {
+                            sample,
+                            received_s: None,
+                        },
+                        FrameReading::NoTag => SourceEvent::Bad(
+                            BadInput::NoTag,
+                            format!("{name}: no tag {}", tag_id.map_or("36h11".into(), |i| format!("36h11 id {i}"))),
+                        ),
+                        FrameReading::Bad(why) => SourceEvent::Bad(BadInput::BadFrame, format!("{name}: {why}")),
+                    };
+                    if tx.blocking_send(ev).is_err() {
+                        return;
+                    }
+                }
+                let _ = tx.blocking_send(SourceEvent::End);
             });
             Ok(RunningSource {
                 task,

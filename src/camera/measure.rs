@@ -1,0 +1,304 @@
+//! The tag pose estimator, measured on rendered frames: detection rate and pose error by
+//! range, the frames per second it reads, and its noise fitted as the dataset's `[noise]` model
+//! (σ = a + b·d, across and along the line of sight, and in rotation), so that a decoder can be
+//! trained on the noise of the estimator it will see.
+//!
+//! Each frame puts the tag at the range asked for, at a random place in the field of view
+//! (inside 80 % of it), turned up to `max_yaw_deg` about the vertical and 10 deg about the other
+//! axes (a transmitter flying a kineme seen from a receiver behind it), moving at up to
+//! `speed_max_m_s` during the exposure.
+
+use std::time::Instant;
+
+use nalgebra::{Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::estimate::TagEstimator;
+use super::film::FilmSettings;
+use super::intrinsics::CameraModel;
+use super::render::Renderer;
+use super::tag::{TagBitmap, TagPose};
+
+/// What to measure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MeasureConfig {
+    /// Ranges (m): the tag centre's distance from the camera.
+    pub ranges_m: Vec<f64>,
+    /// Frames rendered at each range.
+    pub frames_per_range: usize,
+    /// Largest turn of the tag away from facing the camera, about the vertical (deg).
+    pub max_yaw_deg: f64,
+    /// Largest speed of the tag during an exposure (m/s).
+    pub speed_max_m_s: f64,
+    /// The tag's size (m).
+    pub tag_size_m: f64,
+    /// Exposure, blur, noise, gain.
+    pub film: FilmSettings,
+    /// Seed of the poses and the sensor noise.
+    pub seed: u64,
+}
+
+impl Default for MeasureConfig {
+    /// Issue 28's target: 2 to 6 m, a 0.2 m tag, 30 frames/s at 8 ms exposure.
+    fn default() -> Self {
+        Self {
+            ranges_m: vec![2.0, 3.0, 4.0, 5.0, 6.0],
+            frames_per_range: 200,
+            max_yaw_deg: 40.0,
+            speed_max_m_s: 1.0,
+            tag_size_m: 0.2,
+            film: FilmSettings::default(),
+            seed: 1,
+        }
+    }
+}
+
+/// The figures at one range.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RangeRow {
+    /// Range (m).
+    pub range_m: f64,
+    /// Frames rendered.
+    pub frames: usize,
+    /// Frames where the tag was found with its right id.
+    pub detected: usize,
+    /// Frames where a tag of another id was reported (a misread).
+    pub wrong_id: usize,
+    /// Position error (m), median and 95th percentile.
+    pub position_err_m: [f64; 2],
+    /// Angle between the true and the estimated tag normal (deg), median and 95th percentile.
+    pub normal_err_deg: [f64; 2],
+    /// RMS error across the line of sight, per axis (m).
+    pub lateral_rms_m: f64,
+    /// RMS error along the line of sight (m).
+    pub depth_rms_m: f64,
+    /// RMS rotation error (deg).
+    pub rotation_rms_deg: f64,
+}
+
+impl RangeRow {
+    /// Share of frames detected (%).
+    pub fn detected_pct(&self) -> f64 {
+        100.0 * self.detected as f64 / self.frames.max(1) as f64
+    }
+}
+
+/// A whole measurement.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Measurement {
+    /// One row per range.
+    pub rows: Vec<RangeRow>,
+    /// Frames per second of detection and pose alone (one thread, rendering not counted).
+    pub frames_per_s: f64,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// A random tag pose at `range` inside the camera's view, and its velocity.
+fn draw_pose(rng: &mut ChaCha8Rng, camera: &CameraModel, range: f64, cfg: &MeasureConfig) -> (TagPose, Vector3<f64>) {
+    let half_u = 0.8 * (f64::from(camera.width) / 2.0) / camera.fx;
+    let half_v = 0.8 * (f64::from(camera.height) / 2.0) / camera.fy;
+    let dir = Vector3::new(rng.random_range(-half_u..half_u), rng.random_range(-half_v..half_v), 1.0).normalize();
+    let small = 10f64.to_radians();
+    let turn = Rotation3::from_euler_angles(
+        rng.random_range(-small..small),
+        rng.random_range(-cfg.max_yaw_deg..=cfg.max_yaw_deg).to_radians(),
+        rng.random_range(-small..small),
+    );
+    let heading = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+    let speed = rng.random_range(0.0..=cfg.speed_max_m_s);
+    let velocity = if heading.norm() > 1e-9 { heading.normalize() * speed } else { Vector3::zeros() };
+    (
+        TagPose {
+            rotation: turn,
+            translation: dir * range,
+        },
+        velocity,
+    )
+}
+
+/// Measures the estimator on `camera` (see the module docs); `progress` is called per frame.
+pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnMut()) -> Result<Measurement, String> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
+    let mut renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(0)?, cfg.tag_size_m);
+    let mut detect_s = 0.0;
+    let mut frames = 0usize;
+    let mut rows = Vec::new();
+    for &range in &cfg.ranges_m {
+        let (mut pos, mut normal, mut lateral, mut depth, mut rot) = (vec![], vec![], vec![], vec![], vec![]);
+        let mut wrong_id = 0;
+        for _ in 0..cfg.frames_per_range {
+            let id = rng.random_range(0..super::tag::TAG36H11_IDS);
+            renderer.set_tag(TagBitmap::tag36h11(id)?);
+            let (truth, velocity) = draw_pose(&mut rng, camera, range, cfg);
+            let steps = cfg.film.render.blur_steps.max(1);
+            let poses: Vec<TagPose> = (0..steps)
+                .map(|s| {
+                    let f = if steps == 1 { 0.0 } else { f64::from(s) / f64::from(steps - 1) - 0.5 };
+                    TagPose {
+                        translation: truth.translation + velocity * f * cfg.film.exposure_s,
+                        ..truth
+                    }
+                })
+                .collect();
+            let mut settings = cfg.film.render.clone();
+            let [lo, hi] = cfg.film.gain_range;
+            settings.gain = rng.random_range(lo..=hi);
+            let frame = renderer.render(&poses, &settings, rng.random());
+            let t0 = Instant::now();
+            let found = estimator.detect(&frame).map_err(|e| e.to_string())?;
+            detect_s += t0.elapsed().as_secs_f64();
+            frames += 1;
+            progress();
+            wrong_id += found.iter().filter(|d| d.id != id).count();
+            let Some(d) = found.iter().find(|d| d.id == id) else {
+                continue;
+            };
+            let err = d.pose.translation - truth.translation;
+            let los = truth.translation.normalize();
+            let along = err.dot(&los);
+            pos.push(err.norm());
+            depth.push(along);
+            lateral.push(((err - los * along).norm_squared() / 2.0).sqrt());
+            let n_true = truth.rotation * Vector3::z();
+            let n_est = d.pose.rotation * Vector3::z();
+            normal.push(n_true.angle(&n_est).to_degrees());
+            rot.push((d.pose.rotation.inverse() * truth.rotation).angle().to_degrees());
+        }
+        let detected = pos.len();
+        pos.sort_by(f64::total_cmp);
+        normal.sort_by(f64::total_cmp);
+        rows.push(RangeRow {
+            range_m: range,
+            frames: cfg.frames_per_range,
+            detected,
+            wrong_id,
+            position_err_m: [quantile(&pos, 0.5), quantile(&pos, 0.95)],
+            normal_err_deg: [quantile(&normal, 0.5), quantile(&normal, 0.95)],
+            lateral_rms_m: rms(&lateral),
+            depth_rms_m: rms(&depth),
+            rotation_rms_deg: rms(&rot),
+        });
+    }
+    Ok(Measurement {
+        rows,
+        frames_per_s: frames as f64 / detect_s.max(1e-9),
+    })
+}
+
+/// Least-squares `a + b·x` through the points, with `a` and `b` kept non-negative.
+fn fit_affine(points: &[(f64, f64)]) -> (f64, f64) {
+    let n = points.len() as f64;
+    if points.len() < 2 {
+        return (points.first().map_or(0.0, |p| p.1), 0.0);
+    }
+    let (mx, my) = (points.iter().map(|p| p.0).sum::<f64>() / n, points.iter().map(|p| p.1).sum::<f64>() / n);
+    let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let b = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
+    let a = my - b * mx;
+    if a >= 0.0 {
+        (a, b)
+    } else {
+        // through the origin instead
+        let b0 = points.iter().map(|p| p.0 * p.1).sum::<f64>() / points.iter().map(|p| p.0 * p.0).sum::<f64>();
+        (0.0, b0.max(0.0))
+    }
+}
+
+impl Measurement {
+    /// The measured noise as the dataset's `[noise]` keys (a TOML fragment to paste into a
+    /// dataset config): σ = a + b·d fitted to each range's RMS, from the rows with detections.
+    /// Dropouts are the frames not detected, over all ranges.
+    pub fn noise_toml(&self) -> String {
+        let seen: Vec<&RangeRow> = self.rows.iter().filter(|r| r.detected > 0).collect();
+        let fit = |f: &dyn Fn(&RangeRow) -> f64| fit_affine(&seen.iter().map(|r| (r.range_m, f(r))).collect::<Vec<_>>());
+        let (la, lb) = fit(&|r| r.lateral_rms_m);
+        let (da, db) = fit(&|r| r.depth_rms_m);
+        let (ra, rb) = fit(&|r| r.rotation_rms_deg);
+        let frames: usize = self.rows.iter().map(|r| r.frames).sum();
+        let detected: usize = self.rows.iter().map(|r| r.detected).sum();
+        format!(
+            "# The tag pose estimator's noise, measured on rendered frames (swarmsign camera measure):\n\
+             # sigma = a + b * d, fitted to the RMS error at {} ranges.\n\
+             lateral_sigma_m = {la:.5}\nlateral_sigma_per_m = {lb:.5}\n\
+             depth_sigma_m = {da:.5}\ndepth_sigma_per_m = {db:.5}\n\
+             rotation_sigma_deg = {ra:.3}\nrotation_sigma_per_m_deg = {rb:.3}\n\
+             dropout_prob = {:.4}\n",
+            seen.len(),
+            1.0 - detected as f64 / frames.max(1) as f64
+        )
+    }
+
+    /// A Markdown table of the rows.
+    pub fn table(&self) -> String {
+        let mut s = String::from(
+            "| range (m) | frames | detected (%) | wrong id | position err median / p95 (m) | normal err median / p95 (deg) | lateral / depth RMS (m) | rotation RMS (deg) |\n\
+             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        );
+        for r in &self.rows {
+            s += &format!(
+                "| {:.1} | {} | {:.1} | {} | {:.4} / {:.4} | {:.2} / {:.2} | {:.4} / {:.4} | {:.2} |\n",
+                r.range_m,
+                r.frames,
+                r.detected_pct(),
+                r.wrong_id,
+                r.position_err_m[0],
+                r.position_err_m[1],
+                r.normal_err_deg[0],
+                r.normal_err_deg[1],
+                r.lateral_rms_m,
+                r.depth_rms_m,
+                r.rotation_rms_deg
+            );
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_short_measurement_finds_tags_and_fits_growing_noise() {
+        let cfg = MeasureConfig {
+            ranges_m: vec![2.0, 5.0],
+            frames_per_range: 6,
+            ..Default::default()
+        };
+        let mut n = 0;
+        let m = measure(&CameraModel::default_receiver(), &cfg, || n += 1).unwrap();
+        assert_eq!(n, 12);
+        assert_eq!(m.rows.len(), 2);
+        for r in &m.rows {
+            assert!(r.detected >= 5, "{r:?}");
+            assert_eq!(r.wrong_id, 0);
+            assert!(r.position_err_m[0] < 0.02 * r.range_m, "{r:?}");
+        }
+        assert!(m.rows[1].depth_rms_m > m.rows[0].depth_rms_m, "farther is noisier: {:?}", m.rows);
+        let toml_text = format!("[noise]\n{}", m.noise_toml());
+        let parsed: toml::Table = toml::from_str(&toml_text).unwrap();
+        assert!(parsed["noise"]["depth_sigma_per_m"].as_float().unwrap() > 0.0);
+        assert!(m.table().lines().count() == 4);
+    }
+
+    #[test]
+    fn affine_fit_recovers_a_line_and_stays_non_negative() {
+        let (a, b) = fit_affine(&[(2.0, 0.011), (4.0, 0.019), (6.0, 0.027)]);
+        assert!((a - 0.003).abs() < 1e-9 && (b - 0.004).abs() < 1e-9);
+        let (a, b) = fit_affine(&[(2.0, 0.01), (6.0, 0.001)]);
+        assert!(a >= 0.0 && b == 0.0);
+    }
+}
