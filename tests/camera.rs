@@ -77,6 +77,7 @@ async fn frames_become_the_transmitters_poses_and_bad_frames_are_counted() {
             camera,
             mount,
             tag_id: None,
+            decimation: swarmsign::camera::estimate::DEFAULT_DECIMATION,
             realtime: false,
         })
         .await;
@@ -122,6 +123,7 @@ async fn a_bad_calibration_or_folder_is_refused_before_any_frame() {
         camera,
         mount: TagMount::default(),
         tag_id: None,
+        decimation: 1.0,
         realtime: false,
     };
     let (tx, _rx) = mpsc::channel(16);

@@ -20,6 +20,12 @@ use super::image::GrayImage;
 use super::intrinsics::CameraModel;
 use super::tag::TagPose;
 
+/// The quad search's image decimation by default. A 0.2 m tag 6 m from a 640x480, 60 deg
+/// camera is 18 px wide: at 1.5 it is still found in every frame, at 2 in 77 % of them, and 1.5
+/// reads 84 frames/s on one core against 19 at full resolution (`swarmsign camera measure`,
+/// tools/bench/camera_speed.sh). The corners are refined at full resolution either way.
+pub const DEFAULT_DECIMATION: f32 = 1.5;
+
 /// One tag found in a frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TagDetection {
@@ -88,8 +94,7 @@ impl TagEstimator {
             .build()
             .map_err(|e| format!("cannot build the AprilTag detector: {e}"))?;
         detector.set_thread_number(threads.max(1));
-        // full resolution: a 0.2 m tag at 6 m is 18 px wide at 640x480, too small to decimate
-        detector.set_decimation(1.0);
+        detector.set_decimation(DEFAULT_DECIMATION);
         detector.set_refine_edges(true);
         let remap = (!camera.distortion.is_zero()).then(|| {
             let pin = camera.undistorted();
@@ -112,6 +117,16 @@ impl TagEstimator {
             remap,
             buffer,
         })
+    }
+
+    /// Decimates the image for the quad search by `factor` (1: full resolution, the farthest
+    /// range; larger: faster, nearer).
+    pub fn set_decimation(&mut self, factor: f32) -> Result<(), String> {
+        if !(factor >= 1.0 && factor <= 8.0) {
+            return Err(format!("decimation must be in [1, 8], got {factor}"));
+        }
+        self.detector.set_decimation(factor);
+        Ok(())
     }
 
     /// The camera it reads.

@@ -35,6 +35,8 @@ pub struct MeasureConfig {
     pub tag_size_m: f64,
     /// Exposure, blur, noise, gain.
     pub film: FilmSettings,
+    /// The detector's image decimation.
+    pub decimation: f32,
     /// Seed of the poses and the sensor noise.
     pub seed: u64,
 }
@@ -49,6 +51,7 @@ impl Default for MeasureConfig {
             speed_max_m_s: 1.0,
             tag_size_m: 0.2,
             film: FilmSettings::default(),
+            decimation: super::estimate::DEFAULT_DECIMATION,
             seed: 1,
         }
     }
@@ -131,6 +134,7 @@ fn draw_pose(rng: &mut ChaCha8Rng, camera: &CameraModel, range: f64, cfg: &Measu
 pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnMut()) -> Result<Measurement, String> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
+    estimator.set_decimation(cfg.decimation)?;
     let mut renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(0)?, cfg.tag_size_m);
     let mut detect_s = 0.0;
     let mut frames = 0usize;

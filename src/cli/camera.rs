@@ -28,6 +28,10 @@ pub struct CameraSetup {
     /// face, upright), m.
     #[arg(long, default_value_t = 0.05)]
     pub tag_offset: f64,
+    /// The detector's image decimation for its quad search: 1 reads the farthest tags, larger
+    /// is faster (at 640x480 and a 0.2 m tag, 1.5 still finds every tag to 6 m).
+    #[arg(long, default_value_t = swarmsign::camera::estimate::DEFAULT_DECIMATION)]
+    pub tag_decimate: f32,
 }
 
 impl CameraSetup {
@@ -207,6 +211,7 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         frames_per_range: a.frames,
         max_yaw_deg: a.max_yaw,
         tag_size_m: a.setup.mount()?.size_m,
+        decimation: a.setup.tag_decimate,
         seed: a.seed,
         ..MeasureConfig::default()
     };
@@ -215,8 +220,8 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
     let m = measure(&camera, &cfg, || progress.inc(1)).map_err(anyhow::Error::msg)?;
     progress.finish_and_clear();
     println!(
-        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure:\n",
-        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3
+        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure, decimation {}:\n",
+        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.decimation
     );
     print!("{}", m.table());
     println!("\ndetection and pose: {:.0} frames/s on one thread (rendering not counted)\n", m.frames_per_s);

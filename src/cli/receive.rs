@@ -184,6 +184,7 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
                 camera: args.camera_setup.camera()?,
                 mount: args.camera_setup.mount()?,
                 tag_id: args.tag_id,
+                decimation: args.camera_setup.tag_decimate,
                 realtime: args.realtime,
             },
             None => unreachable!("clap requires one source"),

@@ -26,6 +26,7 @@ use tokio::time::Instant;
 
 use super::input::BadInput;
 use crate::camera::sequence::read_index;
+use crate::camera::tag::TAG36H11_IDS;
 use crate::camera::{CameraModel, FrameReading, GrayImage, TagEstimator, TagMount, TagTracker};
 use crate::decoder::window::{parse_csv_line, parse_json_line, PoseFormat};
 use crate::decoder::PoseSample;
@@ -96,6 +97,8 @@ pub enum Source {
         mount: TagMount,
         /// Which tag (`None`: the first seen).
         tag_id: Option<u32>,
+        /// The detector's image decimation ([`crate::camera::estimate::DEFAULT_DECIMATION`]).
+        decimation: f32,
         /// Deliver at the frames' own pace instead of as fast as they are read.
         realtime: bool,
     },
@@ -286,14 +289,25 @@ pub async fn start(
             camera,
             mount,
             tag_id,
+            decimation,
             realtime,
         } => {
             let frames = read_index(dir).map_err(SourceError::Frames)?;
-            // a bad calibration or tag size is refused here, before any frame is read
-            TagEstimator::new(camera.clone(), mount.size_m, 1).map_err(SourceError::Frames)?;
-            let (camera, mount, tag_id, realtime) = (camera.clone(), *mount, *tag_id, *realtime);
+            let (mount, tag_id, realtime, decimation) = (*mount, *tag_id, *realtime, *decimation);
+            // the detector holds C pointers (not Send): it is made again on the frames' thread
+            let make = move |camera: CameraModel| {
+                let mut e = TagEstimator::new(camera, mount.size_m, 1)?;
+                e.set_decimation(decimation)?;
+                Ok::<_, String>(e)
+            };
+            // a bad calibration, tag size or decimation is refused here, before any frame is read
+            if let Some(id) = tag_id.filter(|id| *id >= TAG36H11_IDS) {
+                return Err(SourceError::Frames(format!("tag36h11 has ids 0 to {}, got {id}", TAG36H11_IDS - 1)));
+            }
+            make(camera.clone()).map_err(SourceError::Frames)?;
+            let camera = camera.clone();
             let task = tokio::task::spawn_blocking(move || {
-                let estimator = TagEstimator::new(camera, mount.size_m, 1).expect("checked above");
+                let estimator = make(camera).expect("checked above");
                 let mut tracker = TagTracker::new(estimator, mount, tag_id);
                 let start = std::time::Instant::now();
                 for f in &frames {
