@@ -134,3 +134,37 @@ async fn a_bad_calibration_or_folder_is_refused_before_any_frame() {
     let e = sources::start(&source(dir.path(), camera), tx, Instant::now()).await.unwrap_err();
     assert!(e.to_string().contains("focal"), "{e}");
 }
+
+/// The whole receiver from pixels, through the CLI as a user runs it: a dry-run flight of the
+/// shipped two-message script, its true path observed noiselessly from the receiver 4 m south,
+/// filmed into frames, and `listen --frames` decoding them with the shipped model.
+#[test]
+fn a_flown_script_is_read_back_from_rendered_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).display().to_string();
+    let run = |args: &[&str]| {
+        let (code, stdout, stderr) = common::swarmsign(args);
+        assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
+        stdout
+    };
+    run(&["fly", "configs/scripts/messages.toml", "--dry-run", "--log-dir", &p("flight")]);
+    run(&["observe", "--truth", &p("flight/sim_truth.csv"), "--receiver=-4,0,-1.3", "--noiseless", "--out", &p("poses.csv")]);
+    let rendered = run(&["camera", "render", "--poses", &p("poses.csv"), "--out", &p("frames"), "--tag-id", "11"]);
+    assert!(rendered.contains("tag36h11 id 11"), "{rendered}");
+    let (code, stdout, stderr) = common::swarmsign(&["listen", "--frames", &p("frames"), "--tract"]);
+    assert_eq!(code, 0, "{stderr}");
+    let words: Vec<(String, i64, String)> = stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .map(|v| {
+            let m = &v["meaning"];
+            (m["word"].as_str().unwrap_or("").to_string(), m["level"].as_i64().unwrap_or(-1), m["direction"].as_str().unwrap_or("").to_string())
+        })
+        .collect();
+    assert_eq!(
+        words,
+        [("orbit".to_string(), 2, "right".to_string()), ("alert".to_string(), 1, "up".to_string())],
+        "{stdout}\n{stderr}"
+    );
+    assert!(!stderr.contains("no tag"), "every frame shows the tag: {stderr}");
+}
