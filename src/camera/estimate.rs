@@ -70,6 +70,7 @@ pub struct TagEstimator {
     /// pinhole camera.
     remap: Option<Vec<(f32, f32)>>,
     buffer: Image,
+    decimation: f32,
 }
 
 impl std::fmt::Debug for TagEstimator {
@@ -94,7 +95,6 @@ impl TagEstimator {
             .build()
             .map_err(|e| format!("cannot build the AprilTag detector: {e}"))?;
         detector.set_thread_number(threads.max(1));
-        detector.set_decimation(DEFAULT_DECIMATION);
         detector.set_refine_edges(true);
         let remap = (!camera.distortion.is_zero()).then(|| {
             let pin = camera.undistorted();
@@ -116,15 +116,18 @@ impl TagEstimator {
             tag_size_m,
             remap,
             buffer,
+            decimation: DEFAULT_DECIMATION,
         })
     }
 
     /// Decimates the image for the quad search by `factor` (1: full resolution, the farthest
     /// range; larger: faster, nearer).
     pub fn set_decimation(&mut self, factor: f32) -> Result<(), String> {
-        if !(factor >= 1.0 && factor <= 8.0) {
-            return Err(format!("decimation must be in [1, 8], got {factor}"));
+        // the library decimates by 1.5 or by whole factors (it truncates any other)
+        if !(factor == 1.5 || (factor.fract() == 0.0 && (1.0..=8.0).contains(&factor))) {
+            return Err(format!("decimation must be 1.5 or a whole number from 1 to 8, got {factor}"));
         }
+        self.decimation = factor;
         self.detector.set_decimation(factor);
         Ok(())
     }
@@ -136,6 +139,35 @@ impl TagEstimator {
 
     /// Every tag36h11 tag in the frame, with its pose.
     pub fn detect(&mut self, frame: &GrayImage) -> Result<Vec<TagDetection>, FrameError> {
+        self.check_size(frame)?;
+        self.fill_buffer(frame);
+        self.detector.set_decimation(self.decimation);
+        Ok(solve(&mut self.detector, &self.buffer, &self.camera, self.tag_size_m, (0, 0)))
+    }
+
+    /// The tags inside the pixel box `[u0, v0, u1, v1]` only, searched at full resolution: a
+    /// tracker's window around where the tag was a frame ago, a fraction of the frame's cost.
+    pub fn detect_in(&mut self, frame: &GrayImage, roi: [u32; 4]) -> Result<Vec<TagDetection>, FrameError> {
+        self.check_size(frame)?;
+        let [u0, v0] = [roi[0].min(frame.width - 1), roi[1].min(frame.height - 1)];
+        let [u1, v1] = [roi[2].clamp(u0 + 1, frame.width), roi[3].clamp(v0 + 1, frame.height)];
+        self.fill_buffer(frame);
+        let (w, h) = ((u1 - u0) as usize, (v1 - v0) as usize);
+        let Ok(mut crop) = Image::zeros_with_alignment(w, h, 96) else {
+            return self.detect(frame);
+        };
+        let (src_stride, dst_stride) = (self.buffer.stride(), crop.stride());
+        let src = self.buffer.as_slice();
+        let dst = crop.as_slice_mut();
+        for r in 0..h {
+            let from = (v0 as usize + r) * src_stride + u0 as usize;
+            dst[r * dst_stride..r * dst_stride + w].copy_from_slice(&src[from..from + w]);
+        }
+        self.detector.set_decimation(1.0);
+        Ok(solve(&mut self.detector, &crop, &self.camera, self.tag_size_m, (u0, v0)))
+    }
+
+    fn check_size(&self, frame: &GrayImage) -> Result<(), FrameError> {
         if (frame.width, frame.height) != (self.camera.width, self.camera.height) {
             return Err(FrameError::Size {
                 got_w: frame.width,
@@ -144,32 +176,7 @@ impl TagEstimator {
                 want_h: self.camera.height,
             });
         }
-        self.fill_buffer(frame);
-        let pin = self.camera.undistorted();
-        let mut out = Vec::new();
-        for det in self.detector.detect(&self.buffer) {
-            let corners = det.corners();
-            let id = det.id() as u32;
-            let margin = det.decision_margin();
-            let start = homography_pose(det, &pin, self.tag_size_m);
-            let object = tag_corners(self.tag_size_m);
-            let first = refine(start, &object, &corners, &pin);
-            let second = refine(mirrored(&start), &object, &corners, &pin);
-            let ((pose, err), other) = if second.1 < first.1 { (second, first) } else { (first, second) };
-            if !err.is_finite() || pose.translation.z <= 0.0 {
-                continue;
-            }
-            let distinct = (other.0.rotation.inverse() * pose.rotation).angle() > 1e-3;
-            out.push(TagDetection {
-                id,
-                pose,
-                margin,
-                reprojection_px: err,
-                corners,
-                mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0).then_some(other),
-            });
-        }
-        Ok(out)
+        Ok(())
     }
 
     /// Copies (or undistorts) the frame into the detector's aligned buffer.
@@ -193,6 +200,38 @@ impl TagEstimator {
             }
         }
     }
+}
+
+/// Detects the tags in `image` (the undistorted frame, or a crop of it at pixel `offset`) and
+/// solves their poses in the full frame's camera.
+fn solve(detector: &mut apriltag::Detector, image: &Image, camera: &CameraModel, size: f64, offset: (u32, u32)) -> Vec<TagDetection> {
+    let pin = camera.undistorted();
+    let (du, dv) = (f64::from(offset.0), f64::from(offset.1));
+    let crop_pin = CameraModel { cx: pin.cx - du, cy: pin.cy - dv, ..pin.clone() };
+    let object = tag_corners(size);
+    let mut out = Vec::new();
+    for det in detector.detect(image) {
+        let corners = det.corners().map(|[u, v]| [u + du, v + dv]);
+        let id = det.id() as u32;
+        let margin = det.decision_margin();
+        let start = homography_pose(det, &crop_pin, size);
+        let first = refine(start, &object, &corners, &pin);
+        let second = refine(mirrored(&start), &object, &corners, &pin);
+        let ((pose, err), other) = if second.1 < first.1 { (second, first) } else { (first, second) };
+        if !err.is_finite() || pose.translation.z <= 0.0 {
+            continue;
+        }
+        let distinct = (other.0.rotation.inverse() * pose.rotation).angle() > 1e-3;
+        out.push(TagDetection {
+            id,
+            pose,
+            margin,
+            reprojection_px: err,
+            corners,
+            mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0).then_some(other),
+        });
+    }
+    out
 }
 
 /// The tag's corners in its own frame, in the detector's corner order (bottom-left,
@@ -360,6 +399,23 @@ mod tests {
         cam.distortion = Distortion { k1: -0.25, k2: 0.08, p1: 0.001, p2: -0.001, k3: 0.0 };
         // off-centre, where barrel distortion moves the tag most
         check(cam, pose(-20.0, [1.2, 0.6, 3.0]));
+    }
+
+    #[test]
+    fn a_search_window_finds_the_tag_inside_it_only() {
+        let cam = CameraModel::default_receiver();
+        let truth = pose(10.0, [0.4, 0.1, 5.0]);
+        let frame = Renderer::new(cam.clone(), TagBitmap::tag36h11(9).unwrap(), 0.2).render(&[truth], &RenderSettings::default(), 3);
+        let mut est = TagEstimator::new(cam.clone(), 0.2, 1).unwrap();
+        let whole = est.detect(&frame).unwrap();
+        let [u, v] = cam.project(&truth.translation).unwrap();
+        let (u, v) = (u as u32, v as u32);
+        let near = est.detect_in(&frame, [u - 40, v - 40, u + 40, v + 40]).unwrap();
+        assert_eq!(near.len(), 1);
+        assert!((near[0].pose.translation - truth.translation).norm() < 0.05);
+        assert!((near[0].corners[0][0] - whole[0].corners[0][0]).abs() < 0.5, "corners in the frame's pixels");
+        assert!(est.detect_in(&frame, [0, 0, 100, 100]).unwrap().is_empty());
+        assert!(est.set_decimation(1.25).unwrap_err().contains("1.5"));
     }
 
     #[test]

@@ -37,6 +37,8 @@ pub struct MeasureConfig {
     pub film: FilmSettings,
     /// The detector's image decimation.
     pub decimation: f32,
+    /// Seconds of the tracked sequence filmed at each range (0: none).
+    pub track_s: f64,
     /// Seed of the poses and the sensor noise.
     pub seed: u64,
 }
@@ -52,6 +54,7 @@ impl Default for MeasureConfig {
             tag_size_m: 0.2,
             film: FilmSettings::default(),
             decimation: super::estimate::DEFAULT_DECIMATION,
+            track_s: 5.0,
             seed: 1,
         }
     }
@@ -87,13 +90,29 @@ impl RangeRow {
     }
 }
 
+/// A tracked sequence at one range.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TrackRow {
+    /// Range (m).
+    pub range_m: f64,
+    /// Frames filmed.
+    pub frames: usize,
+    /// Frames the tracker reported a pose for.
+    pub tracked: usize,
+    /// Frames per second of the tracker (one thread, rendering not counted).
+    pub frames_per_s: f64,
+}
+
 /// A whole measurement.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Measurement {
-    /// One row per range.
+    /// One row per range, frames drawn independently.
     pub rows: Vec<RangeRow>,
-    /// Frames per second of detection and pose alone (one thread, rendering not counted).
+    /// Frames per second of a whole-frame search and pose (one thread, rendering not counted).
     pub frames_per_s: f64,
+    /// One row per range: a transmitter filmed for `track_s` as it flies a 0.6 m circle, read
+    /// by the tracker (which searches near the last corners first).
+    pub tracking: Vec<TrackRow>,
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -195,9 +214,57 @@ pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnM
             rotation_rms_deg: rms(&rot),
         });
     }
+    let tracking = cfg
+        .ranges_m
+        .iter()
+        .filter(|_| cfg.track_s > 0.0)
+        .map(|&r| track(camera, cfg, r, &mut progress))
+        .collect::<Result<_, _>>()?;
     Ok(Measurement {
         rows,
         frames_per_s: frames as f64 / detect_s.max(1e-9),
+        tracking,
+    })
+}
+
+/// A transmitter `range` ahead, nose away, flying a 0.6 m circle across the view in 4 s while
+/// yawing 20 deg: filmed and tracked.
+fn track(camera: &CameraModel, cfg: &MeasureConfig, range: f64, progress: &mut impl FnMut()) -> Result<TrackRow, String> {
+    use super::film::film;
+    use super::tag::TagMount;
+    use super::track::{FrameReading, TagTracker};
+    use crate::decoder::PoseSample;
+    let away = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0));
+    let stream: Vec<PoseSample> = (0..=(cfg.track_s * 100.0) as usize)
+        .map(|k| {
+            let t = k as f64 / 100.0;
+            let a = t * std::f64::consts::TAU / 4.0;
+            let yaw = Rotation3::from_axis_angle(&Vector3::y_axis(), 20f64.to_radians() * a.sin());
+            let q = nalgebra::UnitQuaternion::from_rotation_matrix(&(yaw * away));
+            PoseSample::new(t, [0.3 * a.cos(), 0.3 * a.sin(), range], [q.w, q.i, q.j, q.k])
+        })
+        .collect();
+    let mount = TagMount { size_m: cfg.tag_size_m, ..TagMount::default() };
+    let renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(1)?, cfg.tag_size_m);
+    let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
+    estimator.set_decimation(cfg.decimation)?;
+    let mut tracker = TagTracker::new(estimator, mount, Some(1));
+    let (mut frames, mut tracked, mut spent) = (0, 0, 0.0);
+    film(&stream, &renderer, &mount, &cfg.film, cfg.seed ^ range.to_bits(), |t, frame| {
+        let t0 = Instant::now();
+        let reading = tracker.read(t, Ok(frame));
+        spent += t0.elapsed().as_secs_f64();
+        frames += 1;
+        tracked += usize::from(matches!(reading, FrameReading::Pose(_)));
+        progress();
+        Ok(())
+    })
+    .map_err(|e| e.to_string())?;
+    Ok(TrackRow {
+        range_m: range,
+        frames,
+        tracked,
+        frames_per_s: frames as f64 / spent.max(1e-9),
     })
 }
 
@@ -245,6 +312,21 @@ impl Measurement {
         )
     }
 
+    /// A Markdown table of the tracked sequences.
+    pub fn tracking_table(&self) -> String {
+        let mut s = String::from("| range (m) | frames | tracked (%) | frames/s (1 thread) |\n| ---: | ---: | ---: | ---: |\n");
+        for r in &self.tracking {
+            s += &format!(
+                "| {:.1} | {} | {:.1} | {:.0} |\n",
+                r.range_m,
+                r.frames,
+                100.0 * r.tracked as f64 / r.frames.max(1) as f64,
+                r.frames_per_s
+            );
+        }
+        s
+    }
+
     /// A Markdown table of the rows.
     pub fn table(&self) -> String {
         let mut s = String::from(
@@ -283,8 +365,10 @@ mod tests {
             ..Default::default()
         };
         let mut n = 0;
-        let m = measure(&CameraModel::default_receiver(), &cfg, || n += 1).unwrap();
-        assert_eq!(n, 12);
+        let m = measure(&CameraModel::default_receiver(), &MeasureConfig { track_s: 1.0, ..cfg }, || n += 1).unwrap();
+        assert_eq!(n, 12 + 2 * 31, "independent frames, then 1 s tracked at each range");
+        assert!(m.tracking.iter().all(|r| r.tracked >= 30), "{:?}", m.tracking);
+        assert_eq!(m.tracking_table().lines().count(), 4);
         assert_eq!(m.rows.len(), 2);
         for r in &m.rows {
             assert!(r.detected >= 5, "{r:?}");

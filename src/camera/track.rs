@@ -8,6 +8,10 @@
 //! well (its normal mirrored about the line of sight, tens of degrees apart). Where the mirror's
 //! corner error is within [`AMBIGUOUS_PX`] of the best's, the tracker keeps the one nearer the
 //! last pose it reported: an airframe does not flip its attitude between two frames.
+//!
+//! Where: once found, the tag is searched first in a window around its last corners, at full
+//! resolution (the farthest range, at a fraction of a whole frame's cost); only when it is not
+//! there is the whole frame searched.
 
 use super::estimate::TagEstimator;
 use super::image::GrayImage;
@@ -36,6 +40,17 @@ pub struct TagTracker {
     mount: TagMount,
     tag_id: Option<u32>,
     last: Option<TagPose>,
+    last_corners: Option<[[f64; 2]; 4]>,
+}
+
+/// The search window around a tag's last corners: their box grown by its own size, at least
+/// 24 px, on every side.
+fn window(corners: &[[f64; 2]; 4]) -> [u32; 4] {
+    let (u0, u1) = corners.iter().fold((f64::MAX, f64::MIN), |(a, b), c| (a.min(c[0]), b.max(c[0])));
+    let (v0, v1) = corners.iter().fold((f64::MAX, f64::MIN), |(a, b), c| (a.min(c[1]), b.max(c[1])));
+    let grow = (u1 - u0).max(v1 - v0).max(24.0);
+    let at = |x: f64| x.max(0.0) as u32;
+    [at(u0 - grow), at(v0 - grow), at(u1 + grow), at(v1 + grow)]
 }
 
 impl TagTracker {
@@ -46,6 +61,7 @@ impl TagTracker {
             mount,
             tag_id,
             last: None,
+            last_corners: None,
         }
     }
 
@@ -60,9 +76,20 @@ impl TagTracker {
             Ok(f) => f,
             Err(why) => return FrameReading::Bad(why),
         };
-        let found = match self.estimator.detect(&frame) {
-            Ok(found) => found,
-            Err(e) => return FrameReading::Bad(e.to_string()),
+        let near = match (self.last_corners, self.tag_id) {
+            (Some(c), Some(id)) => match self.estimator.detect_in(&frame, window(&c)) {
+                Ok(found) => found.into_iter().filter(|d| d.id == id).collect(),
+                Err(e) => return FrameReading::Bad(e.to_string()),
+            },
+            _ => Vec::new(),
+        };
+        let found = if near.is_empty() {
+            match self.estimator.detect(&frame) {
+                Ok(found) => found,
+                Err(e) => return FrameReading::Bad(e.to_string()),
+            }
+        } else {
+            near
         };
         if self.tag_id.is_none() {
             self.tag_id = found.first().map(|d| d.id);
@@ -77,9 +104,13 @@ impl TagTracker {
                     _ => d.pose,
                 };
                 self.last = Some(pose);
+                self.last_corners = Some(d.corners);
                 FrameReading::Pose(self.mount.body_pose(t_s, &pose))
             }
-            None => FrameReading::NoTag,
+            None => {
+                self.last_corners = None;
+                FrameReading::NoTag
+            }
         }
     }
 }

@@ -215,7 +215,8 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         seed: a.seed,
         ..MeasureConfig::default()
     };
-    let progress = bar((a.frames * a.ranges.len()) as u64, "frames");
+    let tracked = (cfg.track_s * cfg.film.fps) as usize + 1;
+    let progress = bar(((a.frames + tracked) * a.ranges.len()) as u64, "frames");
     progress.set_message("measure");
     let m = measure(&camera, &cfg, || progress.inc(1)).map_err(anyhow::Error::msg)?;
     progress.finish_and_clear();
@@ -224,7 +225,10 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.decimation
     );
     print!("{}", m.table());
-    println!("\ndetection and pose: {:.0} frames/s on one thread (rendering not counted)\n", m.frames_per_s);
+    println!("\nwhole-frame detection and pose: {:.0} frames/s on one thread (rendering not counted)\n", m.frames_per_s);
+    println!("tracked for {} s at each range, a 0.6 m circle (searched near the last corners first):\n", cfg.track_s);
+    print!("{}", m.tracking_table());
+    println!();
     println!("[noise]\n{}", m.noise_toml());
     if let Some(path) = &a.json {
         std::fs::write(path, serde_json::to_string_pretty(&m)?).with_context(|| format!("writing {}", path.display()))?;
