@@ -337,9 +337,8 @@ async fn after_a_takeover_the_bridge_waits_for_the_pilots_landing() {
                 matches!(summary.outcome, Outcome::HandedOff(_)),
                 "{summary}"
             );
-            assert_eq!(
+            assert!(
                 sim.truth().borrow().armed,
-                true,
                 "{flavour:?}: hovering under the pilot"
             );
             // Not disarmed while the pilot hovers ...

@@ -79,7 +79,7 @@ pub(crate) fn fly<R: Rng>(
             };
             next_setpoint += 1.0 / SETPOINT_HZ;
         }
-        if k >= lead_in_steps && (k - lead_in_steps) % STEPS_PER_SAMPLE == 0 {
+        if k >= lead_in_steps && (k - lead_in_steps).is_multiple_of(STEPS_PER_SAMPLE) {
             out.push(StreamState {
                 pos: from_ned(&quad.p.coords),
                 vel: from_ned(&quad.v),

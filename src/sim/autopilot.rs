@@ -1512,7 +1512,7 @@ mod tests {
             (traj.eval(t, 0) - start, traj.eval(t, 1), traj.eval(t, 2))
         };
         let worst = |params: &[(&str, f64)]| {
-            follow(Flavour::ArduPilot, params, &plan, 10.0, 0.0, false).worst_m
+            follow(Flavour::ArduPilot, params, plan, 10.0, 0.0, false).worst_m
         };
         let defaults = worst(&[("WPNAV_ACCEL_Z", 100.0), ("PSC_JERK_Z", 5.0)]);
         let shipped = worst(&[("WPNAV_ACCEL_Z", 300.0), ("PSC_JERK_Z", 20.0)]);

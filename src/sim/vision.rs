@@ -228,7 +228,7 @@ mod tests {
             &odo(1.01, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
-            Some(10_000_000 as f64 * 1e-6),
+            Some(10_000_000_f64 * 1e-6),
             Flavour::Px4
         ));
         let Estimate::External { error_m, .. } =
@@ -322,7 +322,7 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
-            Some(10_000_000 as f64 * 1e-6),
+            Some(10_000_000_f64 * 1e-6),
             Flavour::Px4
         ));
         assert!(v.north_unaligned(&p, Flavour::Px4, 10.1));
@@ -330,7 +330,7 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
-            Some(10_000_000 as f64 * 1e-6),
+            Some(10_000_000_f64 * 1e-6),
             Flavour::Px4
         ));
         assert!(!v.north_unaligned(&p, Flavour::Px4, 10.1));
@@ -344,7 +344,7 @@ mod tests {
             &odo(0.0, 7_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
             10.0,
             10.0,
-            Some(7_000_000 as f64 * 1e-6),
+            Some(7_000_000_f64 * 1e-6),
             Flavour::Px4
         ));
         // ArduPilot takes LOCAL_FRD only
@@ -352,14 +352,14 @@ mod tests {
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
-            Some(10_000_000 as f64 * 1e-6),
+            Some(10_000_000_f64 * 1e-6),
             Flavour::ArduPilot
         ));
         assert!(v.accept(
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
             10.0,
             10.0,
-            Some(10_000_000 as f64 * 1e-6),
+            Some(10_000_000_f64 * 1e-6),
             Flavour::Px4
         ));
         assert_eq!(v.rejected, 2);
