@@ -12,7 +12,9 @@
 //!   with its own drone's attitude (ATTITUDE_QUATERNION from its autopilot);
 //! - the **observation model** ([`crate::sim::observer`]) turns both true poses into what the
 //!   receiver's estimator reports (camera frame, the dataset's noise, 30 Hz, latency, lost frames)
-//!   and sends it as UDP JSON lines to the receiver's listener;
+//!   and sends it as UDP JSON lines to the receiver's listener; with a camera
+//!   ([`crate::sim::camera_observer`], `--camera`) each frame is rendered from the true poses
+//!   and the transmitter's tag tracked in it instead of the noise model's draw;
 //! - each **listener** is [`crate::receiver::listen`] on a UDP source with the shipped model.
 //!
 //! Run on a current-thread runtime with a paused clock (`swarmsign demo` does, unless
@@ -53,7 +55,8 @@ use crate::mav::Flavour;
 use crate::receiver::attitude::{CameraAttitude, CameraMount};
 use crate::receiver::sources::{self, Source};
 use crate::receiver::{listen, ListenConfig, Report, Sinks};
-use crate::sim::observer::{self, ObserverConfig, WorldVehicle};
+use crate::sim::camera_observer::{CameraObserver, CameraSettings};
+use crate::sim::observer::{self, Observer, ObserverConfig, WorldVehicle};
 use crate::sim::{self, SimConfig, SimHandle};
 use crate::traj::feasibility::VehicleLimits;
 use crate::traj::feasibility::{gravity_ned, stretch_to_feasible};
@@ -97,6 +100,10 @@ pub struct DemoConfig {
     /// Vehicles that fly exactly what their controller commands, without the firmware's measured
     /// stray ([`crate::sim::SimConfig::ideal_vehicle`]): what the decoder makes of ideal kinemes.
     pub ideal_vehicle: bool,
+    /// Read the transmitter from pixels: each receiver renders its camera's frames of the
+    /// transmitter and tracks its tag ([`crate::sim::camera_observer`]) instead of the noise
+    /// model; with `record`, the frames are kept too (`DIR/rx{i}_frames/`).
+    pub camera: Option<CameraSettings>,
 }
 
 impl DemoConfig {
@@ -114,6 +121,7 @@ impl DemoConfig {
             hover_s: 4.0,
             record: None,
             ideal_vehicle: false,
+            camera: None,
         }
     }
 
@@ -682,8 +690,15 @@ impl ReceiverRig {
         ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
         let record = cfg.record.as_ref().map(|d| d.join(format!("rx{i}.jsonl")));
         let deliver = udp_delivery(to, record.as_deref()).map_err(setup("observer output"))?;
-        self.tasks
-            .push(observer::spawn(transmitter, world, ocfg, epoch, deliver));
+        self.tasks.push(match &cfg.camera {
+            None => observer::spawn(transmitter, world, Observer::new(ocfg), epoch, deliver),
+            Some(camera) => {
+                let frames = cfg.record.as_ref().map(|d| d.join(format!("rx{i}_frames")));
+                let eyes = CameraObserver::new(ocfg, camera.clone(), frames.as_deref())
+                    .map_err(setup("receiver camera"))?;
+                observer::spawn(transmitter, world, eyes, epoch, deliver)
+            }
+        });
         self.tasks.push(src.task);
         let (chan_tx, mut chan_rx) = mpsc::unbounded_channel();
         let fwd = self
@@ -1140,6 +1155,7 @@ mod tests {
             .map(|p| p.message)
             .collect();
         let report = |start: f64, end: f64, m: &CodebookMessage| Report {
+            neighbour: 0,
             message: crate::decoder::Message {
                 class_id: book.shape_of(&m.word).unwrap().class_id(),
                 class_name: String::new(),

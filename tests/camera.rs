@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use swarmsign::camera::film::{film, pose_at, FilmSettings};
+use swarmsign::camera::film::{film, pose_at, FilmSettings, Filmed};
 use swarmsign::camera::sequence::{FrameWriter, INDEX};
 use swarmsign::camera::{CameraModel, GrayImage, Renderer, TagBitmap, TagMount};
 use swarmsign::decoder::PoseSample;
@@ -16,9 +16,9 @@ use swarmsign::receiver::sources::{self, Source, SourceEvent};
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
-/// A transmitter 4 m ahead, nose away from the camera, flying a 0.3 m circle in the camera's
-/// x-y plane while it yaws a little: 30 Hz for `secs`.
-fn circling(secs: f64) -> Vec<PoseSample> {
+/// A transmitter 4 m ahead and `x` m to the right, nose away from the camera, flying a 0.3 m
+/// circle in the camera's x-y plane while it yaws a little: 30 Hz for `secs`.
+fn circling(secs: f64, x: f64) -> Vec<PoseSample> {
     let away = Rotation3::from_matrix_unchecked(Matrix3::new(
         0.0, -1.0, 0.0, //
         0.0, 0.0, -1.0, //
@@ -30,16 +30,25 @@ fn circling(secs: f64) -> Vec<PoseSample> {
             let a = t * 1.2;
             let yaw = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3 * (0.5 * t).sin());
             let q = UnitQuaternion::from_rotation_matrix(&(yaw * away));
-            PoseSample::new(t, [0.15 * a.cos(), 0.15 * a.sin() - 0.2, 4.0], [q.w, q.i, q.j, q.k])
+            PoseSample::new(
+                t,
+                [x + 0.15 * a.cos(), 0.15 * a.sin() - 0.2, 4.0],
+                [q.w, q.i, q.j, q.k],
+            )
         })
         .collect()
 }
 
 async fn events(source: Source) -> Vec<SourceEvent> {
     let (tx, mut rx) = mpsc::channel(4096);
-    let running = sources::start(&source, tx, Instant::now()).await.expect("source starts");
+    let running = sources::start(&source, tx, Instant::now())
+        .await
+        .expect("source starts");
     let mut out = Vec::new();
-    while let Some(ev) = tokio::time::timeout(Duration::from_secs(120), rx.recv()).await.expect("frames keep coming") {
+    while let Some(ev) = tokio::time::timeout(Duration::from_secs(120), rx.recv())
+        .await
+        .expect("frames keep coming")
+    {
         let end = ev == SourceEvent::End;
         out.push(ev);
         if end {
@@ -51,20 +60,39 @@ async fn events(source: Source) -> Vec<SourceEvent> {
 }
 
 #[tokio::test]
-async fn frames_become_the_transmitters_poses_and_bad_frames_are_counted() {
+async fn frames_become_each_transmitters_poses_and_bad_frames_are_counted() {
     common::limited(async {
         let dir = tempfile::tempdir().unwrap();
         let frames = dir.path().join("frames");
         let camera = CameraModel::default_receiver();
         let mount = TagMount::default();
-        let stream = circling(2.0);
-        let renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(5).unwrap(), mount.size_m);
+        // two transmitters side by side, tags 5 and 8
+        let streams = [(5, circling(2.0, -0.7)), (8, circling(2.0, 0.7))];
+        let tags: Vec<TagBitmap> = streams
+            .iter()
+            .map(|(id, _)| TagBitmap::tag36h11(*id).unwrap())
+            .collect();
+        let filmed: Vec<Filmed> = streams
+            .iter()
+            .zip(&tags)
+            .map(|((_, stream), tag)| Filmed { tag, stream })
+            .collect();
+        let renderer = Renderer::new(camera.clone(), mount.size_m);
         let mut w = FrameWriter::create(&frames).unwrap();
-        let n = film(&stream, &renderer, &mount, &FilmSettings::default(), 3, |t, f| w.write(t, &f)).unwrap();
+        let n = film(
+            &filmed,
+            &renderer,
+            &mount,
+            &FilmSettings::default(),
+            3,
+            |t, f| w.write(t, &f),
+        )
+        .unwrap();
         assert_eq!(n, 61);
         // four frames no estimator can use: an empty sky, a corrupt file, a missing one, a
         // frame of another size
-        w.write(12.1, &renderer.render(&[], &Default::default(), 1)).unwrap();
+        w.write(12.1, &renderer.render_scene(&[], &Default::default(), 1))
+            .unwrap();
         w.write(12.2, &GrayImage::filled(320, 240, 100)).unwrap();
         w.finish().unwrap();
         std::fs::write(frames.join("corrupt.pgm"), b"P5\n640 480\n255\n\x00\x01").unwrap();
@@ -76,39 +104,78 @@ async fn frames_become_the_transmitters_poses_and_bad_frames_are_counted() {
             dir: frames,
             camera,
             mount,
-            tag_id: None,
+            tag_ids: Vec::new(),
             decimation: swarmsign::camera::estimate::DEFAULT_DECIMATION,
             realtime: false,
+            keep_frames: 0,
         })
         .await;
-        let poses: Vec<&PoseSample> = evs
-            .iter()
-            .filter_map(|e| match e {
-                SourceEvent::Pose { sample, .. } => Some(sample),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(poses.len(), 61, "every rendered frame of the transmitter is read");
-        let (mut sq, mut turns) = (0.0, Vec::new());
-        for p in &poses {
-            let truth = pose_at(&stream, p.t_s).unwrap();
-            let d: f64 = (0..3).map(|k| (p.position_m[k] - truth.position_m[k]).powi(2)).sum();
-            sq += d;
-            let q = |s: &PoseSample| {
-                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(s.quat_wxyz[0], s.quat_wxyz[1], s.quat_wxyz[2], s.quat_wxyz[3]))
-            };
-            turns.push(q(p).angle_to(&q(&truth)).to_degrees());
+        for (id, stream) in &streams {
+            let poses: Vec<&PoseSample> = evs
+                .iter()
+                .filter_map(|e| match e {
+                    SourceEvent::Pose {
+                        neighbour, sample, ..
+                    } if neighbour == id => Some(sample),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(
+                poses.len(),
+                61,
+                "every rendered frame of transmitter {id} is read"
+            );
+            let (mut sq, mut turns) = (0.0, Vec::new());
+            for p in &poses {
+                let truth = pose_at(stream, p.t_s).unwrap();
+                let d: f64 = (0..3)
+                    .map(|k| (p.position_m[k] - truth.position_m[k]).powi(2))
+                    .sum();
+                sq += d;
+                let q = |s: &PoseSample| {
+                    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                        s.quat_wxyz[0],
+                        s.quat_wxyz[1],
+                        s.quat_wxyz[2],
+                        s.quat_wxyz[3],
+                    ))
+                };
+                turns.push(q(p).angle_to(&q(&truth)).to_degrees());
+            }
+            let rms = (sq / poses.len() as f64).sqrt();
+            assert!(rms < 0.03, "tag {id}: position RMS {rms:.4} m at 4 m");
+            // a 0.2 m tag at 4 m is 28 px wide: its attitude is the noisy part (the tag
+            // estimator's noise fit says 4.9 deg RMS at 4 m, docs/camera/), with a few frames
+            // 10-16 deg off (the mirror pose); measured here 0.7 m off the axis: 6.9 deg RMS
+            // and 6 of 61 frames above 10 deg for tag 5
+            let turn_rms = (turns.iter().map(|x| x * x).sum::<f64>() / turns.len() as f64).sqrt();
+            assert!(
+                turn_rms < 8.0,
+                "tag {id}: attitude RMS {turn_rms:.1} deg {turns:.1?}"
+            );
+            assert!(
+                turns.iter().filter(|t| **t > 10.0).count() <= 10,
+                "tag {id}: {turns:.1?}"
+            );
         }
-        let rms = (sq / poses.len() as f64).sqrt();
-        assert!(rms < 0.03, "position RMS {rms:.4} m at 4 m");
-        // a 0.2 m tag at 4 m is 28 px wide: its attitude is the noisy part (the dataset's noise
-        // model says 4 deg 1-sigma there), with a few frames off by 10-16 deg
-        let turn_rms = (turns.iter().map(|x| x * x).sum::<f64>() / turns.len() as f64).sqrt();
-        assert!(turn_rms < 6.0, "attitude RMS {turn_rms:.1} deg");
-        assert!(turns.iter().filter(|t| **t > 10.0).count() <= 6, "{turns:?}");
-        let bad = |kind: BadInput| evs.iter().filter(|e| matches!(e, SourceEvent::Bad(k, _) if *k == kind)).count();
+        let others = evs
+            .iter()
+            .filter(
+                |e| matches!(e, SourceEvent::Pose { neighbour, .. } if ![5, 8].contains(neighbour)),
+            )
+            .count();
+        assert_eq!(others, 0, "no pose of a tag not in view");
+        let bad = |kind: BadInput| {
+            evs.iter()
+                .filter(|e| matches!(e, SourceEvent::Bad(k, _) if *k == kind))
+                .count()
+        };
         assert_eq!(bad(BadInput::NoTag), 1, "the empty sky");
-        assert_eq!(bad(BadInput::BadFrame), 3, "another size, corrupt, missing: {evs:?}");
+        assert_eq!(
+            bad(BadInput::BadFrame),
+            3,
+            "another size, corrupt, missing: {evs:?}"
+        );
         assert_eq!(evs.last(), Some(&SourceEvent::End));
     })
     .await;
@@ -122,24 +189,35 @@ async fn a_bad_calibration_or_folder_is_refused_before_any_frame() {
         dir: dir.to_path_buf(),
         camera,
         mount: TagMount::default(),
-        tag_id: None,
+        tag_ids: Vec::new(),
         decimation: 1.0,
         realtime: false,
+        keep_frames: 0,
     };
     let (tx, _rx) = mpsc::channel(16);
-    let e = sources::start(&source(dir.path(), camera.clone()), tx.clone(), Instant::now()).await.unwrap_err();
+    let e = sources::start(
+        &source(dir.path(), camera.clone()),
+        tx.clone(),
+        Instant::now(),
+    )
+    .await
+    .unwrap_err();
     assert!(e.to_string().contains("frames.csv"), "{e}");
     FrameWriter::create(dir.path()).unwrap().finish().unwrap();
     camera.fx = -1.0;
-    let e = sources::start(&source(dir.path(), camera), tx, Instant::now()).await.unwrap_err();
+    let e = sources::start(&source(dir.path(), camera), tx, Instant::now())
+        .await
+        .unwrap_err();
     assert!(e.to_string().contains("focal"), "{e}");
 }
 
 /// The whole receiver from pixels, through the CLI as a user runs it: a dry-run flight of the
-/// shipped two-message script, its true path observed noiselessly from the receiver 4 m south,
-/// filmed into frames, and `listen --frames` decoding them with the shipped model.
+/// shipped two-message script, its true path observed noiselessly by two receivers 4 m south and
+/// 0.9 m to either side, both looking north, which is what one receiver sees of two transmitters
+/// flying it side by side 1.8 m apart; filmed into one sequence with tags 11 and 12, and
+/// `listen --frames` decoding each transmitter's messages with the shipped model.
 #[test]
-fn a_flown_script_is_read_back_from_rendered_frames() {
+fn a_flown_script_is_read_back_from_rendered_frames_of_two_transmitters() {
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).display().to_string();
     let run = |args: &[&str]| {
@@ -147,24 +225,171 @@ fn a_flown_script_is_read_back_from_rendered_frames() {
         assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
         stdout
     };
-    run(&["fly", "configs/scripts/messages.toml", "--dry-run", "--log-dir", &p("flight")]);
-    run(&["observe", "--truth", &p("flight/sim_truth.csv"), "--receiver=-4,0,-1.3", "--noiseless", "--out", &p("poses.csv")]);
-    let rendered = run(&["camera", "render", "--poses", &p("poses.csv"), "--out", &p("frames"), "--tag-id", "11"]);
-    assert!(rendered.contains("tag36h11 id 11"), "{rendered}");
-    let (code, stdout, stderr) = common::swarmsign(&["listen", "--frames", &p("frames"), "--tract"]);
+    run(&[
+        "fly",
+        "configs/scripts/messages.toml",
+        "--dry-run",
+        "--log-dir",
+        &p("flight"),
+    ]);
+    for (east, name) in [("-0.9", "right.csv"), ("0.9", "left.csv")] {
+        run(&[
+            "observe",
+            "--truth",
+            &p("flight/sim_truth.csv"),
+            &format!("--receiver=-4,{east},-1.3"),
+            &format!("--facing=0,{east},-1.3"),
+            "--noiseless",
+            "--out",
+            &p(name),
+        ]);
+    }
+    let rendered = run(&[
+        "camera",
+        "render",
+        "--poses",
+        &p("right.csv"),
+        "--poses",
+        &p("left.csv"),
+        "--out",
+        &p("frames"),
+        "--tag-id",
+        "11",
+        "--tag-id",
+        "12",
+    ]);
+    assert!(rendered.contains("tag36h11 id 11, 12"), "{rendered}");
+    let (code, stdout, stderr) = common::swarmsign(&[
+        "listen",
+        "--frames",
+        &p("frames"),
+        "--tract",
+        "--mcap",
+        &p("seen.mcap"),
+        "--mcap-every",
+        "300",
+    ]);
     assert_eq!(code, 0, "{stderr}");
-    let words: Vec<(String, i64, String)> = stdout
+    let reports: Vec<serde_json::Value> = stdout
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .map(|v| {
-            let m = &v["meaning"];
-            (m["word"].as_str().unwrap_or("").to_string(), m["level"].as_i64().unwrap_or(-1), m["direction"].as_str().unwrap_or("").to_string())
-        })
         .collect();
-    assert_eq!(
-        words,
-        [("orbit".to_string(), 2, "right".to_string()), ("alert".to_string(), 1, "up".to_string())],
-        "{stdout}\n{stderr}"
+    for tag in [11, 12] {
+        let words: Vec<(String, i64, String)> = reports
+            .iter()
+            .filter(|v| v["neighbour"] == tag)
+            .map(|v| {
+                let m = &v["meaning"];
+                (
+                    m["word"].as_str().unwrap_or("").to_string(),
+                    m["level"].as_i64().unwrap_or(-1),
+                    m["direction"].as_str().unwrap_or("").to_string(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            words,
+            [
+                ("orbit".to_string(), 2, "right".to_string()),
+                ("alert".to_string(), 1, "up".to_string())
+            ],
+            "tag {tag}:\n{stdout}\n{stderr}"
+        );
+    }
+    assert_eq!(reports.len(), 4, "{stdout}");
+    assert!(
+        !stderr.contains("no tag"),
+        "every frame shows the tags: {stderr}"
     );
-    assert!(!stderr.contains("no tag"), "every frame shows the tag: {stderr}");
+    // the two transmitters' windows came due together and ran as one batch each time
+    let batched = stderr
+        .lines()
+        .find(|l| l.contains("batches"))
+        .unwrap_or_else(|| panic!("listen says how it batched: {stderr}"));
+    assert!(batched.contains("2 neighbours (11, 12)"), "{batched}");
+    let count = |before: &str| -> u64 {
+        let head = batched.split(before).next().unwrap();
+        head.split_whitespace().last().unwrap().parse().unwrap()
+    };
+    let (windows, batches) = (count(" windows"), count(" batches"));
+    assert!(
+        batches * 2 <= windows + 2,
+        "{windows} windows in {batches} batches: {batched}"
+    );
+
+    // what it saw and decoded, recorded as MCAP and read back
+    let frames = std::fs::read_to_string(dir.path().join("frames").join(INDEX))
+        .unwrap()
+        .lines()
+        .count()
+        - 1;
+    let bytes = std::fs::read(p("seen.mcap")).unwrap();
+    let mut topics: std::collections::BTreeMap<String, (String, Vec<serde_json::Value>)> =
+        Default::default();
+    for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let m = m.expect("a readable message");
+        let schema = m.channel.schema.as_ref().expect("a schema").name.clone();
+        assert_eq!(m.channel.message_encoding, "json");
+        let entry = topics
+            .entry(m.channel.topic.clone())
+            .or_insert((schema, Vec::new()));
+        entry.1.push(serde_json::from_slice(&m.data).expect("JSON"));
+    }
+    let topic = |name: &str| {
+        topics
+            .get(name)
+            .unwrap_or_else(|| panic!("{name}: {:?}", topics.keys()))
+    };
+    let (schema, images) = topic("/camera/image");
+    assert_eq!(schema, "foxglove.RawImage");
+    assert_eq!(
+        images.len(),
+        frames.div_ceil(300),
+        "one frame in 300 of {frames}"
+    );
+    for im in images {
+        assert_eq!(
+            (im["width"].as_u64(), im["height"].as_u64()),
+            (Some(640), Some(480))
+        );
+        assert_eq!(im["encoding"], "mono8");
+        assert_eq!(
+            im["data"].as_str().unwrap().len(),
+            (640 * 480usize).div_ceil(3) * 4
+        );
+    }
+    let (schema, outlines) = topic("/camera/tags");
+    assert_eq!(schema, "foxglove.ImageAnnotations");
+    assert_eq!(outlines.len(), images.len());
+    for o in outlines {
+        let texts: Vec<&str> = o["texts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["text"].as_str().unwrap())
+            .collect();
+        assert_eq!(texts, ["tag 11", "tag 12"]);
+        assert_eq!(o["points"][0]["points"].as_array().unwrap().len(), 4);
+    }
+    for tag in [11, 12] {
+        let (schema, poses) = topic(&format!("/neighbours/{tag}/pose"));
+        assert_eq!(schema, "foxglove.PoseInFrame");
+        assert_eq!(poses.len(), frames, "a pose of tag {tag} in every frame");
+        // 4 m ahead, each on its side of the camera
+        let x = poses[0]["pose"]["position"]["x"].as_f64().unwrap();
+        let z = poses[0]["pose"]["position"]["z"].as_f64().unwrap();
+        assert!(
+            (3.0..5.0).contains(&z) && (x > 0.0) == (tag == 11),
+            "tag {tag}: {}",
+            poses[0]
+        );
+    }
+    let (schema, messages) = topic("/messages");
+    assert_eq!(schema, "swarmsign.Report");
+    assert_eq!(messages.len(), 4);
+    assert_eq!(
+        messages.iter().filter(|m| m["neighbour"] == 11).count(),
+        2,
+        "{messages:?}"
+    );
 }

@@ -20,7 +20,8 @@ use swarmsign::flight::script::FlightScript;
 use swarmsign::flight::{fly, FlyOptions, Outcome};
 use swarmsign::kineme::codebook::{Codebook, Direction, DirectionFrame};
 use swarmsign::mav::Flavour;
-use swarmsign::sim::observer::{self, ObserverConfig, WorldVehicle};
+use swarmsign::sim::camera_observer::CameraSettings;
+use swarmsign::sim::observer::{self, Observer, ObserverConfig, WorldVehicle};
 use swarmsign::sim::SimConfig;
 use swarmsign::traj::feasibility::VehicleLimits;
 
@@ -70,7 +71,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
                 truth: rx_sim.truth(),
                 origin_m: Vector3::new(-4.0, 0.0, 0.0),
             },
-            perfect_observer(),
+            Observer::new(perfect_observer()),
             epoch,
             move |s| {
                 sink.lock().unwrap().push(s);
@@ -201,6 +202,45 @@ async fn demo_decodes_messages_end_to_end() {
         }
     })
     .await;
+}
+
+/// Issue 28: the demo read from pixels. Each frame of the receiver's camera is rendered from the
+/// true poses (tag on the airframe, blur, noise, exposure drift) and its tag tracked, and the
+/// frames are kept with --record: what the listener decoded is what a camera receiver would.
+#[test]
+fn the_demo_decodes_from_rendered_camera_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+    cfg.messages = 2;
+    cfg.seed = 3;
+    cfg.backend = BackendChoice::Tract;
+    cfg.ideal_vehicle = true;
+    cfg.record = Some(dir.path().to_path_buf());
+    cfg.camera = Some(CameraSettings::default());
+    let (result, _) = lockstep(&cfg);
+    print!("{}", demo::format_summary(&result));
+    assert_eq!(result.flight, "completed");
+    let rx = &result.receivers[0];
+    let flight_s = result.sent.last().unwrap().end_s;
+    // 30 frames/s, 2 % lost: every frame kept shows the tag (4 m, in view all along)
+    assert!(
+        rx.input.accepted as f64 > 0.95 * 30.0 * flight_s,
+        "{} poses in {flight_s:.0} s",
+        rx.input.accepted
+    );
+    let frames = std::fs::read_to_string(dir.path().join("rx0_frames/frames.csv"))
+        .expect("the frames are recorded")
+        .lines()
+        .count()
+        - 1;
+    assert!(
+        frames as f64 > 29.0 * flight_s && frames as u64 > rx.input.accepted,
+        "{frames} frames recorded, {} poses read",
+        rx.input.accepted
+    );
+    // both kinemes found where they were flown, at least one read exactly
+    assert_eq!(rx.decoded(), 2, "{:?}", rx.outcomes);
+    assert!(rx.correct() >= 1, "{:?}", rx.outcomes);
 }
 
 /// One demo on its own lockstep runtime (a current-thread runtime with a paused clock, as

@@ -118,6 +118,51 @@ async fn udp_json_lines_bad_input_is_counted_and_skipped() {
     .await;
 }
 
+/// Two transmitters tracked by one estimator: JSON lines carry `"id"`; each neighbour has its own
+/// stream (time order, windows) and the windows due together go through the model in one batch.
+#[tokio::test(start_paused = true)]
+async fn udp_neighbours_by_id_each_get_their_windows_batched_together() {
+    common::limited(async {
+        let s = run(
+            Source::Udp {
+                bind: "127.0.0.1:0".into(),
+            },
+            async |addr| {
+                let to = addr.expect("udp address");
+                let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+                let with_id =
+                    |id: u32, t: f64| line(t).replacen('{', &format!("{{\"id\":{id},"), 1);
+                // 13.3 s of both, each frame's two poses in one datagram
+                for k in 0..400 {
+                    let t = k as f64 / 30.0;
+                    let text = format!("{}\n{}\n", with_id(3, t), with_id(4, t + 0.001));
+                    sock.send_to(text.as_bytes(), to).await.unwrap();
+                    tokio::time::sleep(Duration::from_micros(300)).await;
+                }
+                // neighbour 4 going back in time is refused; neighbour 3's stream is not its
+                for text in [with_id(4, 1.0), with_id(3, 13.3 + 0.01)] {
+                    sock.send_to(text.as_bytes(), to).await.unwrap();
+                    tokio::time::sleep(Duration::from_micros(300)).await;
+                }
+            },
+        )
+        .await;
+        assert_eq!(s.input.accepted, 801, "{}", s.input);
+        assert_eq!(s.input.skipped(BadInput::Backwards), 1, "{}", s.input);
+        assert_eq!(s.neighbours, [3, 4]);
+        // windows at 12 s, 12.5 s and 13 s for each; two at a time once both were seen (the
+        // first, seen alone, is decoded at once: the batch waits only for who was there before)
+        assert!((4..=8).contains(&s.windows), "{} windows", s.windows);
+        assert!(
+            s.batches * 2 <= s.windows + 2,
+            "{} windows in {} batches",
+            s.windows,
+            s.batches
+        );
+    })
+    .await;
+}
+
 fn odometry(t: f64, frame: MavFrame) -> MavMessage {
     MavMessage::ODOMETRY(ODOMETRY_DATA {
         time_usec: (t * 1e6) as u64,
@@ -259,6 +304,7 @@ async fn messages_reach_udp_and_the_autopilot() {
         let book = Codebook::embedded();
         let meaning = book.message("orbit", 2, Direction::Up).unwrap();
         let report = Report {
+            neighbour: 0,
             message: Message {
                 class_id: 2,
                 class_name: "circle".into(),
@@ -323,6 +369,35 @@ async fn messages_reach_udp_and_the_autopilot() {
         }
         assert_eq!(text.unwrap(), "kineme orbit L2 up (circle p=0.91)");
         assert_eq!(value.unwrap(), ("kineme".to_string(), 222));
+
+        // another neighbour's message is named after it
+        let from_tag_7 = Report {
+            neighbour: 7,
+            ..report.clone()
+        };
+        sinks.emit(&from_tag_7).await;
+        let (n, _) = tokio::time::timeout(Duration::from_secs(2), json_rx.recv_from(&mut buf))
+            .await
+            .expect("a JSON line arrives")
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+        assert_eq!(v["neighbour"], 7);
+        let (mut text, mut value) = (None, None);
+        while text.is_none() || value.is_none() {
+            let r = gcs_rx
+                .recv(Duration::from_secs(2))
+                .await
+                .expect("MAVLink output arrives");
+            match &r.frame.msg {
+                MavMessage::STATUSTEXT(s) => text = Some(s.text.to_str().unwrap().to_string()),
+                MavMessage::NAMED_VALUE_INT(v) => {
+                    value = Some((v.name.to_str().unwrap().to_string(), v.value))
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(text.unwrap(), "kineme 7: orbit L2 up (circle p=0.91)");
+        assert_eq!(value.unwrap(), ("kineme7".to_string(), 222));
     })
     .await;
 }

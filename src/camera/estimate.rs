@@ -125,7 +125,9 @@ impl TagEstimator {
     pub fn set_decimation(&mut self, factor: f32) -> Result<(), String> {
         // the library decimates by 1.5 or by whole factors (it truncates any other)
         if !(factor == 1.5 || (factor.fract() == 0.0 && (1.0..=8.0).contains(&factor))) {
-            return Err(format!("decimation must be 1.5 or a whole number from 1 to 8, got {factor}"));
+            return Err(format!(
+                "decimation must be 1.5 or a whole number from 1 to 8, got {factor}"
+            ));
         }
         self.decimation = factor;
         self.detector.set_decimation(factor);
@@ -142,15 +144,28 @@ impl TagEstimator {
         self.check_size(frame)?;
         self.fill_buffer(frame);
         self.detector.set_decimation(self.decimation);
-        Ok(solve(&mut self.detector, &self.buffer, &self.camera, self.tag_size_m, (0, 0)))
+        Ok(solve(
+            &mut self.detector,
+            &self.buffer,
+            &self.camera,
+            self.tag_size_m,
+            (0, 0),
+        ))
     }
 
     /// The tags inside the pixel box `[u0, v0, u1, v1]` only, searched at full resolution: a
     /// tracker's window around where the tag was a frame ago, a fraction of the frame's cost.
-    pub fn detect_in(&mut self, frame: &GrayImage, roi: [u32; 4]) -> Result<Vec<TagDetection>, FrameError> {
+    pub fn detect_in(
+        &mut self,
+        frame: &GrayImage,
+        roi: [u32; 4],
+    ) -> Result<Vec<TagDetection>, FrameError> {
         self.check_size(frame)?;
         let [u0, v0] = [roi[0].min(frame.width - 1), roi[1].min(frame.height - 1)];
-        let [u1, v1] = [roi[2].clamp(u0 + 1, frame.width), roi[3].clamp(v0 + 1, frame.height)];
+        let [u1, v1] = [
+            roi[2].clamp(u0 + 1, frame.width),
+            roi[3].clamp(v0 + 1, frame.height),
+        ];
         self.fill_buffer(frame);
         let (w, h) = ((u1 - u0) as usize, (v1 - v0) as usize);
         let Ok(mut crop) = Image::zeros_with_alignment(w, h, 96) else {
@@ -164,7 +179,13 @@ impl TagEstimator {
             dst[r * dst_stride..r * dst_stride + w].copy_from_slice(&src[from..from + w]);
         }
         self.detector.set_decimation(1.0);
-        Ok(solve(&mut self.detector, &crop, &self.camera, self.tag_size_m, (u0, v0)))
+        Ok(solve(
+            &mut self.detector,
+            &crop,
+            &self.camera,
+            self.tag_size_m,
+            (u0, v0),
+        ))
     }
 
     fn check_size(&self, frame: &GrayImage) -> Result<(), FrameError> {
@@ -204,10 +225,20 @@ impl TagEstimator {
 
 /// Detects the tags in `image` (the undistorted frame, or a crop of it at pixel `offset`) and
 /// solves their poses in the full frame's camera.
-fn solve(detector: &mut apriltag::Detector, image: &Image, camera: &CameraModel, size: f64, offset: (u32, u32)) -> Vec<TagDetection> {
+fn solve(
+    detector: &mut apriltag::Detector,
+    image: &Image,
+    camera: &CameraModel,
+    size: f64,
+    offset: (u32, u32),
+) -> Vec<TagDetection> {
     let pin = camera.undistorted();
     let (du, dv) = (f64::from(offset.0), f64::from(offset.1));
-    let crop_pin = CameraModel { cx: pin.cx - du, cy: pin.cy - dv, ..pin.clone() };
+    let crop_pin = CameraModel {
+        cx: pin.cx - du,
+        cy: pin.cy - dv,
+        ..pin.clone()
+    };
     let object = tag_corners(size);
     let mut out = Vec::new();
     for det in detector.detect(image) {
@@ -217,7 +248,11 @@ fn solve(detector: &mut apriltag::Detector, image: &Image, camera: &CameraModel,
         let start = homography_pose(det, &crop_pin, size);
         let first = refine(start, &object, &corners, &pin);
         let second = refine(mirrored(&start), &object, &corners, &pin);
-        let ((pose, err), other) = if second.1 < first.1 { (second, first) } else { (first, second) };
+        let ((pose, err), other) = if second.1 < first.1 {
+            (second, first)
+        } else {
+            (first, second)
+        };
         if !err.is_finite() || pose.translation.z <= 0.0 {
             continue;
         }
@@ -228,7 +263,8 @@ fn solve(detector: &mut apriltag::Detector, image: &Image, camera: &CameraModel,
             margin,
             reprojection_px: err,
             corners,
-            mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0).then_some(other),
+            mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0)
+                .then_some(other),
         });
     }
     out
@@ -292,7 +328,12 @@ fn mirrored(pose: &TagPose) -> TagPose {
 }
 
 /// Reprojection residuals (pixels) of the corners at a pose.
-fn residuals(pose: &TagPose, object: &[Vector3<f64>; 4], corners: &[[f64; 2]; 4], pin: &CameraModel) -> Option<[f64; 8]> {
+fn residuals(
+    pose: &TagPose,
+    object: &[Vector3<f64>; 4],
+    corners: &[[f64; 2]; 4],
+    pin: &CameraModel,
+) -> Option<[f64; 8]> {
     let mut r = [0.0; 8];
     for k in 0..4 {
         let [u, v] = pin.project(&(pose.rotation * object[k] + pose.translation))?;
@@ -311,20 +352,35 @@ fn perturbed(pose: &TagPose, d: &Vector6<f64>) -> TagPose {
 
 /// Levenberg-Marquardt on the corners' reprojection error from `start`: the pose and its RMS
 /// error (pixels; infinite where the pose puts a corner behind the camera).
-fn refine(start: TagPose, object: &[Vector3<f64>; 4], corners: &[[f64; 2]; 4], pin: &CameraModel) -> (TagPose, f64) {
-    let cost = |p: &TagPose| residuals(p, object, corners, pin).map_or(f64::INFINITY, |r| r.iter().map(|x| x * x).sum());
+fn refine(
+    start: TagPose,
+    object: &[Vector3<f64>; 4],
+    corners: &[[f64; 2]; 4],
+    pin: &CameraModel,
+) -> (TagPose, f64) {
+    let cost = |p: &TagPose| {
+        residuals(p, object, corners, pin).map_or(f64::INFINITY, |r| r.iter().map(|x| x * x).sum())
+    };
     let (mut pose, mut c) = (start, cost(&start));
     let mut lambda = 1e-3;
     for _ in 0..30 {
-        let Some(r0) = residuals(&pose, object, corners, pin) else { break };
+        let Some(r0) = residuals(&pose, object, corners, pin) else {
+            break;
+        };
         // numeric Jacobian: 6 parameters, 8 residuals
         let mut jtj = Matrix6::zeros();
         let mut jtr = Vector6::zeros();
         let mut cols = [[0.0; 8]; 6];
         for (i, col) in cols.iter_mut().enumerate() {
             let mut d = Vector6::zeros();
-            d[i] = if i < 3 { 1e-6 } else { 1e-6 * pose.translation.norm().max(1e-3) };
-            let Some(r1) = residuals(&perturbed(&pose, &d), object, corners, pin) else { return (pose, c.sqrt() / 2.0) };
+            d[i] = if i < 3 {
+                1e-6
+            } else {
+                1e-6 * pose.translation.norm().max(1e-3)
+            };
+            let Some(r1) = residuals(&perturbed(&pose, &d), object, corners, pin) else {
+                return (pose, c.sqrt() / 2.0);
+            };
             for k in 0..8 {
                 col[k] = (r1[k] - r0[k]) / d[i];
             }
@@ -339,7 +395,9 @@ fn refine(start: TagPose, object: &[Vector3<f64>; 4], corners: &[[f64; 2]; 4], p
         for i in 0..6 {
             damped[(i, i)] *= 1.0 + lambda;
         }
-        let Some(step) = damped.lu().solve(&(-jtr)) else { break };
+        let Some(step) = damped.lu().solve(&(-jtr)) else {
+            break;
+        };
         let next = perturbed(&pose, &step);
         let cn = cost(&next);
         if cn < c {
@@ -373,30 +431,49 @@ mod tests {
     }
 
     fn check(camera: CameraModel, truth: TagPose) {
-        let r = Renderer::new(camera.clone(), TagBitmap::tag36h11(42).unwrap(), 0.2);
-        let frame = r.render(&[truth], &RenderSettings::default(), 7);
+        let r = Renderer::new(camera.clone(), 0.2);
+        let tag = TagBitmap::tag36h11(42).unwrap();
+        let frame = r.render(&tag, &[truth], &RenderSettings::default(), 7);
         let mut est = TagEstimator::new(camera, 0.2, 1).unwrap();
         let found = est.detect(&frame).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
         assert_eq!(found[0].id, 42);
         let d = &found[0].pose;
         let dist = truth.translation.norm();
-        assert!((d.translation - truth.translation).norm() < 0.01 * dist, "{} vs {}", d.translation, truth.translation);
+        assert!(
+            (d.translation - truth.translation).norm() < 0.01 * dist,
+            "{} vs {}",
+            d.translation,
+            truth.translation
+        );
         let angle = (d.rotation.inverse() * truth.rotation).angle().to_degrees();
         assert!(angle < 5.0, "rotation off by {angle} deg");
-        assert!(found[0].reprojection_px < 0.5, "{}", found[0].reprojection_px);
+        assert!(
+            found[0].reprojection_px < 0.5,
+            "{}",
+            found[0].reprojection_px
+        );
     }
 
     #[test]
     fn finds_the_rendered_tag_where_it_is() {
         check(CameraModel::default_receiver(), pose(0.0, [0.2, -0.1, 3.0]));
-        check(CameraModel::default_receiver(), pose(35.0, [-0.5, 0.3, 4.5]));
+        check(
+            CameraModel::default_receiver(),
+            pose(35.0, [-0.5, 0.3, 4.5]),
+        );
     }
 
     #[test]
     fn undistorts_before_solving_the_pose() {
         let mut cam = CameraModel::default_receiver();
-        cam.distortion = Distortion { k1: -0.25, k2: 0.08, p1: 0.001, p2: -0.001, k3: 0.0 };
+        cam.distortion = Distortion {
+            k1: -0.25,
+            k2: 0.08,
+            p1: 0.001,
+            p2: -0.001,
+            k3: 0.0,
+        };
         // off-centre, where barrel distortion moves the tag most
         check(cam, pose(-20.0, [1.2, 0.6, 3.0]));
     }
@@ -405,15 +482,25 @@ mod tests {
     fn a_search_window_finds_the_tag_inside_it_only() {
         let cam = CameraModel::default_receiver();
         let truth = pose(10.0, [0.4, 0.1, 5.0]);
-        let frame = Renderer::new(cam.clone(), TagBitmap::tag36h11(9).unwrap(), 0.2).render(&[truth], &RenderSettings::default(), 3);
+        let frame = Renderer::new(cam.clone(), 0.2).render(
+            &TagBitmap::tag36h11(9).unwrap(),
+            &[truth],
+            &RenderSettings::default(),
+            3,
+        );
         let mut est = TagEstimator::new(cam.clone(), 0.2, 1).unwrap();
         let whole = est.detect(&frame).unwrap();
         let [u, v] = cam.project(&truth.translation).unwrap();
         let (u, v) = (u as u32, v as u32);
-        let near = est.detect_in(&frame, [u - 40, v - 40, u + 40, v + 40]).unwrap();
+        let near = est
+            .detect_in(&frame, [u - 40, v - 40, u + 40, v + 40])
+            .unwrap();
         assert_eq!(near.len(), 1);
         assert!((near[0].pose.translation - truth.translation).norm() < 0.05);
-        assert!((near[0].corners[0][0] - whole[0].corners[0][0]).abs() < 0.5, "corners in the frame's pixels");
+        assert!(
+            (near[0].corners[0][0] - whole[0].corners[0][0]).abs() < 0.5,
+            "corners in the frame's pixels"
+        );
         assert!(est.detect_in(&frame, [0, 0, 100, 100]).unwrap().is_empty());
         assert!(est.set_decimation(1.25).unwrap_err().contains("1.5"));
     }
@@ -423,6 +510,9 @@ mod tests {
         let mut est = TagEstimator::new(CameraModel::default_receiver(), 0.2, 1).unwrap();
         let e = est.detect(&GrayImage::filled(320, 240, 0)).unwrap_err();
         assert!(e.to_string().contains("320x240"), "{e}");
-        assert!(est.detect(&GrayImage::filled(640, 480, 128)).unwrap().is_empty());
+        assert!(est
+            .detect(&GrayImage::filled(640, 480, 128))
+            .unwrap()
+            .is_empty());
     }
 }

@@ -109,15 +109,18 @@ impl GrayImage {
         let data = &bytes[(i + 1).min(bytes.len())..]; // one whitespace byte ends the header
         let n = width as usize * height as usize;
         if data.len() < n {
-            return Err(format!(
-                "truncated PGM: {} of {n} pixel bytes",
-                data.len()
-            ));
+            return Err(format!("truncated PGM: {} of {n} pixel bytes", data.len()));
         }
         let scale = 255.0 / maxval as f32;
         let pixels = data[..n]
             .iter()
-            .map(|&p| if maxval == 255 { p } else { (f32::from(p) * scale).round().min(255.0) as u8 })
+            .map(|&p| {
+                if maxval == 255 {
+                    p
+                } else {
+                    (f32::from(p) * scale).round().min(255.0) as u8
+                }
+            })
             .collect();
         Ok(Self {
             width,
@@ -148,10 +151,18 @@ mod tests {
 
     #[test]
     fn corrupt_pgm_is_an_error_not_a_panic() {
-        assert!(GrayImage::from_pgm(b"P6\n3 2\n255\n").unwrap_err().contains("P5"));
-        assert!(GrayImage::from_pgm(b"P5\n3 2\n255\n\x01\x02").unwrap_err().contains("truncated"));
-        assert!(GrayImage::from_pgm(b"P5\n3").unwrap_err().contains("header"));
-        assert!(GrayImage::from_pgm(b"P5\n3 x\n255\n").unwrap_err().contains("height"));
+        assert!(GrayImage::from_pgm(b"P6\n3 2\n255\n")
+            .unwrap_err()
+            .contains("P5"));
+        assert!(GrayImage::from_pgm(b"P5\n3 2\n255\n\x01\x02")
+            .unwrap_err()
+            .contains("truncated"));
+        assert!(GrayImage::from_pgm(b"P5\n3")
+            .unwrap_err()
+            .contains("header"));
+        assert!(GrayImage::from_pgm(b"P5\n3 x\n255\n")
+            .unwrap_err()
+            .contains("height"));
         assert!(GrayImage::from_pgm(b"").is_err());
     }
 

@@ -163,9 +163,7 @@ impl CameraModel {
         }
         let model = match &doc["distortion_model"] {
             Yaml::BadValue => "plumb_bob",
-            y => y
-                .as_str()
-                .ok_or("distortion_model must be a string")?,
+            y => y.as_str().ok_or("distortion_model must be a string")?,
         };
         if model != "plumb_bob" && model != "radtan" {
             return Err(format!(
@@ -321,14 +319,22 @@ distortion_coefficients: !!opencv-matrix
     #[test]
     fn bad_files_say_what_is_wrong() {
         let no_matrix = ROS.replace("camera_matrix:", "camera_matrx:");
-        assert!(CameraModel::parse(&no_matrix).unwrap_err().contains("camera_matrix is missing"));
+        assert!(CameraModel::parse(&no_matrix)
+            .unwrap_err()
+            .contains("camera_matrix is missing"));
         let short = ROS.replace("555.1, 240.5, 0, 0, 1]", "555.1, 240.5]");
-        assert!(CameraModel::parse(&short).unwrap_err().contains("9 numbers"));
+        assert!(CameraModel::parse(&short)
+            .unwrap_err()
+            .contains("9 numbers"));
         let fisheye = ROS.replace("plumb_bob", "equidistant");
-        assert!(CameraModel::parse(&fisheye).unwrap_err().contains("not supported"));
+        assert!(CameraModel::parse(&fisheye)
+            .unwrap_err()
+            .contains("not supported"));
         let off = ROS.replace("320.5, 0, 555.1", "-20, 0, 555.1");
         assert!(CameraModel::parse(&off).unwrap_err().contains("outside"));
-        assert!(CameraModel::parse("image_width: [").unwrap_err().contains("not YAML"));
+        assert!(CameraModel::parse("image_width: [")
+            .unwrap_err()
+            .contains("not YAML"));
     }
 
     #[test]
@@ -343,7 +349,9 @@ distortion_coefficients: !!opencv-matrix
     #[test]
     fn the_default_receiver_sees_60_degrees() {
         let c = CameraModel::default_receiver();
-        let edge = c.project(&Vector3::new((30f64).to_radians().tan(), 0.0, 1.0)).unwrap();
+        let edge = c
+            .project(&Vector3::new((30f64).to_radians().tan(), 0.0, 1.0))
+            .unwrap();
         assert!((edge[0] - 639.5).abs() < 0.6, "{edge:?}");
     }
 }

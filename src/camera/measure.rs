@@ -127,19 +127,38 @@ fn rms(v: &[f64]) -> f64 {
 }
 
 /// A random tag pose at `range` inside the camera's view, and its velocity.
-fn draw_pose(rng: &mut ChaCha8Rng, camera: &CameraModel, range: f64, cfg: &MeasureConfig) -> (TagPose, Vector3<f64>) {
+fn draw_pose(
+    rng: &mut ChaCha8Rng,
+    camera: &CameraModel,
+    range: f64,
+    cfg: &MeasureConfig,
+) -> (TagPose, Vector3<f64>) {
     let half_u = 0.8 * (f64::from(camera.width) / 2.0) / camera.fx;
     let half_v = 0.8 * (f64::from(camera.height) / 2.0) / camera.fy;
-    let dir = Vector3::new(rng.random_range(-half_u..half_u), rng.random_range(-half_v..half_v), 1.0).normalize();
+    let dir = Vector3::new(
+        rng.random_range(-half_u..half_u),
+        rng.random_range(-half_v..half_v),
+        1.0,
+    )
+    .normalize();
     let small = 10f64.to_radians();
     let turn = Rotation3::from_euler_angles(
         rng.random_range(-small..small),
-        rng.random_range(-cfg.max_yaw_deg..=cfg.max_yaw_deg).to_radians(),
+        rng.random_range(-cfg.max_yaw_deg..=cfg.max_yaw_deg)
+            .to_radians(),
         rng.random_range(-small..small),
     );
-    let heading = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+    let heading = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    );
     let speed = rng.random_range(0.0..=cfg.speed_max_m_s);
-    let velocity = if heading.norm() > 1e-9 { heading.normalize() * speed } else { Vector3::zeros() };
+    let velocity = if heading.norm() > 1e-9 {
+        heading.normalize() * speed
+    } else {
+        Vector3::zeros()
+    };
     (
         TagPose {
             rotation: turn,
@@ -150,35 +169,38 @@ fn draw_pose(rng: &mut ChaCha8Rng, camera: &CameraModel, range: f64, cfg: &Measu
 }
 
 /// Measures the estimator on `camera` (see the module docs); `progress` is called per frame.
-pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnMut()) -> Result<Measurement, String> {
+pub fn measure(
+    camera: &CameraModel,
+    cfg: &MeasureConfig,
+    mut progress: impl FnMut(),
+) -> Result<Measurement, String> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
     estimator.set_decimation(cfg.decimation)?;
-    let mut renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(0)?, cfg.tag_size_m);
+    let renderer = Renderer::new(camera.clone(), cfg.tag_size_m);
     let mut detect_s = 0.0;
     let mut frames = 0usize;
     let mut rows = Vec::new();
     for &range in &cfg.ranges_m {
-        let (mut pos, mut normal, mut lateral, mut depth, mut rot) = (vec![], vec![], vec![], vec![], vec![]);
+        let (mut pos, mut normal, mut lateral, mut depth, mut rot) =
+            (vec![], vec![], vec![], vec![], vec![]);
         let mut wrong_id = 0;
         for _ in 0..cfg.frames_per_range {
             let id = rng.random_range(0..super::tag::TAG36H11_IDS);
-            renderer.set_tag(TagBitmap::tag36h11(id)?);
+            let tag = TagBitmap::tag36h11(id)?;
             let (truth, velocity) = draw_pose(&mut rng, camera, range, cfg);
-            let steps = cfg.film.render.blur_steps.max(1);
-            let poses: Vec<TagPose> = (0..steps)
-                .map(|s| {
-                    let f = if steps == 1 { 0.0 } else { f64::from(s) / f64::from(steps - 1) - 0.5 };
-                    TagPose {
-                        translation: truth.translation + velocity * f * cfg.film.exposure_s,
-                        ..truth
-                    }
+            let poses: Vec<TagPose> = cfg
+                .film
+                .exposure_instants(0.0)
+                .map(|dt| TagPose {
+                    translation: truth.translation + velocity * dt,
+                    ..truth
                 })
                 .collect();
             let mut settings = cfg.film.render.clone();
             let [lo, hi] = cfg.film.gain_range;
             settings.gain = rng.random_range(lo..=hi);
-            let frame = renderer.render(&poses, &settings, rng.random());
+            let frame = renderer.render(&tag, &poses, &settings, rng.random());
             let t0 = Instant::now();
             let found = estimator.detect(&frame).map_err(|e| e.to_string())?;
             detect_s += t0.elapsed().as_secs_f64();
@@ -197,7 +219,11 @@ pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnM
             let n_true = truth.rotation * Vector3::z();
             let n_est = d.pose.rotation * Vector3::z();
             normal.push(n_true.angle(&n_est).to_degrees());
-            rot.push((d.pose.rotation.inverse() * truth.rotation).angle().to_degrees());
+            rot.push(
+                (d.pose.rotation.inverse() * truth.rotation)
+                    .angle()
+                    .to_degrees(),
+            );
         }
         let detected = pos.len();
         pos.sort_by(f64::total_cmp);
@@ -229,36 +255,61 @@ pub fn measure(camera: &CameraModel, cfg: &MeasureConfig, mut progress: impl FnM
 
 /// A transmitter `range` ahead, nose away, flying a 0.6 m circle across the view in 4 s while
 /// yawing 20 deg: filmed and tracked.
-fn track(camera: &CameraModel, cfg: &MeasureConfig, range: f64, progress: &mut impl FnMut()) -> Result<TrackRow, String> {
-    use super::film::film;
+fn track(
+    camera: &CameraModel,
+    cfg: &MeasureConfig,
+    range: f64,
+    progress: &mut impl FnMut(),
+) -> Result<TrackRow, String> {
+    use super::film::{film, Filmed};
     use super::tag::TagMount;
     use super::track::{FrameReading, TagTracker};
     use crate::decoder::PoseSample;
-    let away = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0));
+    let away = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+        0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0,
+    ));
     let stream: Vec<PoseSample> = (0..=(cfg.track_s * 100.0) as usize)
         .map(|k| {
             let t = k as f64 / 100.0;
             let a = t * std::f64::consts::TAU / 4.0;
             let yaw = Rotation3::from_axis_angle(&Vector3::y_axis(), 20f64.to_radians() * a.sin());
             let q = nalgebra::UnitQuaternion::from_rotation_matrix(&(yaw * away));
-            PoseSample::new(t, [0.3 * a.cos(), 0.3 * a.sin(), range], [q.w, q.i, q.j, q.k])
+            PoseSample::new(
+                t,
+                [0.3 * a.cos(), 0.3 * a.sin(), range],
+                [q.w, q.i, q.j, q.k],
+            )
         })
         .collect();
-    let mount = TagMount { size_m: cfg.tag_size_m, ..TagMount::default() };
-    let renderer = Renderer::new(camera.clone(), TagBitmap::tag36h11(1)?, cfg.tag_size_m);
+    let mount = TagMount {
+        size_m: cfg.tag_size_m,
+        ..TagMount::default()
+    };
+    let renderer = Renderer::new(camera.clone(), cfg.tag_size_m);
+    let tag = TagBitmap::tag36h11(1)?;
     let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
     estimator.set_decimation(cfg.decimation)?;
-    let mut tracker = TagTracker::new(estimator, mount, Some(1));
+    let mut tracker = TagTracker::new(estimator, mount, &[1]);
     let (mut frames, mut tracked, mut spent) = (0, 0, 0.0);
-    film(&stream, &renderer, &mount, &cfg.film, cfg.seed ^ range.to_bits(), |t, frame| {
-        let t0 = Instant::now();
-        let reading = tracker.read(t, Ok(frame));
-        spent += t0.elapsed().as_secs_f64();
-        frames += 1;
-        tracked += usize::from(matches!(reading, FrameReading::Pose(_)));
-        progress();
-        Ok(())
-    })
+    film(
+        &[Filmed {
+            tag: &tag,
+            stream: &stream,
+        }],
+        &renderer,
+        &mount,
+        &cfg.film,
+        cfg.seed ^ range.to_bits(),
+        |t, frame| {
+            let t0 = Instant::now();
+            let reading = tracker.read(t, Ok(frame));
+            spent += t0.elapsed().as_secs_f64();
+            frames += 1;
+            tracked += usize::from(matches!(reading, FrameReading::Poses(_)));
+            progress();
+            Ok(())
+        },
+    )
     .map_err(|e| e.to_string())?;
     Ok(TrackRow {
         range_m: range,
@@ -274,7 +325,10 @@ fn fit_affine(points: &[(f64, f64)]) -> (f64, f64) {
     if points.len() < 2 {
         return (points.first().map_or(0.0, |p| p.1), 0.0);
     }
-    let (mx, my) = (points.iter().map(|p| p.0).sum::<f64>() / n, points.iter().map(|p| p.1).sum::<f64>() / n);
+    let (mx, my) = (
+        points.iter().map(|p| p.0).sum::<f64>() / n,
+        points.iter().map(|p| p.1).sum::<f64>() / n,
+    );
     let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
     let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
     let b = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
@@ -283,7 +337,8 @@ fn fit_affine(points: &[(f64, f64)]) -> (f64, f64) {
         (a, b)
     } else {
         // through the origin instead
-        let b0 = points.iter().map(|p| p.0 * p.1).sum::<f64>() / points.iter().map(|p| p.0 * p.0).sum::<f64>();
+        let b0 = points.iter().map(|p| p.0 * p.1).sum::<f64>()
+            / points.iter().map(|p| p.0 * p.0).sum::<f64>();
         (0.0, b0.max(0.0))
     }
 }
@@ -294,7 +349,9 @@ impl Measurement {
     /// Dropouts are the frames not detected, over all ranges.
     pub fn noise_toml(&self) -> String {
         let seen: Vec<&RangeRow> = self.rows.iter().filter(|r| r.detected > 0).collect();
-        let fit = |f: &dyn Fn(&RangeRow) -> f64| fit_affine(&seen.iter().map(|r| (r.range_m, f(r))).collect::<Vec<_>>());
+        let fit = |f: &dyn Fn(&RangeRow) -> f64| {
+            fit_affine(&seen.iter().map(|r| (r.range_m, f(r))).collect::<Vec<_>>())
+        };
         let (la, lb) = fit(&|r| r.lateral_rms_m);
         let (da, db) = fit(&|r| r.depth_rms_m);
         let (ra, rb) = fit(&|r| r.rotation_rms_deg);
@@ -365,9 +422,25 @@ mod tests {
             ..Default::default()
         };
         let mut n = 0;
-        let m = measure(&CameraModel::default_receiver(), &MeasureConfig { track_s: 1.0, ..cfg }, || n += 1).unwrap();
-        assert_eq!(n, 12 + 2 * 31, "independent frames, then 1 s tracked at each range");
-        assert!(m.tracking.iter().all(|r| r.tracked >= 30), "{:?}", m.tracking);
+        let m = measure(
+            &CameraModel::default_receiver(),
+            &MeasureConfig {
+                track_s: 1.0,
+                ..cfg
+            },
+            || n += 1,
+        )
+        .unwrap();
+        assert_eq!(
+            n,
+            12 + 2 * 31,
+            "independent frames, then 1 s tracked at each range"
+        );
+        assert!(
+            m.tracking.iter().all(|r| r.tracked >= 30),
+            "{:?}",
+            m.tracking
+        );
         assert_eq!(m.tracking_table().lines().count(), 4);
         assert_eq!(m.rows.len(), 2);
         for r in &m.rows {
@@ -375,7 +448,11 @@ mod tests {
             assert_eq!(r.wrong_id, 0);
             assert!(r.position_err_m[0] < 0.02 * r.range_m, "{r:?}");
         }
-        assert!(m.rows[1].depth_rms_m > m.rows[0].depth_rms_m, "farther is noisier: {:?}", m.rows);
+        assert!(
+            m.rows[1].depth_rms_m > m.rows[0].depth_rms_m,
+            "farther is noisier: {:?}",
+            m.rows
+        );
         let toml_text = format!("[noise]\n{}", m.noise_toml());
         let parsed: toml::Table = toml::from_str(&toml_text).unwrap();
         assert!(parsed["noise"]["depth_sigma_per_m"].as_float().unwrap() > 0.0);

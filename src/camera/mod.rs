@@ -4,10 +4,10 @@
 //! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]), and [`estimate`] finds the
 //! tag in each and solves its 6-DoF pose, which the mount turns into the transmitter's body pose:
 //! the [`PoseSample`](crate::decoder::PoseSample) stream every later stage already takes (camera
-//! frame, the frame's exposure time); [`track`] follows one transmitter through a sequence
-//! ([`sequence`]: a folder of frames and their times). [`render`] draws such frames from known
-//! poses, and [`film`] a whole pose stream, for tests, for measuring the estimator, and for the
-//! demo.
+//! frame, the frame's exposure time); [`track`] follows the transmitters in view through a
+//! sequence, a neighbour per tag id ([`sequence`]: a folder of frames and their times).
+//! [`render`] draws such frames from known poses, and [`film`] a whole pose stream, for tests,
+//! for measuring the estimator, and for the demo.
 
 pub mod estimate;
 pub mod film;
@@ -22,6 +22,6 @@ pub mod track;
 pub use estimate::{TagDetection, TagEstimator};
 pub use image::GrayImage;
 pub use intrinsics::{CameraModel, Distortion};
-pub use render::{RenderSettings, Renderer};
+pub use render::{RenderSettings, Renderer, Subject};
 pub use tag::{TagBitmap, TagMount, TagPose};
-pub use track::{FrameReading, TagTracker};
+pub use track::{FrameReading, Sighting, TagTracker};

@@ -28,7 +28,7 @@ pub struct RenderSettings {
     pub noise_sigma: f64,
     /// Exposure gain on the scene's radiance (1: nominal; the tag's white reads 215).
     pub gain: f64,
-    /// A grey box over the frame, as fractions of the transmitter's extent in the image
+    /// A grey box over each transmitter, as fractions of its extent in the image
     /// (`[u0, v0, u1, v1]` in 0..1, e.g. a branch or another drone crossing it).
     pub occlusion: Option<[f64; 4]>,
 }
@@ -49,11 +49,10 @@ const WHITE: f64 = 215.0;
 const BLACK: f64 = 25.0;
 const AIRFRAME: f64 = 45.0;
 
-/// Draws frames of one transmitter.
+/// Draws frames of transmitters in one camera.
 #[derive(Debug, Clone)]
 pub struct Renderer {
     camera: CameraModel,
-    tag: TagBitmap,
     tag_size_m: f64,
     /// Each pixel's viewing ray (undistorted normalised x, y), row-major.
     rays: Vec<(f32, f32)>,
@@ -61,8 +60,8 @@ pub struct Renderer {
 }
 
 impl Renderer {
-    /// A renderer for `camera`, the tag `tag` of `tag_size_m`.
-    pub fn new(camera: CameraModel, tag: TagBitmap, tag_size_m: f64) -> Self {
+    /// A renderer for `camera`, of transmitters carrying tags `tag_size_m` wide.
+    pub fn new(camera: CameraModel, tag_size_m: f64) -> Self {
         let (w, h) = (camera.width, camera.height);
         let rays = (0..h)
             .flat_map(|v| (0..w).map(move |u| (u, v)))
@@ -87,16 +86,10 @@ impl Renderer {
         };
         Self {
             camera,
-            tag,
             tag_size_m,
             rays,
             background,
         }
-    }
-
-    /// Draws another tag from now on (another id) with the same camera.
-    pub fn set_tag(&mut self, tag: TagBitmap) {
-        self.tag = tag;
     }
 
     /// The camera it draws for.
@@ -104,9 +97,9 @@ impl Renderer {
         &self.camera
     }
 
-    /// The scene's radiance where the ray through normalised (x, y) meets the transmitter's
-    /// plane, `None` where it misses the transmitter.
-    fn radiance(&self, pose: &TagPose, x: f64, y: f64) -> Option<f64> {
+    /// The radiance of the transmitter carrying `tag` at `pose` where the ray through normalised
+    /// (x, y) meets its plane, `None` where it misses the transmitter.
+    fn radiance(&self, tag: &TagBitmap, pose: &TagPose, x: f64, y: f64) -> Option<f64> {
         let d = Vector3::new(x, y, 1.0);
         let n = pose.rotation * Vector3::z();
         let denom = n.dot(&d);
@@ -118,15 +111,21 @@ impl Renderer {
             return None;
         }
         let local = pose.rotation.inverse() * (d * s - pose.translation) / self.tag_size_m;
-        airframe(&self.tag, local.x, local.y)
+        airframe(tag, local.x, local.y)
     }
 
     /// The pixel box (u0, v0, u1, v1) the airframe can cover at these poses; empty if unseen.
     fn footprint(&self, poses: &[TagPose]) -> (u32, u32, u32, u32) {
         let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
         for pose in poses {
-            for (a, b) in [(-EXTENT_X, -EXTENT_Y), (EXTENT_X, -EXTENT_Y), (EXTENT_X, EXTENT_Y), (-EXTENT_X, EXTENT_Y)] {
-                let p = pose.rotation * Vector3::new(a, b, 0.0) * self.tag_size_m + pose.translation;
+            for (a, b) in [
+                (-EXTENT_X, -EXTENT_Y),
+                (EXTENT_X, -EXTENT_Y),
+                (EXTENT_X, EXTENT_Y),
+                (-EXTENT_X, EXTENT_Y),
+            ] {
+                let p =
+                    pose.rotation * Vector3::new(a, b, 0.0) * self.tag_size_m + pose.translation;
                 match self.camera.project(&p) {
                     Some([u, v]) => {
                         u0 = u0.min(u);
@@ -148,31 +147,69 @@ impl Renderer {
         )
     }
 
-    /// A frame exposed over `poses` (the tag's poses spread over the exposure; one for a still
-    /// frame), degraded as `settings` says, with noise drawn from `seed`.
-    pub fn render(&self, poses: &[TagPose], settings: &RenderSettings, seed: u64) -> GrayImage {
+    /// A frame of the transmitter carrying `tag`, exposed over `poses` (the tag's poses spread
+    /// over the exposure; one for a still frame), degraded as `settings` says, with noise drawn
+    /// from `seed`.
+    pub fn render(
+        &self,
+        tag: &TagBitmap,
+        poses: &[TagPose],
+        settings: &RenderSettings,
+        seed: u64,
+    ) -> GrayImage {
+        self.render_scene(&[Subject { tag, poses }], settings, seed)
+    }
+
+    /// A frame of several transmitters, each with its own tag and poses over the exposure; the
+    /// nearer ones drawn over the farther.
+    pub fn render_scene(
+        &self,
+        subjects: &[Subject<'_>],
+        settings: &RenderSettings,
+        seed: u64,
+    ) -> GrayImage {
         let mut frame = self.background.clone();
+        let mut order: Vec<&Subject> = subjects.iter().filter(|s| !s.poses.is_empty()).collect();
+        let depth = |s: &Subject| s.poses[0].translation.norm();
+        order.sort_by(|a, b| depth(b).total_cmp(&depth(a)));
+        for subject in order {
+            self.draw(&mut frame, subject, settings);
+        }
+        if settings.noise_sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let noise = Normal::new(0.0, settings.noise_sigma).expect("sigma > 0");
+            for p in &mut frame.pixels {
+                let n: f64 = noise.sample(&mut rng);
+                // sub-level dither keeps the mean unbiased by the rounding
+                *p = (f64::from(*p) + n + rng.random::<f64>() - 0.5)
+                    .round()
+                    .clamp(0.0, 255.0) as u8;
+            }
+        }
+        frame
+    }
+
+    /// Draws one transmitter over `frame`, and the occluder over it.
+    fn draw(&self, frame: &mut GrayImage, subject: &Subject<'_>, settings: &RenderSettings) {
         let (w, fx, fy) = (self.camera.width as usize, self.camera.fx, self.camera.fy);
-        let (u0, v0, u1, v1) = if poses.is_empty() {
-            (0, 0, 0, 0)
-        } else {
-            self.footprint(poses)
-        };
+        let (u0, v0, u1, v1) = self.footprint(subject.poses);
         let ss = settings.supersample.max(1);
-        let offsets: Vec<f64> = (0..ss).map(|i| (f64::from(i) + 0.5) / f64::from(ss) - 0.5).collect();
-        let rays_per_pixel = f64::from(ss * ss) * poses.len() as f64;
+        let offsets: Vec<f64> = (0..ss)
+            .map(|i| (f64::from(i) + 0.5) / f64::from(ss) - 0.5)
+            .collect();
+        let rays_per_pixel = f64::from(ss * ss) * subject.poses.len() as f64;
         for v in v0..v1 {
             for u in u0..u1 {
                 let i = v as usize * w + u as usize;
                 let (x, y) = (f64::from(self.rays[i].0), f64::from(self.rays[i].1));
                 let back = f64::from(frame.pixels[i]);
                 let mut sum = 0.0;
-                for pose in poses {
+                for pose in subject.poses {
                     for dy in &offsets {
                         for dx in &offsets {
                             // a sub-pixel step is a step of 1/f in the ray (distortion is smooth)
                             sum += self
-                                .radiance(pose, x + dx / fx, y + dy / fy)
+                                .radiance(subject.tag, pose, x + dx / fx, y + dy / fy)
                                 .map_or(back, |r| r * settings.gain);
                         }
                     }
@@ -181,24 +218,25 @@ impl Renderer {
             }
         }
         if let Some([a, b, c, d]) = settings.occlusion {
-            let lerp = |lo: u32, hi: u32, f: f64| (f64::from(lo) + f * f64::from(hi.saturating_sub(lo))) as u32;
+            let lerp = |lo: u32, hi: u32, f: f64| {
+                (f64::from(lo) + f * f64::from(hi.saturating_sub(lo))) as u32
+            };
             for v in lerp(v0, v1, b)..lerp(v0, v1, d) {
                 for u in lerp(u0, u1, a)..lerp(u0, u1, c) {
                     frame.pixels[v as usize * w + u as usize] = 90;
                 }
             }
         }
-        if settings.noise_sigma > 0.0 {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let noise = Normal::new(0.0, settings.noise_sigma).expect("sigma > 0");
-            for p in &mut frame.pixels {
-                let n: f64 = noise.sample(&mut rng);
-                // sub-level dither keeps the mean unbiased by the rounding
-                *p = (f64::from(*p) + n + rng.random::<f64>() - 0.5).round().clamp(0.0, 255.0) as u8;
-            }
-        }
-        frame
     }
+}
+
+/// One transmitter in a frame: its tag, and its tag's poses spread over the exposure.
+#[derive(Debug, Clone, Copy)]
+pub struct Subject<'a> {
+    /// The tag it carries.
+    pub tag: &'a TagBitmap,
+    /// The tag's poses over the exposure (camera frame).
+    pub poses: &'a [TagPose],
 }
 
 /// The airframe's half extent in the tag plane, in tag sizes: arms 1.6 to each side, legs
@@ -242,12 +280,13 @@ mod tests {
     #[test]
     fn the_tag_is_drawn_where_it_projects() {
         let cam = CameraModel::default_receiver();
-        let r = Renderer::new(cam.clone(), TagBitmap::tag36h11(3).unwrap(), 0.2);
+        let r = Renderer::new(cam.clone(), 0.2);
+        let tag = TagBitmap::tag36h11(3).unwrap();
         let s = RenderSettings {
             noise_sigma: 0.0,
             ..Default::default()
         };
-        let f = r.render(&[square_on(3.0)], &s, 1);
+        let f = r.render(&tag, &[square_on(3.0)], &s, 1);
         // the black border's top-left corner cell: 0.1 m left and up of the centre at 3 m
         let px = cam.fx * 0.1 / 3.0;
         let inside = |d: f64| (cam.cx - px + d, cam.cy - px + d);
@@ -256,27 +295,114 @@ mod tests {
         let (u, v) = inside(-4.0);
         assert!(f.get(u as u32, v as u32) > 180, "white ring");
         assert_eq!(f.get(5, 5), r.background.get(5, 5), "background left alone");
-        assert_eq!(r.render(&[], &s, 1), r.background, "nothing in view");
+        assert_eq!(r.render(&tag, &[], &s, 1), r.background, "nothing in view");
     }
 
     #[test]
     fn blur_noise_and_occlusion_change_the_frame() {
         let cam = CameraModel::default_receiver();
-        let r = Renderer::new(cam, TagBitmap::tag36h11(3).unwrap(), 0.2);
+        let r = Renderer::new(cam, 0.2);
+        let tag = TagBitmap::tag36h11(3).unwrap();
         let still = RenderSettings {
             noise_sigma: 0.0,
             ..Default::default()
         };
-        let a = r.render(&[square_on(3.0)], &still, 1);
-        let moving = [square_on(3.0), TagPose { translation: Vector3::new(0.05, 0.0, 3.0), ..square_on(3.0) }];
-        assert_ne!(r.render(&moving, &still, 1), a);
-        let noisy = r.render(&[square_on(3.0)], &RenderSettings::default(), 1);
-        assert_eq!(noisy, r.render(&[square_on(3.0)], &RenderSettings::default(), 1), "seeded");
-        let occluded = RenderSettings { occlusion: Some([0.4, 0.4, 0.6, 0.6]), ..still.clone() };
-        let o = r.render(&[square_on(3.0)], &occluded, 1);
+        let a = r.render(&tag, &[square_on(3.0)], &still, 1);
+        let moving = [
+            square_on(3.0),
+            TagPose {
+                translation: Vector3::new(0.05, 0.0, 3.0),
+                ..square_on(3.0)
+            },
+        ];
+        assert_ne!(r.render(&tag, &moving, &still, 1), a);
+        let noisy = r.render(&tag, &[square_on(3.0)], &RenderSettings::default(), 1);
+        assert_eq!(
+            noisy,
+            r.render(&tag, &[square_on(3.0)], &RenderSettings::default(), 1),
+            "seeded"
+        );
+        let occluded = RenderSettings {
+            occlusion: Some([0.4, 0.4, 0.6, 0.6]),
+            ..still.clone()
+        };
+        let o = r.render(&tag, &[square_on(3.0)], &occluded, 1);
         assert_eq!(o.get(320, 240), 90);
         let dark = RenderSettings { gain: 0.5, ..still };
-        assert!(r.render(&[square_on(3.0)], &dark, 1).pixels.iter().map(|&p| u64::from(p)).sum::<u64>()
-            < a.pixels.iter().map(|&p| u64::from(p)).sum::<u64>());
+        assert!(
+            r.render(&tag, &[square_on(3.0)], &dark, 1)
+                .pixels
+                .iter()
+                .map(|&p| u64::from(p))
+                .sum::<u64>()
+                < a.pixels.iter().map(|&p| u64::from(p)).sum::<u64>()
+        );
+    }
+
+    #[test]
+    fn several_transmitters_each_with_its_tag_the_nearer_in_front() {
+        let cam = CameraModel::default_receiver();
+        let r = Renderer::new(cam.clone(), 0.2);
+        let (a, b) = (
+            TagBitmap::tag36h11(3).unwrap(),
+            TagBitmap::tag36h11(4).unwrap(),
+        );
+        let s = RenderSettings {
+            noise_sigma: 0.0,
+            ..Default::default()
+        };
+        let at = |x: f64, z: f64| TagPose {
+            translation: Vector3::new(x, 0.0, z),
+            ..square_on(z)
+        };
+        let (left, right) = ([at(-0.8, 4.0)], [at(0.8, 4.0)]);
+        let both = r.render_scene(
+            &[
+                Subject {
+                    tag: &a,
+                    poses: &left,
+                },
+                Subject {
+                    tag: &b,
+                    poses: &right,
+                },
+            ],
+            &s,
+            1,
+        );
+        // side by side, each half of the frame is that transmitter's own frame
+        let (only_left, only_right) = (r.render(&a, &left, &s, 1), r.render(&b, &right, &s, 1));
+        assert_ne!(only_left, only_right);
+        for v in 0..cam.height {
+            for u in 0..cam.width {
+                let want = if u < cam.width / 2 {
+                    only_left.get(u, v)
+                } else {
+                    only_right.get(u, v)
+                };
+                assert_eq!(both.get(u, v), want, "pixel {u},{v}");
+            }
+        }
+        // one behind the other: in whichever order given, the nearer tag is what is seen
+        let (near, far) = ([at(0.0, 3.0)], [at(0.0, 5.0)]);
+        let scene = |first: Subject, second: Subject| r.render_scene(&[first, second], &s, 1);
+        let near_a = Subject {
+            tag: &a,
+            poses: &near,
+        };
+        let far_b = Subject {
+            tag: &b,
+            poses: &far,
+        };
+        let f = scene(far_b, near_a);
+        assert_eq!(f, scene(near_a, far_b));
+        let alone = r.render(&a, &near, &s, 1);
+        let half = (cam.fx * 0.1 / 3.0) as u32; // the near tag's half width (px)
+        let (cu, cv) = (cam.cx as u32, cam.cy as u32);
+        for v in cv - half..cv + half {
+            for u in cu - half..cu + half {
+                assert_eq!(f.get(u, v), alone.get(u, v), "pixel {u},{v}");
+            }
+        }
     }
 }

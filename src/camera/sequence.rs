@@ -48,7 +48,9 @@ pub fn read_index(dir: &Path) -> Result<Vec<FrameEntry>, String> {
             continue;
         }
         let bad = |why: &str| format!("{}:{}: {why}: {line:?}", index.display(), i + 1);
-        let (file, t) = line.rsplit_once(',').ok_or_else(|| bad("expected file,t_s"))?;
+        let (file, t) = line
+            .rsplit_once(',')
+            .ok_or_else(|| bad("expected file,t_s"))?;
         let t_s: f64 = t.trim().parse().map_err(|_| bad("t_s is not a number"))?;
         if !t_s.is_finite() {
             return Err(bad("t_s is not finite"));
@@ -123,7 +125,9 @@ mod tests {
     #[test]
     fn a_bad_index_names_its_line() {
         let dir = tempfile::tempdir().unwrap();
-        assert!(read_index(dir.path()).unwrap_err().contains("needs an index"));
+        assert!(read_index(dir.path())
+            .unwrap_err()
+            .contains("needs an index"));
         std::fs::write(dir.path().join(INDEX), "name,time\n").unwrap();
         assert!(read_index(dir.path()).unwrap_err().contains("first line"));
         std::fs::write(dir.path().join(INDEX), "file,t_s\na.pgm,0.1\nb.pgm,soon\n").unwrap();

@@ -115,8 +115,9 @@ impl TagMount {
     /// The tag's pose for a transmitter body pose (the decoder's sample: body FLU → camera).
     pub fn tag_pose(&self, body: &PoseSample) -> TagPose {
         let q = body.quat_wxyz;
-        let flu_to_cam = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
-            .to_rotation_matrix();
+        let flu_to_cam =
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+                .to_rotation_matrix();
         let rotation = flu_to_cam * tag_from_flu().inverse();
         let centre = Vector3::from(body.position_m);
         TagPose {
@@ -166,11 +167,23 @@ mod tests {
             [q.w, q.i, q.j, q.k]
         });
         let tag = m.tag_pose(&body);
-        assert!((tag.rotation.matrix() - Matrix3::identity()).norm() < 1e-9, "seen square on");
+        assert!(
+            (tag.rotation.matrix() - Matrix3::identity()).norm() < 1e-9,
+            "seen square on"
+        );
         assert!((tag.translation - Vector3::new(0.3, -0.2, 3.95)).norm() < 1e-9);
         let back = m.body_pose(1.5, &tag);
-        assert!(back.position_m.iter().zip(body.position_m).all(|(a, b)| (a - b).abs() < 1e-9));
-        let dot: f64 = back.quat_wxyz.iter().zip(body.quat_wxyz).map(|(a, b)| a * b).sum();
+        assert!(back
+            .position_m
+            .iter()
+            .zip(body.position_m)
+            .all(|(a, b)| (a - b).abs() < 1e-9));
+        let dot: f64 = back
+            .quat_wxyz
+            .iter()
+            .zip(body.quat_wxyz)
+            .map(|(a, b)| a * b)
+            .sum();
         assert!(dot.abs() > 1.0 - 1e-9);
     }
 }

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use swarmsign::camera::film::{film, FilmSettings};
+use swarmsign::camera::film::{film, FilmSettings, Filmed};
 use swarmsign::camera::measure::{measure, MeasureConfig};
 use swarmsign::camera::sequence::FrameWriter;
 use swarmsign::camera::{CameraModel, Renderer, TagBitmap, TagMount};
@@ -29,7 +29,8 @@ pub struct CameraSetup {
     #[arg(long, default_value_t = 0.05)]
     pub tag_offset: f64,
     /// The detector's image decimation for its quad search: 1 reads the farthest tags, larger
-    /// is faster (at 640x480 and a 0.2 m tag, 1.5 still finds every tag to 6 m).
+    /// is faster (at 640x480 and a 0.2 m tag, 1.5 finds it in 98.5 % of lone frames at 6 m, and
+    /// the tracker, which searches near its last corners at full resolution, in all of them).
     #[arg(long, default_value_t = swarmsign::camera::estimate::DEFAULT_DECIMATION)]
     pub tag_decimate: f32,
 }
@@ -85,16 +86,18 @@ pub enum CameraCommand {
 /// `swarmsign camera render`.
 #[derive(Args, Debug)]
 pub struct RenderArgs {
-    /// The transmitter's poses in the receiver camera's frame (CSV t,x,y,z,qw,qx,qy,qz or JSON
-    /// lines, as `observe` writes them; body FLU to camera).
-    #[arg(long)]
-    pub poses: PathBuf,
+    /// A transmitter's poses in the receiver camera's frame (CSV t,x,y,z,qw,qx,qy,qz or JSON
+    /// lines, as `observe` writes them; body FLU to camera). Repeat it for several
+    /// transmitters in one view.
+    #[arg(long, required = true)]
+    pub poses: Vec<PathBuf>,
     /// The folder to write the frames and frames.csv to.
     #[arg(long)]
     pub out: PathBuf,
-    /// The tag's id (tag36h11, 0-586): which neighbour the transmitter is.
-    #[arg(long, default_value_t = 0)]
-    pub tag_id: u32,
+    /// The tag's id (tag36h11, 0-586): which neighbour the transmitter is. One per --poses,
+    /// in the same order (default: 0, 1, 2, ...).
+    #[arg(long)]
+    pub tag_id: Vec<u32>,
     /// Frames per second.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,
@@ -148,9 +151,11 @@ pub fn run_camera(args: &CameraArgs) -> Result<ExitCode> {
 
 fn bar(len: u64, what: &str) -> ProgressBar {
     ProgressBar::new(len).with_style(
-        ProgressStyle::with_template(&format!("{{msg}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{eta}})"))
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(&format!(
+            "{{msg}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{eta}})"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
     )
 }
 
@@ -159,17 +164,54 @@ fn run_render(a: &RenderArgs) -> Result<ExitCode> {
         bail!("--fps must be in (0, 1000], got {}", a.fps);
     }
     if !(a.exposure_ms >= 0.0 && a.exposure_ms * 1e-3 < 1.0 / a.fps) {
-        bail!("--exposure-ms must be at least 0 and shorter than a frame, got {}", a.exposure_ms);
+        bail!(
+            "--exposure-ms must be at least 0 and shorter than a frame, got {}",
+            a.exposure_ms
+        );
     }
-    if !(0.0..=1.0).contains(&a.occlusion_share) || !(a.noise >= 0.0) {
+    if !(0.0..=1.0).contains(&a.occlusion_share) || a.noise.is_nan() || a.noise < 0.0 {
         bail!("--occlusion-share must be in [0, 1] and --noise at least 0");
     }
-    let stream = read_pose_file(&a.poses)?;
-    if stream.len() < 2 {
-        bail!("{}: a pose stream needs at least two samples", a.poses.display());
+    let ids: Vec<u32> = if a.tag_id.is_empty() {
+        (0..a.poses.len() as u32).collect()
+    } else {
+        a.tag_id.clone()
+    };
+    if ids.len() != a.poses.len() {
+        bail!(
+            "{} --tag-id for {} --poses: give one per transmitter, or none",
+            ids.len(),
+            a.poses.len()
+        );
     }
+    if let Some(id) = ids
+        .iter()
+        .find(|id| ids.iter().filter(|j| j == id).count() > 1)
+    {
+        bail!("tag id {id} given twice: each transmitter carries its own tag");
+    }
+    let mut streams = Vec::new();
+    for path in &a.poses {
+        let stream = read_pose_file(path)?;
+        if stream.len() < 2 {
+            bail!(
+                "{}: a pose stream needs at least two samples",
+                path.display()
+            );
+        }
+        streams.push(stream);
+    }
+    let tags = ids
+        .iter()
+        .map(|id| TagBitmap::tag36h11(*id).map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let filmed: Vec<Filmed> = tags
+        .iter()
+        .zip(&streams)
+        .map(|(tag, stream)| Filmed { tag, stream })
+        .collect();
     let (camera, mount) = (a.setup.camera()?, a.setup.mount()?);
-    let renderer = Renderer::new(camera, TagBitmap::tag36h11(a.tag_id).map_err(anyhow::Error::msg)?, mount.size_m);
+    let renderer = Renderer::new(camera, mount.size_m);
     let mut settings = FilmSettings {
         fps: a.fps,
         exposure_s: a.exposure_ms * 1e-3,
@@ -177,22 +219,29 @@ fn run_render(a: &RenderArgs) -> Result<ExitCode> {
         ..FilmSettings::default()
     };
     settings.render.noise_sigma = a.noise;
-    let span = stream.last().expect("two").t_s - stream[0].t_s;
+    let first = streams.iter().map(|s| s[0].t_s).fold(f64::MAX, f64::min);
+    let last = streams
+        .iter()
+        .map(|s| s[s.len() - 1].t_s)
+        .fold(f64::MIN, f64::max);
+    let span = last - first;
     let progress = bar((span * a.fps) as u64 + 1, "frames");
     progress.set_message("render");
-    let mut out = FrameWriter::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    film(&stream, &renderer, &mount, &settings, a.seed, |t, frame| {
+    let mut out =
+        FrameWriter::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    film(&filmed, &renderer, &mount, &settings, a.seed, |t, frame| {
         progress.inc(1);
         out.write(t, &frame)
     })
     .with_context(|| format!("writing frames to {}", a.out.display()))?;
     progress.finish_and_clear();
     let n = out.finish()?;
+    let ids: Vec<String> = ids.iter().map(u32::to_string).collect();
     println!(
         "wrote {n} frames ({:.1} s at {} frames/s, tag36h11 id {}) and frames.csv to {}",
         span,
         a.fps,
-        a.tag_id,
+        ids.join(", "),
         a.out.display()
     );
     Ok(ExitCode::SUCCESS)
@@ -225,13 +274,20 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.decimation
     );
     print!("{}", m.table());
-    println!("\nwhole-frame detection and pose: {:.0} frames/s on one thread (rendering not counted)\n", m.frames_per_s);
-    println!("tracked for {} s at each range, a 0.6 m circle (searched near the last corners first):\n", cfg.track_s);
+    println!(
+        "\nwhole-frame detection and pose: {:.0} frames/s on one thread (rendering not counted)\n",
+        m.frames_per_s
+    );
+    println!(
+        "tracked for {} s at each range, a 0.6 m circle (searched near the last corners first):\n",
+        cfg.track_s
+    );
     print!("{}", m.tracking_table());
     println!();
     println!("[noise]\n{}", m.noise_toml());
     if let Some(path) = &a.json {
-        std::fs::write(path, serde_json::to_string_pretty(&m)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&m)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(ExitCode::SUCCESS)
 }

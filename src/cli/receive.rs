@@ -17,8 +17,10 @@ use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
 use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
 use swarmsign::mav::Flavour;
 use swarmsign::receiver::attitude::{CameraAttitude, CameraMount};
+use swarmsign::receiver::recording::Recorder;
 use swarmsign::receiver::sources::{self, EstimatorId, Source};
 use swarmsign::receiver::{listen, ListenConfig, Sinks};
+use swarmsign::sim::camera_observer::CameraSettings;
 
 use super::camera::CameraSetup;
 use super::decode::BackendArgs;
@@ -42,13 +44,14 @@ pub struct ListenArgs {
     #[arg(long)]
     pub replay: Option<PathBuf>,
     /// Read camera frames instead: a folder of PGM frames and frames.csv (`file,t_s`), as
-    /// `swarmsign camera render` writes; the transmitter's AprilTag 36h11 is found in each and
-    /// its pose solved (--camera-info, --tag-size, --tag-id).
+    /// `swarmsign camera render` writes; the transmitters' AprilTags 36h11 are found in each and
+    /// their poses solved (--camera-info, --tag-size, --tag-id). Each tag id is a neighbour,
+    /// with its own window and messages (a report's "neighbour").
     #[arg(long, value_name = "DIR")]
     pub frames: Option<PathBuf>,
-    /// With --frames: the transmitter's tag id (default: the first seen).
-    #[arg(long, requires = "frames")]
-    pub tag_id: Option<u32>,
+    /// With --frames: a transmitter's tag id, repeatable (default: every tag seen).
+    #[arg(long, requires = "frames", value_name = "ID")]
+    pub tag_id: Vec<u32>,
     /// With --frames: the camera and the tag.
     #[command(flatten)]
     pub camera_setup: CameraSetup,
@@ -87,6 +90,17 @@ pub struct ListenArgs {
     /// Do not print the messages on stdout.
     #[arg(long)]
     pub quiet: bool,
+    /// Record what the receiver saw and decoded as an MCAP file, for Foxglove or another
+    /// robotics viewer: every pose given to the decoder (/neighbours/<id>/pose), every message
+    /// (/messages), and with --frames every frame (/camera/image, mono8) with the tags found
+    /// in it outlined (/camera/tags). Frames make it large: about 12 MB a second of 30 frames/s
+    /// video (see --mcap-every).
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
+    /// With --mcap and --frames: record one frame in N (its poses are all recorded).
+    #[arg(long, value_name = "N", default_value_t = 1, requires = "mcap",
+          value_parser = clap::value_parser!(u32).range(1..))]
+    pub mcap_every: u32,
     /// Seconds between two decoded windows.
     #[arg(long, default_value_t = swarmsign::receiver::LIVE_STRIDE_S)]
     pub stride: f64,
@@ -183,15 +197,22 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
                 dir: dir.clone(),
                 camera: args.camera_setup.camera()?,
                 mount: args.camera_setup.mount()?,
-                tag_id: args.tag_id,
+                tag_ids: args.tag_id.clone(),
                 decimation: args.camera_setup.tag_decimate,
                 realtime: args.realtime,
+                keep_frames: if args.mcap.is_some() {
+                    args.mcap_every
+                } else {
+                    0
+                },
             },
             None => unreachable!("clap requires one source"),
         },
     };
     if args.realtime && args.replay.is_none() && args.frames.is_none() {
-        bail!("--realtime paces a --replay file or --frames folder; live sources have their own pace");
+        bail!(
+            "--realtime paces a --replay file or --frames folder; live sources have their own pace"
+        );
     }
     let epoch = Instant::now();
     let (tx, rx) = mpsc::channel(4096);
@@ -207,6 +228,9 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
     if let Some(peer) = args.out_udp {
         sinks.udp = Some(Sinks::udp_to(peer).await.context("--out-udp socket")?);
     }
+    if let Some(path) = &args.mcap {
+        sinks.recording = std::sync::Mutex::new(Some(Recorder::create(path)?));
+    }
     if let Some(a) = &args.notify {
         sinks.mavlink = Some(
             Link::open(LinkConfig::new(a.clone()))
@@ -221,10 +245,15 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
     cfg.camera = camera;
     let summary = listen(decoder, rx, &sinks, &cfg, ctrl_c()).await?;
     running.task.abort();
+    let ids: Vec<String> = summary.neighbours.iter().map(u32::to_string).collect();
     eprintln!(
-        "{} message(s) from {} windows; input: {}",
+        "{} message(s) from {} windows in {} batches, {} neighbour{} ({}); input: {}",
         summary.reports.len(),
         summary.windows,
+        summary.batches,
+        ids.len(),
+        if ids.len() == 1 { "" } else { "s" },
+        ids.join(", "),
         summary.input
     );
     Ok(ExitCode::SUCCESS)
@@ -263,9 +292,20 @@ pub struct DemoArgs {
     #[arg(long, default_value = "out/demo/summary.json")]
     pub summary: PathBuf,
     /// Also record each receiver's observed poses to DIR/rx<i>.jsonl (replay them with
-    /// `swarmsign listen --replay`; times match the summary's kineme times).
+    /// `swarmsign listen --replay`; times match the summary's kineme times), and with --camera
+    /// its frames to DIR/rx<i>_frames/ (`swarmsign listen --frames`; 307 kB a frame, about
+    /// 9 MB/s of flight per receiver).
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
+    /// Read the transmitter from pixels: each receiver's camera frames are rendered from the
+    /// true poses (its AprilTag on the airframe, motion blur, sensor noise, exposure drift) and
+    /// its tag tracked in them (--camera-info, --tag-size, --tag-decimate), instead of the
+    /// estimator noise model. Slower: a 50-message, 3-receiver run renders 70,000 frames.
+    #[arg(long)]
+    pub camera: bool,
+    /// With --camera: the receivers' camera and the transmitter's tag.
+    #[command(flatten)]
+    pub camera_setup: CameraSetup,
     /// Fly at the pace of the wall clock, as real vehicles would (a 50-message run takes about
     /// 12 min). Default: lockstep on a simulated clock, as fast as the CPU allows, with the same
     /// readings on every run of a seed; inference then takes no simulated time.
@@ -319,8 +359,16 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     cfg.record = args.record.clone();
+    if args.camera {
+        cfg.camera = Some(CameraSettings {
+            camera: args.camera_setup.camera()?,
+            mount: args.camera_setup.mount()?,
+            decimation: args.camera_setup.tag_decimate,
+            ..CameraSettings::default()
+        });
+    }
     println!(
-        "demo: {} message(s), kinemes of {} s, {} directions, receivers at {} m; model {}; {}",
+        "demo: {} message(s), kinemes of {} s, {} directions, receivers at {} m{}; model {}; {}",
         cfg.messages,
         cfg.codebook.duration_s,
         cfg.codebook.direction_frame.name(),
@@ -329,6 +377,13 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
             .map(|r| format!("{r:.1}"))
             .collect::<Vec<_>>()
             .join(", "),
+        match &cfg.camera {
+            Some(c) => format!(
+                " reading a {} m tag from {}x{} frames (--camera)",
+                c.mount.size_m, c.camera.width, c.camera.height
+            ),
+            None => String::new(),
+        },
         cfg.model.display(),
         if cfg.ideal_vehicle {
             format!("ideal {:?} vehicles (--ideal-vehicle)", cfg.flavour)

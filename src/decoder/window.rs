@@ -320,6 +320,9 @@ pub fn resample(samples: &[PoseSample], rate_hz: f64, policy: &GapPolicy) -> Gri
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct JsonPose {
+    /// The neighbour (transmitter) the pose is of, where a stream carries several.
+    #[serde(default)]
+    id: u32,
     t: Option<f64>,
     p: [Option<f64>; 3],
     q: [Option<f64>; 4],
@@ -407,16 +410,19 @@ pub fn parse_csv_line(line: &str, first: bool) -> Result<Option<PoseSample>, Str
     )))
 }
 
-/// One JSON line `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` (`null` reads as NaN): `Ok(None)` for a
-/// blank line.
-pub fn parse_json_line(line: &str) -> Result<Option<PoseSample>, String> {
+/// One JSON line `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` (`null` reads as NaN), with the
+/// neighbour it is of (`"id"`, 0 when absent): `Ok(None)` for a blank line.
+pub fn parse_json_line(line: &str) -> Result<Option<(u32, PoseSample)>, String> {
     let line = line.trim();
     if line.is_empty() {
         return Ok(None);
     }
     let j: JsonPose = serde_json::from_str(line).map_err(|e| e.to_string())?;
     let f = |x: Option<f64>| x.unwrap_or(f64::NAN);
-    Ok(Some(PoseSample::new(f(j.t), j.p.map(f), j.q.map(f))))
+    Ok(Some((
+        j.id,
+        PoseSample::new(f(j.t), j.p.map(f), j.q.map(f)),
+    )))
 }
 
 /// Parses a whole text with a line parser; the first bad line is the error.
@@ -449,7 +455,19 @@ pub fn parse_csv(text: &str, name: &str) -> Result<Vec<PoseSample>, ReadError> {
 
 /// Parses JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}` (`null` reads as NaN).
 pub fn parse_json_lines(text: &str, name: &str) -> Result<Vec<PoseSample>, ReadError> {
-    parse_lines(text, name, |line, _| parse_json_line(line))
+    // one stream is one transmitter: a file of several is refused, not mixed into one
+    let mut id = None;
+    parse_lines(text, name, |line, _| {
+        let Some((n, s)) = parse_json_line(line)? else {
+            return Ok(None);
+        };
+        match *id.get_or_insert(n) {
+            first if first != n => Err(format!(
+                "poses of neighbours {first} and {n}: decode one neighbour's poses at a time"
+            )),
+            _ => Ok(Some(s)),
+        }
+    })
 }
 
 #[cfg(test)]

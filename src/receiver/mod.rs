@@ -1,10 +1,13 @@
 //! The receiver (`swarmsign listen`): neighbour poses in, decoded messages out.
 //!
 //! ```text
-//! source task (MAVLink ODOMETRY | UDP JSON lines | replay file)
-//!     -> SourceEvent channel -> Gate (bad input counted, logged once per kind, skipped)
-//!     -> LiveDecoder (newest 12 s on the 30 Hz grid, every stride) -> MessageTracker
-//!     -> Report (codebook meaning) -> Sinks (stdout / UDP JSON lines, STATUSTEXT + NAMED_VALUE_INT)
+//! source task (MAVLink ODOMETRY | UDP JSON lines | replay file | camera frames)
+//!     -> SourceEvent channel (each pose with its neighbour: a tag id, a UDP sender's "id")
+//!     -> Gate per neighbour (bad input counted, logged once per kind, skipped)
+//!     -> LiveDecoder (each neighbour's newest 12 s on the 30 Hz grid, every stride; the
+//!        neighbours due together in one inference batch) -> MessageTracker per neighbour
+//!     -> Report (neighbour, codebook meaning) -> Sinks (stdout / UDP JSON lines, STATUSTEXT +
+//!        NAMED_VALUE_INT)
 //! ```
 //!
 //! Pieces: [`sources`] (the inputs), [`input`] (what is refused and counted), [`live`] (online
@@ -14,8 +17,11 @@
 pub mod attitude;
 pub mod input;
 pub mod live;
+pub mod recording;
 pub mod sinks;
 pub mod sources;
+
+use std::collections::BTreeMap;
 
 use tokio::sync::{mpsc, watch};
 
@@ -23,6 +29,7 @@ use crate::decoder::{DecodeConfig, Decoder, DecoderError};
 use crate::kineme::codebook::Codebook;
 use input::{Gate, InputStats};
 use live::LiveDecoder;
+pub use live::NeighbourId;
 pub use sinks::{Report, Sinks};
 pub use sources::{EstimatorId, Source, SourceEvent};
 
@@ -72,13 +79,18 @@ impl ListenConfig {
 pub struct ListenSummary {
     /// Input counters.
     pub input: InputStats,
-    /// Windows decoded.
+    /// Windows decoded (all neighbours).
     pub windows: u64,
+    /// Inference calls: the windows of neighbours due together go in one.
+    pub batches: u64,
+    /// The neighbours seen (tag ids, UDP senders' ids).
+    pub neighbours: Vec<NeighbourId>,
     /// Every report, in order.
     pub reports: Vec<Report>,
 }
 
 async fn report(
+    neighbour: NeighbourId,
     message: crate::decoder::Message,
     decoded_at_s: f64,
     cfg: &ListenConfig,
@@ -99,6 +111,7 @@ async fn report(
         Err(_) => None,
     };
     let r = Report {
+        neighbour,
         message,
         meaning,
         decoded_at_s,
@@ -108,8 +121,20 @@ async fn report(
 }
 
 /// Runs a listener on the events of a source until it ends, its channel closes, or `stop` is
-/// raised. Fails only if inference fails.
+/// raised. Fails only if inference fails. The recording, if any, is closed either way.
 pub async fn listen(
+    decoder: Decoder,
+    events: mpsc::Receiver<SourceEvent>,
+    sinks: &Sinks,
+    cfg: &ListenConfig,
+    stop: watch::Receiver<bool>,
+) -> Result<ListenSummary, DecoderError> {
+    let result = decode_events(decoder, events, sinks, cfg, stop).await;
+    sinks.finish_recording();
+    result
+}
+
+async fn decode_events(
     decoder: Decoder,
     mut events: mpsc::Receiver<SourceEvent>,
     sinks: &Sinks,
@@ -117,7 +142,8 @@ pub async fn listen(
     mut stop: watch::Receiver<bool>,
 ) -> Result<ListenSummary, DecoderError> {
     let mut live = LiveDecoder::new(decoder, cfg.decode.clone());
-    let mut gate = Gate::new(cfg.max_delay_s);
+    // each neighbour's stream is ordered and fresh on its own
+    let mut gates: BTreeMap<NeighbourId, Gate> = BTreeMap::new();
     let mut summary = ListenSummary::default();
     let mut last_t = f64::NAN;
     loop {
@@ -126,27 +152,42 @@ pub async fn listen(
             ev = events.recv() => ev,
             _ = stop.wait_for(|s| *s) => None,
         };
-        let (sample, received_s) = match ev {
+        let (neighbour, sample, received_s) = match ev {
             None | Some(SourceEvent::End) => break,
             Some(SourceEvent::Bad(kind, why)) => {
                 summary.input.skip(kind, &why);
                 continue;
             }
-            Some(SourceEvent::Pose { sample, received_s }) => (sample, received_s),
+            Some(SourceEvent::Frame { t_s, image, tags }) => {
+                sinks.record(|rec| rec.frame(t_s, &image, &tags));
+                continue;
+            }
+            Some(SourceEvent::Pose {
+                neighbour,
+                sample,
+                received_s,
+            }) => (neighbour, sample, received_s),
         };
+        let gate = gates
+            .entry(neighbour)
+            .or_insert_with(|| Gate::new(cfg.max_delay_s));
         if let Err((kind, why)) = gate.check(&sample, received_s) {
             summary.input.skip(kind, &why);
             continue;
         }
         summary.input.accepted += 1;
-        for message in live.push(sample)? {
-            report(message, sample.t_s, cfg, sinks, &mut summary).await;
+        sinks.record(|rec| rec.pose(neighbour, &sample));
+        for (n, message) in live.push(neighbour, sample)? {
+            report(n, message, sample.t_s, cfg, sinks, &mut summary).await;
         }
         last_t = sample.t_s;
     }
-    if let Some(message) = live.finish() {
-        report(message, last_t, cfg, sinks, &mut summary).await;
+    for (n, message) in live.finish()? {
+        report(n, message, last_t, cfg, sinks, &mut summary).await;
     }
+
     summary.windows = live.windows();
+    summary.batches = live.batches();
+    summary.neighbours = live.neighbours().collect();
     Ok(summary)
 }

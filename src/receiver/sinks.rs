@@ -1,17 +1,23 @@
 //! Where decoded messages go: JSON lines on stdout or to a UDP peer, a STATUSTEXT and a
-//! NAMED_VALUE_INT to the autopilot or GCS, and (for the demo and tests) a channel.
+//! NAMED_VALUE_INT to the autopilot or GCS, an MCAP recording (with the frames and poses that led
+//! to them), and (for the demo and tests) a channel.
 //!
 //! NAMED_VALUE_INT `kineme` = class id × 100 + size level × 10 + direction code (right 0,
 //! left 1, up 2, down 3, toward 4, away 5), so a GCS script can act on one integer; the value is
-//! -1 when the codebook could not name the message.
+//! -1 when the codebook could not name the message. Neighbour 0 (a source with one transmitter)
+//! is `kineme`, neighbour N `kineme<N>` (tag ids fit the field's 10 characters), and its
+//! STATUSTEXT names it: `kineme 7: orbit L2 up`.
 
 use std::net::SocketAddr;
+use std::sync::Mutex;
 
 use serde::Serialize;
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
+use super::live::NeighbourId;
+use super::recording::{Recorder, RecordingError};
 use crate::decoder::Message;
 use crate::kineme::codebook::{CodebookMessage, Direction};
 use crate::mav::dialect::{MavSeverity, NAMED_VALUE_INT_DATA};
@@ -21,6 +27,8 @@ use crate::mav::{statustext, MavMessage};
 /// A decoded message as reported.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
+    /// Who sent it (a tag id, a UDP sender's `"id"`; 0 for a source of one transmitter).
+    pub neighbour: NeighbourId,
     /// What the model decoded.
     #[serde(flatten)]
     pub message: Message,
@@ -78,6 +86,9 @@ pub struct Sinks {
     pub channel: Option<mpsc::UnboundedSender<Report>>,
     /// Start of the listener (NAMED_VALUE_INT `time_boot_ms`).
     pub started: Option<Instant>,
+    /// What was seen and decoded, recorded as MCAP ([`super::recording`]); a failed write is
+    /// logged and ends the recording, never the listener.
+    pub recording: Mutex<Option<Recorder>>,
 }
 
 impl Sinks {
@@ -105,12 +116,17 @@ impl Sinks {
         }
         if let Some(link) = &self.mavlink {
             let ms = self.started.map_or(0, |s| s.elapsed().as_millis() as u32);
+            let (label, who) = match r.neighbour {
+                0 => ("kineme".to_string(), String::new()),
+                n => (format!("kineme{n}"), format!(" {n}:")),
+            };
             let mut name = [0u8; 10];
-            name[..6].copy_from_slice(b"kineme");
+            let len = label.len().min(name.len());
+            name[..len].copy_from_slice(&label.as_bytes()[..len]);
             let msgs = [
                 statustext(
                     MavSeverity::MAV_SEVERITY_INFO,
-                    &format!("kineme {}", r.summary()),
+                    &format!("kineme{who} {}", r.summary()),
                 ),
                 MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
                     time_boot_ms: ms,
@@ -126,6 +142,26 @@ impl Sinks {
         }
         if let Some(tx) = &self.channel {
             let _ = tx.send(r.clone());
+        }
+        self.record(|rec| rec.report(r));
+    }
+
+    /// Writes to the recording, if there is one; the first failure ends it (logged).
+    pub fn record(&self, write: impl FnOnce(&mut Recorder) -> Result<(), RecordingError>) {
+        let mut slot = self.recording.lock().expect("recording lock");
+        if let Some(rec) = slot.as_mut() {
+            if let Err(e) = write(rec) {
+                tracing::warn!("{e}; recording stopped");
+                *slot = None;
+            }
+        }
+    }
+
+    /// Closes the recording (its index and summary), if there is one.
+    pub fn finish_recording(&self) {
+        let taken = self.recording.lock().expect("recording lock").take();
+        if let Some(Err(e)) = taken.map(Recorder::finish) {
+            tracing::warn!("{e}");
         }
     }
 }

@@ -8,14 +8,17 @@
 //!   neighbour's position and attitude relative to our body (x forward, y right, z down). It is
 //!   turned into the camera frame of the decoder (x right, y down, z forward) for a camera that
 //!   looks along the body x axis, and the attitude into the decoder's body FLU → camera. Another `frame_id` is bad input. Time: `time_usec`.
-//! - **UDP**: datagrams of JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, camera frame.
+//! - **UDP**: datagrams of JSON lines `{"t":..,"p":[x,y,z],"q":[w,x,y,z]}`, camera frame; an
+//!   estimator that tracks several transmitters adds `"id": N` (a neighbour per id, 0 if absent).
 //! - **Replay**: a CSV (`t,x,y,z,qw,qx,qy,qz`), JSON-lines or `.tlog` file (its ODOMETRY
 //!   frames, filtered as for MAVLink), as fast as it can be read or at its own pace.
 //! - **Frames**: a folder of camera frames and their times ([`crate::camera::sequence`]); the
-//!   transmitter's tag is found in each and its pose solved ([`crate::camera::TagTracker`]) on a
-//!   blocking thread. A frame without the tag, or one that cannot be read, is bad input.
+//!   transmitters' tags are found in each and their poses solved ([`crate::camera::TagTracker`])
+//!   on a blocking thread, a neighbour per tag id. A frame without a tag, or one that cannot be
+//!   read, is bad input.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -25,6 +28,8 @@ use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
 use super::input::BadInput;
+use super::live::NeighbourId;
+use super::recording::TagOutline;
 use crate::camera::sequence::read_index;
 use crate::camera::tag::TAG36H11_IDS;
 use crate::camera::{CameraModel, FrameReading, GrayImage, TagEstimator, TagMount, TagTracker};
@@ -43,10 +48,22 @@ pub enum SourceEvent {
     /// A parsed sample; `received_s` is the local receive time (s since the listener's epoch)
     /// for a live source.
     Pose {
+        /// Whose pose it is (0 for a source of one transmitter).
+        neighbour: NeighbourId,
         /// The sample (camera frame).
         sample: PoseSample,
         /// Local receive time, live sources only.
         received_s: Option<f64>,
+    },
+    /// A camera frame and the tags found in it (from a frame source that keeps its frames,
+    /// for a recording); its poses come as `Pose` events after it.
+    Frame {
+        /// Exposure time (s).
+        t_s: f64,
+        /// The frame.
+        image: Arc<GrayImage>,
+        /// The tags found in it.
+        tags: Vec<TagOutline>,
     },
     /// Input that could not become a sample.
     Bad(BadInput, String),
@@ -95,12 +112,15 @@ pub enum Source {
         camera: CameraModel,
         /// The transmitter's tag and where it sits.
         mount: TagMount,
-        /// Which tag (`None`: the first seen).
-        tag_id: Option<u32>,
+        /// Which tags are neighbours (empty: every tag seen).
+        tag_ids: Vec<u32>,
         /// The detector's image decimation ([`crate::camera::estimate::DEFAULT_DECIMATION`]).
         decimation: f32,
         /// Deliver at the frames' own pace instead of as fast as they are read.
         realtime: bool,
+        /// Also send every `keep_frames`-th frame and its tags (`SourceEvent::Frame`), for a
+        /// recording; 0: none.
+        keep_frames: u32,
     },
 }
 
@@ -215,6 +235,7 @@ pub async fn start(
                     };
                     let ev = match res {
                         Ok(sample) => SourceEvent::Pose {
+                            neighbour: 0,
                             sample,
                             received_s: Some(since(epoch)),
                         },
@@ -246,7 +267,11 @@ pub async fn start(
                     for line in text.lines() {
                         let ev = match parse_json_line(line) {
                             Ok(None) => continue,
-                            Ok(Some(sample)) => SourceEvent::Pose { sample, received_s },
+                            Ok(Some((neighbour, sample))) => SourceEvent::Pose {
+                                neighbour,
+                                sample,
+                                received_s,
+                            },
                             Err(why) => SourceEvent::Bad(BadInput::Malformed, why),
                         };
                         if tx.send(ev).await.is_err() {
@@ -288,12 +313,14 @@ pub async fn start(
             dir,
             camera,
             mount,
-            tag_id,
+            tag_ids,
             decimation,
             realtime,
+            keep_frames,
         } => {
             let frames = read_index(dir).map_err(SourceError::Frames)?;
-            let (mount, tag_id, realtime, decimation) = (*mount, *tag_id, *realtime, *decimation);
+            let (mount, realtime, decimation) = (*mount, *realtime, *decimation);
+            let keep_frames = *keep_frames;
             // the detector holds C pointers (not Send): it is made again on the frames' thread
             let make = move |camera: CameraModel| {
                 let mut e = TagEstimator::new(camera, mount.size_m, 1)?;
@@ -301,35 +328,81 @@ pub async fn start(
                 Ok::<_, String>(e)
             };
             // a bad calibration, tag size or decimation is refused here, before any frame is read
-            if let Some(id) = tag_id.filter(|id| *id >= TAG36H11_IDS) {
-                return Err(SourceError::Frames(format!("tag36h11 has ids 0 to {}, got {id}", TAG36H11_IDS - 1)));
+            if let Some(id) = tag_ids.iter().find(|id| **id >= TAG36H11_IDS) {
+                return Err(SourceError::Frames(format!(
+                    "tag36h11 has ids 0 to {}, got {id}",
+                    TAG36H11_IDS - 1
+                )));
             }
             make(camera.clone()).map_err(SourceError::Frames)?;
             let camera = camera.clone();
+            let wanted = match tag_ids.as_slice() {
+                [] => "36h11".to_string(),
+                ids => format!("36h11 id {ids:?}"),
+            };
+            let tag_ids = tag_ids.clone();
             let task = tokio::task::spawn_blocking(move || {
                 let estimator = make(camera).expect("checked above");
-                let mut tracker = TagTracker::new(estimator, mount, tag_id);
+                let mut tracker = TagTracker::new(estimator, mount, &tag_ids);
                 let start = std::time::Instant::now();
-                for f in &frames {
+                for (k, f) in frames.iter().enumerate() {
                     if realtime {
                         let due = Duration::from_secs_f64((f.t_s - frames[0].t_s).max(0.0));
                         std::thread::sleep(due.saturating_sub(start.elapsed()));
                     }
                     let name = f.path.display();
                     let image = GrayImage::read_pgm(&f.path).map_err(|e| format!("{name}: {e}"));
-                    let ev = match tracker.read(f.t_s, image) {
-                        FrameReading::Pose(sample) => SourceEvent::Pose {
-                            sample,
-                            received_s: None,
-                        },
-                        FrameReading::NoTag => SourceEvent::Bad(
-                            BadInput::NoTag,
-                            format!("{name}: no tag {}", tag_id.map_or("36h11".into(), |i| format!("36h11 id {i}"))),
-                        ),
-                        FrameReading::Bad(why) => SourceEvent::Bad(BadInput::BadFrame, format!("{name}: {why}")),
+                    let keep = keep_frames > 0 && k % keep_frames as usize == 0;
+                    let kept = match (&image, keep) {
+                        (Ok(frame), true) => Some(Arc::new(frame.clone())),
+                        _ => None,
                     };
-                    if tx.blocking_send(ev).is_err() {
-                        return;
+                    let events = match tracker.read(f.t_s, image) {
+                        FrameReading::Poses(found) => {
+                            let tags = found
+                                .iter()
+                                .map(|s| TagOutline {
+                                    id: s.id,
+                                    corners: s.corners,
+                                })
+                                .collect();
+                            let frame = kept.clone().map(|image| SourceEvent::Frame {
+                                t_s: f.t_s,
+                                image,
+                                tags,
+                            });
+                            frame
+                                .into_iter()
+                                .chain(found.into_iter().map(|s| SourceEvent::Pose {
+                                    neighbour: s.id,
+                                    sample: s.sample,
+                                    received_s: None,
+                                }))
+                                .collect()
+                        }
+                        FrameReading::NoTag => {
+                            let frame = kept.map(|image| SourceEvent::Frame {
+                                t_s: f.t_s,
+                                image,
+                                tags: Vec::new(),
+                            });
+                            let bad = SourceEvent::Bad(
+                                BadInput::NoTag,
+                                format!("{name}: no tag {wanted}"),
+                            );
+                            frame.into_iter().chain([bad]).collect()
+                        }
+                        FrameReading::Bad(why) => {
+                            vec![SourceEvent::Bad(
+                                BadInput::BadFrame,
+                                format!("{name}: {why}"),
+                            )]
+                        }
+                    };
+                    for ev in events {
+                        if tx.blocking_send(ev).is_err() {
+                            return;
+                        }
                     }
                 }
                 let _ = tx.blocking_send(SourceEvent::End);
@@ -361,6 +434,7 @@ pub fn read_replay(path: &Path, estimator: EstimatorId) -> Result<Vec<SourceEven
                 if let Some(res) = odometry_event(&f.msg, ids, estimator) {
                     out.push(match res {
                         Ok(sample) => SourceEvent::Pose {
+                            neighbour: 0,
                             sample,
                             received_s: None,
                         },
@@ -378,14 +452,15 @@ pub fn read_replay(path: &Path, estimator: EstimatorId) -> Result<Vec<SourceEven
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let parsed = match format {
-            PoseFormat::Csv => parse_csv_line(line, first),
+            PoseFormat::Csv => parse_csv_line(line, first).map(|s| s.map(|s| (0, s))),
             PoseFormat::JsonLines => parse_json_line(line),
         };
         match parsed {
             Ok(None) => {}
-            Ok(Some(sample)) => {
+            Ok(Some((neighbour, sample))) => {
                 first = false;
                 out.push(SourceEvent::Pose {
+                    neighbour,
                     sample,
                     received_s: None,
                 });

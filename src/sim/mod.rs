@@ -65,6 +65,7 @@
 //! setpoints, and exact firmware timing of acks and STATUSTEXT wording.
 
 pub mod autopilot;
+pub mod camera_observer;
 pub mod dynamics;
 pub mod geo;
 pub mod observer;

@@ -153,7 +153,7 @@ pub struct Observer {
 
 /// The random source of frame `frame`: ChaCha keyed by the seed and the frame index, so that
 /// every frame's draws are fixed whatever happened to the frames before it.
-fn frame_rng(seed: u64, frame: u64) -> ChaCha8Rng {
+pub(crate) fn frame_rng(seed: u64, frame: u64) -> ChaCha8Rng {
     let mut key = [0u8; 32];
     key[..8].copy_from_slice(&seed.to_le_bytes());
     key[8..16].copy_from_slice(&frame.to_le_bytes());
@@ -184,20 +184,47 @@ impl Observer {
     }
 }
 
-/// Runs an observer: every frame, observe `transmitter` from `receiver` and hand the estimate to
-/// `deliver` after the latency. Ends when `deliver` returns false or a sim stops.
+/// What a receiver's pose estimator makes of each frame: the dataset's noise model
+/// ([`Observer`]) or a camera that renders the transmitter and reads its tag back
+/// ([`super::camera_observer::CameraObserver`]).
+pub trait Estimate: Send + 'static {
+    /// Frames per second.
+    fn rate_hz(&self) -> f64;
+    /// Capture-to-delivery delay (s).
+    fn latency_s(&self) -> f64;
+    /// The estimate of frame `frame`, captured at `t_s`, of a true relative pose; `None` for a
+    /// frame lost or without the transmitter.
+    fn observe(&mut self, frame: u64, t_s: f64, truth: &Observed) -> Option<PoseSample>;
+}
+
+impl Estimate for Observer {
+    fn rate_hz(&self) -> f64 {
+        self.cfg.rate_hz
+    }
+
+    fn latency_s(&self) -> f64 {
+        self.cfg.latency_s
+    }
+
+    fn observe(&mut self, frame: u64, t_s: f64, truth: &Observed) -> Option<PoseSample> {
+        Observer::observe(self, frame, t_s, truth)
+    }
+}
+
+/// Runs an observer: every frame, `estimator` observes `transmitter` from `receiver`, and
+/// `deliver` gets the estimate after the latency. Ends when `deliver` returns false or a sim
+/// stops.
 pub fn spawn(
     transmitter: WorldVehicle,
     receiver: WorldVehicle,
-    cfg: ObserverConfig,
+    mut estimator: impl Estimate,
     epoch: Instant,
     mut deliver: impl FnMut(PoseSample) -> bool + Send + 'static,
 ) -> JoinHandle<()> {
     tokio::spawn(async move {
-        let period = std::time::Duration::from_secs_f64(1.0 / cfg.rate_hz);
-        let latency = std::time::Duration::from_secs_f64(cfg.latency_s.max(0.0));
-        let rate_hz = cfg.rate_hz;
-        let mut observer = Observer::new(cfg);
+        let rate_hz = estimator.rate_hz();
+        let period = std::time::Duration::from_secs_f64(1.0 / rate_hz);
+        let latency = std::time::Duration::from_secs_f64(estimator.latency_s().max(0.0));
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
         let mut first: Option<Instant> = None;
@@ -212,7 +239,7 @@ pub fn spawn(
             // Skipped ticks keep the grid: the index counts periods, not ticks seen.
             let start = *first.get_or_insert(now);
             let frame = ((now - start).as_secs_f64() * rate_hz).round() as u64;
-            if let Some(s) = observer.observe(frame, (now - epoch).as_secs_f64(), &truth) {
+            if let Some(s) = estimator.observe(frame, (now - epoch).as_secs_f64(), &truth) {
                 pending.push_back((now + latency, s));
             }
             while pending.front().is_some_and(|(due, _)| *due <= now) {
