@@ -34,7 +34,10 @@ CAMPAIGN = KIT / "campaign"
 # (run folder under CAMPAIGN, its config), in training order
 PHASES = (("run", KIT / "config" / "campaign.py"),         # d64, 3 layers: 280 epochs (sessions 1-11)
           ("run_l6", KIT / "config" / "campaign_l6.py"),  # grown to 6 layers (recipe_study --study next_phase)
-          ("run_flown", KIT / "config" / "campaign_flown.py"))  # issue 27: a quarter of the data flown by PX4/AP models
+          ("run_flown", KIT / "config" / "campaign_flown.py"),  # issue 27: a quarter of the data flown by PX4/AP models
+          ("run_flown3", KIT / "config" / "campaign_flown3.py"))  # the same on 3 layers (ship_check_session16.md)
+# A phase's first session starts from the best.pt of the phase before it, unless named here.
+START_FROM = {"run_flown3": "run"}
 SESSIONS = CAMPAIGN / "sessions.csv"
 SHIPPED = KIT.parents[1] / "models" / "trajdecoder.onnx"
 SESSION_FIELDS = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",
@@ -200,6 +203,11 @@ def best_checkpoint() -> Path:
     return CAMPAIGN / best_row(curve)["phase"] / "best.pt"
 
 
+def start_phase(phase: int) -> str:
+    """The run whose best.pt a later phase's first session fine-tunes (START_FROM, else the one before)."""
+    return START_FROM.get(PHASES[phase][0], PHASES[phase - 1][0])
+
+
 def start_point(phase: int) -> tuple[Path | None, bool]:
     """Where a session of `phase` starts: (None, False) resumes its ckpt.pt; else the checkpoint to
     fine-tune and whether it is a temporary import of the shipped ONNX file."""
@@ -207,7 +215,7 @@ def start_point(phase: int) -> tuple[Path | None, bool]:
     if (run / "ckpt.pt").exists():
         return None, False
     if phase > 0:
-        return CAMPAIGN / PHASES[phase - 1][0] / "best.pt", False
+        return CAMPAIGN / start_phase(phase) / "best.pt", False
     imported = CAMPAIGN / "shipped_start.pt"
     subprocess.run([sys.executable, str(KIT / "import_onnx.py"), "--onnx", str(SHIPPED), "--out", str(imported)],
                    check=True)

@@ -9,6 +9,7 @@
 #   bash tools/train/ship_campaign.sh              # about 10 min on the 2-core box
 #   DEMO_SEED=12 bash tools/train/ship_campaign.sh  # another demo seed (default 11)
 #   SKIP_BUILD=1 bash tools/train/ship_campaign.sh  # the release binary is current
+#   SKIP_BUILD=1 BIN=target/debug/swarmsign bash tools/train/ship_campaign.sh  # no release build (a fresh machine)
 #   CKPT=tools/train/campaign/run/best.pt bash tools/train/ship_campaign.sh  # that phase's best, not the campaign's
 #   CARD_ONLY=1 CKPT=... bash tools/train/ship_campaign.sh  # rewrite the card from the files in shipped/, measure nothing
 #
@@ -22,10 +23,13 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
 PY="$ROOT/.venv/bin/python"
-BIN="$ROOT/target/release/swarmsign"
+BIN="${BIN:-$ROOT/target/release/swarmsign}"  # BIN=target/debug/swarmsign with SKIP_BUILD=1: no release build
 MODEL=models/trajdecoder.onnx
 SHIPPED=tools/train/campaign/shipped
 DEMO_SEED="${DEMO_SEED:-11}"
+# the paper's test set, the operating domain, the live protocol, and the live protocol read through
+# the camera's tag estimator (issue 28) and flown by the firmware's vehicle models (issue 27)
+TEST_SETS="test domain_test live_test live_camera_test live_flown_test"
 mkdir -p "$SHIPPED"
 
 BEST="${CKPT:+$ROOT/$CKPT}"
@@ -39,7 +43,7 @@ if [[ "${CARD_ONLY:-0}" != 1 ]]; then
     ORT="$(ls "$ROOT"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* | head -n 1)"
 
     echo "== test sets"
-    for name in test domain_test live_test; do
+    for name in $TEST_SETS; do
         if [[ -f "data/$name/manifest.json" ]]; then
             echo "data/$name: present"
         else
@@ -51,7 +55,7 @@ if [[ "${CARD_ONLY:-0}" != 1 ]]; then
     (cd tools/train && "$PY" export.py --ckpt "$BEST" --out "$ROOT/$MODEL")
 
     echo "== evaluate"
-    for name in test domain_test live_test; do
+    for name in $TEST_SETS; do
         (cd tools/train && "$PY" evaluate.py --model "$ROOT/$MODEL" --data "$ROOT/data/$name" \
             --json "$ROOT/$SHIPPED/eval_$name.json")
     done
@@ -70,6 +74,8 @@ cd tools/train
     --run-label "the campaign" --campaign campaign \
     --extra-eval "Operating-domain test set (configs/dataset/domain_test.toml: size ≥ 0.4 m, T_exec 7.2–11 s, completeness ≥ 0.6)=$ROOT/$SHIPPED/eval_domain_test.json" \
     --extra-eval "Live test set (configs/dataset/live_test.toml: the operating domain between hovers of 0.5–4.5 s, 40 % of windows ending 0.1–1.5 s after the kineme)=$ROOT/$SHIPPED/eval_live_test.json" \
+    --extra-eval "Camera test set (configs/dataset/live_camera_test.toml: the first 1,000 of the live test set with the noise of the tag pose estimator, measured by swarmsign camera measure, docs/camera/)=$ROOT/$SHIPPED/eval_live_camera_test.json" \
+    --extra-eval "Flown test set (configs/dataset/live_flown_test.toml: the first 1,000 of the live test set flown by the PX4 and ArduPilot vehicle models, src/dataset/flown.rs)=$ROOT/$SHIPPED/eval_live_flown_test.json" \
     --demo-summary "$ROOT/$SHIPPED/demo_seed$DEMO_SEED.json" --demo-command "$DEMO_COMMAND" \
     --sweep "$ROOT/$SHIPPED/swarmsign_eval/report.json" \
     --command "cd tools/train && ../../.venv/bin/python campaign.py --minutes 90   # each session, until the schedule's last epoch; then: bash tools/train/ship_campaign.sh" \

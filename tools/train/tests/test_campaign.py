@@ -84,7 +84,7 @@ def test_a_next_phase_starts_from_the_best_of_the_last_and_may_grow_it(synthetic
 
 def test_every_shipped_phase_is_a_valid_train_py_command():
     for i, (run, config) in enumerate(campaign.PHASES):
-        start = None if i == 0 else campaign.CAMPAIGN / campaign.PHASES[i - 1][0] / "best.pt"
+        start = None if i == 0 else campaign.CAMPAIGN / campaign.start_phase(i) / "best.pt"
         cmd = campaign.train_command(i, 90, start)
         cfg = dict(train.DEFAULTS)
         configure(cfg, cmd[2:])
@@ -92,6 +92,24 @@ def test_every_shipped_phase_is_a_valid_train_py_command():
         assert cfg["out_dir"] == f"campaign/{run}", run
         assert cfg["max_epochs"] == campaign.planned_epochs(config) > 0, run
         assert cfg["online_config"] and cfg["val_dir"], "every phase keeps the first phase's data and validation"
+
+
+def test_the_3_layer_flown_phase_starts_from_the_3_layer_run_and_grows_nothing():
+    i = [run for run, _ in campaign.PHASES].index("run_flown3")
+    assert campaign.start_phase(i) == "run", "the shipped 3 layers, not run_flown's 6"
+    assert campaign.start_phase(i - 1) == campaign.PHASES[i - 2][0], "the others: the phase before"
+    cfg = dict(train.DEFAULTS)
+    configure(cfg, campaign.train_command(i, 90, campaign.CAMPAIGN / "run" / "best.pt")[2:])
+    assert cfg["grow_layers"] == 0 and cfg["init_ckpt"].endswith("run/best.pt")
+    assert cfg["online_config"] == train_flown_mix() and cfg["online_seed_base"] == 4_000_000
+
+
+def train_flown_mix() -> str:
+    """run_flown's data mix, as its config gives it."""
+    cfg = dict(train.DEFAULTS)
+    i = [run for run, _ in campaign.PHASES].index("run_flown")
+    configure(cfg, campaign.train_command(i, 90, None)[2:])
+    return cfg["online_config"]
 
 
 def test_a_session_can_pin_the_generator_binary(tmp_path):
