@@ -45,6 +45,10 @@ impl Default for RenderSettings {
     }
 }
 
+/// Entries of the sensor-noise table: over three 640x480 frames.
+const NOISE_TABLE: usize = 1 << 20;
+const NOISE_TABLE_SEED: u64 = 0x5e45_0a15;
+
 const WHITE: f64 = 215.0;
 const BLACK: f64 = 25.0;
 const AIRFRAME: f64 = 45.0;
@@ -54,6 +58,8 @@ const AIRFRAME: f64 = 45.0;
 pub struct Renderer {
     camera: CameraModel,
     tag_size_m: f64,
+    /// Sensor noise, drawn once: pairs of a standard normal and a uniform dither in [-0.5, 0.5).
+    noise: Vec<(f32, f32)>,
     /// Each pixel's viewing ray (undistorted normalised x, y), row-major.
     rays: Vec<(f32, f32)>,
     background: GrayImage,
@@ -84,9 +90,15 @@ impl Renderer {
                 })
                 .collect(),
         };
+        let mut rng = ChaCha8Rng::seed_from_u64(NOISE_TABLE_SEED);
+        let normal = Normal::new(0.0f32, 1.0).expect("unit normal");
+        let noise = (0..NOISE_TABLE)
+            .map(|_| (normal.sample(&mut rng), rng.random::<f32>() - 0.5))
+            .collect();
         Self {
             camera,
             tag_size_m,
+            noise,
             rays,
             background,
         }
@@ -95,23 +107,6 @@ impl Renderer {
     /// The camera it draws for.
     pub fn camera(&self) -> &CameraModel {
         &self.camera
-    }
-
-    /// The radiance of the transmitter carrying `tag` at `pose` where the ray through normalised
-    /// (x, y) meets its plane, `None` where it misses the transmitter.
-    fn radiance(&self, tag: &TagBitmap, pose: &TagPose, x: f64, y: f64) -> Option<f64> {
-        let d = Vector3::new(x, y, 1.0);
-        let n = pose.rotation * Vector3::z();
-        let denom = n.dot(&d);
-        if denom.abs() < 1e-9 {
-            return None;
-        }
-        let s = n.dot(&pose.translation) / denom;
-        if s <= 0.0 {
-            return None;
-        }
-        let local = pose.rotation.inverse() * (d * s - pose.translation) / self.tag_size_m;
-        airframe(tag, local.x, local.y)
     }
 
     /// The pixel box (u0, v0, u1, v1) the airframe can cover at these poses; empty if unseen.
@@ -176,14 +171,18 @@ impl Renderer {
             self.draw(&mut frame, subject, settings);
         }
         if settings.noise_sigma > 0.0 {
+            // Each frame reads the table in order from its own random start: a fresh-looking
+            // draw at the cost of an add (drawing 300,000 normals a frame was most of a frame's
+            // cost), and in order, not strided, since a strided walk of the table missed the
+            // cache at every pixel.
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let noise = Normal::new(0.0, settings.noise_sigma).expect("sigma > 0");
-            for p in &mut frame.pixels {
-                let n: f64 = noise.sample(&mut rng);
-                // sub-level dither keeps the mean unbiased by the rounding
-                *p = (f64::from(*p) + n + rng.random::<f64>() - 0.5)
-                    .round()
-                    .clamp(0.0, 255.0) as u8;
+            let start = rng.random_range(0..NOISE_TABLE);
+            let sigma = settings.noise_sigma as f32;
+            let table = self.noise[start..].iter().chain(self.noise.iter());
+            for (p, (n, dither)) in frame.pixels.iter_mut().zip(table) {
+                // the sub-level dither keeps the mean unbiased by the rounding, which is a
+                // truncation of +0.5 (`round` is a libm call, a third of the frame's cost)
+                *p = (f32::from(*p) + n * sigma + dither + 0.5).clamp(0.0, 255.0) as u8;
             }
         }
         frame
@@ -198,18 +197,24 @@ impl Renderer {
             .map(|i| (f64::from(i) + 0.5) / f64::from(ss) - 0.5)
             .collect();
         let rays_per_pixel = f64::from(ss * ss) * subject.poses.len() as f64;
+        let planes: Vec<Plane> = subject
+            .poses
+            .iter()
+            .map(|p| Plane::new(p, self.tag_size_m))
+            .collect();
         for v in v0..v1 {
             for u in u0..u1 {
                 let i = v as usize * w + u as usize;
                 let (x, y) = (f64::from(self.rays[i].0), f64::from(self.rays[i].1));
                 let back = f64::from(frame.pixels[i]);
                 let mut sum = 0.0;
-                for pose in subject.poses {
+                for plane in &planes {
                     for dy in &offsets {
                         for dx in &offsets {
                             // a sub-pixel step is a step of 1/f in the ray (distortion is smooth)
-                            sum += self
-                                .radiance(subject.tag, pose, x + dx / fx, y + dy / fy)
+                            sum += plane
+                                .hit(x + dx / fx, y + dy / fy)
+                                .and_then(|(a, b)| airframe(subject.tag, a, b))
                                 .map_or(back, |r| r * settings.gain);
                         }
                     }
@@ -227,6 +232,51 @@ impl Renderer {
                 }
             }
         }
+    }
+}
+
+/// A tag's plane at one pose, ready for rays: its normal, its distance along it, and the rotation
+/// back into the tag's frame (rows), in plain numbers (a frame casts about 10^5 rays).
+struct Plane {
+    n: [f64; 3],
+    n_dot_t: f64,
+    to_tag: [[f64; 3]; 3],
+    t: [f64; 3],
+    per_size: f64,
+}
+
+impl Plane {
+    fn new(pose: &TagPose, tag_size_m: f64) -> Self {
+        let r = pose.rotation.matrix();
+        let n = [r[(0, 2)], r[(1, 2)], r[(2, 2)]];
+        let t = [pose.translation.x, pose.translation.y, pose.translation.z];
+        Self {
+            n,
+            n_dot_t: n[0] * t[0] + n[1] * t[1] + n[2] * t[2],
+            // the inverse of a rotation is its transpose: its rows are the matrix's columns
+            to_tag: std::array::from_fn(|i| [r[(0, i)], r[(1, i)], r[(2, i)]]),
+            t,
+            per_size: 1.0 / tag_size_m,
+        }
+    }
+
+    /// Where the ray through normalised (x, y) meets the plane, in tag sizes from the tag's
+    /// centre (x right, y down); `None` if it misses (parallel, or behind the camera).
+    fn hit(&self, x: f64, y: f64) -> Option<(f64, f64)> {
+        let denom = self.n[0] * x + self.n[1] * y + self.n[2];
+        if denom.abs() < 1e-9 {
+            return None;
+        }
+        let s = self.n_dot_t / denom;
+        if s <= 0.0 {
+            return None;
+        }
+        let p = [x * s - self.t[0], y * s - self.t[1], s - self.t[2]];
+        let dot = |row: &[f64; 3]| row[0] * p[0] + row[1] * p[1] + row[2] * p[2];
+        Some((
+            dot(&self.to_tag[0]) * self.per_size,
+            dot(&self.to_tag[1]) * self.per_size,
+        ))
     }
 }
 
@@ -404,5 +454,35 @@ mod tests {
                 assert_eq!(f.get(u, v), alone.get(u, v), "pixel {u},{v}");
             }
         }
+    }
+
+    #[test]
+    fn sensor_noise_has_its_sigma_and_no_bias_and_differs_by_seed() {
+        let r = Renderer::new(CameraModel::default_receiver(), 0.2);
+        let tag = TagBitmap::tag36h11(3).unwrap();
+        let s = RenderSettings {
+            noise_sigma: 3.0,
+            ..Default::default()
+        };
+        let clean = r.render(&tag, &[], &RenderSettings { noise_sigma: 0.0, ..s.clone() }, 1);
+        let stats = |seed: u64| {
+            let f = r.render(&tag, &[], &s, seed);
+            let d: Vec<f64> = f
+                .pixels
+                .iter()
+                .zip(&clean.pixels)
+                .map(|(a, b)| f64::from(*a) - f64::from(*b))
+                .collect();
+            let mean = d.iter().sum::<f64>() / d.len() as f64;
+            let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64;
+            (f, mean, var.sqrt())
+        };
+        let (a, mean, sd) = stats(1);
+        assert!(mean.abs() < 0.02, "mean {mean}");
+        // sigma 3 plus the rounding's uniform dither (1/12 of a level squared)
+        assert!((sd - (9.0f64 + 1.0 / 12.0).sqrt()).abs() < 0.05, "sd {sd}");
+        let (b, ..) = stats(2);
+        let same = a.pixels.iter().zip(&b.pixels).filter(|(x, y)| x == y).count();
+        assert!(same < a.pixels.len() / 4, "two seeds share {same} pixels");
     }
 }
