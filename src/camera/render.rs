@@ -464,7 +464,15 @@ mod tests {
             noise_sigma: 3.0,
             ..Default::default()
         };
-        let clean = r.render(&tag, &[], &RenderSettings { noise_sigma: 0.0, ..s.clone() }, 1);
+        let clean = r.render(
+            &tag,
+            &[],
+            &RenderSettings {
+                noise_sigma: 0.0,
+                ..s.clone()
+            },
+            1,
+        );
         let stats = |seed: u64| {
             let f = r.render(&tag, &[], &s, seed);
             let d: Vec<f64> = f
@@ -482,7 +490,12 @@ mod tests {
         // sigma 3 plus the rounding's uniform dither (1/12 of a level squared)
         assert!((sd - (9.0f64 + 1.0 / 12.0).sqrt()).abs() < 0.05, "sd {sd}");
         let (b, ..) = stats(2);
-        let same = a.pixels.iter().zip(&b.pixels).filter(|(x, y)| x == y).count();
+        let same = a
+            .pixels
+            .iter()
+            .zip(&b.pixels)
+            .filter(|(x, y)| x == y)
+            .count();
         assert!(same < a.pixels.len() / 4, "two seeds share {same} pixels");
     }
 }
