@@ -10,7 +10,7 @@ use swarmsign::decoder::{BackendChoice, DecodeConfig, Decoder, Message};
 use swarmsign::kineme::codebook::{Codebook, Direction};
 use swarmsign::mav::dialect::{MavFrame, ODOMETRY_DATA};
 use swarmsign::mav::frame::encode_v2;
-use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
+use swarmsign::mav::link::{Link, LinkAddress, LinkConfig, Subscription};
 use swarmsign::mav::tlog::write_record;
 use swarmsign::mav::MavMessage;
 use swarmsign::receiver::input::BadInput;
@@ -298,6 +298,34 @@ fn replay_files_csv_jsonl_and_tlog() {
     assert_eq!(s.input.skipped(BadInput::WrongFrame), 1);
 }
 
+/// What one emitted report arrives as: its JSON line, its STATUSTEXT and its NAMED_VALUE_INT.
+async fn outputs(
+    json_rx: &UdpSocket,
+    gcs_rx: &mut Subscription,
+) -> (serde_json::Value, String, (String, i32)) {
+    let mut buf = [0u8; 4096];
+    let (n, _) = tokio::time::timeout(Duration::from_secs(2), json_rx.recv_from(&mut buf))
+        .await
+        .expect("a JSON line arrives")
+        .unwrap();
+    let line = serde_json::from_slice(&buf[..n]).unwrap();
+    let (mut text, mut value) = (None, None);
+    while text.is_none() || value.is_none() {
+        let r = gcs_rx
+            .recv(Duration::from_secs(2))
+            .await
+            .expect("MAVLink output arrives");
+        match &r.frame.msg {
+            MavMessage::STATUSTEXT(s) => text = Some(s.text.to_str().unwrap().to_string()),
+            MavMessage::NAMED_VALUE_INT(v) => {
+                value = Some((v.name.to_str().unwrap().to_string(), v.value))
+            }
+            _ => {}
+        }
+    }
+    (line, text.unwrap(), value.unwrap())
+}
+
 #[tokio::test(start_paused = true)]
 async fn messages_reach_udp_and_the_autopilot() {
     common::limited(async {
@@ -340,35 +368,13 @@ async fn messages_reach_udp_and_the_autopilot() {
             ..Sinks::default()
         };
         sinks.emit(&report).await;
-
-        let mut buf = [0u8; 4096];
-        let (n, _) = tokio::time::timeout(Duration::from_secs(2), json_rx.recv_from(&mut buf))
-            .await
-            .expect("a JSON line arrives")
-            .unwrap();
-        let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+        let (v, text, value) = outputs(&json_rx, &mut gcs_rx).await;
         assert_eq!(v["class_name"], "circle");
         assert_eq!(v["meaning"]["word"], "orbit");
         assert_eq!(v["meaning"]["level"], 2);
         assert_eq!(v["decoded_at_s"], 11.4);
-
-        let mut text = None;
-        let mut value = None;
-        while text.is_none() || value.is_none() {
-            let r = gcs_rx
-                .recv(Duration::from_secs(2))
-                .await
-                .expect("MAVLink output arrives");
-            match &r.frame.msg {
-                MavMessage::STATUSTEXT(s) => text = Some(s.text.to_str().unwrap().to_string()),
-                MavMessage::NAMED_VALUE_INT(v) => {
-                    value = Some((v.name.to_str().unwrap().to_string(), v.value))
-                }
-                _ => {}
-            }
-        }
-        assert_eq!(text.unwrap(), "kineme orbit L2 up (circle p=0.91)");
-        assert_eq!(value.unwrap(), ("kineme".to_string(), 222));
+        assert_eq!(text, "kineme orbit L2 up (circle p=0.91)");
+        assert_eq!(value, ("kineme".to_string(), 222));
 
         // another neighbour's message is named after it
         let from_tag_7 = Report {
@@ -376,28 +382,10 @@ async fn messages_reach_udp_and_the_autopilot() {
             ..report.clone()
         };
         sinks.emit(&from_tag_7).await;
-        let (n, _) = tokio::time::timeout(Duration::from_secs(2), json_rx.recv_from(&mut buf))
-            .await
-            .expect("a JSON line arrives")
-            .unwrap();
-        let v: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+        let (v, text, value) = outputs(&json_rx, &mut gcs_rx).await;
         assert_eq!(v["neighbour"], 7);
-        let (mut text, mut value) = (None, None);
-        while text.is_none() || value.is_none() {
-            let r = gcs_rx
-                .recv(Duration::from_secs(2))
-                .await
-                .expect("MAVLink output arrives");
-            match &r.frame.msg {
-                MavMessage::STATUSTEXT(s) => text = Some(s.text.to_str().unwrap().to_string()),
-                MavMessage::NAMED_VALUE_INT(v) => {
-                    value = Some((v.name.to_str().unwrap().to_string(), v.value))
-                }
-                _ => {}
-            }
-        }
-        assert_eq!(text.unwrap(), "kineme 7: orbit L2 up (circle p=0.91)");
-        assert_eq!(value.unwrap(), ("kineme7".to_string(), 222));
+        assert_eq!(text, "kineme 7: orbit L2 up (circle p=0.91)");
+        assert_eq!(value, ("kineme7".to_string(), 222));
     })
     .await;
 }
