@@ -133,7 +133,6 @@ impl LiveDecoder {
         }
         self.instant = Some(instant);
         self.answered.insert(neighbour);
-        let before = self.features.len();
         if let Some(start) = newest_window(
             &self.streams[&neighbour].buffer,
             &self.decoder,
@@ -141,8 +140,6 @@ impl LiveDecoder {
             &mut self.features,
         ) {
             self.batch.push((neighbour, start));
-        } else {
-            self.features.truncate(before);
         }
         if self.expected.is_subset(&self.answered) {
             self.run_batch(&mut out)?;
@@ -185,7 +182,7 @@ impl LiveDecoder {
 }
 
 /// Appends the model input of the newest full window of `buffer` to `features` and returns its
-/// start time; `None` (and `features` partly written) when the grid is short or has a gap there.
+/// start time; `None` (nothing appended) when the grid is short or has a gap there.
 fn newest_window(
     buffer: &VecDeque<PoseSample>,
     decoder: &Decoder,
