@@ -60,9 +60,12 @@ async fn run(
     let listener =
         tokio::spawn(async move { listen(tiny(), rx, &Sinks::default(), &cfg, stop).await });
     feed(running.local_addr).await;
-    // Let the listener drain what was sent before stopping it (replays end by themselves).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let _ = stop_tx.send(true);
+    // A replay ends by itself, after its last event, however loaded the machine; a live source
+    // is given time to drain what was sent, then stopped.
+    if !matches!(source, Source::Replay { .. }) {
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let _ = stop_tx.send(true);
+    }
     let s = listener.await.unwrap().expect("inference works");
     running.task.abort();
     s
