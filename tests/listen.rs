@@ -71,44 +71,63 @@ async fn run(
     s
 }
 
+/// A pose estimator sending JSON lines to the listener's UDP source.
+struct Peer {
+    sock: UdpSocket,
+    to: std::net::SocketAddr,
+}
+
+impl Peer {
+    /// One datagram, then a pause, as a 30 Hz estimator's would be spaced on the paused clock.
+    async fn send(&self, text: &str) {
+        self.sock.send_to(text.as_bytes(), self.to).await.unwrap();
+        tokio::time::sleep(Duration::from_micros(300)).await;
+    }
+}
+
+/// Runs a listener on a UDP source fed by `feed`.
+async fn run_udp(feed: impl AsyncFnOnce(&Peer)) -> ListenSummary {
+    let source = Source::Udp {
+        bind: "127.0.0.1:0".into(),
+    };
+    run(source, async |addr| {
+        let peer = Peer {
+            sock: UdpSocket::bind("127.0.0.1:0").await.unwrap(),
+            to: addr.expect("udp address"),
+        };
+        feed(&peer).await
+    })
+    .await
+}
+
 #[tokio::test(start_paused = true)]
 async fn udp_json_lines_bad_input_is_counted_and_skipped() {
     common::limited(async {
-        let s = run(
-            Source::Udp {
-                bind: "127.0.0.1:0".into(),
-            },
-            async |addr| {
-                let to = addr.expect("udp address");
-                let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-                let send = async |text: String| {
-                    sock.send_to(text.as_bytes(), to).await.unwrap();
-                    tokio::time::sleep(Duration::from_micros(300)).await;
-                };
-                // 13.3 s of good poses (one full window and more), three in one datagram
-                let t = |k: usize| k as f64 / 30.0;
-                for k in (0..400).step_by(4) {
-                    send(format!(
-                        "{}\n{}\n{}\n",
-                        line(t(k)),
-                        line(t(k + 1)),
-                        line(t(k + 2))
-                    ))
-                    .await;
-                    send(line(t(k + 3))).await;
-                }
-                send("{\"t\": 20.0, \"p\": [1, 2]".into()).await; // malformed
-                send("not json at all".into()).await; // malformed
-                send("{\"t\":20.0,\"p\":[null,0,3],\"q\":[1,0,0,0]}".into()).await; // non-finite
-                send("{\"t\":20.0,\"p\":[0,0,3],\"q\":[0,0,0,0]}".into()).await; // zero quaternion
-                send(line(5.0)).await; // backwards
-                send(line(t(399))).await; // the time of the last good one: backwards too
-                                          // a pose taken now but delivered 1.5 s late
-                tokio::time::sleep(Duration::from_millis(1500)).await;
-                send(line(13.34)).await; // stale
-                send(line(13.5 + 1.5 + 0.1)).await; // on time again
-            },
-        )
+        let s = run_udp(async |peer| {
+            let send = async |text: String| peer.send(&text).await;
+            // 13.3 s of good poses (one full window and more), three in one datagram
+            let t = |k: usize| k as f64 / 30.0;
+            for k in (0..400).step_by(4) {
+                send(format!(
+                    "{}\n{}\n{}\n",
+                    line(t(k)),
+                    line(t(k + 1)),
+                    line(t(k + 2))
+                ))
+                .await;
+                send(line(t(k + 3))).await;
+            }
+            send("{\"t\": 20.0, \"p\": [1, 2]".into()).await; // malformed
+            send("not json at all".into()).await; // malformed
+            send("{\"t\":20.0,\"p\":[null,0,3],\"q\":[1,0,0,0]}".into()).await; // non-finite
+            send("{\"t\":20.0,\"p\":[0,0,3],\"q\":[0,0,0,0]}".into()).await; // zero quaternion
+            send(line(5.0)).await; // backwards
+            send(line(t(399))).await; // the time of the last good one: backwards too
+                                      // a pose taken now but delivered 1.5 s late
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            send(line(13.34)).await; // stale
+            send(line(13.5 + 1.5 + 0.1)).await; // on time again
+        })
         .await;
         assert_eq!(s.input.accepted, 401, "{}", s.input);
         assert_eq!(s.input.skipped(BadInput::Malformed), 2, "{}", s.input);
@@ -126,29 +145,19 @@ async fn udp_json_lines_bad_input_is_counted_and_skipped() {
 #[tokio::test(start_paused = true)]
 async fn udp_neighbours_by_id_each_get_their_windows_batched_together() {
     common::limited(async {
-        let s = run(
-            Source::Udp {
-                bind: "127.0.0.1:0".into(),
-            },
-            async |addr| {
-                let to = addr.expect("udp address");
-                let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-                let with_id =
-                    |id: u32, t: f64| line(t).replacen('{', &format!("{{\"id\":{id},"), 1);
-                // 13.3 s of both, each frame's two poses in one datagram
-                for k in 0..400 {
-                    let t = k as f64 / 30.0;
-                    let text = format!("{}\n{}\n", with_id(3, t), with_id(4, t + 0.001));
-                    sock.send_to(text.as_bytes(), to).await.unwrap();
-                    tokio::time::sleep(Duration::from_micros(300)).await;
-                }
-                // neighbour 4 going back in time is refused; neighbour 3's stream is not its
-                for text in [with_id(4, 1.0), with_id(3, 13.3 + 0.01)] {
-                    sock.send_to(text.as_bytes(), to).await.unwrap();
-                    tokio::time::sleep(Duration::from_micros(300)).await;
-                }
-            },
-        )
+        let s = run_udp(async |peer| {
+            let with_id = |id: u32, t: f64| line(t).replacen('{', &format!("{{\"id\":{id},"), 1);
+            // 13.3 s of both, each frame's two poses in one datagram
+            for k in 0..400 {
+                let t = k as f64 / 30.0;
+                peer.send(&format!("{}\n{}\n", with_id(3, t), with_id(4, t + 0.001)))
+                    .await;
+            }
+            // neighbour 4 going back in time is refused; neighbour 3's stream is not its
+            for text in [with_id(4, 1.0), with_id(3, 13.3 + 0.01)] {
+                peer.send(&text).await;
+            }
+        })
         .await;
         assert_eq!(s.input.accepted, 801, "{}", s.input);
         assert_eq!(s.input.skipped(BadInput::Backwards), 1, "{}", s.input);

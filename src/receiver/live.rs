@@ -104,10 +104,9 @@ impl LiveDecoder {
         let (window_s, stride) = (self.window_s(), self.cfg.window.stride_s);
         let keep = window_s + stride + self.cfg.window.gaps.max_gap_s;
         let rate_hz = self.decoder.info().rate_hz;
-        let messages = self.cfg.messages.clone();
         let stream = self.streams.entry(neighbour).or_insert_with(|| Stream {
             buffer: VecDeque::new(),
-            tracker: MessageTracker::new(messages, rate_hz),
+            tracker: MessageTracker::new(self.cfg.messages.clone(), rate_hz),
             next_due_s: None,
         });
         let t = s.t_s;
