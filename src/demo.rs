@@ -45,6 +45,7 @@ use crate::decoder::{BackendChoice, Decoder};
 use crate::fence;
 use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
+use crate::flight::sizing::{response_of, sized_for};
 use crate::flight::{fly, FlyOptions, SegmentFlown};
 use crate::frames::ned_to_camera;
 use crate::kineme::codebook::{Codebook, CodebookMessage, DirectionFrame};
@@ -200,12 +201,14 @@ fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
     book.normal_ned(m, &north).ok()
 }
 
-/// The duration a message is flown in: the codebook's, stretched (plus 2 %, rounded up to
-/// 0.1 s) where the vehicle's limits need it; `None` if it needs more than [`MAX_KINEME_S`].
+/// The duration a message is flown in by a `flavour` autopilot: the codebook's, stretched (plus
+/// 2 %, rounded up to 0.1 s) where the vehicle's limits need it for the kineme sized for that
+/// autopilot ([`crate::flight::sizing`]); `None` if it needs more than [`MAX_KINEME_S`].
 pub fn flyable_duration(
     book: &Codebook,
     m: &CodebookMessage,
     limits: &VehicleLimits,
+    flavour: Flavour,
 ) -> Option<f64> {
     let spec = KinemeSpec::new(
         book.shape_of(&m.word).ok()?,
@@ -216,6 +219,7 @@ pub fn flyable_duration(
         Point3::new(0.0, 0.0, -ALTITUDE_M),
     )
     .ok()?;
+    let spec = sized_for(&spec, &response_of(flavour)).spec;
     let traj = plan_kineme(&spec).ok()?;
     let stretch =
         stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
@@ -274,13 +278,19 @@ fn receiver_script(hover_s: f64, heading_deg: f64) -> String {
 }
 
 /// `n` flyable messages drawn without repetition (until the codebook is used up) by `seed`.
-pub fn draw_messages(book: &Codebook, n: usize, seed: u64, limits: &VehicleLimits) -> Vec<Planned> {
+pub fn draw_messages(
+    book: &Codebook,
+    n: usize,
+    seed: u64,
+    limits: &VehicleLimits,
+    flavour: Flavour,
+) -> Vec<Planned> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let all: Vec<Planned> = book
         .all_messages()
         .into_iter()
         .filter_map(|message| {
-            let duration_s = flyable_duration(book, &message, limits)?;
+            let duration_s = flyable_duration(book, &message, limits, flavour)?;
             Some(Planned {
                 message,
                 duration_s,
@@ -449,6 +459,12 @@ async fn drone(demo: &DemoConfig, seed: u64) -> Result<Drone, DemoError> {
     let mut cfg = SimConfig::new(demo.flavour);
     cfg.seed = seed;
     cfg.ideal_vehicle = demo.ideal_vehicle;
+    // set up for swarmsign, as `fly --dry-run` is (firmware_params/): the gains the transmitter
+    // sizes its kinemes for
+    cfg.params = crate::flight::firmware_params(demo.flavour)
+        .into_iter()
+        .map(|e| (e.name, e.value))
+        .collect();
     let sim = sim::spawn(cfg).await.map_err(setup("starting a sim"))?;
     let vehicle = Vehicle::connect(VehicleConfig::new(LinkConfig::new(sim.companion_address())))
         .await
@@ -553,7 +569,7 @@ fn plan_transmission(
     cfg: &DemoConfig,
     limits: &VehicleLimits,
 ) -> Result<(Vec<Planned>, FlightScript), DemoError> {
-    let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, limits);
+    let messages = draw_messages(&cfg.codebook, cfg.messages, cfg.seed, limits, cfg.flavour);
     if messages.is_empty() {
         return Err(DemoError::Setup(
             "no codebook message is flyable within the vehicle limits".into(),
@@ -740,6 +756,7 @@ impl ReceiverRig {
             preflight: None,
             mocap: None,
             csv_log: None,
+            size_for_autopilot: true,
         };
         let flight =
             tokio::spawn(async move { fly(vehicle, &script, &limits, &fence::lab(), opts).await });
@@ -812,6 +829,7 @@ async fn transmit<F: FnMut(Live)>(
         preflight: None,
         mocap: None,
         csv_log: None,
+        size_for_autopilot: true,
     };
     let vehicle = tx.vehicle.clone();
     let (s2, l2) = (script.clone(), limits.clone());
@@ -1097,7 +1115,7 @@ mod tests {
     fn the_script_flies_every_message_inside_the_fence() {
         let book = Codebook::embedded();
         let limits = VehicleLimits::default_quad();
-        let msgs = draw_messages(&book, 60, 3, &limits);
+        let msgs = draw_messages(&book, 60, 3, &limits, Flavour::Px4);
         assert_eq!(msgs.len(), 60);
         // the slowest kineme still leaves non-kineme poses in a 12 s window
         assert!(msgs
@@ -1114,6 +1132,9 @@ mod tests {
             nalgebra::Point3::new(0.0, 0.0, 0.2),
             &limits,
             &fence::lab(),
+            Some(&crate::flight::sizing::response_of(
+                crate::mav::Flavour::Px4,
+            )),
         );
         assert!(route.ok(), "{route}");
         let kinemes = route
@@ -1150,10 +1171,11 @@ mod tests {
     #[test]
     fn reports_match_the_kineme_they_overlap() {
         let book = Codebook::embedded();
-        let msgs: Vec<CodebookMessage> = draw_messages(&book, 2, 1, &VehicleLimits::default_quad())
-            .into_iter()
-            .map(|p| p.message)
-            .collect();
+        let msgs: Vec<CodebookMessage> =
+            draw_messages(&book, 2, 1, &VehicleLimits::default_quad(), Flavour::Px4)
+                .into_iter()
+                .map(|p| p.message)
+                .collect();
         let report = |start: f64, end: f64, m: &CodebookMessage| Report {
             neighbour: 0,
             message: crate::decoder::Message {

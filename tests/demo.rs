@@ -42,7 +42,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
         let limits = VehicleLimits::default_quad();
         // "orbit" (circle), level 1 (0.6 m), turning toward the camera: normal -z, camera frame
         let message = book.message("orbit", 1, Direction::Toward).unwrap();
-        let duration_s = demo::flyable_duration(&book, &message, &limits).unwrap();
+        let duration_s = demo::flyable_duration(&book, &message, &limits, Flavour::Px4).unwrap();
         let plan = [Planned {
             message,
             duration_s,
@@ -87,6 +87,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             preflight: None,
             mocap: None,
             csv_log: None,
+            size_for_autopilot: true,
         };
         let summary = fly(Arc::new(tx), &script, &limits, &fence::lab(), opts)
             .await

@@ -96,6 +96,14 @@ fn script(text: &str) -> FlightScript {
 }
 
 async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError> {
+    fly_script_sized(run, text, true).await
+}
+
+async fn fly_script_sized(
+    run: &Run,
+    text: &str,
+    size_for_autopilot: bool,
+) -> Result<FlightSummary, FlightError> {
     let opts = FlyOptions {
         interrupt: run.interrupt.subscribe(),
         takeoff_timeout: Duration::from_secs(20),
@@ -103,6 +111,7 @@ async fn fly_script(run: &Run, text: &str) -> Result<FlightSummary, FlightError>
         preflight: None,
         mocap: None,
         csv_log: None,
+        size_for_autopilot,
     };
     fly(
         run.vehicle.clone(),
@@ -459,6 +468,7 @@ async fn a_kineme_is_flown_where_planned_after_a_gust() {
             preflight: None,
             mocap: None,
             csv_log: None,
+            size_for_autopilot: true,
         };
         let (plan, limits, lab) = (script(SHORT), VehicleLimits::default_quad(), fence::lab());
         let flight = fly(run.vehicle.clone(), &plan, &limits, &lab, opts);
@@ -806,6 +816,67 @@ async fn a_battery_drop_and_ctrl_c_abort_cleanly_into_a_landing() {
             "never left in offboard"
         );
         assert_all_setpoints_inside(&run.tlog, &fence::lab());
+    })
+    .await;
+}
+
+/// The size a receiver reads off the vehicle's path through a flight's one kineme: the rows
+/// whose setpoint moves, and 0.3 s of hover either side (the receiver's pad).
+fn read_flown_size(summary: &FlightSummary, class: u8) -> f64 {
+    let rows = &summary.log.rows;
+    let moving: Vec<usize> = (1..rows.len())
+        .filter(|&i| (rows[i].setpoint - rows[i - 1].setpoint).norm() > 1e-6)
+        .collect();
+    let (first, last) = (moving[0] - 1, *moving.last().unwrap());
+    let pad = 6; // 0.3 s at the streamer's 20 Hz
+    let path: Vec<Vector3<f64>> = rows[first - pad..=last + pad]
+        .iter()
+        .map(|r| r.position.expect("a position with every row").coords)
+        .collect();
+    swarmsign::decoder::size::segment_size(&path, pad, class, 20.0).unwrap()
+}
+
+/// Planned at the size asked for, the simulated PX4 (its feed-forward at 0.7, its lag: what
+/// SITL showed) flies a 0.6 m Lissajous figure small; sized for its response, at the size meant.
+#[tokio::test(start_paused = true)]
+async fn kinemes_are_flown_at_the_size_they_mean() {
+    common::limited_for(Duration::from_secs(180), async {
+        let text = SHORT
+            .replace("shape = \"circle\"", "shape = \"lissajous\"")
+            .replace("size_m = 0.5", "size_m = 0.6")
+            .replace("duration_s = 5\n", "duration_s = 9\n");
+        let mut read = Vec::new();
+        for sized in [false, true] {
+            let mut cfg = SimConfig::new(Flavour::Px4);
+            cfg.ideal_vehicle = true; // no stray: the response alone
+            cfg.params = swarmsign::flight::firmware_params(Flavour::Px4)
+                .into_iter()
+                .map(|e| (e.name, e.value))
+                .collect();
+            let run = start_sim(cfg).await;
+            let summary = fly_script_sized(&run, &text, sized).await.unwrap();
+            assert!(matches!(summary.outcome, Outcome::Completed), "{summary}");
+            let SegmentKind::Kineme(planned) = &summary.route.segments[2].kind else {
+                panic!("{}", summary.route);
+            };
+            read.push((planned.size_m, read_flown_size(&summary, 8)));
+        }
+        let [(as_asked, read_as_asked), (sized, read_sized)] = read[..] else {
+            unreachable!()
+        };
+        eprintln!(
+            "as asked: read {read_as_asked:.3} m; sized to {sized:.3} m: read {read_sized:.3} m"
+        );
+        assert_eq!(as_asked, 0.6);
+        assert!(sized > 0.62, "sized to {sized} m");
+        assert!(
+            read_as_asked < 0.6 * 0.95,
+            "as asked: read {read_as_asked} m"
+        );
+        assert!(
+            (read_sized - 0.6).abs() < 0.6 * 0.03,
+            "sized to {sized} m: read {read_sized} m"
+        );
     })
     .await;
 }

@@ -140,6 +140,7 @@ async fn fly_reporting(
         preflight,
         mocap,
         csv_log: None,
+        size_for_autopilot: true,
     };
     fly(
         vehicle.clone(),

@@ -35,6 +35,10 @@ pub struct CheckArgs {
     /// its hover point for start = "hover".
     #[arg(long, default_value = "0,0,0", allow_hyphen_values = true)]
     pub start: String,
+    /// Plan each kineme at the size this autopilot's response flies at the size asked for, as
+    /// `fly` and `send` do (default: at the size asked for).
+    #[arg(long)]
+    pub autopilot: Option<Flavour>,
 }
 
 /// `swarmsign fly`.
@@ -85,6 +89,12 @@ pub struct FlightLinkArgs {
     /// The bridge's options.
     #[command(flatten)]
     pub mocap: super::mocap::MocapArgs,
+    /// Plan each kineme at the size the script asks for. By default a kineme is planned at the
+    /// size that the autopilot's response (its vehicle model with the shipped parameters of
+    /// firmware_params/) flies at the size asked for, so that receivers read the size meant;
+    /// `check --autopilot` shows the sizes.
+    #[arg(long)]
+    pub size_as_planned: bool,
 }
 
 impl FlightLinkArgs {
@@ -119,7 +129,7 @@ pub(super) fn limits_and_fence(script: &FlightScript) -> Result<(VehicleLimits, 
 pub fn run_check(args: &CheckArgs) -> Result<ExitCode> {
     let (script, limits, fence) = load(&args.script)?;
     let start = Point3::from(super::plan::parse_vec3(&args.start, "start")?);
-    Ok(print_check(&script, start, &limits, &fence))
+    Ok(print_check(&script, start, &limits, &fence, args.autopilot))
 }
 
 /// Plans the script from `start`, prints the route and the verdict; the exit status.
@@ -128,8 +138,10 @@ pub(super) fn print_check(
     start: Point3<f64>,
     limits: &VehicleLimits,
     fence: &Geofence,
+    sized_for: Option<Flavour>,
 ) -> ExitCode {
-    let route = plan_route(script, start, limits, fence);
+    let response = sized_for.map(swarmsign::flight::sizing::response_of);
+    let route = plan_route(script, start, limits, fence, response.as_ref());
     print!("{route}");
     if route.ok() {
         println!(
@@ -288,6 +300,7 @@ pub(super) async fn fly_script(
         progress: Some(progress),
         preflight: Some(preflight),
         csv_log: Some(args.log_dir.join("flight.csv")),
+        size_for_autopilot: !args.size_as_planned,
         mocap: mocap
             .as_ref()
             .map(|(b, stale_after)| flight_lib::MocapWatch {

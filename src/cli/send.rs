@@ -160,7 +160,11 @@ pub async fn run_send(args: SendArgs) -> Result<ExitCode> {
             (None, Some(_)) => Point3::origin(),
             (None, None) => Point3::new(0.0, 0.0, -DRY_RUN_TAKEOFF_M),
         };
-        return Ok(print_check(&script, start, &limits, &fence));
+        // sized as the dry run's simulated autopilot would be flown; a real one is known only
+        // once connected
+        let sized_for =
+            (args.link.dry_run && !args.link.size_as_planned).then_some(args.link.flavour);
+        return Ok(print_check(&script, start, &limits, &fence, sized_for));
     }
     fly_script(&script, &limits, &fence, &args.link).await
 }

@@ -14,9 +14,8 @@ use rand_distr::StandardNormal;
 
 use super::motion::{Stream, StreamState};
 use crate::mav::Flavour;
-use crate::sim::autopilot::vehicle_model;
+use crate::sim::autopilot::shipped_vehicle_model;
 use crate::sim::dynamics::{Quad, Target};
-use crate::sim::params::ParamTable;
 
 /// The companion's setpoint rate (Hz), as `fly` streams.
 const SETPOINT_HZ: f64 = 20.0;
@@ -34,15 +33,6 @@ fn from_ned(v: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(v.y, v.z, v.x)
 }
 
-/// The shipped parameters of `flavour` over its defaults.
-fn shipped_params(flavour: Flavour) -> ParamTable {
-    let mut params = ParamTable::defaults(flavour);
-    for e in crate::flight::firmware_params(flavour) {
-        params.set(&e.name, e.value);
-    }
-    params
-}
-
 /// `n` samples at `rate_hz` from `t_first` (s, the stream's clock) of the path a `flavour`
 /// vehicle flies when streamed `stream`; position and acceleration in the observer frame.
 pub(crate) fn fly<R: Rng>(
@@ -53,7 +43,7 @@ pub(crate) fn fly<R: Rng>(
     flavour: Flavour,
     rng: &mut R,
 ) -> Vec<StreamState> {
-    let model = vehicle_model(flavour, &shipped_params(flavour));
+    let model = shipped_vehicle_model(flavour);
     let dt = 1.0 / (rate_hz * STEPS_PER_SAMPLE as f64);
     let t0 = t_first - LEAD_IN_S;
     let start = stream.state(t0);

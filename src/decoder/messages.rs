@@ -11,8 +11,9 @@
 //!    window's first pose and ends as long before its last: non-kineme poses are seen on both sides.
 //!    Only a complete segment is reported, with the window's class, probability and size; start
 //!    and end are the times of the segment's first and last poses;
-//! 4. the size is, by default ([`SizeSource::Segment`]), measured on the segment's positions
-//!    ([`super::size`]); the head's size is kept as `model_size_m`;
+//! 4. the size is, by default ([`SizeSource::Segment`]), measured on the segment's positions and
+//!    the `edge_margin_s` of poses either side ([`super::size`]); the head's size is kept as
+//!    `model_size_m`;
 //! 5. the normal is, by default ([`NormalSource::Segment`]), the PCA normal of the positions in the
 //!    segment, signed by the traversal (or facing the camera for the sign-free shapes), as
 //!    [`crate::eval::pca`] computes it: on the operating-domain test set that is measured far more
@@ -378,9 +379,10 @@ impl MessageTracker {
             _ => None,
         }
         .unwrap_or(model_normal);
-        let size_m = match (self.cfg.size_from, &segment) {
-            (SizeSource::Segment, Some(pts)) => {
-                segment_size(pts, c as u8, self.rate_hz).map(|s| s as f32)
+        let size_m = match (self.cfg.size_from, poses) {
+            (SizeSource::Segment, Some(p)) => {
+                let padded = segment_positions(p, a - margin, b + margin);
+                segment_size(&padded, margin, c as u8, self.rate_hz).map(|s| s as f32)
             }
             _ => None,
         }

@@ -11,19 +11,21 @@
 //!    98th percentiles of the projected points. The largest distance between two points, tried
 //!    first, lets the noise's tails and the estimator's outliers decide: replayed on a recorded
 //!    50-message demo, exact readings within 6 m went from 238 to 246 of 250 with the width;
-//! 4. divide by the width of the shape's plan at size 1 m, in the segment's duration, flown by
-//!    the reference vehicle ([`crate::sim::dynamics`] with PX4's default gains, fed 20 Hz
-//!    setpoints as the streamer sends them) and put through steps 1 to 3. A spec's size and its
-//!    path's width differ by a factor of the shape (a square's path is √2 its size); the
-//!    vehicle swings wide where the path turns fast (about +10 % for the star, the Lissajous
-//!    figure and the rose against their plans, in a recorded demo); smoothing rounds the corners.
-//!    All three cancel in the ratio.
+//! 4. divide by the width of the shape's plan at size 1 m, in the segment's duration, put through
+//!    steps 1 to 3. A spec's size and its path's width differ by a factor of the shape (a
+//!    square's path is √2 its size), and smoothing rounds the corners: both cancel in the ratio.
+//!
+//! The reference is the plan itself, not a vehicle's flight of it: the size a receiver reads is
+//! the size that was flown, and a transmitter whose autopilot flies kinemes larger or smaller
+//! than planned sizes them for it ([`crate::flight::sizing`]). The reference was once the plan
+//! flown by PX4's default gains; that vehicle flies sharp shapes up to 14 % wider than their
+//! plans (the Lissajous figure), so a kineme flown as planned read up to 12 % small, a level
+//! low at 0.9 m (the `--ideal-vehicle` camera demo: 80 of 150 exact, nearly every miss a level
+//! low).
 
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
-use crate::flight::stream::PERIOD;
 use crate::kineme::{KinemeSpec, Shape};
-use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::traj::plan_kineme;
 
 /// Directions (over half a turn) whose widths are compared.
@@ -31,20 +33,31 @@ const WIDTH_DIRECTIONS: usize = 90;
 /// Share of the points left out at each end of a width.
 const WIDTH_QUANTILE: f64 = 0.02;
 
-/// Physics steps per setpoint of the reference flight.
-const STEPS_PER_SETPOINT: usize = 5;
-
 /// Moving-average length (s).
 pub const SMOOTH_S: f64 = 0.5;
 
 /// The size (m) of a kineme of `class` whose segmented positions, sampled at `rate_hz`, are
-/// `positions`; `None` for class 0, too few points, or a flat spread.
-pub fn segment_size(positions: &[Vector3<f64>], class: u8, rate_hz: f64) -> Option<f64> {
+/// `positions` less `pad` on each side: poses just outside the segment, which the protocol's
+/// hovers hold still at the kineme's ends; `None` for class 0, too few points, or a flat
+/// spread. The pad keeps the ends of the path in: the segmentation often gives the kineme's
+/// slow last few tenths of a second to the hover, which cut the spiral's outer turn, whose end
+/// is its widest point.
+pub fn segment_size(
+    positions: &[Vector3<f64>],
+    pad: usize,
+    class: u8,
+    rate_hz: f64,
+) -> Option<f64> {
     let shape = Shape::from_class_id(class)?;
-    let k = ((SMOOTH_S * rate_hz).round() as usize).max(1);
-    let measured = smoothed_width(positions, k)?;
-    let reference = reference_width(shape, positions.len(), rate_hz, k)?;
+    let measured = path_width(positions, rate_hz)?;
+    let reference = reference_width(shape, positions.len().checked_sub(2 * pad)?, pad, rate_hz)?;
     Some(measured / reference)
+}
+
+/// The width of a path sampled at `rate_hz` as the receiver measures it (steps 1 to 3 of the
+/// module docs): what a transmitter compares its flight of a kineme with its plan by.
+pub fn path_width(positions: &[Vector3<f64>], rate_hz: f64) -> Option<f64> {
+    smoothed_width(positions, ((SMOOTH_S * rate_hz).round() as usize).max(1))
 }
 
 /// Width of the moving average (`k` samples) of `points` in their PCA plane.
@@ -89,54 +102,30 @@ fn smoothed_width(points: &[Vector3<f64>], k: usize) -> Option<f64> {
     (widest > 0.0).then_some(widest)
 }
 
-/// [`smoothed_width`] of `shape`'s plan at size 1 m, `samples` long, as the reference vehicle
-/// flies it.
-fn reference_width(shape: Shape, samples: usize, rate_hz: f64, k: usize) -> Option<f64> {
+/// [`path_width`] of `shape`'s plan at size 1 m, `samples` long at `rate_hz`, held still for
+/// `pad` samples before and after.
+fn reference_width(shape: Shape, samples: usize, pad: usize, rate_hz: f64) -> Option<f64> {
     let duration = samples as f64 / rate_hz;
-    // A level plane: the flight stays clear of the vertical limits, which a 1 m kineme in a
-    // segment's time never reaches in any plane.
-    let spec = KinemeSpec::new(
-        shape,
-        1.0,
-        Vector3::z(),
-        0.0,
-        duration,
-        Point3::new(0.0, 0.0, -5.0),
-    )
-    .ok()?;
+    let spec = KinemeSpec::new(shape, 1.0, Vector3::z(), 0.0, duration, Point3::origin()).ok()?;
     let traj = plan_kineme(&spec).ok()?;
-    let path = fly(&traj, samples, rate_hz);
-    smoothed_width(&path, k)
+    let path = sample(&traj, samples, rate_hz);
+    let (first, last) = (*path.first()?, *path.last()?);
+    let padded: Vec<Vector3<f64>> = std::iter::repeat_n(first, pad)
+        .chain(path)
+        .chain(std::iter::repeat_n(last, pad))
+        .collect();
+    path_width(&padded, rate_hz)
 }
 
-/// Positions of the reference vehicle flying `traj` (NED) from rest at its start, `samples` of
-/// them at `rate_hz`.
-fn fly(traj: &crate::traj::PiecewisePoly, samples: usize, rate_hz: f64) -> Vec<Vector3<f64>> {
-    let model = VehicleModel::default();
-    let period = PERIOD.as_secs_f64();
-    let dt = period / STEPS_PER_SETPOINT as f64;
-    let mut quad = Quad::new(100.0);
-    quad.p = Point3::from(traj.eval(0.0, 0));
-    quad.on_ground = false;
-    let mut path = Vec::with_capacity(samples);
-    let mut t = 0.0_f64;
-    while path.len() < samples {
-        let ts = t.min(traj.duration());
-        let target = Target {
-            position: Some(Point3::from(traj.eval(ts, 0))),
-            velocity: traj.eval(ts, 1),
-            acceleration: traj.eval(ts, 2),
-            ..Target::default()
-        };
-        for _ in 0..STEPS_PER_SETPOINT {
-            quad.step(&model, &target, dt, true, Vector3::zeros());
-            t += dt;
-            while path.len() < samples && path.len() as f64 / rate_hz <= t {
-                path.push(quad.p.coords);
-            }
-        }
-    }
-    path
+/// `samples` positions of `traj` at `rate_hz` from its start (its end held after it).
+pub fn sample(
+    traj: &crate::traj::PiecewisePoly,
+    samples: usize,
+    rate_hz: f64,
+) -> Vec<Vector3<f64>> {
+    (0..samples)
+        .map(|i| traj.eval((i as f64 / rate_hz).min(traj.duration()), 0))
+        .collect()
 }
 
 #[cfg(test)]
@@ -146,8 +135,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
 
-    /// A kineme as the estimator sees it: planned, tilted, `depth` metres away, flown by the
-    /// reference vehicle, noisy.
+    /// A kineme as the estimator sees it: flown as planned, tilted, `depth` metres away, noisy.
     fn observed(shape: Shape, size: f64, depth: f64, sigma: f64, seed: u64) -> Vec<Vector3<f64>> {
         let spec = KinemeSpec::new(
             shape,
@@ -161,7 +149,7 @@ mod tests {
         let traj = plan_kineme(&spec).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise = Normal::new(0.0, sigma).unwrap();
-        fly(&traj, 240, 30.0)
+        sample(&traj, 240, 30.0)
             .into_iter()
             .map(|p| p + Vector3::from_fn(|_, _| noise.sample(&mut rng)))
             .collect()
@@ -172,10 +160,9 @@ mod tests {
         for class in 1..=9u8 {
             let shape = Shape::from_class_id(class).unwrap();
             for size in [0.45, 0.9] {
-                // the tilt is the only difference from the reference: the vehicle responds a
-                // little differently in vertical planes (its vertical limits), within 3 %
-                let s = segment_size(&observed(shape, size, 4.0, 0.0, 1), class, 30.0).unwrap();
-                assert!((s - size).abs() < 0.03 * size, "{shape}: {s} for {size}");
+                // the tilt, the centre and the in-plane angle are what differ from the reference
+                let s = segment_size(&observed(shape, size, 4.0, 0.0, 1), 0, class, 30.0).unwrap();
+                assert!((s - size).abs() < 0.01 * size, "{shape}: {s} for {size}");
             }
         }
     }
@@ -187,32 +174,19 @@ mod tests {
         for class in 1..=9u8 {
             let shape = Shape::from_class_id(class).unwrap();
             for seed in 0..3 {
-                let s = segment_size(&observed(shape, 0.6, 6.0, 0.05, seed), class, 30.0).unwrap();
+                let s =
+                    segment_size(&observed(shape, 0.6, 6.0, 0.05, seed), 0, class, 30.0).unwrap();
                 assert!((s - 0.6).abs() < 0.05, "{shape} seed {seed}: {s}");
             }
         }
     }
 
     #[test]
-    fn the_vehicle_swings_wide_of_sharp_plans() {
-        // why the reference is flown: the star's flight is wider than its plan
-        let spec =
-            KinemeSpec::new(Shape::Star, 0.6, Vector3::z(), 0.0, 8.0, Point3::origin()).unwrap();
-        let traj = plan_kineme(&spec).unwrap();
-        let planned: Vec<Vector3<f64>> = (0..240).map(|i| traj.eval(i as f64 / 30.0, 0)).collect();
-        let (p, f) = (
-            smoothed_width(&planned, 15).unwrap(),
-            smoothed_width(&fly(&traj, 240, 30.0), 15).unwrap(),
-        );
-        assert!(f > 1.03 * p, "flown {f} planned {p}");
-    }
-
-    #[test]
     fn too_little_is_nothing() {
         let pts = vec![Vector3::new(0.0, 0.0, 3.0); 5];
-        assert_eq!(segment_size(&pts, 1, 30.0), None);
+        assert_eq!(segment_size(&pts, 0, 1, 30.0), None);
         assert_eq!(
-            segment_size(&observed(Shape::Circle, 0.5, 3.0, 0.0, 0), 0, 30.0),
+            segment_size(&observed(Shape::Circle, 0.5, 3.0, 0.0, 0), 0, 0, 30.0),
             None
         );
     }

@@ -28,6 +28,7 @@ pub mod monitor;
 pub mod origin;
 pub mod route;
 pub mod script;
+pub mod sizing;
 pub mod stream;
 
 use std::fmt;
@@ -309,6 +310,9 @@ pub struct FlyOptions {
     pub mocap: Option<MocapWatch>,
     /// Where to write the flight log's CSV while the vehicle flies (see [`log::LiveCsv`]).
     pub csv_log: Option<std::path::PathBuf>,
+    /// Plan each kineme at the size the autopilot's response flies at the size asked for
+    /// ([`sizing`]; true by default in `fly` and `send`), or (false) at the size asked for.
+    pub size_for_autopilot: bool,
 }
 
 /// A mocap / vision bridge as a flight watches it.
@@ -735,7 +739,10 @@ pub async fn fly(
     // The estimate first: a coarse one also misplaces the start point the route is planned from.
     let estimate = check_estimate(&vehicle, script, &opts).await?;
     let fence = &fence_for_flight(&vehicle, script, fence, ground, &opts).await;
-    let route = plan_checked(script, ground, limits, fence)?;
+    let response = opts
+        .size_for_autopilot
+        .then(|| sizing::response_of(vehicle.autopilot().flavour()));
+    let route = plan_checked(script, ground, limits, fence, response.as_ref())?;
     check_forecast(&vehicle, &estimate, &route, &opts)?;
     check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
     let (hover_point, params_restored) =
@@ -840,8 +847,9 @@ fn plan_checked(
     ground: Point3<f64>,
     limits: &VehicleLimits,
     fence: &Geofence,
+    response: Option<&crate::sim::dynamics::VehicleModel>,
 ) -> Result<Route, FlightError> {
-    let route = plan_route(script, ground, limits, fence);
+    let route = plan_route(script, ground, limits, fence, response);
     if let Some((seg, reasons)) = route.first_failure() {
         return Err(FlightError::Refused {
             step: seg.step,

@@ -8,12 +8,17 @@ use nalgebra::{Point3, Vector3};
 
 use super::message::{expand, Expansion};
 use super::script::{FlightScript, Frame, StepSpec};
+use super::sizing::{resized, sized_for};
 use crate::fence::{FenceVerdict, Geofence};
 use crate::kineme::KinemeSpec;
 use crate::plan::{plan, PlanRequest};
+use crate::sim::dynamics::VehicleModel;
 use crate::traj::allocation::Allocation;
 use crate::traj::feasibility::{self, FeasibilityReport, Limit, VehicleLimits};
 use crate::traj::{minsnap, Piece, PiecewisePoly};
+
+/// Bisection steps for the largest feasible size towards the sized one (1/64 of the way).
+const SIZING_BISECTIONS: usize = 6;
 
 /// What a planned segment does.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,6 +64,18 @@ pub struct Segment {
     pub feasible_duration_s: Option<f64>,
     /// Other reasons to refuse it (a message's receiver out of range, for one).
     pub refusals: Vec<String>,
+    /// A kineme planned at another size for the autopilot's response ([`super::sizing`]).
+    pub sizing: Option<KinemeSizing>,
+}
+
+/// How a kineme's planned size was chosen for the autopilot's response.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KinemeSizing {
+    /// The size it means (m): what the autopilot should fly and receivers read.
+    pub meant_m: f64,
+    /// The size the response needs it planned at (m); the plan holds less where the vehicle's
+    /// limits allow no more.
+    pub wanted_m: f64,
 }
 
 impl Segment {
@@ -188,6 +205,22 @@ impl fmt::Display for Route {
                 s.clearance_m().map_or("-".into(), |c| format!("{c:.2} m")),
                 if s.ok() { "yes" } else { "NO" }
             )?;
+            if let (Some(z), SegmentKind::Kineme(spec)) = (s.sizing, &s.kind) {
+                if (spec.size_m - z.wanted_m).abs() < 5e-4 {
+                    writeln!(
+                        f,
+                        "          planned at {:.2} m so that the autopilot's response flies it at {:.2} m",
+                        spec.size_m, z.meant_m
+                    )?;
+                } else {
+                    writeln!(
+                        f,
+                        "          planned at {:.2} m, short of the {:.2} m at which the autopilot's response \
+                         would fly it at {:.2} m: the vehicle's limits allow no more",
+                        spec.size_m, z.wanted_m, z.meant_m
+                    )?;
+                }
+            }
             if !s.ok() {
                 for reason in s.reasons() {
                     writeln!(f, "          - {reason}")?;
@@ -240,6 +273,7 @@ fn checked(
         fence_margin_m: fence.margin_m(),
         feasible_duration_s: None,
         refusals: Vec::new(),
+        sizing: None,
     }
 }
 
@@ -266,7 +300,51 @@ fn kineme_segment(
         fence_margin_m: fence.margin_m(),
         feasible_duration_s: report.feasible_duration_s,
         refusals: Vec::new(),
+        sizing: None,
     }
+}
+
+/// [`kineme_segment`] of `spec` sized for `response` ([`super::sizing`]), or as planned. The
+/// sizing never makes a feasible kineme infeasible: where the size the response needs breaks
+/// a vehicle limit, the kineme is planned at the largest step towards it that keeps them all;
+/// a kineme infeasible at the size asked for is refused at that size.
+fn sized_kineme_segment(
+    step: usize,
+    spec: KinemeSpec,
+    response: Option<&VehicleModel>,
+    limits: &VehicleLimits,
+    fence: &Geofence,
+) -> Segment {
+    let Some(model) = response else {
+        return kineme_segment(step, spec, limits, fence);
+    };
+    let sized = sized_for(&spec, model);
+    let wanted_m = sized.spec.size_m;
+    let mut seg = kineme_segment(step, sized.spec, limits, fence);
+    if !seg.feasibility.feasible() {
+        let asked = kineme_segment(step, spec.clone(), limits, fence);
+        if asked.feasibility.feasible() {
+            // bisect on the share of the way from the asked size (feasible) to the wanted one
+            let (mut good, mut low, mut high) = (asked, 0.0, 1.0);
+            for _ in 0..SIZING_BISECTIONS {
+                let share = (low + high) / 2.0;
+                let size_m = spec.size_m + share * (wanted_m - spec.size_m);
+                match resized(&spec, size_m).map(|s| kineme_segment(step, s, limits, fence)) {
+                    Some(c) if c.feasibility.feasible() => (good, low) = (c, share),
+                    _ => high = share,
+                }
+            }
+            seg = good;
+        } else {
+            // refused whatever its size: named as the step asks for it
+            return asked;
+        }
+    }
+    seg.sizing = Some(KinemeSizing {
+        meant_m: sized.meant_m,
+        wanted_m,
+    });
+    seg
 }
 
 /// The end point of a segment.
@@ -294,12 +372,14 @@ fn point_verdict(fence: &Geofence, p: Point3<f64>, at_s: f64) -> FenceVerdict {
 }
 
 /// Plans every step from `start` (LOCAL_NED: the ground point for a takeoff start, the hover
-/// point otherwise).
+/// point otherwise). With `response` (the autopilot's, [`super::sizing`]) every kineme is
+/// planned at the size that autopilot flies at the size the step asks for; without, as asked.
 pub fn plan_route(
     script: &FlightScript,
     start: Point3<f64>,
     limits: &VehicleLimits,
     fence: &Geofence,
+    response: Option<&VehicleModel>,
 ) -> Route {
     let origin = match script.flight.frame {
         Frame::Start => start.coords,
@@ -383,7 +463,7 @@ pub fn plan_route(
                         fence,
                     ));
                 }
-                let seg = kineme_segment(n, spec, limits, fence);
+                let seg = sized_kineme_segment(n, spec, response, limits, fence);
                 here = end_of(&seg);
                 segments.push(seg);
             }
@@ -409,7 +489,7 @@ pub fn plan_route(
                     limits,
                     fence,
                 ));
-                let mut seg = kineme_segment(n, e.spec.clone(), limits, fence);
+                let mut seg = sized_kineme_segment(n, e.spec.clone(), response, limits, fence);
                 seg.refusals = e.refusals.clone();
                 here = end_of(&seg);
                 segments.push(seg);
@@ -455,7 +535,13 @@ mod tests {
         let s = script(
             "[[step]]\ntype = \"goto\"\npos_m = [0.5, 0, -1.2]\n[[step]]\ntype = \"kineme\"\nshape = \"circle\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [0, 0, -1.3]\n[[step]]\ntype = \"hover\"\nduration_s = 2\n",
         );
-        let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        let route = plan_route(
+            &s,
+            Point3::origin(),
+            &VehicleLimits::default_quad(),
+            &lab(),
+            None,
+        );
         assert!(route.ok(), "{route}");
         // takeoff, goto, transit to the kineme's entry, kineme, hover.
         assert_eq!(route.segments.len(), 5);
@@ -471,7 +557,13 @@ mod tests {
         let s = script(
             "[[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.8\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [1.6, 0, -1.2]\n",
         );
-        let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        let route = plan_route(
+            &s,
+            Point3::origin(),
+            &VehicleLimits::default_quad(),
+            &lab(),
+            None,
+        );
         assert!(!route.ok());
         let (seg, reasons) = route.first_failure().unwrap();
         assert!(
@@ -486,12 +578,19 @@ mod tests {
     #[test]
     fn frame_start_shifts_everything_with_the_start_point() {
         let s = script("[[step]]\ntype = \"goto\"\npos_m = [0.5, 0.5, -1.0]\n");
-        let a = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab());
+        let a = plan_route(
+            &s,
+            Point3::origin(),
+            &VehicleLimits::default_quad(),
+            &lab(),
+            None,
+        );
         let b = plan_route(
             &s,
             Point3::new(0.1, -0.2, 0.2),
             &VehicleLimits::default_quad(),
             &lab(),
+            None,
         );
         let end = |r: &Route| r.segments.last().unwrap().trajectory.eval(1e9, 0);
         assert!((end(&b) - end(&a) - Vector3::new(0.1, -0.2, 0.2)).norm() < 1e-9);
@@ -507,7 +606,7 @@ mod tests {
     fn a_message_step_expands_into_transit_hover_kineme_hover() {
         let s = message("receiver_m = [-4, 0, -1.2]\nhover_s = 3\n");
         let start = Point3::new(0.2, 0.1, 0.0);
-        let route = plan_route(&s, start, &VehicleLimits::default_quad(), &lab());
+        let route = plan_route(&s, start, &VehicleLimits::default_quad(), &lab(), None);
         assert!(route.ok(), "{route}");
         let kinds: Vec<String> = route.segments[1..]
             .iter()
@@ -537,7 +636,7 @@ mod tests {
     fn message_steps_that_cannot_be_read_or_flown_are_refused_with_reason() {
         let limits = VehicleLimits::default_quad();
         let far = message("receiver_bearing_deg = 45\nreceiver_range_m = 6.8\n");
-        let route = plan_route(&far, Point3::origin(), &limits, &lab());
+        let route = plan_route(&far, Point3::origin(), &limits, &lab(), None);
         let (seg, reasons) = route.first_failure().expect("refused");
         assert!(matches!(seg.kind, SegmentKind::Kineme(_)));
         assert!(
@@ -545,7 +644,7 @@ mod tests {
             "{reasons:?}"
         );
         let fast = message("receiver_m = [-4, 0, -1.2]\nduration_s = 1.5\n");
-        let route = plan_route(&fast, Point3::origin(), &limits, &lab());
+        let route = plan_route(&fast, Point3::origin(), &limits, &lab(), None);
         let (_, reasons) = route.first_failure().expect("refused");
         assert!(
             reasons
@@ -554,11 +653,60 @@ mod tests {
             "{reasons:?}"
         );
         let outside = message("receiver_m = [-4, 0, -1.2]\ncentre_m = [1.9, 0, -1.2]\n");
-        let route = plan_route(&outside, Point3::origin(), &limits, &lab());
+        let route = plan_route(&outside, Point3::origin(), &limits, &lab(), None);
         let (_, reasons) = route.first_failure().expect("refused");
         assert!(
             reasons.iter().any(|r| r.contains("leaves the fence")),
             "{reasons:?}"
+        );
+    }
+
+    #[test]
+    fn sizing_never_makes_a_feasible_kineme_infeasible() {
+        // a 0.6 m rose in 8 s, its plane facing east, is feasible as asked; a vehicle that takes
+        // little of the feed-forward needs it planned much larger, which breaks the body-rate
+        // limit
+        let s = script(
+            "[[step]]\ntype = \"message\"\nword = \"land\"\nlevel = 1\ndirection = \"right\"\n\
+             receiver_bearing_deg = 180\nreceiver_range_m = 4\ncentre_m = [0, 0, -1.4]\n",
+        );
+        let sluggish = VehicleModel {
+            feed_forward: 0.3,
+            ..VehicleModel::default()
+        };
+        let limits = VehicleLimits::default_quad();
+        let route = plan_route(&s, Point3::origin(), &limits, &lab(), Some(&sluggish));
+        assert!(route.ok(), "{route}");
+        let seg = route
+            .segments
+            .iter()
+            .find(|s| matches!(s.kind, SegmentKind::Kineme(_)))
+            .unwrap();
+        let (SegmentKind::Kineme(spec), Some(z)) = (&seg.kind, seg.sizing) else {
+            panic!("{route}");
+        };
+        assert_eq!(z.meant_m, 0.6);
+        assert!(
+            z.wanted_m > spec.size_m + 1e-4 && spec.size_m > 0.6,
+            "planned {} m, wanted {} m",
+            spec.size_m,
+            z.wanted_m
+        );
+        // the step towards the wanted size stops within 1/64 of the way of the limit
+        let further = resized(spec, spec.size_m + (z.wanted_m - 0.6) / 32.0).unwrap();
+        let report = crate::plan::plan(&PlanRequest {
+            spec: further,
+            limits,
+            fence: lab(),
+            allocation: Allocation::Proportional,
+        })
+        .unwrap();
+        assert!(!report.feasibility.feasible());
+        assert!(
+            route
+                .to_string()
+                .contains("the vehicle's limits allow no more"),
+            "{route}"
         );
     }
 }

@@ -149,6 +149,16 @@ pub fn vehicle_model(flavour: Flavour, params: &ParamTable) -> VehicleModel {
     firmware(flavour).limits(params, VehicleModel::default())
 }
 
+/// How a flavour's vehicle flies with the shipped parameters (firmware_params/) over its
+/// defaults, as the SITL runs applied them.
+pub fn shipped_vehicle_model(flavour: Flavour) -> VehicleModel {
+    let mut params = ParamTable::defaults(flavour);
+    for e in crate::flight::firmware_params(flavour) {
+        params.set(&e.name, e.value);
+    }
+    vehicle_model(flavour, &params)
+}
+
 /// The streams a flavour sends, with their default rates (Hz).
 fn streams(flavour: Flavour) -> impl Iterator<Item = (u32, f64)> {
     STREAMS

@@ -6,7 +6,7 @@
 //!
 //! Frame: LOCAL_NED (x north, y east, z down), SI units.
 
-use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
 
 /// Standard gravity, m/s^2.
@@ -35,6 +35,9 @@ pub struct VehicleModel {
     pub acc_vert_max: f64,
     /// Maximum rate of change of the vertical acceleration command, m/s^3 (infinite: none).
     pub jerk_vert_max: f64,
+    /// Maximum rate of change of the setpoint's horizontal acceleration as it takes effect,
+    /// m/s^3 (infinite: none).
+    pub jerk_hor_max: f64,
     /// Maximum tilt, rad (MPC_TILTMAX_AIR).
     pub tilt_max_rad: f64,
     /// Attitude / thrust response time constant, s (about 10 rad/s bandwidth).
@@ -92,6 +95,7 @@ impl Default for VehicleModel {
             acc_hor_max: 5.0,
             acc_vert_max: 4.0,
             jerk_vert_max: f64::INFINITY,
+            jerk_hor_max: f64::INFINITY,
             tilt_max_rad: 45f64.to_radians(),
             tau_s: 0.1,
             delay_s: 0.02,
@@ -144,6 +148,8 @@ pub struct Quad {
     pub stray_m: Vector3<f64>,
     /// The last vertical acceleration command (for the jerk limit).
     a_cmd_z: f64,
+    /// The setpoint's horizontal acceleration as the jerk limit lets it through.
+    a_ff_xy: Vector2<f64>,
     pipeline: VecDeque<Vector3<f64>>,
 }
 
@@ -162,6 +168,7 @@ impl Quad {
             estimate_error: Vector3::zeros(),
             stray_m: Vector3::zeros(),
             a_cmd_z: 0.0,
+            a_ff_xy: Vector2::zeros(),
             pipeline: VecDeque::new(),
         }
     }
@@ -177,6 +184,20 @@ impl Quad {
         external: Vector3<f64>,
     ) {
         let a_cmd = if thrust {
+            // The setpoint's horizontal acceleration moves at most jerk_hor_max per second (the
+            // feedback does not: a large step is braked by the position and velocity loops).
+            let wanted = t.acceleration.xy();
+            let change = wanted - self.a_ff_xy;
+            let most = m.jerk_hor_max * dt;
+            self.a_ff_xy = if change.norm() > most {
+                self.a_ff_xy + change * (most / change.norm())
+            } else {
+                wanted
+            };
+            let t = &Target {
+                acceleration: Vector3::new(self.a_ff_xy.x, self.a_ff_xy.y, t.acceleration.z),
+                ..*t
+            };
             let mut a = self.control(m, t);
             // The vertical command moves at most jerk_vert_max per second.
             let step = m.jerk_vert_max * dt;
@@ -185,6 +206,7 @@ impl Quad {
             a
         } else {
             self.a_cmd_z = 0.0;
+            self.a_ff_xy = Vector2::zeros();
             Vector3::new(0.0, 0.0, G)
         };
         // Dead time: a FIFO of commands, delay_s long.

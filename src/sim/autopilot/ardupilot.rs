@@ -181,6 +181,13 @@ impl Firmware for ArduCopter {
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
         model.acc_vert_max = params.get_or("WPNAV_ACCEL_Z", 100.0) / 100.0;
         model.jerk_vert_max = params.get_or("PSC_JERK_Z", 5.0);
+        // PSC_JERK_XY limits how fast GUIDED's target acceleration may change. In 4.5.7 SITL
+        // (vision bridge, shipped parameters) the codebook's Lissajous figure, whose plan asks
+        // 29 m/s^3 at 0.45 m, flew 1.32 x 1.49 its planned extent; the sim without the limit
+        // 1.12 x 1.29, with it 1.19 x 1.31 (docs/sitl/README.md, session 17). It is modelled on
+        // the setpoint's acceleration only: on the feedback it made a 4.5 m reposition overshoot
+        // by 1.2 m, which ArduPilot's shaping does not.
+        model.jerk_hor_max = params.get_or("PSC_JERK_XY", 5.0);
         model.kp_pos = params.get_or("PSC_POSXY_P", model.kp_pos);
         model.kp_vel = params.get_or("PSC_VELXY_P", model.kp_vel);
         model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);

@@ -1,0 +1,257 @@
+//! Kinemes sized for how the autopilot flies them.
+//!
+//! A receiver reads a kineme's size from the path it sees, against the shape's plan
+//! ([`crate::decoder::size`]). An autopilot does not fly the plan: ArduPilot 4.5.7 SITL flew
+//! readback.toml's 0.45 m Lissajous figure 1.32 x 1.49 its planned extent, its rose 1.15 x 1.07
+//! (docs/sitl/README.md, session 17); the simulated PX4 v1.16 (its feed-forward taking effect at
+//! 0.7, its lag) flies the Lissajous figure 7-9 % and the square 3 % narrower than planned. The
+//! codebook's levels are 0.15 m apart, so a 0.9 m kineme is misread once it flies 8 % off.
+//!
+//! So the transmitter plans each kineme at the size whose flight by its autopilot's response
+//! ([`response_of`]: the simulated autopilot's vehicle model, fed 20 Hz setpoints
+//! as the streamer sends them, from rest as after the entry hover) has the width of the plan at
+//! the size it means, both measured as the receiver measures them. Three fixed-point steps
+//! settle it (the response is nearly linear in the size: the limits bend it).
+//!
+//! The model is only as good as its fit to the firmware. On ArduPilot 4.5.7 SITL, of the nine
+//! messages of readback.toml, eight read back exact in every sized flight and the 0.45 m
+//! Lissajous figure in one of four (read 0.52-0.57 m against its level's 0.525 m edge: the sim
+//! flies it 10-15 % smaller than ArduPilot); seven of nine as asked. On PX4 SITL measured
+//! per-axis gains the model does not reproduce (east 0.70, down 1.10), and the sizing is untried
+//! on the firmware.
+
+use nalgebra::{Point3, Vector3};
+
+use crate::decoder::size::{path_width, sample};
+use crate::flight::stream::PERIOD;
+use crate::kineme::KinemeSpec;
+use crate::mav::Flavour;
+use crate::sim::autopilot::shipped_vehicle_model;
+use crate::sim::dynamics::{Quad, Target, VehicleModel};
+use crate::traj::{plan_kineme, PiecewisePoly};
+
+/// Pose rate the widths are measured at (Hz): the receivers' 30 Hz.
+const RATE_HZ: f64 = 30.0;
+/// The hover the receiver measures on either side of a kineme's segment (samples: the
+/// decoder's default `edge_margin_s`, 0.3 s).
+const PAD: usize = 9;
+/// Physics steps per setpoint.
+const STEPS_PER_SETPOINT: usize = 5;
+/// Fixed-point steps.
+const ITERATIONS: usize = 3;
+/// The largest correction either way (a share of the meant size): a response that needs more
+/// is a model that does not fit this kineme, and the kineme is planned at the clamp.
+pub const MAX_CORRECTION: f64 = 0.3;
+
+/// The response kinemes are sized for on `flavour`: its vehicle model with the shipped
+/// parameters, without the stray. The stray (a slow random walk off the setpoints, PX4's 0.06 m
+/// over 1 s) widens a path on average, but sizing for that mean, tried, shrank the demo's 0.6 m
+/// star to 0.48 m, too small for the shipped model to read edge-on, and moved the seed-11 demo
+/// by one reading (58 to 59 of 150 exact; the ideal-vehicle one lost 3).
+pub fn response_of(flavour: Flavour) -> VehicleModel {
+    VehicleModel {
+        stray: Default::default(),
+        ..shipped_vehicle_model(flavour)
+    }
+}
+
+/// A kineme planned at another size than it means.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sized {
+    /// The spec to plan and fly.
+    pub spec: KinemeSpec,
+    /// The size it means (m): what the receiver should read.
+    pub meant_m: f64,
+}
+
+/// `spec`, its size scaled so that `model` flies it at the width of `spec`'s plan. A spec that
+/// cannot be planned or measured is returned as it is.
+pub fn sized_for(spec: &KinemeSpec, model: &VehicleModel) -> Sized {
+    let meant_m = spec.size_m;
+    let as_planned = Sized {
+        spec: spec.clone(),
+        meant_m,
+    };
+    // the kineme and the receiver's pad of hover either side: the vehicle's lag carries the
+    // kineme's end into the hover after it, where the receiver sees it too
+    let samples = (spec.duration_s * RATE_HZ).round() as usize + PAD;
+    let Some(wanted) = plan_kineme(spec)
+        .ok()
+        .and_then(|t| path_width(&after_rest(sample(&t, samples, RATE_HZ)), RATE_HZ))
+    else {
+        return as_planned;
+    };
+    let (low, high) = (
+        meant_m * (1.0 - MAX_CORRECTION),
+        meant_m * (1.0 + MAX_CORRECTION),
+    );
+    let mut size = meant_m;
+    for _ in 0..ITERATIONS {
+        let Some(flown) = resized(spec, size)
+            .and_then(|s| plan_kineme(&s).ok())
+            .and_then(|t| flown_width(&t, samples, model))
+        else {
+            return as_planned;
+        };
+        size = (size * wanted / flown).clamp(low, high);
+    }
+    match resized(spec, size) {
+        Some(spec) => Sized { spec, meant_m },
+        None => as_planned,
+    }
+}
+
+/// `spec` at another size (`None`: not a valid size).
+pub fn resized(spec: &KinemeSpec, size_m: f64) -> Option<KinemeSpec> {
+    KinemeSpec::new(
+        spec.shape,
+        size_m,
+        Vector3::from(spec.normal),
+        spec.angle_rad,
+        spec.duration_s,
+        Point3::from(spec.centre_m),
+    )
+    .ok()
+}
+
+/// `path` after [`PAD`] samples of rest at its start.
+fn after_rest(path: Vec<Vector3<f64>>) -> Vec<Vector3<f64>> {
+    let first = path.first().copied().unwrap_or_default();
+    std::iter::repeat_n(first, PAD).chain(path).collect()
+}
+
+/// [`path_width`] of `model`'s flight of `traj`, after [`PAD`] samples of rest.
+fn flown_width(traj: &PiecewisePoly, samples: usize, model: &VehicleModel) -> Option<f64> {
+    path_width(&after_rest(fly(traj, samples, model)), RATE_HZ)
+}
+
+/// Positions (NED) of `model` flying `traj` from rest at its start, `samples` of them at
+/// [`RATE_HZ`], fed the setpoints the streamer would send (its stray, if any, left out).
+pub fn fly(traj: &PiecewisePoly, samples: usize, model: &VehicleModel) -> Vec<Vector3<f64>> {
+    let dt = PERIOD.as_secs_f64() / STEPS_PER_SETPOINT as f64;
+    let mut quad = Quad::new(f64::INFINITY); // no ground in the way
+    quad.p = Point3::from(traj.eval(0.0, 0));
+    quad.on_ground = false;
+    let mut path = Vec::with_capacity(samples);
+    let mut t = 0.0_f64;
+    while path.len() < samples {
+        let ts = t.min(traj.duration());
+        let target = Target {
+            position: Some(Point3::from(traj.eval(ts, 0))),
+            velocity: traj.eval(ts, 1),
+            acceleration: traj.eval(ts, 2),
+            yaw: Some(0.0),
+            ..Target::default()
+        };
+        for _ in 0..STEPS_PER_SETPOINT {
+            quad.step(model, &target, dt, true, Vector3::zeros());
+            t += dt;
+            while path.len() < samples && path.len() as f64 / RATE_HZ <= t {
+                path.push(quad.p.coords);
+            }
+        }
+    }
+    path
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decoder::size::segment_size;
+    use crate::kineme::Shape;
+
+    fn spec(shape: Shape, size: f64, normal: Vector3<f64>) -> KinemeSpec {
+        KinemeSpec::new(shape, size, normal, 0.0, 8.0, Point3::new(0.0, 0.0, -1.5)).unwrap()
+    }
+
+    /// The size a receiver reads off `model`'s flight of `spec`.
+    fn read(spec: &KinemeSpec, model: &VehicleModel) -> f64 {
+        let traj = plan_kineme(spec).unwrap();
+        let samples = (spec.duration_s * RATE_HZ) as usize + PAD;
+        let path = after_rest(fly(&traj, samples, model));
+        segment_size(&path, PAD, spec.shape.class_id(), RATE_HZ).unwrap()
+    }
+
+    #[test]
+    fn each_firmware_flies_a_kineme_sized_for_it_at_the_meant_size() {
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let model = response_of(flavour);
+            for shape in Shape::ALL {
+                for normal in [Vector3::z(), Vector3::x()] {
+                    let meant = spec(shape, 0.6, normal);
+                    let sized = sized_for(&meant, &model);
+                    let (unsized_read, sized_read) =
+                        (read(&meant, &model), read(&sized.spec, &model));
+                    assert!(
+                        (sized_read - 0.6).abs() < 0.015,
+                        "{flavour:?} {shape} {normal:?}: sized to {:.3} m, read {sized_read:.3} \
+                         (as planned {unsized_read:.3})",
+                        sized.spec.size_m
+                    );
+                    assert_eq!(sized.meant_m, 0.6);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn without_sizing_the_firmware_misreads_some_levels() {
+        // why it is done: flown as planned, some shape reads more than 8.3 % off on each
+        // firmware, which puts a 0.9 m kineme past the 0.825 m level boundary
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let model = response_of(flavour);
+            let worst = Shape::ALL
+                .iter()
+                .flat_map(|&shape| {
+                    [Vector3::z(), Vector3::x()]
+                        .map(|n| (read(&spec(shape, 0.6, n), &model) / 0.6 - 1.0).abs())
+                })
+                .fold(0.0, f64::max);
+            assert!(
+                worst > 0.075 / 0.9,
+                "{flavour:?}: worst size error {worst:.3}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_ideal_vehicle_needs_no_sizing() {
+        let ideal = VehicleModel {
+            tau_s: 1e-3,
+            delay_s: 0.0,
+            drag: 0.0,
+            kp_pos: 8.0,
+            kp_vel: 20.0,
+            kp_pos_z: 8.0,
+            kp_vel_z: 20.0,
+            ..VehicleModel::default()
+        };
+        let meant = spec(Shape::Star, 0.75, Vector3::y());
+        let sized = sized_for(&meant, &ideal);
+        assert!(
+            (sized.spec.size_m - 0.75).abs() < 0.01,
+            "{}",
+            sized.spec.size_m
+        );
+    }
+
+    #[test]
+    fn a_correction_is_never_more_than_the_clamp() {
+        // a vehicle far too sluggish for an 8 s kineme flies it at a fraction of its size
+        let sluggish = VehicleModel {
+            kp_pos: 0.2,
+            kp_vel: 0.5,
+            kp_pos_z: 0.2,
+            kp_vel_z: 0.5,
+            feed_forward: 0.0,
+            ..VehicleModel::default()
+        };
+        let meant = spec(Shape::Circle, 0.6, Vector3::z());
+        let sized = sized_for(&meant, &sluggish);
+        assert!(
+            (sized.spec.size_m - 0.6 * (1.0 + MAX_CORRECTION)).abs() < 1e-9,
+            "{}",
+            sized.spec.size_m
+        );
+    }
+}
