@@ -524,6 +524,17 @@ mod tests {
         Geofence::from_toml_str(include_str!("../../configs/fences/lab.toml")).unwrap()
     }
 
+    /// `s` planned from the origin for the default quadrotor in the lab, as asked.
+    fn route_of(s: &FlightScript) -> Route {
+        plan_route(
+            s,
+            Point3::origin(),
+            &VehicleLimits::default_quad(),
+            &lab(),
+            None,
+        )
+    }
+
     fn script(steps: &str) -> FlightScript {
         let text =
             format!("[flight]\nname = \"t\"\n[[step]]\ntype = \"takeoff\"\nalt_m = 1.2\n{steps}");
@@ -535,13 +546,7 @@ mod tests {
         let s = script(
             "[[step]]\ntype = \"goto\"\npos_m = [0.5, 0, -1.2]\n[[step]]\ntype = \"kineme\"\nshape = \"circle\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [0, 0, -1.3]\n[[step]]\ntype = \"hover\"\nduration_s = 2\n",
         );
-        let route = plan_route(
-            &s,
-            Point3::origin(),
-            &VehicleLimits::default_quad(),
-            &lab(),
-            None,
-        );
+        let route = route_of(&s);
         assert!(route.ok(), "{route}");
         // takeoff, goto, transit to the kineme's entry, kineme, hover.
         assert_eq!(route.segments.len(), 5);
@@ -557,13 +562,7 @@ mod tests {
         let s = script(
             "[[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.8\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [1.6, 0, -1.2]\n",
         );
-        let route = plan_route(
-            &s,
-            Point3::origin(),
-            &VehicleLimits::default_quad(),
-            &lab(),
-            None,
-        );
+        let route = route_of(&s);
         assert!(!route.ok());
         let (seg, reasons) = route.first_failure().unwrap();
         assert!(
@@ -578,13 +577,7 @@ mod tests {
     #[test]
     fn frame_start_shifts_everything_with_the_start_point() {
         let s = script("[[step]]\ntype = \"goto\"\npos_m = [0.5, 0.5, -1.0]\n");
-        let a = plan_route(
-            &s,
-            Point3::origin(),
-            &VehicleLimits::default_quad(),
-            &lab(),
-            None,
-        );
+        let a = route_of(&s);
         let b = plan_route(
             &s,
             Point3::new(0.1, -0.2, 0.2),
