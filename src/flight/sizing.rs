@@ -15,7 +15,7 @@
 //!
 //! The model is only as good as its fit to the firmware. On ArduPilot 4.5.7 SITL, of the nine
 //! messages of readback.toml, eight read back exact in every sized flight and the 0.45 m
-//! Lissajous figure in one of four (read 0.52-0.57 m against its level's 0.525 m edge: the sim
+//! Lissajous figure in one of six (read 0.52-0.57 m against its level's 0.525 m edge: the sim
 //! flies it 10-15 % smaller than ArduPilot); seven of nine as asked. On PX4 SITL measured
 //! per-axis gains the model does not reproduce (east 0.70, down 1.10), and the sizing is untried
 //! on the firmware.
