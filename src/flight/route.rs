@@ -347,6 +347,27 @@ fn sized_kineme_segment(
     seg
 }
 
+/// The start point of a segment.
+fn start_of(seg: &Segment) -> Point3<f64> {
+    Point3::from(seg.trajectory.eval(0.0, 0))
+}
+
+/// A kineme segment moved to start at `p`, planned and checked again there.
+fn starting_at(seg: Segment, p: Point3<f64>, limits: &VehicleLimits, fence: &Geofence) -> Segment {
+    let offset = p - start_of(&seg);
+    let SegmentKind::Kineme(spec) = &seg.kind else {
+        return seg;
+    };
+    if offset.norm() <= 1e-9 {
+        return seg;
+    }
+    let mut moved_spec = (**spec).clone();
+    moved_spec.centre_m = (Vector3::from(moved_spec.centre_m) + offset).into();
+    let mut moved = kineme_segment(seg.step, moved_spec, limits, fence);
+    moved.sizing = seg.sizing;
+    moved
+}
+
 /// The end point of a segment.
 fn end_of(seg: &Segment) -> Point3<f64> {
     Point3::from(seg.trajectory.eval(seg.trajectory.duration(), 0))
@@ -453,7 +474,12 @@ pub fn plan_route(
                         spec_at(here - first.coords)
                     }
                 };
-                let entry = spec.waypoints()[0];
+                let mut seg = sized_kineme_segment(n, spec, response, limits, fence);
+                if centre_m.is_none() {
+                    // sizing scales about the centre: the first waypoint moves with it
+                    seg = starting_at(seg, here, limits, fence);
+                }
+                let entry = start_of(&seg);
                 if (entry - here).norm() > 1e-6 {
                     segments.push(checked(
                         n,
@@ -463,7 +489,6 @@ pub fn plan_route(
                         fence,
                     ));
                 }
-                let seg = sized_kineme_segment(n, spec, response, limits, fence);
                 here = end_of(&seg);
                 segments.push(seg);
             }
@@ -474,7 +499,10 @@ pub fn plan_route(
                 };
                 let e =
                     expand(m, &script.codebook, centre, origin).expect("validated with the script");
-                let entry = e.spec.waypoints()[0];
+                // the kineme as sized: the transit and hover go to where it starts
+                let mut seg = sized_kineme_segment(n, e.spec.clone(), response, limits, fence);
+                seg.refusals = e.refusals.clone();
+                let entry = start_of(&seg);
                 segments.push(checked(
                     n,
                     SegmentKind::Transit,
@@ -489,8 +517,6 @@ pub fn plan_route(
                     limits,
                     fence,
                 ));
-                let mut seg = sized_kineme_segment(n, e.spec.clone(), response, limits, fence);
-                seg.refusals = e.refusals.clone();
                 here = end_of(&seg);
                 segments.push(seg);
                 if m.after_hover_s > 0.0 {
@@ -701,5 +727,27 @@ mod tests {
                 .contains("the vehicle's limits allow no more"),
             "{route}"
         );
+    }
+
+    #[test]
+    fn sized_kinemes_chain_without_jumps() {
+        // a sized kineme is larger or smaller than asked: its entry moves, and the transit and
+        // hover before it must go there, a kineme placed by its first waypoint start there
+        let px4 = crate::flight::sizing::response_of(crate::mav::Flavour::Px4);
+        for steps in [
+            "[[step]]\ntype = \"message\"\nword = \"ok\"\nlevel = 2\ndirection = \"toward\"\n\
+             receiver_bearing_deg = 180\nreceiver_range_m = 4\ncentre_m = [0, 0, -1.4]\n",
+            "[[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\n",
+            "[[step]]\ntype = \"kineme\"\nshape = \"square\"\nsize_m = 0.6\nnormal = [0, 1, 0]\nduration_s = 8\ncentre_m = [0, 0, -1.4]\n",
+        ] {
+            let s = script(steps);
+            let route = plan_route(&s, Point3::origin(), &VehicleLimits::default_quad(), &lab(), Some(&px4));
+            assert!(route.segments.iter().any(|s| s.sizing.is_some()), "{route}");
+            for w in route.segments.windows(2) {
+                let end = w[0].trajectory.eval(w[0].trajectory.duration(), 0);
+                let start = w[1].trajectory.eval(0.0, 0);
+                assert!((end - start).norm() < 1e-9, "{} then {}: a jump of {:.3} m", w[0].kind, w[1].kind, (end - start).norm());
+            }
+        }
     }
 }
