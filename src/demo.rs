@@ -461,10 +461,7 @@ async fn drone(demo: &DemoConfig, seed: u64) -> Result<Drone, DemoError> {
     cfg.ideal_vehicle = demo.ideal_vehicle;
     // set up for swarmsign, as `fly --dry-run` is (firmware_params/): the gains the transmitter
     // sizes its kinemes for
-    cfg.params = crate::flight::firmware_params(demo.flavour)
-        .into_iter()
-        .map(|e| (e.name, e.value))
-        .collect();
+    cfg.params = crate::sim::autopilot::shipped_params(demo.flavour);
     let sim = sim::spawn(cfg).await.map_err(setup("starting a sim"))?;
     let vehicle = Vehicle::connect(VehicleConfig::new(LinkConfig::new(sim.companion_address())))
         .await
@@ -1132,9 +1129,7 @@ mod tests {
             nalgebra::Point3::new(0.0, 0.0, 0.2),
             &limits,
             &fence::lab(),
-            Some(&crate::flight::sizing::response_of(
-                crate::mav::Flavour::Px4,
-            )),
+            Some(&response_of(Flavour::Px4)),
         );
         assert!(route.ok(), "{route}");
         let kinemes = route

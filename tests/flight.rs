@@ -849,10 +849,7 @@ async fn kinemes_are_flown_at_the_size_they_mean() {
         for sized in [false, true] {
             let mut cfg = SimConfig::new(Flavour::Px4);
             cfg.ideal_vehicle = true; // no stray: the response alone
-            cfg.params = swarmsign::flight::firmware_params(Flavour::Px4)
-                .into_iter()
-                .map(|e| (e.name, e.value))
-                .collect();
+            cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::Px4);
             let run = start_sim(cfg).await;
             let summary = fly_script_sized(&run, &text, sized).await.unwrap();
             assert!(matches!(summary.outcome, Outcome::Completed), "{summary}");

@@ -291,10 +291,7 @@ async fn ardupilot_lands_when_the_companion_dies_with_the_shipped_failsafe() {
         for (params, lands) in [(false, false), (true, true)] {
             let mut cfg = SimConfig::new(Flavour::ArduPilot);
             if params {
-                cfg.params = swarmsign::flight::firmware_params(Flavour::ArduPilot)
-                    .into_iter()
-                    .map(|e| (e.name, e.value))
-                    .collect();
+                cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::ArduPilot);
             }
             let (sim, v) = sim_and_vehicle(cfg).await;
             let streamer = airborne_in_offboard(&sim, &v, hover_at(0.0, 0.0, -1.5)).await;

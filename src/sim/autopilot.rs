@@ -149,12 +149,21 @@ pub fn vehicle_model(flavour: Flavour, params: &ParamTable) -> VehicleModel {
     firmware(flavour).limits(params, VehicleModel::default())
 }
 
-/// How a flavour's vehicle flies with the shipped parameters (firmware_params/) over its
-/// defaults, as the SITL runs applied them.
+/// The shipped firmware file's parameters of `flavour` (firmware_params/), as
+/// [`crate::sim::SimConfig::params`] takes them: a vehicle set up for swarmsign.
+pub fn shipped_params(flavour: Flavour) -> Vec<(String, f64)> {
+    crate::flight::firmware_params(flavour)
+        .into_iter()
+        .map(|e| (e.name, e.value))
+        .collect()
+}
+
+/// How a flavour's vehicle flies with the shipped parameters over its defaults, as the SITL
+/// runs applied them.
 pub fn shipped_vehicle_model(flavour: Flavour) -> VehicleModel {
     let mut params = ParamTable::defaults(flavour);
-    for e in crate::flight::firmware_params(flavour) {
-        params.set(&e.name, e.value);
+    for (name, value) in shipped_params(flavour) {
+        params.set(&name, value);
     }
     vehicle_model(flavour, &params)
 }
@@ -1479,7 +1488,7 @@ mod tests {
     #[test]
     fn the_vehicle_strays_from_a_moving_setpoint_as_the_firmware_did() {
         for (flavour, measured) in [(Flavour::Px4, 0.095), (Flavour::ArduPilot, 0.026)] {
-            let params = shipped(flavour);
+            let params = shipped_params(flavour);
             let real = circle(flavour, &params, false).rms_at_lag_m;
             let ideal = circle(flavour, &params, true).rms_at_lag_m;
             assert!(
@@ -1491,14 +1500,6 @@ mod tests {
                 "{flavour:?}: ideal vehicle {ideal:.3} m, {real:.3} m"
             );
         }
-    }
-
-    /// The shipped firmware file's parameters (firmware_params/), as the SITL runs applied them.
-    fn shipped(flavour: Flavour) -> Vec<(String, f64)> {
-        crate::flight::firmware_params(flavour)
-            .into_iter()
-            .map(|e| (e.name, e.value))
-            .collect()
     }
 
     /// ArduCopter 4.5.7 SITL flew the orbit message's circle (0.75 m, 8 s, vertical) 0.46 m off
@@ -1540,7 +1541,7 @@ mod tests {
     #[test]
     fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
         let defaults: Vec<(String, f64)> = Vec::new();
-        for (params, measured_s) in [(defaults, 0.23), (shipped(Flavour::Px4), 0.16)] {
+        for (params, measured_s) in [(defaults, 0.23), (shipped_params(Flavour::Px4), 0.16)] {
             let lag = circle(Flavour::Px4, &params, false).lag_s;
             assert!(
                 lag >= measured_s / 1.5 && lag <= measured_s * 1.5,
