@@ -8,7 +8,7 @@ use nalgebra::{Point3, Vector3};
 
 use super::message::{expand, Expansion};
 use super::script::{FlightScript, Frame, StepSpec};
-use super::sizing::{resized, sized_for};
+use super::sizing::{flown_size, resized, sized_for, MAX_CORRECTION};
 use crate::fence::{FenceVerdict, Geofence};
 use crate::kineme::KinemeSpec;
 use crate::plan::{plan, PlanRequest};
@@ -76,6 +76,22 @@ pub struct KinemeSizing {
     /// The size the response needs it planned at (m); the plan holds less where the vehicle's
     /// limits allow no more.
     pub wanted_m: f64,
+    /// The size the response flies the plan at, as a receiver reads it (m; `None`: not
+    /// measured).
+    pub flown_m: Option<f64>,
+}
+
+/// A sized kineme whose response is predicted to read further off the size meant than this
+/// share is flagged in the route: the codebook's levels are 0.15 m apart, 8 % of its 0.9 m.
+pub const SIZING_WARNING: f64 = 0.05;
+
+impl KinemeSizing {
+    /// How far off the size meant the response reads it, as a share, where that is more than
+    /// [`SIZING_WARNING`].
+    pub fn off_by(&self) -> Option<f64> {
+        let off = self.flown_m? / self.meant_m - 1.0;
+        (off.abs() > SIZING_WARNING).then_some(off)
+    }
 }
 
 impl Segment {
@@ -220,6 +236,15 @@ impl fmt::Display for Route {
                         spec.size_m, z.wanted_m, z.meant_m
                     )?;
                 }
+                if let (Some(off), Some(flown)) = (z.off_by(), z.flown_m) {
+                    writeln!(
+                        f,
+                        "          warning: the autopilot's response flies it at {flown:.2} m ({:+.0} %), \
+                         however it is sized within ±{:.0} %: receivers may read another level",
+                        off * 100.0,
+                        MAX_CORRECTION * 100.0
+                    )?;
+                }
             }
             if !s.ok() {
                 for reason in s.reasons() {
@@ -340,9 +365,16 @@ fn sized_kineme_segment(
             return asked;
         }
     }
+    let flown_m = match &seg.kind {
+        SegmentKind::Kineme(planned) if planned.size_m != wanted_m => {
+            flown_size(&spec, planned, model)
+        }
+        _ => sized.flown_m,
+    };
     seg.sizing = Some(KinemeSizing {
         meant_m: sized.meant_m,
         wanted_m,
+        flown_m,
     });
     seg
 }

@@ -8,17 +8,16 @@
 //! codebook's levels are 0.15 m apart, so a 0.9 m kineme is misread once it flies 8 % off.
 //!
 //! So the transmitter plans each kineme at the size whose flight by its autopilot's response
-//! ([`response_of`]: the simulated autopilot's vehicle model, fed 20 Hz setpoints
-//! as the streamer sends them, from rest as after the entry hover) has the width of the plan at
-//! the size it means, both measured as the receiver measures them. Three fixed-point steps
-//! settle it (the response is nearly linear in the size: the limits bend it).
+//! ([`response_of`]: the simulated autopilot's vehicle model, fed 20 Hz setpoints as the
+//! streamer sends them, from rest as after the entry hover) has the width of the plan at the
+//! size it means, both measured as the receiver measures them ([`sized_for`]).
 //!
-//! The model is only as good as its fit to the firmware. On ArduPilot 4.5.7 SITL, of the nine
-//! messages of readback.toml, eight read back exact in every sized flight and the 0.45 m
-//! Lissajous figure in one of six (read 0.52-0.57 m against its level's 0.525 m edge: the sim
-//! flies it 10-15 % smaller than ArduPilot); seven of nine as asked. On PX4 SITL measured
-//! per-axis gains the model does not reproduce (east 0.70, down 1.10), and the sizing is untried
-//! on the firmware.
+//! The model is only as good as its fit to the firmware. On ArduPilot 4.5.7 SITL, readback.toml's
+//! nine messages read back 7 of 9 exact as asked; sized for the sim before it shaped GUIDED's
+//! target as the firmware does, 8 of 9 in five flights of six (the 0.45 m Lissajous figure read
+//! 0.52-0.57 m against its level's 0.525 m edge); with the shaping (crate::sim::shaping), 9 of 9
+//! in two flights of two, the Lissajous figure read 0.43-0.45 m (docs/sitl/README.md, session
+//! 18). On PX4 SITL measured per-axis gains the model does not reproduce (east 0.70, down 1.10).
 
 use nalgebra::{Point3, Vector3};
 
@@ -37,8 +36,10 @@ const RATE_HZ: f64 = 30.0;
 const PAD: usize = 9;
 /// Physics steps per setpoint.
 const STEPS_PER_SETPOINT: usize = 5;
-/// Fixed-point steps.
-const ITERATIONS: usize = 3;
+/// Most root-finding steps.
+const ROOT_STEPS: usize = 8;
+/// The size is found once it reads within this share of the size meant.
+const TOLERANCE: f64 = 0.003;
 /// The largest correction either way (a share of the meant size): a response that needs more
 /// is a model that does not fit this kineme, and the kineme is planned at the clamp.
 pub const MAX_CORRECTION: f64 = 0.3;
@@ -62,43 +63,90 @@ pub struct Sized {
     pub spec: KinemeSpec,
     /// The size it means (m): what the receiver should read.
     pub meant_m: f64,
+    /// The size the response flies `spec` at, as the receiver reads it (m): the meant size
+    /// unless the response needs more than [`MAX_CORRECTION`] (`None`: not measured).
+    pub flown_m: Option<f64>,
 }
 
-/// `spec`, its size scaled so that `model` flies it at the width of `spec`'s plan. A spec that
-/// cannot be planned or measured is returned as it is.
+/// `spec`, its size scaled so that `model` flies it at the width of `spec`'s plan, within
+/// [`MAX_CORRECTION`]. A spec that cannot be planned or measured is returned as it is.
+///
+/// The size flown grows with the size planned, but not in proportion where the firmware's
+/// shaping bites (ArduPilot's Lissajous figure), so the size is found by regula falsi (the
+/// Illinois variant) between the two clamps.
 pub fn sized_for(spec: &KinemeSpec, model: &VehicleModel) -> Sized {
     let meant_m = spec.size_m;
     let as_planned = Sized {
         spec: spec.clone(),
         meant_m,
+        flown_m: None,
     };
-    // the kineme and the receiver's pad of hover either side: the vehicle's lag carries the
-    // kineme's end into the hover after it, where the receiver sees it too
-    let samples = (spec.duration_s * RATE_HZ).round() as usize + PAD;
-    let Some(wanted) = plan_kineme(spec)
-        .ok()
-        .and_then(|t| path_width(&after_rest(sample(&t, samples, RATE_HZ)), RATE_HZ))
-    else {
-        return as_planned;
+    // the size read, less the size meant, when planned at `size` (m)
+    let excess = |size: f64| {
+        let planned = resized(spec, size)?;
+        Some((flown_size(spec, &planned, model)? - meant_m, planned))
     };
-    let (low, high) = (
+    let at = |(excess, spec): (f64, KinemeSpec)| Sized {
+        spec,
+        meant_m,
+        flown_m: Some(meant_m + excess),
+    };
+    let (mut low, mut high) = (
         meant_m * (1.0 - MAX_CORRECTION),
         meant_m * (1.0 + MAX_CORRECTION),
     );
-    let mut size = meant_m;
-    for _ in 0..ITERATIONS {
-        let Some(flown) = resized(spec, size)
-            .and_then(|s| plan_kineme(&s).ok())
-            .and_then(|t| flown_width(&t, samples, model))
-        else {
+    let (Some(mut f_low), Some(mut f_high)) = (excess(low), excess(high)) else {
+        return as_planned;
+    };
+    if f_low.0 >= 0.0 {
+        return at(f_low);
+    }
+    if f_high.0 <= 0.0 {
+        return at(f_high);
+    }
+    let mut kept_side = 0i8;
+    for _ in 0..ROOT_STEPS {
+        let size = high - f_high.0 * (high - low) / (f_high.0 - f_low.0);
+        let Some(f) = excess(size) else {
             return as_planned;
         };
-        size = (size * wanted / flown).clamp(low, high);
+        if f.0.abs() < TOLERANCE * meant_m {
+            return at(f);
+        }
+        if f.0 > 0.0 {
+            (high, f_high) = (size, f);
+            if kept_side == -1 {
+                f_low.0 /= 2.0;
+            }
+            kept_side = -1;
+        } else {
+            (low, f_low) = (size, f);
+            if kept_side == 1 {
+                f_high.0 /= 2.0;
+            }
+            kept_side = 1;
+        }
     }
-    match resized(spec, size) {
-        Some(spec) => Sized { spec, meant_m },
-        None => as_planned,
-    }
+    // the nearer of the two ends, measured again (the Illinois halving leaves the kept end's
+    // excess scaled)
+    let size = if f_low.0.abs() < f_high.0.abs() {
+        low
+    } else {
+        high
+    };
+    excess(size).map_or(as_planned, at)
+}
+
+/// The size at which `model` flies `planned`, a plan of `meant` at another size, as a receiver
+/// reads it: `meant`'s size scaled by the width flown over the width of `meant`'s plan. Both
+/// widths take the kineme and the receiver's pad of hover either side: the vehicle's lag
+/// carries the kineme's end into the hover after it, where the receiver sees it too.
+pub fn flown_size(meant: &KinemeSpec, planned: &KinemeSpec, model: &VehicleModel) -> Option<f64> {
+    let samples = (meant.duration_s * RATE_HZ).round() as usize + PAD;
+    let plan = sample(&plan_kineme(meant).ok()?, samples, RATE_HZ);
+    let wanted = path_width(&after_rest(plan), RATE_HZ)?;
+    let flown = flown_width(&plan_kineme(planned).ok()?, samples, model)?;
+    Some(meant.size_m * flown / wanted)
 }
 
 /// `spec` at another size (`None`: not a valid size).
@@ -172,8 +220,14 @@ mod tests {
         segment_size(&path, PAD, spec.shape.class_id(), RATE_HZ).unwrap()
     }
 
+    /// Every shape, sized, reads within 1.5 % of the size meant, and `flown_m` says what it
+    /// reads; except where the response needs more than the clamp: on ArduPilot, whose GUIDED
+    /// shaping flies the Lissajous figure ever wider the larger it is planned (its plan asks
+    /// 29 m/s^3 of jerk at 0.45 m against 15.3 allowed), the horizontal one reads large at
+    /// 0.6 m and `flown_m` says so.
     #[test]
     fn each_firmware_flies_a_kineme_sized_for_it_at_the_meant_size() {
+        let mut beyond = Vec::new();
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
             let model = response_of(flavour);
             for shape in Shape::ALL {
@@ -182,16 +236,28 @@ mod tests {
                     let sized = sized_for(&meant, &model);
                     let (unsized_read, sized_read) =
                         (read(&meant, &model), read(&sized.spec, &model));
-                    assert!(
-                        (sized_read - 0.6).abs() < 0.015,
+                    let what = format!(
                         "{flavour:?} {shape} {normal:?}: sized to {:.3} m, read {sized_read:.3} \
-                         (as planned {unsized_read:.3})",
-                        sized.spec.size_m
+                         (as planned {unsized_read:.3}), flown_m {:?}",
+                        sized.spec.size_m, sized.flown_m
                     );
+                    let flown = sized.flown_m.expect("measured");
+                    assert!((flown - sized_read).abs() < 0.01, "{what}");
                     assert_eq!(sized.meant_m, 0.6);
+                    let clamped = (sized.spec.size_m / 0.6 - 1.0).abs() > MAX_CORRECTION - 1e-6;
+                    if clamped {
+                        beyond.push((flavour, shape, normal));
+                    } else {
+                        assert!((sized_read - 0.6).abs() < 0.015, "{what}");
+                    }
                 }
             }
         }
+        assert_eq!(
+            beyond,
+            [(Flavour::ArduPilot, Shape::Lissajous, Vector3::z())],
+            "kinemes the sizing cannot reach"
+        );
     }
 
     #[test]

@@ -6,8 +6,10 @@
 //!
 //! Frame: LOCAL_NED (x north, y east, z down), SI units.
 
-use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
+
+use crate::sim::shaping::{Kinematic, Shaper, ShapingLimits};
 
 /// Standard gravity, m/s^2.
 pub const G: f64 = 9.80665;
@@ -31,13 +33,15 @@ pub struct VehicleModel {
     pub vel_down_max: f64,
     /// Maximum horizontal acceleration, m/s^2 (MPC_ACC_HOR_MAX).
     pub acc_hor_max: f64,
-    /// Maximum vertical acceleration either way, m/s^2.
+    /// Maximum vertical acceleration command either way, m/s^2, of a target not shaped.
     pub acc_vert_max: f64,
-    /// Maximum rate of change of the vertical acceleration command, m/s^3 (infinite: none).
+    /// Maximum rate of change of the vertical acceleration command, m/s^3 (infinite: none), of
+    /// a target not shaped.
     pub jerk_vert_max: f64,
-    /// Maximum rate of change of the setpoint's horizontal acceleration as it takes effect,
-    /// m/s^3 (infinite: none).
-    pub jerk_hor_max: f64,
+    /// The firmware's shaping of a position target before its controller tracks it
+    /// (ArduCopter's, which then bounds the target instead of the command; `None`: the target
+    /// is tracked as it comes, as PX4's offboard does).
+    pub shaping: Option<ShapingLimits>,
     /// Maximum tilt, rad (MPC_TILTMAX_AIR).
     pub tilt_max_rad: f64,
     /// Attitude / thrust response time constant, s (about 10 rad/s bandwidth).
@@ -95,7 +99,7 @@ impl Default for VehicleModel {
             acc_hor_max: 5.0,
             acc_vert_max: 4.0,
             jerk_vert_max: f64::INFINITY,
-            jerk_hor_max: f64::INFINITY,
+            shaping: None,
             tilt_max_rad: 45f64.to_radians(),
             tau_s: 0.1,
             delay_s: 0.02,
@@ -148,8 +152,8 @@ pub struct Quad {
     pub stray_m: Vector3<f64>,
     /// The last vertical acceleration command (for the jerk limit).
     a_cmd_z: f64,
-    /// The setpoint's horizontal acceleration as the jerk limit lets it through.
-    a_ff_xy: Vector2<f64>,
+    /// The shaped target, while a position target is shaped.
+    shaper: Option<Shaper>,
     pipeline: VecDeque<Vector3<f64>>,
 }
 
@@ -168,7 +172,7 @@ impl Quad {
             estimate_error: Vector3::zeros(),
             stray_m: Vector3::zeros(),
             a_cmd_z: 0.0,
-            a_ff_xy: Vector2::zeros(),
+            shaper: None,
             pipeline: VecDeque::new(),
         }
     }
@@ -184,29 +188,18 @@ impl Quad {
         external: Vector3<f64>,
     ) {
         let a_cmd = if thrust {
-            // The setpoint's horizontal acceleration moves at most jerk_hor_max per second (the
-            // feedback does not: a large step is braked by the position and velocity loops).
-            let wanted = t.acceleration.xy();
-            let change = wanted - self.a_ff_xy;
-            let most = m.jerk_hor_max * dt;
-            self.a_ff_xy = if change.norm() > most {
-                self.a_ff_xy + change * (most / change.norm())
-            } else {
-                wanted
-            };
-            let t = &Target {
-                acceleration: Vector3::new(self.a_ff_xy.x, self.a_ff_xy.y, t.acceleration.z),
-                ..*t
-            };
-            let mut a = self.control(m, t);
-            // The vertical command moves at most jerk_vert_max per second.
-            let step = m.jerk_vert_max * dt;
-            a.z = a.z.clamp(self.a_cmd_z - step, self.a_cmd_z + step);
+            let shaped = self.shaped(m, t, dt);
+            let mut a = self.control(m, shaped.as_ref().unwrap_or(t), shaped.is_none());
+            if shaped.is_none() {
+                // The vertical command moves at most jerk_vert_max per second.
+                let step = m.jerk_vert_max * dt;
+                a.z = a.z.clamp(self.a_cmd_z - step, self.a_cmd_z + step);
+            }
             self.a_cmd_z = a.z;
             a
         } else {
             self.a_cmd_z = 0.0;
-            self.a_ff_xy = Vector2::zeros();
+            self.shaper = None;
             Vector3::new(0.0, 0.0, G)
         };
         // Dead time: a FIFO of commands, delay_s long.
@@ -254,8 +247,39 @@ impl Quad {
         self.q = q_new;
     }
 
-    /// The cascaded controller: acceleration command (thrust-produced, i.e. gravity compensated).
-    fn control(&self, m: &VehicleModel, t: &Target) -> Vector3<f64> {
+    /// `t` shaped as the firmware shapes it (`None`: not shaped, as without
+    /// [`VehicleModel::shaping`], or a target with no position or a climb override).
+    fn shaped(&mut self, m: &VehicleModel, t: &Target, dt: f64) -> Option<Target> {
+        let (Some(limits), Some(p), None) = (m.shaping, t.position, t.vz_override) else {
+            self.shaper = None;
+            return None;
+        };
+        let command = Kinematic {
+            p: p.coords,
+            v: t.velocity,
+            a: t.acceleration,
+        };
+        // it starts where the controller sees the vehicle
+        let vehicle = Kinematic {
+            p: (self.p + self.estimate_error).coords,
+            v: self.v,
+            a: self.a,
+        };
+        let k = self
+            .shaper
+            .get_or_insert_with(|| Shaper::new(vehicle, command))
+            .step(&limits, command, dt);
+        Some(Target {
+            position: Some(Point3::from(k.p)),
+            velocity: k.v,
+            acceleration: k.a,
+            ..*t
+        })
+    }
+
+    /// The cascaded controller: acceleration command (thrust-produced, i.e. gravity compensated);
+    /// the vertical one within `acc_vert_max` if `limit_vertical`.
+    fn control(&self, m: &VehicleModel, t: &Target, limit_vertical: bool) -> Vector3<f64> {
         let kp_pos = Vector3::new(m.kp_pos, m.kp_pos, m.kp_pos_z);
         let kp_vel = Vector3::new(m.kp_vel, m.kp_vel, m.kp_vel_z);
         let mut v_cmd = t.velocity * m.feed_forward;
@@ -274,7 +298,9 @@ impl Quad {
         }
         v_cmd.z = v_cmd.z.clamp(-m.vel_up_max, m.vel_down_max);
         let mut a = t.acceleration * m.feed_forward + (v_cmd - self.v).component_mul(&kp_vel);
-        a.z = a.z.clamp(-m.acc_vert_max, m.acc_vert_max);
+        if limit_vertical {
+            a.z = a.z.clamp(-m.acc_vert_max, m.acc_vert_max);
+        }
         // Tilt limit: horizontal specific force may be at most tan(tilt) of the vertical one.
         let vert = (G - a.z).max(0.5);
         let a_h_max = m.acc_hor_max.min(vert * m.tilt_max_rad.tan());

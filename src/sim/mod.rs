@@ -72,6 +72,7 @@ pub mod observer;
 pub mod params;
 pub mod peer_clock;
 pub mod record;
+pub mod shaping;
 pub mod version;
 pub mod vision;
 

@@ -5,9 +5,10 @@
 use super::{Firmware, SetpointIn, SimAutopilot};
 use crate::mav::dialect::{self, MavAutopilot, MavResult, MavSeverity};
 use crate::mav::{FlightMode, MavMessage};
-use crate::sim::dynamics::{Stray, Target, VehicleModel};
+use crate::sim::dynamics::{Stray, Target, VehicleModel, G};
 use crate::sim::geo::{self, GeoOrigin};
 use crate::sim::params::ParamTable;
+use crate::sim::shaping::ShapingLimits;
 
 /// How ArduCopter 4.5.7 SITL strayed from the sim's linear model with the shipped parameters:
 /// truth against setpoint, per axis, once the best lag and gain are taken out
@@ -18,6 +19,35 @@ const STRAY: Stray = Stray {
     vertical_m: 0.02,
     tau_s: 0.3,
 };
+
+/// GUIDED's target shaping ([`crate::sim::shaping`]), as `pva_control_start` and
+/// `AC_PosControl::set_max_speed_accel_xy` / `_z` set it. Horizontal: WPNAV_SPEED, WPNAV_ACCEL,
+/// and PSC_JERK_XY no larger than half the root of the acceleration times the attitude
+/// controller's largest angular acceleration (ATC_ACCEL_R_MAX / ATC_ACCEL_P_MAX, default
+/// 1100 deg/s^2) as a lateral jerk: with the shipped WPNAV_ACCEL 500, 15.3 m/s^3 of the shipped
+/// PSC_JERK_XY 20. Vertical: WPNAV_SPEED_UP / _DN, WPNAV_ACCEL_Z and PSC_JERK_Z (the accel
+/// filter's cap on it lies far above at the 20 Hz default).
+fn shaping(params: &ParamTable) -> ShapingLimits {
+    let accel_max = params.get_or("WPNAV_ACCEL", 250.0) / 100.0;
+    let angular_accel = params
+        .get_or("ATC_ACCEL_R_MAX", 110_000.0)
+        .min(params.get_or("ATC_ACCEL_P_MAX", 110_000.0))
+        / 100.0;
+    let snap_max = angular_accel.to_radians() * G;
+    let mut jerk_max = params.get_or("PSC_JERK_XY", 5.0);
+    if snap_max > 0.0 {
+        jerk_max = jerk_max.min(0.5 * (accel_max * snap_max).sqrt());
+    }
+    ShapingLimits {
+        vel_max: params.get_or("WPNAV_SPEED", 1000.0) / 100.0,
+        accel_max,
+        jerk_max,
+        vel_up_max: params.get_or("WPNAV_SPEED_UP", 250.0) / 100.0,
+        vel_down_max: params.get_or("WPNAV_SPEED_DN", 150.0) / 100.0,
+        accel_z_max: params.get_or("WPNAV_ACCEL_Z", 100.0) / 100.0,
+        jerk_z_max: params.get_or("PSC_JERK_Z", 5.0),
+    }
+}
 
 /// ArduCopter's rules.
 pub(super) struct ArduCopter;
@@ -175,19 +205,14 @@ impl Firmware for ArduCopter {
             .map(|m| (m, false))
     }
 
-    /// PSC_* gains, ANGLE_MAX, and GUIDED's vertical limits: WPNAV_ACCEL_Z (cm/s^2) and
-    /// PSC_JERK_Z (m/s^3) bound its position controller's vertical acceleration; with the
-    /// defaults (100, 5) 4.5.7 SITL overshot an orbit's circle by 0.46 m, with 300 and 20 by 0.18 m.
+    /// PSC_* gains, ANGLE_MAX and GUIDED's target shaping ([`shaping`]): with the vertical
+    /// defaults (WPNAV_ACCEL_Z 100 cm/s^2, PSC_JERK_Z 5 m/s^3) 4.5.7 SITL overshot an orbit's
+    /// circle by 0.46 m, with 300 and 20 by 0.18 m. The same limits bound the vertical command
+    /// of the targets not shaped here (takeoff, landing).
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
         model.acc_vert_max = params.get_or("WPNAV_ACCEL_Z", 100.0) / 100.0;
         model.jerk_vert_max = params.get_or("PSC_JERK_Z", 5.0);
-        // PSC_JERK_XY limits how fast GUIDED's target acceleration may change. In 4.5.7 SITL
-        // (vision bridge, shipped parameters) the codebook's Lissajous figure, whose plan asks
-        // 29 m/s^3 at 0.45 m, flew 1.32 x 1.49 its planned extent; the sim without the limit
-        // 1.12 x 1.29, with it 1.19 x 1.31 (docs/sitl/README.md, session 17). It is modelled on
-        // the setpoint's acceleration only: on the feedback it made a 4.5 m reposition overshoot
-        // by 1.2 m, which ArduPilot's shaping does not.
-        model.jerk_hor_max = params.get_or("PSC_JERK_XY", 5.0);
+        model.shaping = Some(shaping(params));
         model.kp_pos = params.get_or("PSC_POSXY_P", model.kp_pos);
         model.kp_vel = params.get_or("PSC_VELXY_P", model.kp_vel);
         model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);
@@ -327,3 +352,6 @@ fn gcs_failsafe(ap: &mut SimAutopilot, out: &mut Vec<MavMessage>) {
         ap.enter_mode(FlightMode::Land);
     }
 }
+
+#[cfg(test)]
+mod fidelity;
