@@ -259,11 +259,16 @@ impl Quad {
             v: t.velocity,
             a: t.acceleration,
         };
-        // it starts where the controller sees the vehicle
+        // it starts where the controller sees the vehicle, at rest on the ground (where `a`,
+        // the thrust's share, is the free fall the ground holds up)
         let vehicle = Kinematic {
             p: (self.p + self.estimate_error).coords,
             v: self.v,
-            a: self.a,
+            a: if self.on_ground {
+                Vector3::zeros()
+            } else {
+                self.a
+            },
         };
         let k = self
             .shaper
