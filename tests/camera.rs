@@ -212,7 +212,7 @@ async fn a_bad_calibration_or_folder_is_refused_before_any_frame() {
 }
 
 /// The whole receiver from pixels, through the CLI as a user runs it: a dry-run flight of the
-/// shipped two-message script, its true path observed noiselessly by two receivers 4 m south and
+/// shipped two-message script (an ideal vehicle), its true path observed noiselessly by two receivers 4 m south and
 /// 0.9 m to either side, both looking north, which is what one receiver sees of two transmitters
 /// flying it side by side 1.8 m apart; filmed into one sequence with tags 11 and 12, and
 /// `listen --frames` decoding each transmitter's messages with the shipped model.
@@ -229,6 +229,9 @@ fn a_flown_script_is_read_back_from_rendered_frames_of_two_transmitters() {
         "fly",
         "configs/scripts/messages.toml",
         "--dry-run",
+        // the pixels are under test, not the vehicle: its stray (PX4's, 0.06 m over 1 s) can
+        // carry the 0.6 m star over its level's edge (read 0.68-0.69 m against 0.675 m)
+        "--ideal-vehicle",
         "--log-dir",
         &p("flight"),
     ]);

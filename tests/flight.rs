@@ -836,20 +836,21 @@ fn read_flown_size(summary: &FlightSummary, class: u8) -> f64 {
     swarmsign::decoder::size::segment_size(&path, pad, class, 20.0).unwrap()
 }
 
-/// Planned at the size asked for, the simulated PX4 (its feed-forward at 0.7, its lag: what
-/// SITL showed) flies a 0.6 m Lissajous figure small; sized for its response, at the size meant.
+/// Planned at the size asked for, the simulated ArduPilot (GUIDED's jerk-limited shaping of
+/// the target, as 4.5.7 SITL flew it: 1.32 x 1.49 the plan) flies a 0.45 m Lissajous figure
+/// wide; sized for its response, at the size meant.
 #[tokio::test(start_paused = true)]
 async fn kinemes_are_flown_at_the_size_they_mean() {
     common::limited_for(Duration::from_secs(180), async {
         let text = SHORT
             .replace("shape = \"circle\"", "shape = \"lissajous\"")
-            .replace("size_m = 0.5", "size_m = 0.6")
-            .replace("duration_s = 5\n", "duration_s = 9\n");
+            .replace("size_m = 0.5", "size_m = 0.45")
+            .replace("duration_s = 5\n", "duration_s = 8\n");
         let mut read = Vec::new();
         for sized in [false, true] {
-            let mut cfg = SimConfig::new(Flavour::Px4);
+            let mut cfg = SimConfig::new(Flavour::ArduPilot);
             cfg.ideal_vehicle = true; // no stray: the response alone
-            cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::Px4);
+            cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::ArduPilot);
             let run = start_sim(cfg).await;
             let summary = fly_script_sized(&run, &text, sized).await.unwrap();
             assert!(matches!(summary.outcome, Outcome::Completed), "{summary}");
@@ -864,14 +865,14 @@ async fn kinemes_are_flown_at_the_size_they_mean() {
         eprintln!(
             "as asked: read {read_as_asked:.3} m; sized to {sized:.3} m: read {read_sized:.3} m"
         );
-        assert_eq!(as_asked, 0.6);
-        assert!(sized > 0.62, "sized to {sized} m");
+        assert_eq!(as_asked, 0.45);
+        assert!(sized < 0.4, "sized to {sized} m");
         assert!(
-            read_as_asked < 0.6 * 0.95,
+            read_as_asked > 0.45 * 1.15,
             "as asked: read {read_as_asked} m"
         );
         assert!(
-            (read_sized - 0.6).abs() < 0.6 * 0.03,
+            (read_sized - 0.45).abs() < 0.45 * 0.04,
             "sized to {sized} m: read {read_sized} m"
         );
     })

@@ -66,6 +66,11 @@ pub struct FlightLinkArgs {
     /// With --dry-run: fly at the pace of the wall clock, as a real vehicle would.
     #[arg(long, requires = "dry_run")]
     pub realtime: bool,
+    /// With --dry-run: a vehicle that flies exactly what its controller commands. By default the
+    /// simulated vehicle strays from its setpoints as PX4 and ArduPilot did in SITL (as `demo`'s
+    /// do); this checks what a receiver makes of the kinemes themselves.
+    #[arg(long, requires = "dry_run")]
+    pub ideal_vehicle: bool,
     /// Firmware of the simulated autopilot (with --dry-run).
     #[arg(long, default_value = "px4")]
     pub flavour: Flavour,
@@ -229,6 +234,7 @@ pub(super) async fn fly_script(
     let (sim, address) = match (&args.connect, args.dry_run) {
         (_, true) => {
             let mut cfg = SimConfig::new(args.flavour);
+            cfg.ideal_vehicle = args.ideal_vehicle;
             // As if the firmware files had been applied (firmware_params/), as on a vehicle
             // set up for swarmsign; with the bridge the sim fuses its poses.
             let mut entries = flight_lib::firmware_params(args.flavour);

@@ -3,9 +3,9 @@
 //! A receiver reads a kineme's size from the path it sees, against the shape's plan
 //! ([`crate::decoder::size`]). An autopilot does not fly the plan: ArduPilot 4.5.7 SITL flew
 //! readback.toml's 0.45 m Lissajous figure 1.32 x 1.49 its planned extent, its rose 1.15 x 1.07
-//! (docs/sitl/README.md, session 17); the simulated PX4 v1.16 (its feed-forward taking effect at
-//! 0.7, its lag) flies the Lissajous figure 7-9 % and the square 3 % narrower than planned. The
-//! codebook's levels are 0.15 m apart, so a 0.9 m kineme is misread once it flies 8 % off.
+//! (docs/sitl/README.md, session 17); PX4 v1.16 SIH its star 1.45 x 1.11 and its Lissajous
+//! figure 1.12 x 1.13 (session 18). The codebook's levels are 0.15 m apart, so a 0.9 m kineme is
+//! misread once it flies 8 % off.
 //!
 //! So the transmitter plans each kineme at the size whose flight by its autopilot's response
 //! ([`response_of`]: the simulated autopilot's vehicle model, fed 20 Hz setpoints as the
@@ -17,7 +17,9 @@
 //! target as the firmware does, 8 of 9 in five flights of six (the 0.45 m Lissajous figure read
 //! 0.52-0.57 m against its level's 0.525 m edge); with the shaping (crate::sim::shaping), 9 of 9
 //! in two flights of two, the Lissajous figure read 0.43-0.45 m (docs/sitl/README.md, session
-//! 18). On PX4 SITL measured per-axis gains the model does not reproduce (east 0.70, down 1.10).
+//! 18). On PX4 v1.16 SIH the sizing neither helps nor hurts (as asked 9 of 18 exact in two
+//! flights, sized 8 of 18): PX4 misreads words there, repeatably, by distortions of sharp kinemes
+//! the sim's PX4 does not copy.
 
 use nalgebra::{Point3, Vector3};
 

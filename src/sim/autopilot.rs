@@ -5,6 +5,8 @@
 //! differently is in [`px4`] and [`ardupilot`], behind the [`Firmware`] trait.
 
 mod ardupilot;
+#[cfg(test)]
+mod fidelity;
 mod px4;
 
 use std::collections::BTreeMap;

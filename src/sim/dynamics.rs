@@ -48,6 +48,9 @@ pub struct VehicleModel {
     pub tau_s: f64,
     /// Dead time between command and response, s.
     pub delay_s: f64,
+    /// How late the controller acts on a target, s: a lag of the whole response that leaves
+    /// its size alone (PX4: see the firmware's figure where it is set).
+    pub target_delay_s: f64,
     /// Linear drag, 1/s.
     pub drag: f64,
     /// Maximum yaw rate, rad/s.
@@ -103,6 +106,7 @@ impl Default for VehicleModel {
             tilt_max_rad: 45f64.to_radians(),
             tau_s: 0.1,
             delay_s: 0.02,
+            target_delay_s: 0.0,
             drag: 0.05,
             yaw_rate_max: 90f64.to_radians(),
             feed_forward: 1.0,
@@ -155,6 +159,8 @@ pub struct Quad {
     /// The shaped target, while a position target is shaped.
     shaper: Option<Shaper>,
     pipeline: VecDeque<Vector3<f64>>,
+    /// Targets not yet acted on, with their age (s): [`VehicleModel::target_delay_s`].
+    targets: VecDeque<(f64, Target)>,
 }
 
 impl Quad {
@@ -174,6 +180,7 @@ impl Quad {
             a_cmd_z: 0.0,
             shaper: None,
             pipeline: VecDeque::new(),
+            targets: VecDeque::new(),
         }
     }
 
@@ -187,6 +194,7 @@ impl Quad {
         thrust: bool,
         external: Vector3<f64>,
     ) {
+        let t = &self.delayed(m, *t, dt);
         let a_cmd = if thrust {
             let shaped = self.shaped(m, t, dt);
             let mut a = self.control(m, shaped.as_ref().unwrap_or(t), shaped.is_none());
@@ -245,6 +253,22 @@ impl Quad {
         let dq = self.q.inverse() * q_new;
         self.rates = dq.scaled_axis() / dt;
         self.q = q_new;
+    }
+
+    /// The target [`VehicleModel::target_delay_s`] ago (the oldest one kept, at first).
+    fn delayed(&mut self, m: &VehicleModel, t: Target, dt: f64) -> Target {
+        if m.target_delay_s <= 0.0 {
+            self.targets.clear();
+            return t;
+        }
+        for (age, _) in self.targets.iter_mut() {
+            *age += dt;
+        }
+        self.targets.push_back((0.0, t));
+        while self.targets.len() > 1 && self.targets[1].0 >= m.target_delay_s {
+            self.targets.pop_front();
+        }
+        self.targets.front().expect("just pushed").1
     }
 
     /// `t` shaped as the firmware shapes it (`None`: not shaped, as without

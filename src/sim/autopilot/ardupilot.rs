@@ -352,6 +352,3 @@ fn gcs_failsafe(ap: &mut SimAutopilot, out: &mut Vec<MavMessage>) {
         ap.enter_mode(FlightMode::Land);
     }
 }
-
-#[cfg(test)]
-mod fidelity;

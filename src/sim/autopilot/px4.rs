@@ -11,13 +11,14 @@ use crate::sim::params::ParamTable;
 /// PX4's rules.
 pub(super) struct Px4;
 
-/// How much of a setpoint's velocity and acceleration feed-forward shows in PX4's response. PX4
-/// v1.16 SIH on a vision estimate followed a 20 Hz position + velocity + acceleration stream (a
-/// 0.75 m vertical circle in 8 s) 0.33 s late with the default gains and 0.18 s late with
-/// MPC_XY_P 1.8, MPC_Z_P 1.5, MPC_XY_VEL_P_ACC 3.0 (issue 26, truth from the ULog); a share of
-/// 0.7 gives the sim's vehicle the same two lags (0.33 s and 0.18 s) with the same gains, where
-/// full feed-forward follows within 0.01 s.
-const FEED_FORWARD: f64 = 0.7;
+/// How late PX4 follows a setpoint stream, times MPC_XY_P (s x 1/s). PX4 v1.16 SIH on a vision
+/// estimate followed a 20 Hz position + velocity + acceleration stream (a 0.75 m vertical circle
+/// in 8 s) 0.33 s late with the default gains (MPC_XY_P 0.95) and 0.18 s late with MPC_XY_P 1.8,
+/// MPC_Z_P 1.5, MPC_XY_VEL_P_ACC 3.0 (issue 26, truth from the ULog), at the circle's size both
+/// times (0.745 and 0.76 m), where the sim's full feed-forward follows within 0.01 s. The sim
+/// acts on each target this long over MPC_XY_P late. (It used to pass 0.7 of the feed-forward,
+/// which lags as much but shrinks sharp kinemes: the readback flight's star to 0.68 of PX4's.)
+const LAG_TIMES_GAIN: f64 = 0.31;
 
 /// How PX4 v1.16 SIH strayed from the sim's linear model, on the vision bridge with the shipped
 /// parameters (EKF2_EVP_NOISE 0.01): truth against setpoint, per axis, once the best lag and
@@ -239,13 +240,13 @@ impl Firmware for Px4 {
             .map(|m| (m, a == 4))
     }
 
-    /// MPC_* gains and limits, and [`FEED_FORWARD`].
+    /// MPC_* gains and limits, and the lag [`LAG_TIMES_GAIN`].
     fn limits(&self, params: &ParamTable, mut model: VehicleModel) -> VehicleModel {
         model.kp_pos = params.get_or("MPC_XY_P", model.kp_pos);
         model.kp_vel = params.get_or("MPC_XY_VEL_P_ACC", model.kp_vel);
         model.kp_pos_z = params.get_or("MPC_Z_P", model.kp_pos_z);
         model.kp_vel_z = params.get_or("MPC_Z_VEL_P_ACC", model.kp_vel_z);
-        model.feed_forward = FEED_FORWARD;
+        model.target_delay_s = LAG_TIMES_GAIN / model.kp_pos;
         model.stray = STRAY;
         model.vel_hor_max = params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
         model.vel_up_max = params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);

@@ -1,10 +1,10 @@
-//! The simulated ArduCopter against ArduCopter 4.5.7 SITL on the same setpoints.
+//! The simulated autopilot against the firmware's SITL on the same setpoints.
 //!
-//! tests/data/sitl/ardupilot-4.5.7-kinemes.csv holds the nine kinemes of readback.toml as
-//! swarmsign streamed them to 4.5.7 SITL (vision bridge, shipped parameters, flown as asked:
-//! docs/sitl/README.md, session 17) and the simulator's ground truth, cut by
-//! tools/sitl/response_fixture.py. The sim's vehicle, with the shipped parameters and without its
-//! stray, is fed the same setpoints at the times they were sent; the extents of what it flies
+//! tests/data/sitl/ holds the nine kinemes of readback.toml as swarmsign streamed them, flown as
+//! asked on the vision bridge with the shipped parameters, and the simulator's ground truth, cut
+//! by tools/sitl/response_fixture.py (docs/sitl/README.md): ArduCopter 4.5.7 SITL (session 17)
+//! and PX4 v1.16 SIH (session 18). The sim's vehicle, with the shipped parameters and without
+//! its stray, is fed the same setpoints at the times they were sent; the extents of what it flies
 //! along the kineme plane's two axes must be the firmware's, since the transmitter sizes kinemes
 //! by them (crate::flight::sizing) and the receiver reads them.
 
@@ -14,7 +14,8 @@ use crate::mav::Flavour;
 use crate::sim::autopilot::shipped_vehicle_model;
 use crate::sim::dynamics::{Quad, Target, VehicleModel};
 
-const FIXTURE: &str = include_str!("../../../../tests/data/sitl/ardupilot-4.5.7-kinemes.csv");
+const ARDUPILOT: &str = include_str!("../../../tests/data/sitl/ardupilot-4.5.7-kinemes.csv");
+const PX4: &str = include_str!("../../../tests/data/sitl/px4-v1.16-kinemes.csv");
 /// The extents are taken over the kineme and this much after it (s): the setpoints' and, for the
 /// vehicle that lags them, a little more (as /tmp analyses of session 17 did).
 const AFTER_SETPOINTS_S: f64 = 0.5;
@@ -30,9 +31,9 @@ struct Kineme {
     truth: Vec<(f64, Point3<f64>)>,
 }
 
-fn kinemes() -> Vec<Kineme> {
+fn kinemes(fixture: &str) -> Vec<Kineme> {
     let mut out: Vec<Kineme> = Vec::new();
-    for line in FIXTURE.lines().skip(1) {
+    for line in fixture.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let num = |i: usize| f[i].parse::<f64>().expect("a number");
         if out.last().is_none_or(|k| k.label != f[0]) {
@@ -123,8 +124,8 @@ struct Row {
     sim: [f64; 2],
 }
 
-fn compare(model: &VehicleModel) -> Vec<Row> {
-    kinemes()
+fn compare(fixture: &str, model: &VehicleModel) -> Vec<Row> {
+    kinemes(fixture)
         .iter()
         .map(|k| {
             let plan: Vec<(f64, Point3<f64>)> = k
@@ -147,36 +148,64 @@ fn compare(model: &VehicleModel) -> Vec<Row> {
         .collect()
 }
 
-/// Before the sim shaped GUIDED's target, it flew the Lissajous figure at 0.89 x 0.81 of the
-/// firmware's extent (the same setpoints); after, 1.09 x 1.02. The sim's vertical response still
-/// swings wider than 4.5.7's on some vertical kinemes (the lemniscate's height: 1.16).
-#[test]
-fn the_sim_flies_kinemes_as_large_as_the_firmware_did() {
-    let model = VehicleModel {
-        stray: Default::default(),
-        ..shipped_vehicle_model(Flavour::ArduPilot)
-    };
-    let rows = compare(&model);
-    let table: String = rows
-        .iter()
+/// The rows as a table, for a failure's message.
+fn table(rows: &[Row]) -> String {
+    rows.iter()
         .map(|r| {
             format!(
                 "{:>20}: firmware/plan {:.3} x {:.3}, sim/firmware {:.3} x {:.3}\n",
                 r.label, r.firmware[0], r.firmware[1], r.sim[0], r.sim[1]
             )
         })
-        .collect();
-    println!("{table}");
+        .collect()
+}
+
+/// `flavour`'s sim against its fixture: every extent within `tolerance` (the horizontal kinemes',
+/// the others') of the firmware's, and their mean log ratio within `mean_tolerance`.
+fn assert_fits(flavour: Flavour, fixture: &str, tolerance: [f64; 2], mean_tolerance: f64) {
+    let model = VehicleModel {
+        stray: Default::default(),
+        ..shipped_vehicle_model(flavour)
+    };
+    let rows = compare(fixture, &model);
+    let table = table(&rows);
+    println!("{flavour:?}\n{table}");
     for r in &rows {
-        let tolerance = if r.horizontal { 0.10 } else { 0.18 };
+        let tolerance = if r.horizontal {
+            tolerance[0]
+        } else {
+            tolerance[1]
+        };
         for ratio in r.sim {
             assert!(
                 (ratio - 1.0).abs() <= tolerance,
-                "{}: the sim's extent is {ratio:.3} of the firmware's\n{table}",
+                "{flavour:?} {}: the sim's extent is {ratio:.3} of the firmware's\n{table}",
                 r.label
             );
         }
     }
     let mean = rows.iter().flat_map(|r| r.sim).map(f64::ln).sum::<f64>() / (2 * rows.len()) as f64;
-    assert!(mean.abs() < 0.06, "mean log ratio {mean:.3}\n{table}");
+    assert!(
+        mean.abs() < mean_tolerance,
+        "{flavour:?}: mean log ratio {mean:.3}\n{table}"
+    );
+}
+
+/// Before the sim shaped GUIDED's target, it flew the Lissajous figure at 0.89 x 0.81 of the
+/// firmware's extent (the same setpoints); after, 1.09 x 1.02. The sim's vertical response still
+/// swings wider than 4.5.7's on some vertical kinemes (the lemniscate's height: 1.16).
+#[test]
+fn the_sim_flies_kinemes_as_large_as_ardupilot_did() {
+    assert_fits(Flavour::ArduPilot, ARDUPILOT, [0.10, 0.18], 0.06);
+}
+
+/// PX4 v1.16 SIH flew the nine kinemes at 0.73-1.45 of their planned extents (1.01 on average):
+/// its wander (the sim's stray, off here) moves a 0.6 m kineme's extent by a fifth either way,
+/// most along east (the rose's east extent: 0.73 of the plan). So only the mean and the sharp
+/// horizontal kinemes can be held to the sim: when the sim passed 0.7 of the feed-forward, it
+/// flew the star at 0.68 of PX4's extent and the Lissajous figure at 0.78; lagging the target
+/// instead, 0.81-1.00 and 0.98-1.05.
+#[test]
+fn the_sim_flies_kinemes_as_large_as_px4_did() {
+    assert_fits(Flavour::Px4, PX4, [0.20, 0.55], 0.08);
 }
