@@ -1544,7 +1544,9 @@ mod tests {
     fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
         let defaults: Vec<(String, f64)> = Vec::new();
         for (params, measured_s) in [(defaults, 0.23), (shipped_params(Flavour::Px4), 0.16)] {
-            let lag = circle(Flavour::Px4, &params, false).lag_s;
+            // without the stray, whose slow 0.06 m wander moves the best shift of a 16 s
+            // window by tenths of a second (the firmware's figures come from whole flights)
+            let lag = circle(Flavour::Px4, &params, true).lag_s;
             assert!(
                 lag >= measured_s / 1.5 && lag <= measured_s * 1.5,
                 "{params:?}: lag {lag:.2} s, PX4 {measured_s} s"

@@ -48,9 +48,9 @@ pub struct VehicleModel {
     pub tau_s: f64,
     /// Dead time between command and response, s.
     pub delay_s: f64,
-    /// How late the controller acts on a target, s: a lag of the whole response that leaves
-    /// its size alone (PX4: see the firmware's figure where it is set).
-    pub target_delay_s: f64,
+    /// How late the controller acts on a target, s, horizontally and vertically: a lag of the
+    /// whole response that leaves its size alone (see each firmware's figures where it is set).
+    pub target_delay_s: [f64; 2],
     /// Linear drag, 1/s.
     pub drag: f64,
     /// Maximum yaw rate, rad/s.
@@ -106,7 +106,7 @@ impl Default for VehicleModel {
             tilt_max_rad: 45f64.to_radians(),
             tau_s: 0.1,
             delay_s: 0.02,
-            target_delay_s: 0.0,
+            target_delay_s: [0.0; 2],
             drag: 0.05,
             yaw_rate_max: 90f64.to_radians(),
             feed_forward: 1.0,
@@ -255,9 +255,13 @@ impl Quad {
         self.q = q_new;
     }
 
-    /// The target [`VehicleModel::target_delay_s`] ago (the oldest one kept, at first).
+    /// The target as the controller acts on it: its horizontal part as it was
+    /// [`VehicleModel::target_delay_s`] ago, its vertical part as it was that vertical delay ago
+    /// (the oldest kept, at first).
     fn delayed(&mut self, m: &VehicleModel, t: Target, dt: f64) -> Target {
-        if m.target_delay_s <= 0.0 {
+        let [horizontal, vertical] = m.target_delay_s;
+        let longest = horizontal.max(vertical);
+        if longest <= 0.0 {
             self.targets.clear();
             return t;
         }
@@ -265,10 +269,30 @@ impl Quad {
             *age += dt;
         }
         self.targets.push_back((0.0, t));
-        while self.targets.len() > 1 && self.targets[1].0 >= m.target_delay_s {
+        while self.targets.len() > 1 && self.targets[1].0 >= longest {
             self.targets.pop_front();
         }
-        self.targets.front().expect("just pushed").1
+        // the newest target at least `delay` old
+        let at = |delay: f64| {
+            self.targets
+                .iter()
+                .rev()
+                .find(|(age, _)| *age >= delay)
+                .or(self.targets.front())
+                .expect("just pushed")
+                .1
+        };
+        let (h, v) = (at(horizontal), at(vertical));
+        let z = |p: Option<Point3<f64>>| p.map(|p| p.z);
+        Target {
+            position: match (h.position, z(v.position)) {
+                (Some(p), Some(vz)) => Some(Point3::new(p.x, p.y, vz)),
+                (p, _) => p,
+            },
+            velocity: Vector3::new(h.velocity.x, h.velocity.y, v.velocity.z),
+            acceleration: Vector3::new(h.acceleration.x, h.acceleration.y, v.acceleration.z),
+            ..h
+        }
     }
 
     /// `t` shaped as the firmware shapes it (`None`: not shaped, as without

@@ -20,6 +20,12 @@ const STRAY: Stray = Stray {
     tau_s: 0.3,
 };
 
+/// How much later 4.5.7 SITL followed readback.toml than the sim's shaped vehicle did (vision
+/// bridge, shipped parameters; tools/sitl/response.py, session 18): 0.09 / 0.09 / 0.06 s north /
+/// east / down against 0.03 / 0.06 / 0.01 s, with the same gains (1.00 against 1.01-1.02) and
+/// residuals (0.016 / 0.028 / 0.017 m against 0.013 / 0.027 / 0.012 m).
+const LAG_S: f64 = 0.04;
+
 /// GUIDED's target shaping ([`crate::sim::shaping`]), as `pva_control_start` and
 /// `AC_PosControl::set_max_speed_accel_xy` / `_z` set it. Horizontal: WPNAV_SPEED, WPNAV_ACCEL,
 /// and PSC_JERK_XY no larger than half the root of the acceleration times the attitude
@@ -213,6 +219,7 @@ impl Firmware for ArduCopter {
         model.acc_vert_max = params.get_or("WPNAV_ACCEL_Z", 100.0) / 100.0;
         model.jerk_vert_max = params.get_or("PSC_JERK_Z", 5.0);
         model.shaping = Some(shaping(params));
+        model.target_delay_s = [LAG_S; 2];
         model.kp_pos = params.get_or("PSC_POSXY_P", model.kp_pos);
         model.kp_vel = params.get_or("PSC_VELXY_P", model.kp_vel);
         model.kp_pos_z = params.get_or("PSC_POSZ_P", model.kp_pos_z);

@@ -19,6 +19,11 @@ pub(super) struct Px4;
 /// acts on each target this long over MPC_XY_P late. (It used to pass 0.7 of the feed-forward,
 /// which lags as much but shrinks sharp kinemes: the readback flight's star to 0.68 of PX4's.)
 const LAG_TIMES_GAIN: f64 = 0.31;
+/// How late PX4 acts on the vertical part of a target, s. In v1.16 SIH (vision bridge, shipped
+/// MPC_Z_P 1.5) the down axis followed readback.toml 0.12 s late and messages.toml 0.11 s
+/// (tools/sitl/response.py, sessions 18 and run 5), where the sim's own vertical loop lags
+/// 0.05 s; measured at the shipped gains only.
+const VERTICAL_LAG_S: f64 = 0.07;
 
 /// How PX4 v1.16 SIH strayed from the sim's linear model, on the vision bridge with the shipped
 /// parameters (EKF2_EVP_NOISE 0.01): truth against setpoint, per axis, once the best lag and
@@ -246,7 +251,7 @@ impl Firmware for Px4 {
         model.kp_vel = params.get_or("MPC_XY_VEL_P_ACC", model.kp_vel);
         model.kp_pos_z = params.get_or("MPC_Z_P", model.kp_pos_z);
         model.kp_vel_z = params.get_or("MPC_Z_VEL_P_ACC", model.kp_vel_z);
-        model.target_delay_s = LAG_TIMES_GAIN / model.kp_pos;
+        model.target_delay_s = [LAG_TIMES_GAIN / model.kp_pos, VERTICAL_LAG_S];
         model.stray = STRAY;
         model.vel_hor_max = params.get_or("MPC_XY_VEL_MAX", model.vel_hor_max);
         model.vel_up_max = params.get_or("MPC_Z_VEL_MAX_UP", model.vel_up_max);
