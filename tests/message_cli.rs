@@ -99,6 +99,42 @@ fn send_check_gives_the_receiver_either_way_and_refuses_with_the_reason() {
     assert!(err.contains("--receiver"), "{err}");
 }
 
+/// ArduPilot's GUIDED shaping flies a horizontal Lissajous figure ever wider the larger it is
+/// planned: the 0.45 m one is sized to read right, the 0.75 m one cannot be within the sizing's
+/// ±30 %, and the plan says so instead of claiming the size meant.
+#[test]
+fn send_check_warns_where_no_size_flies_the_kineme_as_meant() {
+    let check = |level: &str| {
+        let (code, out, err) = swarmsign(&[
+            "send",
+            "regroup",
+            level,
+            "up",
+            "--receiver",
+            "-4,0,0",
+            "--check",
+            "--dry-run",
+            "--flavour",
+            "ardupilot",
+        ]);
+        assert_eq!(code, 0, "{out}{err}");
+        out
+    };
+    let small = check("0");
+    assert!(
+        small.contains("so that the autopilot's response flies it at 0.45 m"),
+        "{small}"
+    );
+    assert!(!small.contains("warning"), "{small}");
+    let large = check("2");
+    assert!(large.contains("not the 0.75 m meant"), "{large}");
+    assert!(
+        large.contains("receivers may read another level"),
+        "{large}"
+    );
+    assert!(!large.contains("flies it at 0.75 m"), "{large}");
+}
+
 #[test]
 fn send_flies_one_message_against_the_simulated_autopilot() {
     let dir = tempfile::tempdir().unwrap();

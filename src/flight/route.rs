@@ -222,28 +222,33 @@ impl fmt::Display for Route {
                 if s.ok() { "yes" } else { "NO" }
             )?;
             if let (Some(z), SegmentKind::Kineme(spec)) = (s.sizing, &s.kind) {
-                if (spec.size_m - z.wanted_m).abs() < 5e-4 {
-                    writeln!(
+                let reached = (spec.size_m - z.wanted_m).abs() < 5e-4;
+                match (z.off_by(), z.flown_m) {
+                    (Some(off), Some(flown)) => writeln!(
+                        f,
+                        "          warning: planned at {:.2} m, the autopilot's response flies it at \
+                         {flown:.2} m, not the {:.2} m meant ({:+.0} %: {}): receivers may read \
+                         another level",
+                        spec.size_m,
+                        z.meant_m,
+                        off * 100.0,
+                        if reached {
+                            format!("no size within ±{:.0} % does", MAX_CORRECTION * 100.0)
+                        } else {
+                            "the vehicle's limits allow no larger correction".into()
+                        }
+                    )?,
+                    _ if reached => writeln!(
                         f,
                         "          planned at {:.2} m so that the autopilot's response flies it at {:.2} m",
                         spec.size_m, z.meant_m
-                    )?;
-                } else {
-                    writeln!(
+                    )?,
+                    _ => writeln!(
                         f,
                         "          planned at {:.2} m, short of the {:.2} m at which the autopilot's response \
                          would fly it at {:.2} m: the vehicle's limits allow no more",
                         spec.size_m, z.wanted_m, z.meant_m
-                    )?;
-                }
-                if let (Some(off), Some(flown)) = (z.off_by(), z.flown_m) {
-                    writeln!(
-                        f,
-                        "          warning: the autopilot's response flies it at {flown:.2} m ({:+.0} %), \
-                         however it is sized within ±{:.0} %: receivers may read another level",
-                        off * 100.0,
-                        MAX_CORRECTION * 100.0
-                    )?;
+                    )?,
                 }
             }
             if !s.ok() {
