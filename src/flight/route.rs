@@ -761,7 +761,7 @@ mod tests {
         assert!(
             route
                 .to_string()
-                .contains("the vehicle's limits allow no more"),
+                .contains("the vehicle's limits allow no larger correction"),
             "{route}"
         );
     }
