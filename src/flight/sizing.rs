@@ -83,10 +83,13 @@ pub fn sized_for(spec: &KinemeSpec, model: &VehicleModel) -> Sized {
         meant_m,
         flown_m: None,
     };
+    let Some(reference) = Reference::of(spec) else {
+        return as_planned;
+    };
     // the size read, less the size meant, when planned at `size` (m)
     let excess = |size: f64| {
         let planned = resized(spec, size)?;
-        Some((flown_size(spec, &planned, model)? - meant_m, planned))
+        Some((reference.flown_size(&planned, model)? - meant_m, planned))
     };
     let at = |(excess, spec): (f64, KinemeSpec)| Sized {
         spec,
@@ -140,15 +143,39 @@ pub fn sized_for(spec: &KinemeSpec, model: &VehicleModel) -> Sized {
 }
 
 /// The size at which `model` flies `planned`, a plan of `meant` at another size, as a receiver
-/// reads it: `meant`'s size scaled by the width flown over the width of `meant`'s plan. Both
-/// widths take the kineme and the receiver's pad of hover either side: the vehicle's lag
-/// carries the kineme's end into the hover after it, where the receiver sees it too.
+/// reads it ([`Reference::flown_size`]).
 pub fn flown_size(meant: &KinemeSpec, planned: &KinemeSpec, model: &VehicleModel) -> Option<f64> {
-    let samples = (meant.duration_s * RATE_HZ).round() as usize + PAD;
-    let plan = sample(&plan_kineme(meant).ok()?, samples, RATE_HZ);
-    let wanted = path_width(&after_rest(plan), RATE_HZ)?;
-    let flown = flown_width(&plan_kineme(planned).ok()?, samples, model)?;
-    Some(meant.size_m * flown / wanted)
+    Reference::of(meant)?.flown_size(planned, model)
+}
+
+/// What a flight's width is read against: the plan of the kineme meant. Both widths take the
+/// kineme and the receiver's pad of hover either side: the vehicle's lag carries the kineme's
+/// end into the hover after it, where the receiver sees it too.
+struct Reference {
+    /// The size meant (m).
+    size_m: f64,
+    /// Samples measured, at [`RATE_HZ`].
+    samples: usize,
+    /// The width of the meant kineme's plan.
+    width: f64,
+}
+
+impl Reference {
+    fn of(meant: &KinemeSpec) -> Option<Self> {
+        let samples = (meant.duration_s * RATE_HZ).round() as usize + PAD;
+        let plan = sample(&plan_kineme(meant).ok()?, samples, RATE_HZ);
+        Some(Self {
+            size_m: meant.size_m,
+            samples,
+            width: path_width(&after_rest(plan), RATE_HZ)?,
+        })
+    }
+
+    /// The meant size scaled by the width `model` flies `planned` at over the reference width.
+    fn flown_size(&self, planned: &KinemeSpec, model: &VehicleModel) -> Option<f64> {
+        let flown = flown_width(&plan_kineme(planned).ok()?, self.samples, model)?;
+        Some(self.size_m * flown / self.width)
+    }
 }
 
 /// `spec` at another size (`None`: not a valid size).

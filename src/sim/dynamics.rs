@@ -56,8 +56,8 @@ pub struct VehicleModel {
     /// Maximum yaw rate, rad/s.
     pub yaw_rate_max: f64,
     /// Share of a setpoint's velocity and acceleration feed-forward that takes effect (1: all
-    /// of it). Below 1 the vehicle lags a moving setpoint by about `(1 - share) / kp_pos`: see
-    /// the firmware's figure where it is set.
+    /// of it, as both firmware models take it). Below 1 the vehicle lags a moving setpoint by
+    /// about `(1 - share) / kp_pos` and flies sharp kinemes small: a sluggish vehicle.
     pub feed_forward: f64,
     /// How far the vehicle strays from where this controller would hold it.
     pub stray: Stray,

@@ -17,7 +17,7 @@ use crate::sim::dynamics::{Quad, Target, VehicleModel};
 const ARDUPILOT: &str = include_str!("../../../tests/data/sitl/ardupilot-4.5.7-kinemes.csv");
 const PX4: &str = include_str!("../../../tests/data/sitl/px4-v1.16-kinemes.csv");
 /// The extents are taken over the kineme and this much after it (s): the setpoints' and, for the
-/// vehicle that lags them, a little more (as /tmp analyses of session 17 did).
+/// vehicle that lags them, a little more.
 const AFTER_SETPOINTS_S: f64 = 0.5;
 const AFTER_PATH_S: f64 = 0.8;
 const DT: f64 = 0.01;
