@@ -16,7 +16,8 @@ that would end past it. After the session a row goes to campaign/sessions.csv (p
 wall minutes, samples/s, hardware, best score, the note: say what else ran on the machine) and
 campaign/curve.svg is redrawn (validation score against training hours over all phases, a line at
 each session's start). `--best-ckpt` prints the checkpoint to ship: the best over all phases.
-`--status` ends with the done-when's plateau reading (plateau_line).
+`--status` ends with the done-when's plateau reading (plateau_line). `--nproc N` trains on N local
+GPUs (or N CPU processes): train.py under torchrun, the same recipe (distributed.py).
 """
 
 from __future__ import annotations
@@ -69,12 +70,16 @@ def current_phase() -> int | None:
     return next((i for i, (run, config) in enumerate(PHASES) if trained_epochs(run) < planned_epochs(config)), None)
 
 
-def train_command(phase: int, minutes: float, start_from: Path | None, swarmsign_bin: str = "") -> list[str]:
-    """train.py's command line for a phase: resume its run, or (its first session) start from `start_from`."""
+def train_command(phase: int, minutes: float, start_from: Path | None, swarmsign_bin: str = "",
+                  nproc: int = 1) -> list[str]:
+    """train.py's command line for a phase: resume its run, or (its first session) start from
+    `start_from`; with `nproc` > 1, under torchrun on this machine, one rank per GPU."""
     init = ["--init_from=resume"] if start_from is None else ["--init_from=finetune", f"--init_ckpt={start_from}"]
     configs = [str(config) for _, config in PHASES[:phase + 1]]  # each phase's config overrides the last's
     binary = [f"--swarmsign_bin={Path(swarmsign_bin).resolve()}"] if swarmsign_bin else []
-    return [sys.executable, str(KIT / "train.py"), *configs, *init, f"--session_minutes={float(minutes)}", *binary]
+    launch = ["-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}"] if nproc > 1 else []
+    return [sys.executable, *launch, str(KIT / "train.py"), *configs, *init, f"--session_minutes={float(minutes)}",
+            *binary]
 
 
 def record_session(phase: int, before: int, note: str) -> dict:
@@ -229,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--swarmsign-bin", default="",
                     help="the generator binary for the online data (default: target/release, else target/debug); "
                          "a copy keeps a session's data fixed while cargo rebuilds the tree")
+    ap.add_argument("--nproc", type=int, default=1,
+                    help="train on this many local GPUs (CPU processes without CUDA): train.py under "
+                         "`python -m torch.distributed.run --standalone --nproc_per_node N`, the same "
+                         "recipe and batch size (the ranks share every batch)")
     ap.add_argument("--status", action="store_true", help="print where the campaign stands, train nothing")
     ap.add_argument("--best-ckpt", action="store_true", help="print the checkpoint to ship, train nothing")
     a = ap.parse_args(argv)
@@ -246,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     run.mkdir(parents=True, exist_ok=True)
     before = trained_epochs(PHASES[phase][0])
     start_from, imported = start_point(phase)
-    code = subprocess.run(train_command(phase, a.minutes, start_from, a.swarmsign_bin), cwd=KIT).returncode
+    code = subprocess.run(train_command(phase, a.minutes, start_from, a.swarmsign_bin, a.nproc), cwd=KIT).returncode
     if imported:
         start_from.unlink(missing_ok=True)  # the run's checkpoints hold everything from here on
     if trained_epochs(PHASES[phase][0]) > before:

@@ -248,17 +248,27 @@ class LossWeights:
 
 
 def losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], w: LossWeights,
-           label_smoothing: float = 0.0) -> dict[str, torch.Tensor]:
+           label_smoothing: float = 0.0, totals: tuple | None = None) -> dict[str, torch.Tensor]:
     """The paper's multi-task loss: CE (class, seg), L1 (size), 1 - n_hat . n (normal); size and
     normal only on communicative samples (class > 0). Returns each term and the weighted `total`.
-    `label_smoothing` > 0 smooths both cross-entropies' targets (0 = the paper's plain CE)."""
+    `label_smoothing` > 0 smooths both cross-entropies' targets (0 = the paper's plain CE).
+    `totals` (samples, communicative samples), when `batch` is one rank's rows of a larger batch
+    (distributed.py): the larger batch's counts, the means' denominators, so that the ranks'
+    losses add up to the larger batch's."""
     cls = batch["class"].long()                                    # (B,)
     seg = batch["seg"].long()                                      # (B, L)
     comm = cls > 0                                                 # (B,)
-    l_cls = F.cross_entropy(out["class_logits"], cls, label_smoothing=label_smoothing)
-    l_seg = F.cross_entropy(out["seg_logits"].reshape(-1, out["seg_logits"].shape[-1]), seg.reshape(-1),
-                            label_smoothing=label_smoothing)
-    n_comm = comm.sum().clamp_min(1)
+    seg_logits = out["seg_logits"].reshape(-1, out["seg_logits"].shape[-1])
+    if totals is None:
+        l_cls = F.cross_entropy(out["class_logits"], cls, label_smoothing=label_smoothing)
+        l_seg = F.cross_entropy(seg_logits, seg.reshape(-1), label_smoothing=label_smoothing)
+        n_comm = comm.sum().clamp_min(1)
+    else:
+        samples, n_comm = totals
+        l_cls = F.cross_entropy(out["class_logits"], cls, label_smoothing=label_smoothing, reduction="sum") / samples
+        l_seg = F.cross_entropy(seg_logits, seg.reshape(-1), label_smoothing=label_smoothing,
+                                reduction="sum") / (samples * seg.shape[1])
+        n_comm = n_comm.clamp_min(1)
     l_size = ((out["size"] - batch["size"]).abs() * comm).sum() / n_comm
     dot = (out["normal"] * batch["normal"]).sum(dim=-1)            # (B,)
     l_normal = ((1.0 - dot) * comm).sum() / n_comm

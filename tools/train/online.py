@@ -14,10 +14,17 @@ sizes, window): the model's position scaling is set once, from the first part.
 `swarmsign dataset` has no flags for the seed or the sample count, so WORK/epoch-C.toml is a copy of
 the TOML with `[dataset] seed` and `samples` replaced. The set is loaded into memory and its folder
 deleted at once; while an epoch trains, the next one is generated (one set on disk at a time).
+
+Under torchrun (`share` = (rank, world), distributed.py) each rank generates only its share of
+every part, `--shard RANK/WORLD`: the copy also sets `shard_size` to ceil(samples / WORLD), so
+that the part has one shard file per rank (the committed TOMLs' 10,000 would leave ranks without
+any). Sample i depends only on the seed and i, so the shares together are the set one process
+generates, whatever the shard size.
 """
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import subprocess
@@ -31,7 +38,7 @@ from paths import REPO
 from swarmsign_data import Dataset, load_dataset
 
 _SECTION = re.compile(r"^\s*\[([^\]]+)\]")
-_KEY = re.compile(r"^(\s*)(seed|samples)(\s*=)")
+_KEY = re.compile(r"^(\s*)(seed|samples|shard_size)(\s*=)")
 
 
 def default_binary() -> Path:
@@ -40,18 +47,26 @@ def default_binary() -> Path:
     return release if release.exists() else REPO / "target" / "debug" / "swarmsign"
 
 
-def with_seed_and_samples(text: str, seed: int, samples: int) -> str:
-    """A dataset TOML with `[dataset] seed` and `samples` replaced; every other line as written."""
-    values = {"seed": seed, "samples": samples}
-    lines, section = [], ""
+def with_seed_and_samples(text: str, seed: int, samples: int, shard_size: int | None = None) -> str:
+    """A dataset TOML with `[dataset] seed` and `samples` replaced, and `shard_size` when given
+    (replaced, or added under the table's header); every other line as written."""
+    values = {"seed": seed, "samples": samples} | ({"shard_size": shard_size} if shard_size else {})
+    lines, section, header_at = [], "", None
     for line in text.splitlines():
         header = _SECTION.match(line)
         section = header.group(1).strip() if header else section
+        if header and section == "dataset":
+            header_at = len(lines)
         key = _KEY.match(line) if section == "dataset" else None
-        lines.append(f"{key.group(1)}{key.group(2)}{key.group(3)} {values[key.group(2)]}" if key else line)
+        if key and key.group(2) in values:
+            lines.append(f"{key.group(1)}{key.group(2)}{key.group(3)} {values.pop(key.group(2))}")
+        else:
+            lines.append(line)
+    if "shard_size" in values and header_at is not None:
+        lines.insert(header_at + 1, f"shard_size = {values['shard_size']}")
     out = "\n".join(lines) + "\n"
     got = tomllib.loads(out).get("dataset", {})
-    if got.get("seed") != seed or got.get("samples") != samples:
+    if got.get("seed") != seed or got.get("samples") != samples or (shard_size and got.get("shard_size") != shard_size):
         raise ValueError("the dataset TOML needs `seed = ...` and `samples = ...` lines in its [dataset] table")
     return out
 
@@ -91,10 +106,11 @@ def concatenate(parts: list[Dataset]) -> Dataset:
 
 
 class OnlineData:
-    """Generates, loads and deletes one training set per epoch under `work`, one epoch ahead."""
+    """Generates, loads and deletes one training set per epoch under `work`, one epoch ahead; with
+    `share` (rank, world), only that rank's share of each part (`owned`: which samples of the set)."""
 
     def __init__(self, config: str | Path, samples: int, seed_base: int, binary: str | Path, work: Path,
-                 shares: tuple[float, ...] = ()):
+                 shares: tuple[float, ...] = (), share: tuple[int, int] | None = None):
         if samples <= 0:
             raise ValueError("online data needs online_samples > 0 (samples per epoch)")
         paths = [Path(p.strip()) for p in str(config).split(",") if p.strip()]
@@ -110,6 +126,17 @@ class OnlineData:
         self.counts = split_samples(samples, shares)
         if min(self.counts) <= 0:
             raise ValueError(f"online_samples {samples} leaves a part empty: {self.counts}")
+        self.samples = samples
+        self.share = share
+        if share:
+            rank, world = share
+            self.shard_sizes = [math.ceil(c / world) for c in self.counts]
+            # this rank's shard file of part j holds samples [rank * size, (rank + 1) * size) of it
+            offsets = np.cumsum([0] + self.counts[:-1])
+            self.owned = np.concatenate([o + np.arange(rank * s, min(c, (rank + 1) * s))
+                                         for o, s, c in zip(offsets, self.shard_sizes, self.counts)])
+            if not len(self.owned):
+                raise ValueError(f"online_samples {samples} leaves rank {rank} of {world} no sample")
         self.seed_base = seed_base
         self.binary = Path(binary) if str(binary) else default_binary()
         self.work = work
@@ -128,9 +155,12 @@ class OnlineData:
         procs = []
         for j, (template, count) in enumerate(zip(self.templates, self.counts)):
             toml, out, log = self._files(cursor, j)
-            toml.write_text(with_seed_and_samples(template, self.seed(cursor, j), count))
+            shard = ["--shard", f"{self.share[0]}/{self.share[1]}"] if self.share else []
+            toml.write_text(with_seed_and_samples(template, self.seed(cursor, j), count,
+                                                  self.shard_sizes[j] if self.share else None))
             with log.open("w") as f:  # a file, not a pipe: nobody reads the output while training runs
-                procs.append(subprocess.Popen(command(self.binary, toml, out), stdout=f, stderr=subprocess.STDOUT))
+                procs.append(subprocess.Popen(command(self.binary, toml, out) + shard, stdout=f,
+                                              stderr=subprocess.STDOUT))
         self.pending = (cursor, procs)
 
     def _discard(self, cursor: int) -> None:
@@ -164,7 +194,10 @@ class OnlineData:
                 failure = f"online data generation failed (exit {code}): {log.read_text()[-2000:]}"
                 self._discard(cursor)
                 raise RuntimeError(failure)
-            parts.append(load_dataset(out))  # reads the arrays into memory, so the folder can go
+            if not self.share:
+                parts.append(load_dataset(out))  # reads the arrays into memory, so the folder can go
+            elif self.share[0] * self.shard_sizes[j] < self.counts[j]:  # else this rank holds none of the part
+                parts.append(load_dataset(out, shards=[self.share[0]]))
         self._discard(cursor)
         if prefetch:
             self._start(cursor + 1)

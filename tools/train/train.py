@@ -17,6 +17,11 @@ follow the paper's score. With online_config, every epoch trains on a freshly ge
 export.py reads it), metrics.csv (one row per epoch) and train_info.json (wall time, hardware,
 throughput, why it stopped). CUDA is used when present (device='auto'), with bf16 autocast; the CPU
 otherwise.
+
+Under torchrun (several GPUs or machines) every rank trains the same steps, each on its share of
+every batch (distributed.py); rank 0 alone writes out_dir:
+
+    ../../.venv/bin/python -m torch.distributed.run --standalone --nproc_per_node 4 train.py config/full_gpu.py
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ import torch
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import distributed  # noqa: E402
 import metrics  # noqa: E402
 from configurator import configure  # noqa: E402
 from grow import deepen  # noqa: E402
@@ -214,35 +220,41 @@ def setup_device(cfg: dict) -> tuple[torch.device, bool]:
     return device, amp
 
 
-def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, on_step=None) -> dict:
+def train_epoch(model, opt, data, cfg, weights, device, epoch, amp, ranks: distributed.Ranks, on_step=None) -> dict:
     """One pass in an order fixed by (seed, epoch), calling `on_step` after every optimiser step;
-    returns mean losses and samples/s."""
+    returns mean losses and samples/s. Under torchrun (`ranks` active) the order runs over the
+    whole set, of which `data` holds this rank's rows (distributed.py); the losses and samples/s
+    are the whole batches'."""
     model.train()
-    n = data["poses"].shape[0]
+    n = ranks.samples if ranks.active else data["poses"].shape[0]
     order = torch.randperm(n, generator=torch.Generator().manual_seed(cfg["seed"] * 1000 + epoch))
     sums: dict[str, float] = {}
-    seen, t0 = 0, time.time()
+    seen, held, t0 = 0, 0.0, time.time()  # samples of the whole batches; this rank's rows of them
     bar = tqdm(range(0, n, cfg["batch_size"]), desc=f"epoch {epoch}", disable=not cfg["progress"],
                leave=False, dynamic_ncols=True)
     for i in bar:
-        idx = order[i:i + cfg["batch_size"]].to(device)
+        step = order[i:i + cfg["batch_size"]]                        # the batch, as indices into the whole set
+        idx, weight = ranks.rows(step)
+        idx = idx.to(device)
         batch = {k: v[idx] for k, v in data.items()}                 # poses (B, L, 9) ...
         with torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16, enabled=amp):
             out = model(batch["poses"])
         out = {k: v.float() for k, v in out.items()}
-        loss = losses(out, batch, weights, cfg["label_smoothing"])
+        loss = losses(out, batch, weights, cfg["label_smoothing"], ranks.totals(step.numel(), batch["class"], weight))
         opt.zero_grad(set_to_none=True)
-        loss["total"].backward()
+        ranks.backward(loss["total"], weight)
         if cfg["grad_clip"] > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg["grad_clip"])
         opt.step()
         if on_step:
             on_step()
-        b = idx.numel()
+        b = step.numel()
         seen += b
+        held += idx.numel() * weight
         for k, v in loss.items():
-            sums[k] = sums.get(k, 0.0) + float(v.detach()) * b
-        bar.set_postfix(loss=f"{sums['total'] / seen:.4f}")
+            sums[k] = sums.get(k, 0.0) + float(v.detach()) * b * weight
+        bar.set_postfix(loss=f"{sums['total'] / max(held, 1.0):.4f}")  # over this rank's rows
+    sums = ranks.sum(sums)  # each rank's share of every batch's losses
     result = {f"loss_{k}": v / seen for k, v in sums.items()}
     result["samples_per_s"] = seen / max(time.time() - t0, 1e-9)
     return result
@@ -313,28 +325,35 @@ def main(argv: list[str]) -> dict:
     cfg = dict(DEFAULTS)
     cfg["config_files"] = configure(cfg, argv)
     check_config(cfg)
+    device, amp = setup_device(cfg)
+    ranks = distributed.start(device)  # one process, or one rank of torchrun's
     online = None
-    if cfg["online_config"]:
-        online = OnlineData(cfg["online_config"], cfg["online_samples"], cfg["online_seed_base"], cfg["swarmsign_bin"],
-                            Path(cfg["out_dir"]) / "online", shares=cfg["online_shares"])
     try:
-        return run(cfg, online)
+        if cfg["online_config"]:
+            # under torchrun each rank generates its own share, in its own folder
+            work = Path(cfg["out_dir"]) / ("online" if not ranks.active else f"online-rank{ranks.rank}")
+            online = OnlineData(cfg["online_config"], cfg["online_samples"], cfg["online_seed_base"],
+                                cfg["swarmsign_bin"], work, shares=cfg["online_shares"],
+                                share=(ranks.rank, ranks.world) if ranks.active else None)
+        return run(cfg, online, ranks, amp)
     finally:
         if online:
             online.close()  # also on errors: no generator left running, no set left on disk
+        distributed.stop(ranks)
 
 
-def run(cfg: dict, online: OnlineData | None) -> dict:
+def run(cfg: dict, online: OnlineData | None, ranks: distributed.Ranks, amp: bool) -> dict:
     out_dir = Path(cfg["out_dir"])
     recorded_cfg = repo_config(cfg)  # what checkpoints and train_info.json say: repository paths
     out_dir.mkdir(parents=True, exist_ok=True)
-    device, amp = setup_device(cfg)
+    device = ranks.device
+    cfg["progress"] = cfg["progress"] and ranks.main  # one progress bar, rank 0's
     torch.manual_seed(cfg["seed"])
     np.random.seed(cfg["seed"])
     state = {"epoch": 0, "best_score": -math.inf, "best_epoch": 0, "bad_epochs": 0, "wall_s": 0.0}
     resumed = None
     if cfg["init_from"] == "resume":
-        resumed = torch.load(out_dir / "ckpt.pt", map_location=device, weights_only=False)
+        resumed = ranks.load(out_dir / "ckpt.pt")
         check_resumable(resumed, cfg)
         state = resumed["state"]
     if online:
@@ -349,8 +368,14 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     waited_s = time.time() - t0 if online else 0.0  # generation is part of an online run's wall time
     train, val = split_validation(train, cfg)
     dataset_config = train.config()
-    print(f"train {len(train)} samples{' (a fresh set each epoch)' if online else ''}, val {len(val)} samples, "
-          f"device {device}")
+    n_train = len(train)
+    if ranks.active:  # this rank keeps its share of the training set (distributed.py)
+        n_train = online.samples if online else len(train)
+        owned = online.owned if online else ranks.strided(n_train)
+        train = train if online else subset(train, owned)
+        ranks.hold(owned, n_train)
+    print(f"train {n_train} samples{' (a fresh set each epoch)' if online else ''}, val {len(val)} samples, "
+          f"device {device}{f', {ranks.world} ranks' if ranks.active else ''}")
 
     lo, hi = position_extrema(dataset_config)
     margs = DecoderConfig(
@@ -363,7 +388,7 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     if resumed:
         model = model_from(resumed, device)
     if cfg["init_from"] == "finetune":
-        start = torch.load(cfg["init_ckpt"], map_location=device, weights_only=False)
+        start = ranks.load(cfg["init_ckpt"])
         model = model_from(start, device)
         print(f"fine-tuning {cfg['init_ckpt']} (trained {start['state']['epoch']} epochs)")
         if cfg["grow_layers"]:
@@ -371,7 +396,7 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
             model = deepen(model, cfg["grow_layers"], cfg["seed"]).to(device)
             print(f"grown from {was} to {model.cfg.n_layer} layers, the new ones starting as identities")
     opt = make_optimizer(model, cfg)
-    sched = make_schedule(opt, cfg, math.ceil(len(train) / cfg["batch_size"]))
+    sched = make_schedule(opt, cfg, math.ceil(n_train / cfg["batch_size"]))
     if resumed:
         opt.load_state_dict(resumed["optimizer"])
         sched.load_state_dict(resumed["scheduler"])
@@ -382,8 +407,11 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
 
     cosine = isinstance(sched, WarmupCosine)
     weights = LossWeights(cfg["w_cls"], cfg["w_seg"], cfg["w_size"], cfg["w_normal"])
-    info = {"hardware": hardware(device), "torch": torch.__version__, "train_samples": len(train),
+    info = {"hardware": hardware(device), "torch": torch.__version__, "train_samples": n_train,
             "val_samples": len(val), "parameters": model.num_params()}
+    if ranks.active:
+        info["hardware"] = f"{ranks.world} ranks, rank 0: {info['hardware']}"
+    trained = ranks.wrap(model)
     data = to_tensors(train, device)
     del train  # online, the next sets replace it: no reference may keep the first one in memory
     started = time.time() - state["wall_s"] - waited_s
@@ -392,12 +420,15 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
     while state["epoch"] < cfg["max_epochs"]:
         epoch = state["epoch"] + 1
         epoch_started = time.time()
+        ranks.seed(cfg["seed"], epoch)
         if online and epoch > first_epoch:
             data = None  # frees the last set before the next one loads
             data = to_tensors(online.take(state["data_cursor"], prefetch=epoch < cfg["max_epochs"]), device)
-        tr = train_epoch(model, opt, data, cfg, weights, device, epoch, amp, sched.step if cosine else None)
-        m = evaluate_split(model, val, cfg, device, amp, weights)
-        state.update(epoch=epoch, wall_s=time.time() - started, train_samples_per_s=tr["samples_per_s"])
+        tr = train_epoch(trained, opt, data, cfg, weights, device, epoch, amp, ranks, sched.step if cosine else None)
+        # rank 0 evaluates and keeps the time: every rank then takes the same schedule step and stop
+        m = ranks.from_rank0(lambda: evaluate_split(model, val, cfg, device, amp, weights))
+        state.update(epoch=epoch, wall_s=ranks.from_rank0(lambda: time.time() - started),
+                     train_samples_per_s=tr["samples_per_s"])
         if not cosine:
             sched.step(m["score"])
         elif epoch == 1 and cfg["max_minutes"]:
@@ -413,7 +444,10 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
         if online:
             row["data_seed"] = online.seed(state["data_cursor"])
             state["data_cursor"] += 1
-        log_row(out_dir / "metrics.csv", row)
+        if ranks.active:
+            info["rank_params_sha256"] = ranks.check_in_step(model)
+        if ranks.main:
+            log_row(out_dir / "metrics.csv", row)
         print(f"epoch {epoch}: loss {tr['loss_total']:.4f} | val F1 {m['f1_classif']:.2f} seg {m['f1_seg']:.2f} "
               f"MAE {m['size_mae_m']:.4f} E_G {m['eg_mean_deg']:.2f} | score {m['score']:.4f}"
               f"{' *' if improved else ''} | {tr['samples_per_s']:.0f} samples/s, {state['wall_s'] / 60:.1f} min")
@@ -421,20 +455,24 @@ def run(cfg: dict, online: OnlineData | None) -> dict:
                     model_args=margs.to_dict(), config=recorded_cfg, state=dict(state), rng=torch.get_rng_state(),
                     dataset_config=dataset_config, val_metrics=m, train_info=info)
         now = time.time()
-        if end_epoch(out_dir, ckpt, improved, info, cfg, now - session_started, now - epoch_started):
+        session_s, epoch_s = ranks.from_rank0(lambda: (now - session_started, now - epoch_started))
+        if end_epoch(out_dir, ckpt, improved, info, cfg, session_s, epoch_s, write=ranks.main):
             break
-    return finish_run(out_dir, info, state, recorded_cfg)
+    return finish_run(out_dir, info, state, recorded_cfg, write=ranks.main)
 
 
 def end_epoch(out_dir: Path, ckpt: dict, improved: bool, info: dict, cfg: dict, session_s: float,
-              epoch_s: float) -> str:
+              epoch_s: float, write: bool = True) -> str:
     """After an epoch: ckpt.pt (and best.pt when the score improved) and the run's record, so that a
-    stopped run still says what it did; returns why training stops ('' = it goes on), noted in `info`."""
-    save(out_dir / "ckpt.pt", **ckpt)
-    if improved:
-        save(out_dir / "best.pt", **ckpt)
+    stopped run still says what it did (`write` False: another rank writes them); returns why
+    training stops ('' = it goes on), noted in `info`."""
     state, recorded_cfg = ckpt["state"], ckpt["config"]
-    (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg}, indent=2))
+    if write:
+        save(out_dir / "ckpt.pt", **ckpt)
+        if improved:
+            save(out_dir / "best.pt", **ckpt)
+        (out_dir / "train_info.json").write_text(json.dumps({**info, "state": state, "config": recorded_cfg},
+                                                            indent=2))
     reason = stop_reason(state, cfg, session_s, epoch_s)
     if reason:
         print(f"stop: {reason}")
@@ -442,10 +480,12 @@ def end_epoch(out_dir: Path, ckpt: dict, improved: bool, info: dict, cfg: dict, 
     return reason
 
 
-def finish_run(out_dir: Path, info: dict, state: dict, recorded_cfg: dict) -> dict:
-    """The run's final train_info.json (state, config, why it stopped); returns it."""
+def finish_run(out_dir: Path, info: dict, state: dict, recorded_cfg: dict, write: bool = True) -> dict:
+    """The run's final train_info.json (state, config, why it stopped; `write` False: another rank
+    writes it); returns it."""
     info.update(state=state, config=recorded_cfg)
-    (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))
+    if write:
+        (out_dir / "train_info.json").write_text(json.dumps(info, indent=2))
     return info
 
 
