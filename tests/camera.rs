@@ -229,7 +229,7 @@ fn a_flown_script_is_read_back_from_rendered_frames_of_two_transmitters() {
         "fly",
         "configs/scripts/messages.toml",
         "--dry-run",
-        // the pixels are under test, not the vehicle: its stray (PX4's, 0.06 m over 1 s) can
+        // the pixels are under test, not the vehicle: its stray (PX4's, 0.085 m over 1 s) can
         // carry the 0.6 m star over its level's edge (read 0.68-0.69 m against 0.675 m)
         "--ideal-vehicle",
         "--log-dir",

@@ -1504,6 +1504,23 @@ mod tests {
         }
     }
 
+    /// PX4 v1.16 SIH held readback.toml's hovers 0.116 m RMS (3D) off its setpoints on the
+    /// vision bridge with the shipped parameters (session 19, docs/sitl/: 0.037 m north, 0.097 m
+    /// east, 0.051 m down, about the mean); the sim's hover must stray within a quarter of it.
+    /// (It strayed 0.081 m while its stray was set to the firmware's figures, which its
+    /// controller then filtered: src/sim/autopilot/px4.rs.)
+    #[test]
+    fn px4_strays_in_a_hover_as_v1_16_sih_did() {
+        let measured = 0.116;
+        let hover = |_t: f64| (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+        let params = shipped_params(Flavour::Px4);
+        let held = follow(Flavour::Px4, &params, hover, 300.0, 10.0, false).rms_at_lag_m;
+        assert!(
+            (held - measured).abs() <= measured / 4.0,
+            "the sim's hover strays {held:.3} m RMS, PX4 {measured} m"
+        );
+    }
+
     /// ArduCopter 4.5.7 SITL flew the orbit message's circle (0.75 m, 8 s, vertical) 0.46 m off
     /// at worst with GUIDED's vertical defaults (WPNAV_ACCEL_Z 100 cm/s^2, PSC_JERK_Z 5 m/s^3),
     /// 0.18 m with ardupilot_guided.parm's 300 and 20. The sim's worst must show the same order.
@@ -1544,7 +1561,7 @@ mod tests {
     fn px4_lags_a_moving_setpoint_as_v1_16_sih_did() {
         let defaults: Vec<(String, f64)> = Vec::new();
         for (params, measured_s) in [(defaults, 0.23), (shipped_params(Flavour::Px4), 0.16)] {
-            // without the stray, whose slow 0.06 m wander moves the best shift of a 16 s
+            // without the stray, whose slow 0.085 m wander moves the best shift of a 16 s
             // window by tenths of a second (the firmware's figures come from whole flights)
             let lag = circle(Flavour::Px4, &params, true).lag_s;
             assert!(

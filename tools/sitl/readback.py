@@ -15,6 +15,16 @@ flight's mean tracking offset, a few centimetres).
 
   python tools/sitl/readback.py /work/sitl/runs/px4-7/readback-vision        # a SITL flight
   python tools/sitl/readback.py out/flight --swarmsign target/debug/swarmsign  # a dry run
+  python tools/sitl/readback.py FLIGHT --distortion residual                    # what misreads it
+
+`--distortion` tells which part of what the autopilot did to a kineme makes its misreading: inside
+each kineme (and a second either side) the true path is replaced, along the plan's principal axes
+(two in its plane, its normal), by a part of it: `plan` the setpoints as streamed, each axis late by
+its best lag; `lag-gain` the plan as a linear per-axis response flies it (the lag, gain and offset
+per axis that fit the path best); `residual` the lagged plan plus what that fit leaves (the stray,
+in and out of the plane); `in-plane` the path as flown with the plan's normal coordinate;
+`out-of-plane` the lagged plan in the plane with the path's normal coordinate. `as-flown` (the
+default) reads the path itself.
 """
 from __future__ import annotations
 
@@ -38,6 +48,11 @@ MESSAGE_LINE = re.compile(
     r'step (\d+): message "(\S+) (\d+) (\S+)" = .*? for the receiver at '
     r'\[(-?[\d.]+), (-?[\d.]+), (-?[\d.]+)\] m NED')
 TRUTH_HEADER = "t_us,x_m,y_m,z_m,qw,qx,qy,qz"
+DISTORTIONS = ("as-flown", "plan", "lag-gain", "residual", "in-plane", "out-of-plane")
+# A kineme's path is replaced from this long before it to this long after it (s), blended in and
+# out over BLEND_S so that the hovers around it join without a step.
+MARGIN_S, BLEND_S = 1.0, 0.5
+LAGS_S = np.arange(-0.2, 0.8, 0.01)
 
 
 def log_dir(folder: Path) -> Path:
@@ -76,13 +91,52 @@ def sitl_truth(folder: Path) -> np.ndarray:
     return truth
 
 
-def truth_csv(folder: Path, scratch: Path) -> Path:
-    """The true path as `swarmsign observe` reads it."""
-    dry = log_dir(folder) / "sim_truth.csv"
-    if dry.exists():
-        return dry
-    t = sitl_truth(folder)
-    path = scratch / "truth.csv"
+def axis_parts(t: np.ndarray, y: np.ndarray, sp_t: np.ndarray, sp_y: np.ndarray):
+    """One axis of a path `y` (at times `t`) against the plan `sp_y` (at `sp_t`): the plan late by
+    the lag that fits best, moved onto the path's mean, and the plan as that lag, a gain and an
+    offset fly it."""
+    best = None
+    for lag in LAGS_S:
+        s = np.interp(t - lag, sp_t, sp_y)
+        a = np.column_stack([s, np.ones_like(s)])
+        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+        err = float(((y - a @ coef) ** 2).mean())
+        if best is None or err < best[0]:
+            best = (err, s + (y - s).mean(), a @ coef)
+    return best[1], best[2]
+
+
+def distort(path: np.ndarray, setpoints: np.ndarray, kinemes: dict, kind: str) -> np.ndarray:
+    """`path` (t_us, n, e, d, q...) with each kineme's stretch replaced by the part `kind` of it
+    (DISTORTIONS); `setpoints` (t_s, n, e, d) as streamed; `kinemes` step -> (start_s, end_s)."""
+    out = path.copy()
+    if kind == "as-flown":
+        return out
+    t = path[:, 0] * 1e-6
+    for start, end in kinemes.values():
+        near = (t >= start - MARGIN_S) & (t <= end + MARGIN_S)
+        during = (setpoints[:, 0] >= start) & (setpoints[:, 0] <= end)
+        if near.sum() < 2 or during.sum() < 3:
+            continue
+        centre = setpoints[during, 1:4].mean(axis=0)
+        _, _, axes = np.linalg.svd(setpoints[during, 1:4] - centre)  # rows: in-plane, in-plane, normal
+        flown = (path[near, 1:4] - centre) @ axes.T
+        plan = (setpoints[:, 1:4] - centre) @ axes.T
+        new = flown.copy()
+        for k in range(3):
+            lagged, fitted = axis_parts(t[near], flown[:, k], setpoints[:, 0], plan[:, k])
+            in_plane = k < 2
+            new[:, k] = {"plan": lagged, "lag-gain": fitted, "residual": lagged + flown[:, k] - fitted,
+                         "in-plane": flown[:, k] if in_plane else lagged,
+                         "out-of-plane": lagged if in_plane else flown[:, k]}[kind]
+        tn = t[near]
+        w = np.clip((tn - (start - MARGIN_S)) / BLEND_S, 0, 1) * np.clip(((end + MARGIN_S) - tn) / BLEND_S, 0, 1)
+        out[near, 1:4] = (w[:, None] * (new @ axes + centre)) + ((1 - w[:, None]) * path[near, 1:4])
+    return out
+
+
+def write_truth(t: np.ndarray, path: Path) -> Path:
+    """(t_us, n, e, d, qw, qx, qy, qz) rows as `swarmsign observe` reads them."""
     with open(path, "w") as f:
         f.write(TRUTH_HEADER + "\n")
         last = -1
@@ -92,6 +146,19 @@ def truth_csv(folder: Path, scratch: Path) -> Path:
             last = int(r[0])
             f.write(f"{last}," + ",".join(f"{v:.5f}" for v in r[1:]) + "\n")
     return path
+
+
+def truth_csv(folder: Path, scratch: Path, distortion: str = "as-flown") -> Path:
+    """The true path as `swarmsign observe` reads it, with `distortion` (DISTORTIONS) applied."""
+    dry = log_dir(folder) / "sim_truth.csv"
+    if dry.exists() and distortion == "as-flown":
+        return dry
+    t = np.loadtxt(dry, delimiter=",", skiprows=1) if dry.exists() else sitl_truth(folder)
+    if distortion != "as-flown":
+        flight = log_dir(folder) / "flight.tlog"
+        setpoints = np.array([r[:4] for r in read_tlog_setpoints(flight)])
+        t = distort(t, setpoints, kineme_windows(folder), distortion)
+    return write_truth(t, scratch / "truth.csv")
 
 
 def read_back(swarmsign: str, truth: Path, path: np.ndarray, msg: dict, kinemes: dict, seed: int,
@@ -133,13 +200,15 @@ def main() -> int:
     ap.add_argument("--swarmsign", default=str(REPO / "target/debug/swarmsign"), help="the binary")
     ap.add_argument("--seed", type=int, default=1, help="first noise seed (one per step after it)")
     ap.add_argument("--json", type=Path, help="also write every reading here")
+    ap.add_argument("--distortion", choices=DISTORTIONS, default="as-flown",
+                    help="read a part of what was flown instead (see above); default the path as flown")
     args = ap.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as d:
         for folder in args.folders:
             scratch = Path(d) / str(len(results))
             scratch.mkdir()
-            truth = truth_csv(folder, scratch)
+            truth = truth_csv(folder, scratch, args.distortion)
             path = np.loadtxt(truth, delimiter=",", skiprows=1)
             kinemes = kineme_windows(folder)
             for k, msg in enumerate(messages(folder)):
@@ -160,7 +229,7 @@ def main() -> int:
     n = len(results)
     if n:
         pct = {k: 100.0 * sum(r[k] for r in results) / n for k in ("exact", "word_ok", "level_ok", "direction_ok")}
-        print(f"\n{n} messages: exact {pct['exact']:.0f} %, word {pct['word_ok']:.0f} %, level "
+        print(f"\n{n} messages ({args.distortion}): exact {pct['exact']:.0f} %, word {pct['word_ok']:.0f} %, level "
               f"{pct['level_ok']:.0f} %, direction {pct['direction_ok']:.0f} %; "
               f"{sum(r['spurious'] for r in results)} spurious readings")
     if args.json:

@@ -25,14 +25,23 @@ const LAG_TIMES_GAIN: f64 = 0.31;
 /// 0.05 s; measured at the shipped gains only.
 const VERTICAL_LAG_S: f64 = 0.07;
 
-/// How PX4 v1.16 SIH strayed from the sim's linear model, on the vision bridge with the shipped
-/// parameters (EKF2_EVP_NOISE 0.01): truth against setpoint, per axis, once the best lag and
-/// gain are taken out (tools/sitl/response.py on SITL run 5, docs/sitl/): 0.03 m north,
-/// 0.075-0.086 m east, 0.04 m down, correlated over about 1 s. North and east are taken alike
-/// here (SIH's east is the odd one out; a real airframe has no reason to prefer an axis).
+/// How far PX4 v1.16 SIH strayed from its setpoints on the vision bridge with the shipped
+/// parameters (EKF2_EVP_NOISE 0.01). Run 5 (tools/sitl/response.py, residual once the best lag
+/// and gain are out): 0.03 m north, 0.075-0.086 m east, 0.04 m down, correlated over about 1 s.
+/// Session 19, two readback.toml flights (docs/sitl/): in hovers the truth strayed 0.037-0.041 m
+/// north, 0.097-0.11 m east and 0.046-0.051 m down (1-sigma about the mean), inside the kinemes
+/// 0.041 m along the plane's axes (median over axes and kinemes of the residual after each
+/// axis's best lag and gain, correlated over 0.54-0.57 s). The sim's vehicle filters this offset
+/// of its target and strays less than it is told: at 0.06 / 0.04 m it strayed 0.049 m in hovers
+/// horizontally (the quadratic mean of north and east), 0.036 m down and 0.028 m in-plane over
+/// the same script; at these figures 0.069, 0.048 and 0.037 m, against the firmware's
+/// 0.073-0.083, 0.046-0.051 and 0.041 m, and a dry run of readback.toml reads back 3 of 9 exact
+/// (the firmware's flights 5 of 9; the sim's 7 of 9 before). North and east are taken alike
+/// (SIH's east is the odd one out: its EKF2's east velocity was 0.10 m/s RMS off the truth,
+/// north 0.04; a real airframe has no reason to prefer an axis).
 const STRAY: Stray = Stray {
-    horizontal_m: 0.06,
-    vertical_m: 0.04,
+    horizontal_m: 0.085,
+    vertical_m: 0.055,
     tau_s: 1.0,
 };
 
