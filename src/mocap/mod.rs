@@ -13,7 +13,8 @@
 //!   reads; ArduPilot ignores the field), and `reset_counter`
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
 //!   instead of rejecting the new pose as an outlier.
-//! - **Time**: `time_usec` is when the pose was taken, on the bridge's own clock, the clock it
+//! - **Time**: `time_usec` is when the pose was taken, on the bridge's own clock (the computer's
+//!   monotonic clock, [`timesync::monotonic_ns`], the same in every process), the clock it
 //!   answers the autopilot's TIMESYNC requests with: PX4 v1.16 converts it to its own clock with
 //!   the offset it learns from those exchanges (`Timesync::sync_stamp`, once 500 have come; until
 //!   then it stamps on arrival), and ArduPilot's jitter correction takes any steady clock. A
@@ -181,8 +182,7 @@ pub async fn spawn(link: Link, bind: &str, cfg: MocapConfig) -> std::io::Result<
 }
 
 async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sender<BridgeStatus>) {
-    let epoch = Instant::now();
-    let clock_ns = || epoch.elapsed().as_nanos() as i64;
+    let clock_ns = timesync::monotonic_ns;
     let mut frames = link.subscribe();
     let mut sync = TimeSync::default();
     let mut ticker = tokio::time::interval(Duration::from_secs(1));

@@ -16,6 +16,23 @@ use std::collections::VecDeque;
 
 use crate::mav::dialect::TIMESYNC_DATA;
 
+/// The companion's own clock, ns: CLOCK_MONOTONIC, the time since this computer booted. Every
+/// process reads the same clock, so a bridge started after another one (the next `fly`, a
+/// `mocap` after a flight) carries on the clock the autopilot learnt from the last; PX4 v1.16
+/// takes a clock that starts again at zero for a time jump ("time jump detected. Resetting time
+/// synchroniser."), and in SITL its EKF2 then stopped fusing the poses within seconds, with the
+/// vehicle in the air. Not the wall clock, which NTP may step (a Raspberry Pi has no RTC).
+pub fn monotonic_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec it is handed; CLOCK_MONOTONIC exists on
+    // every system this runs on (Linux, macOS), so it cannot fail.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as i64 * 1_000_000_000 + ts.tv_nsec as i64
+}
+
 /// Samples the offset is chosen from.
 pub const WINDOW: usize = 8;
 /// The drift rate taken at most (a clock 10 % off is a broken one, not a drifting one).

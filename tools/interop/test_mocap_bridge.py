@@ -128,3 +128,53 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     # the jump raised the reset counter once
     resets = sorted({m.reset_counter for m, _ in odometry})
     assert resets == [0, 1], resets
+
+
+def bridge_clock_minus_ours_ns(ap) -> int | None:
+    """As PX4 does, ask the bridge for its clock (TIMESYNC with tc1 0) and answer its own
+    requests meanwhile: its clock less the test's monotonic one, or None if it never answered."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        asked = time.monotonic_ns()
+        ap.mav.timesync_send(0, asked)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            m = ap.recv_match(type="TIMESYNC", blocking=True, timeout=0.1)
+            if m is None:
+                continue
+            if m.tc1 != 0 and m.ts1 == asked:
+                return m.tc1 - (asked + time.monotonic_ns()) // 2
+            if m.tc1 == 0:
+                ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_STANDBY)
+                ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
+    return None
+
+
+def test_a_bridge_started_after_another_keeps_its_clock():
+    """PX4 v1.16 learns the bridge's clock from TIMESYNC and carries ODOMETRY stamps into its own
+    with it. A bridge whose clock started at zero with its process made the next one (the next
+    `fly` after `mocap`) look like a clock jump of the first one's age: in SITL PX4's filter took
+    the jump for a drift, its offset ran 34 s off, EKF2 got poses stamped 34 s ahead and stopped
+    fusing them, and the flight aborted in the air (docs/sitl/README.md, session 19). Two bridges
+    one after the other must answer on one clock: the computer's monotonic one."""
+    offsets = []
+    for _ in range(2):
+        ap_port = free_udp_port()
+        ap = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ap_port}", source_system=1,
+                                        source_component=1)
+        bridge = subprocess.Popen(
+            [binary(), "mocap", "--connect", f"udpout:127.0.0.1:{ap_port}", "--udp",
+             f"127.0.0.1:{free_udp_port()}", "--duration", "8"],
+            stderr=subprocess.PIPE, text=True)
+        try:
+            offsets.append(bridge_clock_minus_ours_ns(ap))
+        finally:
+            bridge.terminate()
+            bridge.wait(timeout=10)
+            ap.close()
+        time.sleep(1.0)  # the second starts a second or more after the first: a jump would show
+    assert None not in offsets, offsets
+    # the same clock in both processes, and the one this test reads (CLOCK_MONOTONIC), within
+    # the loopback's and the answer's few milliseconds
+    assert all(abs(o) < 50e6 for o in offsets), [o / 1e6 for o in offsets]
+    assert abs(offsets[1] - offsets[0]) < 50e6, [o / 1e6 for o in offsets]
