@@ -866,6 +866,17 @@ def px4_truth_from_ulog(ulog: Path, seg: Segment, frame_ref, est: str) -> tuple[
     return arr, info
 
 
+# How far the ULog's boot clock may run from the wall clock for its truth to be mapped by one line:
+# PX4 SIH ran 1-3 % slow in SITL here; session 19 saw fits of 1.26 and 1.33 that put the truth
+# 0.4-0.6 m off the estimate while the recorder's own truth was 0.13-0.15 m off the setpoints.
+CLOCK_RATE_TOLERANCE = 0.05
+
+
+def ulog_clock_maps(rate: float | None) -> bool:
+    """Whether a ULog's boot clock, fitted onto the wall clock with this slope, can be trusted."""
+    return rate is not None and abs(rate - 1.0) <= CLOCK_RATE_TOLERANCE
+
+
 def llh_to_ned(rows, ref) -> np.ndarray:
     return np.array([(t, *ned_of(la, lo, al, ref)) for t, la, lo, al in rows])
 
@@ -936,13 +947,19 @@ def analyse(fw: str, spec: FlightSpec, res: dict, seg: Segment, fdir: Path, ulog
         if len(seg.truth) > 20 and ref is not None:
             truth = llh_to_ned(seg.truth, ref)
     else:
+        recorder = None
         if ulog is not None:
             truth, info = px4_truth_from_ulog(ulog, seg, vision_ref, spec.estimate)
             tr["ulog"] = info
             tr["truth_source"] = "ULog vehicle_local_position_groundtruth"
         # the recorder's HIL_STATE_QUATERNION as a cross-check (vision frame only)
         if spec.estimate == "vision" and len(seg.truth) > 20 and vision_ref is not None:
-            tr["recorder_truth"] = shift_rms(spc, llh_to_ned(seg.truth, vision_ref))
+            recorder = llh_to_ned(seg.truth, vision_ref)
+            tr["recorder_truth"] = shift_rms(spc, recorder)
+        if truth is not None and recorder is not None and not ulog_clock_maps(tr["ulog"].get("clock_rate")):
+            truth = recorder
+            tr["truth_source"] = (f"HIL_STATE_QUATERNION (recorder): the ULog's boot clock ran "
+                                  f"{tr['ulog']['clock_rate']:.3f} x the wall clock, not mapped")
     out["_truth"] = truth
     if len(seg.truth) > 20 and seg.modes:
         ref0 = seg.truth[0][1:]
