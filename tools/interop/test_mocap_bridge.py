@@ -130,11 +130,13 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     assert resets == [0, 1], resets
 
 
-def bridge_clock_minus_ours_ns(ap) -> int | None:
-    """As PX4 does, ask the bridge for its clock (TIMESYNC with tc1 0) and answer its own
-    requests meanwhile: its clock less the test's monotonic one, or None if it never answered."""
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline:
+def bridge_clock_minus_ours_ns(ap, exchanges: int = 5) -> tuple[int, int] | None:
+    """As PX4 does, ask the bridge for its clock (TIMESYNC with tc1 0), answering its own requests
+    meanwhile: (its clock less the test's monotonic one, the round trip) of the fastest of a few
+    exchanges (on a loaded machine a slow answer says little), or None if it never answered."""
+    best = None
+    deadline = time.monotonic() + 8
+    while time.monotonic() < deadline and exchanges > 0:
         asked = time.monotonic_ns()
         ap.mav.timesync_send(0, asked)
         end = time.monotonic() + 0.5
@@ -143,11 +145,15 @@ def bridge_clock_minus_ours_ns(ap) -> int | None:
             if m is None:
                 continue
             if m.tc1 != 0 and m.ts1 == asked:
-                return m.tc1 - (asked + time.monotonic_ns()) // 2
+                now = time.monotonic_ns()
+                sample = (m.tc1 - (asked + now) // 2, now - asked)
+                best = sample if best is None or sample[1] < best[1] else best
+                exchanges -= 1
+                break
             if m.tc1 == 0:
                 ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_STANDBY)
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
-    return None
+    return best
 
 
 def test_a_bridge_started_after_another_keeps_its_clock():
@@ -174,7 +180,7 @@ def test_a_bridge_started_after_another_keeps_its_clock():
             ap.close()
         time.sleep(1.0)  # the second starts a second or more after the first: a jump would show
     assert None not in offsets, offsets
-    # the same clock in both processes, and the one this test reads (CLOCK_MONOTONIC), within
-    # the loopback's and the answer's few milliseconds
-    assert all(abs(o) < 50e6 for o in offsets), [o / 1e6 for o in offsets]
-    assert abs(offsets[1] - offsets[0]) < 50e6, [o / 1e6 for o in offsets]
+    # the same clock in both processes, and the one this test reads (CLOCK_MONOTONIC): within
+    # half the round trip of the fastest exchange, and 20 ms for the answer's own delay
+    ms = [(o / 1e6, rtt / 1e6) for o, rtt in offsets]
+    assert all(abs(o) < rtt / 2 + 20e6 for o, rtt in offsets), ms
