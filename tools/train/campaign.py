@@ -36,9 +36,10 @@ CAMPAIGN = KIT / "campaign"
 PHASES = (("run", KIT / "config" / "campaign.py"),         # d64, 3 layers: 280 epochs (sessions 1-11)
           ("run_l6", KIT / "config" / "campaign_l6.py"),  # grown to 6 layers (recipe_study --study next_phase)
           ("run_flown", KIT / "config" / "campaign_flown.py"),  # issue 27: a quarter of the data flown by PX4/AP models
-          ("run_flown3", KIT / "config" / "campaign_flown3.py"))  # the same on 3 layers (ship_check_session16.md)
+          ("run_flown3", KIT / "config" / "campaign_flown3.py"),  # the same on 3 layers (ship_check_session16.md)
+          ("run_stray", KIT / "config" / "campaign_stray.py"))  # issue 26: PX4's real stray, 30 % flown
 # A phase's first session starts from the best.pt of the phase before it, unless named here.
-START_FROM = {"run_flown3": "run"}
+START_FROM = {"run_flown3": "run", "run_stray": "run"}
 SESSIONS = CAMPAIGN / "sessions.csv"
 SHIPPED = KIT.parents[1] / "models" / "trajdecoder.onnx"
 SESSION_FIELDS = ["session", "phase", "date", "first_epoch", "last_epoch", "wall_min", "samples_per_s", "hardware",

@@ -131,3 +131,12 @@ def test_the_plateau_reading_compares_the_best_before_and_after_the_last_two_ses
     assert campaign.plateau_line(rows).startswith("+2.00 points over sessions 3–4 (best 0.6400 before them"), \
         "the best of every session before the two"
     assert campaign.plateau_line(rows[:2]) == "not readable before 3 sessions"
+
+
+def test_the_stray_phase_fine_tunes_the_shipped_weights_on_half_flown_half_paper_data():
+    i = [run for run, _ in campaign.PHASES].index("run_stray")
+    assert campaign.start_phase(i) == "run", "the shipped 3 layers"
+    cfg = dict(train.DEFAULTS)
+    configure(cfg, campaign.train_command(i, 90, campaign.CAMPAIGN / "run" / "best.pt")[2:])
+    assert cfg["online_config"] == train_flown_mix() and tuple(cfg["online_shares"]) == (0.5, 0.5)
+    assert cfg["grow_layers"] == 0 and cfg["online_seed_base"] == 5_000_000 and cfg["max_epochs"] == 24
