@@ -182,7 +182,10 @@ pub async fn spawn(link: Link, bind: &str, cfg: MocapConfig) -> std::io::Result<
 }
 
 async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sender<BridgeStatus>) {
-    let clock_ns = timesync::monotonic_ns;
+    // The computer's monotonic clock (timesync::monotonic_ns), moved on by tokio's so that a paused
+    // runtime (the tests' simulated time) moves it as it moves the simulated autopilot's.
+    let (epoch, start_ns) = (Instant::now(), timesync::monotonic_ns());
+    let clock_ns = || start_ns + epoch.elapsed().as_nanos() as i64;
     let mut frames = link.subscribe();
     let mut sync = TimeSync::default();
     let mut ticker = tokio::time::interval(Duration::from_secs(1));
