@@ -48,8 +48,9 @@ pub const MAX_CORRECTION: f64 = 0.3;
 
 /// The response kinemes are sized for on `flavour`: its vehicle model with the shipped
 /// parameters, without the stray. The stray (a slow random walk off the setpoints; PX4's was
-/// 0.06 m over 1 s when this was tried) widens a path on average, but sizing for that mean, tried, shrank the demo's 0.6 m
-/// star to 0.48 m, too small for the shipped model to read edge-on, and moved the seed-11 demo
+/// 0.06 m over 1 s when this was tried) widens a path on average, but sizing for that mean,
+/// tried, shrank the demo's 0.6 m star to 0.48 m, too small for the shipped model to read
+/// edge-on, and moved the seed-11 demo
 /// by one reading (58 to 59 of 150 exact; the ideal-vehicle one lost 3).
 pub fn response_of(flavour: Flavour) -> VehicleModel {
     VehicleModel {

@@ -41,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import REPO, read_tlog_setpoints  # noqa: E402
-from response import control_window, truth_from_gcs_tlog  # noqa: E402
+from response import control_window, fit_axis, truth_from_gcs_tlog  # noqa: E402
 
 # A message step as flight.txt prints it (the route's description).
 MESSAGE_LINE = re.compile(
@@ -52,7 +52,6 @@ DISTORTIONS = ("as-flown", "plan", "lag-gain", "residual", "in-plane", "out-of-p
 # A kineme's path is replaced from this long before it to this long after it (s), blended in and
 # out over BLEND_S so that the hovers around it join without a step.
 MARGIN_S, BLEND_S = 1.0, 0.5
-LAGS_S = np.arange(-0.2, 0.8, 0.01)
 
 
 def log_dir(folder: Path) -> Path:
@@ -93,17 +92,13 @@ def sitl_truth(folder: Path) -> np.ndarray:
 
 def axis_parts(t: np.ndarray, y: np.ndarray, sp_t: np.ndarray, sp_y: np.ndarray):
     """One axis of a path `y` (at times `t`) against the plan `sp_y` (at `sp_t`): the plan late by
-    the lag that fits best, moved onto the path's mean, and the plan as that lag, a gain and an
-    offset fly it."""
-    best = None
-    for lag in LAGS_S:
-        s = np.interp(t - lag, sp_t, sp_y)
-        a = np.column_stack([s, np.ones_like(s)])
-        coef, *_ = np.linalg.lstsq(a, y, rcond=None)
-        err = float(((y - a @ coef) ** 2).mean())
-        if best is None or err < best[0]:
-            best = (err, s + (y - s).mean(), a @ coef)
-    return best[1], best[2]
+    the lag that fits best (response.fit_axis), moved onto the path's mean, and the plan as that
+    lag, gain and an offset fly it."""
+    inside = (sp_t >= t[0] + 0.2) & (sp_t <= t[-1] - 1.0)  # fit_axis shifts by -0.2 to 1.0 s
+    fit = fit_axis(sp_t[inside], sp_y[inside], t, y)
+    s = np.interp(t - fit["lag_s"], sp_t, sp_y)
+    gained = fit["gain"] * s
+    return s + (y - s).mean(), gained + (y - gained).mean()
 
 
 def distort(path: np.ndarray, setpoints: np.ndarray, kinemes: dict, kind: str) -> np.ndarray:
