@@ -56,7 +56,16 @@ duration_s = 1
 
 /// A sim whose own estimate is GNSS-grade (0.5 m wander), with or without the mocap settings.
 async fn start(flavour: Flavour, mocap_settings: bool) -> (SimHandle, Arc<Vehicle>) {
+    start_with(flavour, mocap_settings, sim::Faults::default()).await
+}
+
+async fn start_with(
+    flavour: Flavour,
+    mocap_settings: bool,
+    faults: sim::Faults,
+) -> (SimHandle, Arc<Vehicle>) {
     let mut cfg = SimConfig::new(flavour);
+    cfg.faults = faults;
     cfg.estimate_wander_m = 0.5;
     cfg.seed = 11;
     if mocap_settings {
@@ -356,25 +365,37 @@ async fn after_a_takeover_the_bridge_waits_for_the_pilots_landing() {
 }
 
 /// PX4 v1.16 reads ODOMETRY's `time_usec` on the sender's clock and carries it into its own with
-/// the offset it learns from TIMESYNC, once 500 answers (50 s) have come. A bridge that stamped
-/// on PX4's clock had its poses jump 22 s ahead 50 s after connecting in SITL, and EKF2 dropped
-/// them: a flight that lasts past that point must keep its poses.
+/// the offset it learns from TIMESYNC, once 500 answers (50 s) have come, and then follows a
+/// change of rate only slowly (src/sim/peer_clock.rs). In SITL its lockstep clock ran a quarter
+/// slow of the wall clock for seconds on a loaded machine: the offset it had learnt from the
+/// bridge's answers went stale, it stamped the poses up to a third of a second ahead, reset its
+/// timesync, and EKF2 then dropped the poses stamped on arrival as older than the ones it held;
+/// the vision flight aborted. A flight that lasts past the convergence point, through such a
+/// spell, must keep every pose.
 #[tokio::test(start_paused = true)]
-async fn poses_stay_fused_after_px4s_timesync_converges() {
+async fn poses_stay_fused_when_px4s_clock_runs_slow_after_a_minute() {
     limited_for_long(async {
-        let (sim, vehicle) = start(Flavour::Px4, true).await;
+        let faults = sim::Faults {
+            slow_clock: Some(sim::SlowClock {
+                at_s: 60.0,
+                for_s: 3.0,
+                rate: 0.75,
+            }),
+            ..Default::default()
+        };
+        let (sim, vehicle) = start_with(Flavour::Px4, true, faults).await;
         let never = watch::channel(false).1;
         let (watch, bridge, feeder) = bridge_with_mocap(&sim, &vehicle, never).await;
         let long = CIRCLE.replace(
             "duration_s = 1\n[[step]]\ntype = \"kineme\"",
-            "duration_s = 60\n[[step]]\ntype = \"kineme\"",
+            "duration_s = 70\n[[step]]\ntype = \"kineme\"",
         );
         assert_ne!(long, CIRCLE);
         let summary = fly_reporting(&vehicle, &long, Some(watch), None, None)
             .await
             .unwrap();
         assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
-        assert!(summary.offboard_s > 60.0, "{summary}");
+        assert!(summary.offboard_s > 70.0, "{summary}");
         assert_eq!(sim.truth().borrow().vision_rejected, 0);
         feeder.abort();
         bridge.task.abort();

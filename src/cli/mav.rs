@@ -12,7 +12,7 @@ use swarmsign::mav::params;
 use swarmsign::mav::signing::SigningKey;
 use swarmsign::mav::vehicle::{TelemetryRates, Vehicle, VehicleConfig};
 use swarmsign::mav::{Flavour, FlightMode};
-use swarmsign::sim::{self, Faults, SimConfig};
+use swarmsign::sim::{self, Faults, SimConfig, SlowClock};
 
 /// `swarmsign sim`.
 #[derive(Debug, Args)]
@@ -57,6 +57,11 @@ pub struct SimArgs {
     /// ... to this percentage.
     #[arg(long)]
     pub battery_drop_to: Option<f64>,
+    /// Run the firmware's boot clock slow for a spell, AT,FOR,RATE (seconds after start, seconds,
+    /// clock seconds per second), as PX4 SITL's lockstep clock did on a loaded machine; e.g.
+    /// 60,3,0.75.
+    #[arg(long, value_parser = parse_slow_clock, value_name = "AT,FOR,RATE")]
+    pub slow_clock: Option<SlowClock>,
     /// ArduPilot: start without an EKF origin (GUIDED waits for SET_GPS_GLOBAL_ORIGIN).
     #[arg(long)]
     pub no_origin: bool,
@@ -112,6 +117,8 @@ mod tests {
             "GUID_TIMEOUT=0.5",
             "--udp-peer",
             "first",
+            "--slow-clock",
+            "60,3,0.75",
         ])
         .unwrap();
         let Command::Sim(a) = cli.command else {
@@ -125,6 +132,14 @@ mod tests {
         assert!(c.faults.deny_arm);
         assert_eq!(c.faults.heartbeat_stop_at, Some(30.0));
         assert_eq!(c.faults.battery_drop, Some((40.0, 15.0)));
+        assert_eq!(
+            c.faults.slow_clock,
+            Some(SlowClock {
+                at_s: 60.0,
+                for_s: 3.0,
+                rate: 0.75
+            })
+        );
         assert_eq!(c.params, vec![("GUID_TIMEOUT".to_string(), 0.5)]);
         assert_eq!(c.udp_peer, Some(UdpPeer::First));
     }
@@ -192,6 +207,23 @@ pub fn signing(key: &Option<PathBuf>) -> anyhow::Result<Signing> {
     })
 }
 
+/// `AT,FOR,RATE` of `--slow-clock`.
+fn parse_slow_clock(text: &str) -> Result<SlowClock, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{text}: {e}"))?;
+    match v[..] {
+        [at_s, for_s, rate] if at_s >= 0.0 && for_s >= 0.0 && rate > 0.0 => {
+            Ok(SlowClock { at_s, for_s, rate })
+        }
+        _ => Err(format!(
+            "{text}: expected AT,FOR,RATE (seconds, seconds, a rate above 0), e.g. 60,3,0.75"
+        )),
+    }
+}
+
 impl SimArgs {
     /// The library config these arguments describe.
     pub fn to_config(&self) -> anyhow::Result<SimConfig> {
@@ -213,6 +245,7 @@ impl SimArgs {
             deny_arm: self.deny_arm,
             heartbeat_stop_at: self.heartbeat_stop_at,
             battery_drop: self.battery_drop_at.zip(self.battery_drop_to),
+            slow_clock: self.slow_clock,
         };
         c.origin_set = !self.no_origin;
         c.params = self.params.clone();

@@ -26,7 +26,8 @@ pub struct MocapArgs {
     /// Attitude 1-sigma reported to the EKF (deg).
     #[arg(long, default_value_t = 0.5)]
     pub mocap_sigma_deg: f64,
-    /// The source's own latency (ms): each pose is stamped this much before it arrived.
+    /// The source's own latency (ms): each pose is stamped this much before it arrived. PX4
+    /// stamps poses on arrival instead: set EKF2_EV_DELAY to the same (px4_mocap.params: 5).
     #[arg(long, default_value_t = 5.0)]
     pub mocap_latency_ms: f64,
     /// A step larger than this between two poses is a reset of the source (m).

@@ -14,13 +14,16 @@
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
 //!   instead of rejecting the new pose as an outlier.
 //! - **Time**: `time_usec` is when the pose was taken, on the bridge's own clock (the computer's
-//!   monotonic clock, [`timesync::monotonic_ns`], the same in every process), the clock it
-//!   answers the autopilot's TIMESYNC requests with: PX4 v1.16 converts it to its own clock with
-//!   the offset it learns from those exchanges (`Timesync::sync_stamp`, once 500 have come; until
-//!   then it stamps on arrival), and ArduPilot's jitter correction takes any steady clock. A
-//!   stamp already on the autopilot's clock got the offset twice: PX4 SITL's poses jumped 22 s
-//!   into the future 50 s after connecting, and EKF2 dropped them. The bridge's own TIMESYNC
-//!   requests measure the offset for its status line ([`timesync`]).
+//!   monotonic clock, [`timesync::monotonic_ns`], the same in every process). ArduPilot's
+//!   jitter correction takes any steady clock. PX4 v1.16 would convert it with the offset it
+//!   learns from TIMESYNC answers (`Timesync::sync_stamp`, once 500 have come), but the bridge
+//!   does not answer PX4's requests, so PX4 stamps each pose on its arrival
+//!   ([`answers_timesync`] says why; EKF2_EV_DELAY takes the source's latency off). A stamp
+//!   already on the autopilot's clock got the offset twice: PX4 SITL's poses jumped 22 s into
+//!   the future 50 s after connecting, and EKF2 dropped them. Run the bridge on a PX4 MAVLink
+//!   instance of its own: another client there that answers TIMESYNC (MAVROS does) makes PX4
+//!   read the bridge's stamps on that client's clock. The bridge's own TIMESYNC requests measure
+//!   the offset for its status line ([`timesync`]).
 //! - **Health**: [`BridgeStatus`] says when the last pose was forwarded; `fly --mocap-udp`
 //!   aborts the flight when it is older than [`MocapConfig::stale_after`].
 
@@ -119,6 +122,18 @@ pub fn odometry_frame(firmware: Flavour) -> MavFrame {
     }
 }
 
+/// Whether the bridge answers the autopilot's TIMESYNC requests. Not PX4's: v1.16 stamps a
+/// pose on its arrival until 500 answers have come, and after that carries the bridge's stamp
+/// with an offset it follows only slowly (a time constant of about 30 s). In SITL its lockstep
+/// clock ran a quarter slow for seconds on a loaded machine; the offset went stale, the poses
+/// reached EKF2 up to a third of a second ahead, and it dropped those that came after them. On
+/// arrival the stamp is never more than the link's delay late, which EKF2_EV_DELAY
+/// (firmware_params/px4_mocap.params) takes off. ArduPilot times poses by their own stamps' steady
+/// clock whether answered or not; its requests are answered for its logs.
+fn answers_timesync(firmware: Option<Flavour>) -> bool {
+    firmware == Some(Flavour::ArduPilot)
+}
+
 /// The ODOMETRY of a pose taken at `time_usec` on the autopilot's clock, for `firmware`.
 pub fn odometry(
     p: &NedPose,
@@ -203,7 +218,8 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
             r = frames.recv(Duration::from_secs(3600)) => match r {
                 Ok(rx) => match &rx.frame.msg {
                     MavMessage::TIMESYNC(m) => {
-                        if let Some(answer) = sync.handle(m, clock_ns()) {
+                        let answer = sync.handle(m, clock_ns());
+                        if let Some(answer) = answer.filter(|_| answers_timesync(firmware)) {
                             let _ = link.send(MavMessage::TIMESYNC(answer)).await;
                         }
                         status.send_modify(|s| s.offset_ns = sync.offset_ns(clock_ns()));

@@ -789,15 +789,21 @@ impl SimAutopilot {
                 self.fw().heartbeat_from(self, from, &mut out);
             }
             MavMessage::ODOMETRY(o) => {
-                let boot_s = self.now + self.boot_ms_offset;
+                let boot_s = self.boot_s();
                 let stamp_s = self.fw().odometry_stamp_s(self, o.time_usec, boot_s);
+                let arrival = super::vision::Arrival {
+                    now_s: self.now,
+                    boot_s,
+                    stamp_s,
+                    velocity_m_s: self.quad.v,
+                };
                 self.vision
-                    .accept(o, self.now, boot_s, stamp_s, self.flavour());
+                    .accept(o, &arrival, &self.params, self.flavour());
             }
             // Both firmwares answer a TIMESYNC request with their boot clock (ns).
             MavMessage::TIMESYNC(t) if t.tc1 == 0 && for_us(t.target_system) => {
                 out.push(MavMessage::TIMESYNC(dialect::TIMESYNC_DATA {
-                    tc1: ((self.now + self.boot_ms_offset) * 1e9) as i64,
+                    tc1: (self.boot_s() * 1e9) as i64,
                     ts1: t.ts1,
                     target_system: from.0,
                     target_component: from.1,
@@ -805,7 +811,7 @@ impl SimAutopilot {
             }
             // An answer to our own request (PX4 learns its peer's clock from them).
             MavMessage::TIMESYNC(t) if t.tc1 != 0 => {
-                let boot_s = self.now + self.boot_ms_offset;
+                let boot_s = self.boot_s();
                 self.peer_clock.answer(t, boot_s);
             }
             MavMessage::SET_GPS_GLOBAL_ORIGIN(o) if for_us(o.target_system) => {
@@ -872,8 +878,15 @@ impl SimAutopilot {
         })
     }
 
+    /// The firmware's boot clock (s): it had been up [`BOOTED_BEFORE_S`] when the sim started,
+    /// and keeps real time but for a slow spell ([`super::SlowClock`]).
+    pub(super) fn boot_s(&self) -> f64 {
+        let lost = self.faults.slow_clock.map_or(0.0, |c| c.lost_s(self.now));
+        self.now + self.boot_ms_offset - lost
+    }
+
     fn time_boot_ms(&self) -> u32 {
-        ((self.now + self.boot_ms_offset) * 1000.0) as u32
+        (self.boot_s() * 1000.0) as u32
     }
 
     fn stream_message(&mut self, id: u32) -> Option<MavMessage> {
@@ -1269,7 +1282,7 @@ impl SimAutopilot {
     /// whose interval has come round.
     fn telemetry_due(&mut self, out: &mut Vec<MavMessage>) {
         if self.fw().asks_timesync() {
-            let boot_s = self.now + self.boot_ms_offset;
+            let boot_s = self.boot_s();
             out.extend(
                 self.peer_clock
                     .request_due(boot_s)

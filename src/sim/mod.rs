@@ -105,6 +105,29 @@ pub struct Faults {
     pub heartbeat_stop_at: Option<f64>,
     /// At this time the battery drops to this percentage.
     pub battery_drop: Option<(f64, f64)>,
+    /// A spell of the firmware's boot clock running slow of real time.
+    pub slow_clock: Option<SlowClock>,
+}
+
+/// The firmware's boot clock running slow: from `at_s`, for `for_s` of real time, it advances
+/// `rate` s per s. PX4 SITL's lockstep clock ran about a quarter slow of the wall clock for
+/// seconds at a time on a loaded machine, faster than PX4's timesync follows
+/// ([`peer_clock`]). Only the clock slows here: the vehicle flies on in real time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlowClock {
+    /// Start (s, sim time).
+    pub at_s: f64,
+    /// How long (s).
+    pub for_s: f64,
+    /// Boot-clock seconds per real second.
+    pub rate: f64,
+}
+
+impl SlowClock {
+    /// The boot-clock time lost by `now_s` (s).
+    pub fn lost_s(&self, now_s: f64) -> f64 {
+        (1.0 - self.rate) * (now_s - self.at_s).clamp(0.0, self.for_s)
+    }
 }
 
 /// Everything a sim needs.

@@ -22,8 +22,10 @@
 //!   accelerometer bias (a random walk in velocity), and its reported 1-sigma grows with it.
 //!   With GNSS aiding the sim's GNSS-grade wander takes over again.
 //!
-//! Not modelled: innovation gates, the EKF's fusion delay (EKF2_EV_DELAY), resets on
-//! `reset_counter` (the sim accepts every jump), yaw and velocity fusion.
+//! - **Timed** (PX4) as EKF2 times a pose: [`Vision::accept`].
+//!
+//! Not modelled: innovation gates beyond the timing error's, resets on `reset_counter` (the sim
+//! accepts every jump), yaw and velocity fusion.
 
 use nalgebra::Vector3;
 
@@ -71,6 +73,8 @@ pub struct Vision {
     drift_v: Vector3<f64>,
     /// The EKF's offset from the poses while it fuses them ([`fusion_sigma_m`]).
     fusion_m: Vector3<f64>,
+    /// The latest fusion time of the poses taken (PX4), boot clock (s).
+    newest_stamp_s: Option<f64>,
     /// Poses ignored for their frame, their estimator type or their timestamp.
     pub rejected: u64,
 }
@@ -107,16 +111,33 @@ pub(super) fn gnss_aiding(params: &ParamTable, flavour: Flavour) -> bool {
     }
 }
 
+/// An ODOMETRY's arrival at the simulated autopilot.
+#[derive(Debug, Clone, Copy)]
+pub struct Arrival {
+    /// Sim time (s).
+    pub now_s: f64,
+    /// The firmware's boot clock (s).
+    pub boot_s: f64,
+    /// The pose's time on the boot clock as the firmware reads its `time_usec` (`None`: the
+    /// firmware times it by its arrival).
+    pub stamp_s: Option<f64>,
+    /// The vehicle's true velocity (m/s).
+    pub velocity_m_s: Vector3<f64>,
+}
+
 impl Vision {
-    /// Takes an ODOMETRY that arrived at boot time `boot_s`; false when it was ignored.
-    /// `stamp_s` is the pose's time on the boot clock as the firmware reads its `time_usec`
-    /// (`None`: the firmware times it by its arrival).
+    /// Takes an ODOMETRY; false when it was ignored. A stamped pose (PX4) is taken as EKF2
+    /// takes it (v1.16 `setExtVisionData`, `ev_pos_control.cpp`): at its stamp less
+    /// EKF2_EV_DELAY, only if that is later than the newest pose it holds, and fused only if
+    /// it lies within the innovation gate (EKF2_EVP_GATE standard deviations) of where the EKF
+    /// puts the vehicle at that moment. A pose stamped `lag` late or early lies `|v| lag` off,
+    /// so a wrong stamp costs nothing in a hover and rejects the poses in a kineme; those it
+    /// still fuses pull the estimate `v lag` behind the vehicle.
     pub fn accept(
         &mut self,
         o: &ODOMETRY_DATA,
-        now_s: f64,
-        boot_s: f64,
-        stamp_s: Option<f64>,
+        at: &Arrival,
+        params: &ParamTable,
         flavour: Flavour,
     ) -> bool {
         let frame_ok = match o.frame_id {
@@ -126,25 +147,59 @@ impl Vision {
         } && o.child_frame_id == MavFrame::MAV_FRAME_BODY_FRD;
         let routed = flavour == Flavour::ArduPilot
             || o.estimator_type != MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP;
-        let time_ok = stamp_s.is_none_or(|s| (s - boot_s).abs() <= MAX_TIME_ERROR_S);
         let finite = [o.x, o.y, o.z].iter().all(|v| v.is_finite());
-        if !(frame_ok && routed && time_ok && finite) {
+        if !(frame_ok && routed && finite) {
             self.rejected += 1;
             return false;
         }
         let var = o.pose_covariance[0];
-        self.last = Some(Fix {
-            at_s: now_s,
-            position_m: Vector3::new(o.x as f64, o.y as f64, o.z as f64),
-            sigma_m: if var.is_finite() && var > 0.0 {
-                (var as f64).sqrt()
-            } else {
-                0.01
+        let sigma_m = if var.is_finite() && var > 0.0 {
+            (var as f64).sqrt()
+        } else {
+            0.01
+        };
+        let lag_s = match at.stamp_s {
+            Some(stamp_s) => match self.timed(stamp_s, at, sigma_m, params, flavour) {
+                Some(lag) => lag,
+                None => {
+                    self.rejected += 1;
+                    return false;
+                }
             },
+            None => 0.0,
+        };
+        let pose = Vector3::new(o.x as f64, o.y as f64, o.z as f64);
+        self.last = Some(Fix {
+            at_s: at.now_s,
+            position_m: pose - at.velocity_m_s * lag_s,
+            sigma_m,
             north_aligned: flavour == Flavour::ArduPilot
                 || o.frame_id == MavFrame::MAV_FRAME_LOCAL_NED,
         });
         true
+    }
+
+    /// EKF2's timing rules for a pose stamped `stamp_s`: how late it is fused (s), or `None`
+    /// when EKF2 would drop it or gate it out.
+    fn timed(
+        &mut self,
+        stamp_s: f64,
+        at: &Arrival,
+        sigma_m: f64,
+        params: &ParamTable,
+        flavour: Flavour,
+    ) -> Option<f64> {
+        let fused_at = stamp_s - params.get_or("EKF2_EV_DELAY", 0.0) * 1e-3;
+        if self.newest_stamp_s.is_some_and(|newest| fused_at <= newest) {
+            return None;
+        }
+        self.newest_stamp_s = Some(fused_at);
+        let lag_s = fused_at - at.boot_s;
+        let noise_m = params.get_or("EKF2_EVP_NOISE", 0.1).max(sigma_m);
+        let gate_m =
+            params.get_or("EKF2_EVP_GATE", 5.0) * noise_m.hypot(fusion_sigma_m(params, flavour));
+        let innovation_m = at.velocity_m_s.norm() * lag_s.abs();
+        (lag_s.abs() <= MAX_TIME_ERROR_S && innovation_m <= gate_m).then_some(lag_s)
     }
 
     /// True when the estimate comes from fresh vision poses whose yaw the firmware does not
@@ -205,6 +260,15 @@ mod tests {
         p
     }
 
+    fn at(now_s: f64, boot_s: f64, stamp_s: Option<f64>) -> Arrival {
+        Arrival {
+            now_s,
+            boot_s,
+            stamp_s,
+            velocity_m_s: Vector3::zeros(),
+        }
+    }
+
     fn odo(x: f32, time_usec: u64, frame: MavFrame) -> ODOMETRY_DATA {
         ODOMETRY_DATA {
             time_usec,
@@ -226,9 +290,8 @@ mod tests {
         );
         assert!(v.accept(
             &odo(1.01, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
-            10.0,
-            10.0,
-            Some(10_000_000_f64 * 1e-6),
+            &at(10.0, 10.0, Some(10_000_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::Px4),
             Flavour::Px4
         ));
         let Estimate::External { error_m, .. } =
@@ -288,7 +351,12 @@ mod tests {
                     z: -1.5,
                     ..odo(1.0, 0, MavFrame::MAV_FRAME_LOCAL_FRD)
                 };
-                assert!(v.accept(&pose, now, now, None, flavour));
+                assert!(v.accept(
+                    &pose,
+                    &at(now, now, None),
+                    &ParamTable::defaults(flavour),
+                    flavour
+                ));
                 let kick = || Vector3::new(noise.gauss(1.0), noise.gauss(1.0), noise.gauss(1.0));
                 let Estimate::External { error_m, .. } =
                     v.step(&p, flavour, &truth, now, 0.01, kick)
@@ -314,23 +382,26 @@ mod tests {
             ..odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED)
         };
         assert!(
-            !v.accept(&mocap, 10.0, 10.0, None, Flavour::Px4),
+            !v.accept(
+                &mocap,
+                &at(10.0, 10.0, None),
+                &ParamTable::defaults(Flavour::Px4),
+                Flavour::Px4
+            ),
             "MOCAP goes nowhere"
         );
         let mut v = Vision::default();
         assert!(v.accept(
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
-            10.0,
-            10.0,
-            Some(10_000_000_f64 * 1e-6),
+            &at(10.0, 10.0, Some(10_000_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::Px4),
             Flavour::Px4
         ));
         assert!(v.north_unaligned(&p, Flavour::Px4, 10.1));
         assert!(v.accept(
-            &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
-            10.0,
-            10.0,
-            Some(10_000_000_f64 * 1e-6),
+            &odo(0.0, 10_010_000, MavFrame::MAV_FRAME_LOCAL_NED),
+            &at(10.01, 10.01, Some(10_010_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::Px4),
             Flavour::Px4
         ));
         assert!(!v.north_unaligned(&p, Flavour::Px4, 10.1));
@@ -342,24 +413,21 @@ mod tests {
         // 3 s off the autopilot's clock: a bridge that never synced
         assert!(!v.accept(
             &odo(0.0, 7_000_000, MavFrame::MAV_FRAME_LOCAL_FRD),
-            10.0,
-            10.0,
-            Some(7_000_000_f64 * 1e-6),
+            &at(10.0, 10.0, Some(7_000_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::Px4),
             Flavour::Px4
         ));
         // ArduPilot takes LOCAL_FRD only
         assert!(!v.accept(
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
-            10.0,
-            10.0,
-            Some(10_000_000_f64 * 1e-6),
+            &at(10.0, 10.0, Some(10_000_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::ArduPilot),
             Flavour::ArduPilot
         ));
         assert!(v.accept(
             &odo(0.0, 10_000_000, MavFrame::MAV_FRAME_LOCAL_NED),
-            10.0,
-            10.0,
-            Some(10_000_000_f64 * 1e-6),
+            &at(10.0, 10.0, Some(10_000_000_f64 * 1e-6)),
+            &ParamTable::defaults(Flavour::Px4),
             Flavour::Px4
         ));
         assert_eq!(v.rejected, 2);
@@ -376,5 +444,38 @@ mod tests {
             ),
             Estimate::Own
         );
+    }
+
+    /// EKF2's rules for a pose's stamp (shipped EKF2_EVP_NOISE 0.01: a gate of 0.135 m): in a
+    /// kineme at 0.5 m/s a pose stamped 0.1 s ahead is fused and pulls the estimate 0.05 m
+    /// behind the vehicle, one stamped 0.3 s ahead is 0.15 m off and gated out, and a pose
+    /// stamped on arrival after them is older than the newest held and dropped.
+    #[test]
+    fn px4_drops_poses_stamped_out_of_order_and_gates_those_stamped_off_in_motion() {
+        let mut p = px4_vision_only();
+        p.set("EKF2_EVP_NOISE", 0.01);
+        p.set("EKF2_EV_DELAY", 5.0);
+        let mut v = Vision::default();
+        let moving = |now: f64, stamp: f64| Arrival {
+            velocity_m_s: Vector3::new(0.5, 0.0, 0.0),
+            ..at(now, now, Some(stamp))
+        };
+        let pose = odo(1.0, 0, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert!(v.accept(&pose, &moving(10.0, 10.105), &p, Flavour::Px4));
+        let fix = v.last.unwrap();
+        assert!(
+            (fix.position_m.x - 0.95).abs() < 1e-9,
+            "{}",
+            fix.position_m.x
+        );
+        assert!(!v.accept(&pose, &moving(10.01, 10.315), &p, Flavour::Px4));
+        assert!(!v.accept(&pose, &moving(10.02, 10.025), &p, Flavour::Px4));
+        assert_eq!(v.rejected, 2);
+        // once the arrival passes the newest, poses are fused again, at the right moment
+        assert!(v.accept(&pose, &moving(10.32, 10.325), &p, Flavour::Px4));
+        assert!((v.last.unwrap().position_m.x - 1.0).abs() < 1e-9);
+        // the same stamp error in a hover costs nothing
+        let mut v = Vision::default();
+        assert!(v.accept(&pose, &at(10.0, 10.0, Some(10.305)), &p, Flavour::Px4));
     }
 }

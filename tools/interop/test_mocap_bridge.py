@@ -1,11 +1,12 @@
 """Interoperability: the ODOMETRY that `swarmsign mocap` sends, decoded by pymavlink.
 
 pymavlink plays the autopilot, as PX4 or as ArduPilot: it sends its HEARTBEAT, answers TIMESYNC
-with a boot clock of its own and collects the ODOMETRY frames, while the test sends ROS-convention
+with a boot clock of its own, asks the bridge's (only ArduPilot is answered) and collects the
+ODOMETRY frames, while the test sends ROS-convention
 (ENU, body FLU) poses to the bridge's UDP port at 50 Hz. Checked: the frames each firmware fuses
 (PX4 LOCAL_NED, ArduPilot LOCAL_FRD; estimator VISION) and the ids, the position and attitude
 turned into NED / FRD,
-the covariance, the timestamps on the autopilot's clock, one ODOMETRY per pose at the source's
+the covariance, the timestamps on the computer's monotonic clock, one ODOMETRY per pose at the source's
 rate, and the reset counter on a jump.
 
 Run:  bash tools/setup.sh && cargo build && .venv/bin/python -m pytest tools/interop -q
@@ -47,7 +48,7 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
          "--duration", "12"],
         stderr=subprocess.PIPE, text=True)
     poses = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    odometry = []  # (message, autopilot clock at arrival, ns)
+    odometry = []  # (message, this machine's monotonic clock at arrival, ns)
     try:
         # Answer TIMESYNC until the bridge has synced (it asks once a second), with a heartbeat
         # that says which firmware this is (udpin answers once the bridge has spoken).
@@ -60,20 +61,24 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
                 answered += 1
         assert answered >= 1, "the bridge sent no TIMESYNC request"
-        # As PX4 does, ask the bridge for its clock: ODOMETRY must be stamped on it (PX4 v1.16
-        # carries such a stamp into its own clock with the offset it learns this way).
-        bridge_minus_ours = None
+        # Ask the bridge for its clock, as both firmwares do. It answers ArduPilot (whose jitter
+        # correction takes any steady clock) but not PX4: v1.16 then stamps each pose on its
+        # arrival, instead of carrying the stamp with an offset that went stale in SITL.
+        answer = None
         deadline = time.monotonic() + 3
-        while bridge_minus_ours is None and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
             asked = autopilot_clock_ns()
             ap.mav.timesync_send(0, asked)
             m = ap.recv_match(type="TIMESYNC", blocking=True, timeout=0.5)
             if m is not None and m.tc1 != 0 and m.ts1 == asked:
-                now = autopilot_clock_ns()
-                bridge_minus_ours = m.tc1 - (asked + now) // 2
+                answer = m
+                break
             elif m is not None and m.tc1 == 0:
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
-        assert bridge_minus_ours is not None, "the bridge did not answer TIMESYNC"
+        if autopilot == M.MAV_AUTOPILOT_PX4:
+            assert answer is None, "the bridge answered PX4's TIMESYNC"
+        else:
+            assert answer is not None, "the bridge did not answer ArduPilot's TIMESYNC"
         # 150 poses at 50 Hz: 1 m east, 2 m north, 0.5 m up, facing north (ENU yaw +90°);
         # after 100 poses the source jumps 1 m east (a re-acquisition).
         sent = 0
@@ -89,14 +94,14 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
                 if m is None:
                     continue
                 if m.get_type() == "ODOMETRY":
-                    odometry.append((m, autopilot_clock_ns()))
+                    odometry.append((m, time.monotonic_ns()))
                 elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             m = ap.recv_match(type="ODOMETRY", blocking=True, timeout=0.1)
             if m is not None:
-                odometry.append((m, autopilot_clock_ns()))
+                odometry.append((m, time.monotonic_ns()))
     finally:
         bridge.terminate()
         bridge.wait(timeout=10)
@@ -116,9 +121,9 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     assert abs(first.pose_covariance[15] - math.radians(0.5) ** 2) < 1e-9
     assert first.pose_covariance[1] == 0.0
     assert math.isnan(first.velocity_covariance[0]) and math.isnan(first.vx)
-    # stamped on the bridge's own clock (the one it answers TIMESYNC with), within the
-    # loopback's few milliseconds
-    lags_ms = [(arrived + bridge_minus_ours - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
+    # stamped on the bridge's own clock, the computer's monotonic one (which it answers
+    # ArduPilot's TIMESYNC with), within the loopback's few milliseconds
+    lags_ms = [(arrived - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
     assert all(-5.0 < lag < 50.0 for lag in lags_ms), (min(lags_ms), max(lags_ms))
     # at the source's rate
     stamps = [m.time_usec for m, _ in odometry]
@@ -131,7 +136,7 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
 
 
 def bridge_clock_minus_ours_ns(ap, exchanges: int = 5) -> tuple[int, int] | None:
-    """As PX4 does, ask the bridge for its clock (TIMESYNC with tc1 0), answering its own requests
+    """As ArduPilot does, ask the bridge for its clock (TIMESYNC with tc1 0), answering its own requests
     meanwhile: (its clock less the test's monotonic one, the round trip) of the fastest of a few
     exchanges (on a loaded machine a slow answer says little), or None if it never answered."""
     best = None
@@ -151,18 +156,20 @@ def bridge_clock_minus_ours_ns(ap, exchanges: int = 5) -> tuple[int, int] | None
                 exchanges -= 1
                 break
             if m.tc1 == 0:
-                ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, M.MAV_STATE_STANDBY)
+                ap.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+                                      M.MAV_STATE_STANDBY)
                 ap.mav.timesync_send(autopilot_clock_ns(), m.ts1)
     return best
 
 
 def test_a_bridge_started_after_another_keeps_its_clock():
-    """PX4 v1.16 learns the bridge's clock from TIMESYNC and carries ODOMETRY stamps into its own
-    with it. A bridge whose clock started at zero with its process made the next one (the next
-    `fly` after `mocap`) look like a clock jump of the first one's age: in SITL PX4's filter took
-    the jump for a drift, its offset ran 34 s off, EKF2 got poses stamped 34 s ahead and stopped
-    fusing them, and the flight aborted in the air (docs/sitl/README.md, session 19). Two bridges
-    one after the other must answer on one clock: the computer's monotonic one."""
+    """An autopilot that learns the bridge's clock from TIMESYNC carries ODOMETRY stamps with it.
+    A bridge whose clock started at zero with its process made the next one (the next `fly` after
+    `mocap`) look like a clock jump of the first one's age: in SITL PX4's filter took the jump for
+    a drift, its offset ran 34 s off, EKF2 got poses stamped 34 s ahead and stopped fusing them,
+    and the flight aborted in the air (docs/sitl/README.md, session 19). The bridge no longer
+    answers PX4 (see the test above), but still stamps every pose and answers ArduPilot: two
+    bridges one after the other must do it on one clock, the computer's monotonic one."""
     offsets = []
     for _ in range(2):
         ap_port = free_udp_port()
