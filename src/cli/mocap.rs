@@ -26,6 +26,9 @@ pub struct MocapArgs {
     /// Attitude 1-sigma reported to the EKF (deg).
     #[arg(long, default_value_t = 0.5)]
     pub mocap_sigma_deg: f64,
+    /// Velocity 1-sigma reported to the EKF with poses that carry a velocity ("v") (m/s).
+    #[arg(long, default_value_t = 0.05)]
+    pub mocap_sigma_m_s: f64,
     /// The source's own latency (ms): each pose is stamped this much before it arrived. PX4
     /// stamps poses on arrival instead: set EKF2_EV_DELAY to the same (px4_mocap.params: 5).
     #[arg(long, default_value_t = 5.0)]
@@ -77,6 +80,7 @@ impl MocapArgs {
         let positive = [
             ("mocap-sigma-m", self.mocap_sigma_m),
             ("mocap-sigma-deg", self.mocap_sigma_deg),
+            ("mocap-sigma-m-s", self.mocap_sigma_m_s),
             ("mocap-jump-m", self.mocap_jump_m),
             ("mocap-stale-ms", self.mocap_stale_ms),
         ];
@@ -94,6 +98,7 @@ impl MocapArgs {
             frame: self.mocap_frame,
             position_sigma_m: self.mocap_sigma_m,
             attitude_sigma_rad: self.mocap_sigma_deg.to_radians(),
+            velocity_sigma_m_s: self.mocap_sigma_m_s,
             jump_m: self.mocap_jump_m,
             latency: Duration::from_secs_f64(self.mocap_latency_ms / 1000.0),
             stale_after: Duration::from_secs_f64(self.mocap_stale_ms / 1000.0),

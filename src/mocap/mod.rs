@@ -8,7 +8,9 @@
 //!   MAV_FRAME_LOCAL_NED (with LOCAL_FRD, v1.16's EKF2 fuses the vision yaw without aligning it
 //!   to north, so there is no global position and Hold refuses arming), ArduPilot
 //!   MAV_FRAME_LOCAL_FRD (its receiver takes no other); `child_frame_id` MAV_FRAME_BODY_FRD,
-//!   position and attitude, velocities NaN (unknown), the pose covariance from [`MocapConfig`],
+//!   position and attitude, the velocity where the source sent one (turned into the body frame,
+//!   as both firmwares read it with that child frame; NaN otherwise), the covariances from
+//!   [`MocapConfig`],
 //!   `estimator_type` VISION (PX4 routes MOCAP to `vehicle_mocap_odometry`, which EKF2 never
 //!   reads; ArduPilot ignores the field), and `reset_counter`
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
@@ -54,6 +56,8 @@ pub struct MocapConfig {
     pub position_sigma_m: f64,
     /// Attitude 1-sigma reported to the EKF (rad).
     pub attitude_sigma_rad: f64,
+    /// Velocity 1-sigma reported to the EKF with a pose that carries one (m/s).
+    pub velocity_sigma_m_s: f64,
     /// A step larger than this between two poses counts as a reset (m).
     pub jump_m: f64,
     /// A turn larger than this between two poses counts as a reset (rad).
@@ -65,13 +69,14 @@ pub struct MocapConfig {
 }
 
 impl Default for MocapConfig {
-    /// A lab mocap: 5 mm and 0.5° 1-sigma, resets on 0.3 m or 20° steps, 5 ms latency, stale
+    /// A lab mocap: 5 mm, 0.5° and (where it sends velocities) 0.05 m/s 1-sigma, resets on 0.3 m or 20° steps, 5 ms latency, stale
     /// after 0.3 s (a 100 Hz mocap that missed 30 frames has lost the body).
     fn default() -> Self {
         Self {
             frame: PoseFrame::Ned,
             position_sigma_m: 0.005,
             attitude_sigma_rad: 0.5f64.to_radians(),
+            velocity_sigma_m_s: 0.05,
             jump_m: 0.3,
             jump_rad: 20f64.to_radians(),
             latency: Duration::from_millis(5),
@@ -151,8 +156,25 @@ pub fn odometry(
     for (i, v) in [(0, pv), (6, pv), (11, pv), (15, av), (18, av), (20, av)] {
         pose_covariance[i] = v;
     }
+    // The velocity in the body frame (child_frame_id BODY_FRD: both firmwares read it so), or
+    // NaN where the source sent none.
     let mut velocity_covariance = [0.0f32; 21];
-    velocity_covariance[0] = f32::NAN; // unknown: no velocities are sent
+    let body_v = p
+        .velocity_m_s
+        .map(|v| p.attitude.inverse_transform_vector(&v));
+    let [vx, vy, vz] = match body_v {
+        Some(v) => {
+            let vv = cfg.velocity_sigma_m_s.powi(2) as f32;
+            for i in [0, 6, 11] {
+                velocity_covariance[i] = vv;
+            }
+            [v.x as f32, v.y as f32, v.z as f32]
+        }
+        None => {
+            velocity_covariance[0] = f32::NAN;
+            [f32::NAN; 3]
+        }
+    };
     let q = p.attitude.quaternion();
     ODOMETRY_DATA {
         time_usec,
@@ -160,9 +182,9 @@ pub fn odometry(
         y: p.position_m.y as f32,
         z: p.position_m.z as f32,
         q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        vx: f32::NAN,
-        vy: f32::NAN,
-        vz: f32::NAN,
+        vx,
+        vy,
+        vz,
         rollspeed: f32::NAN,
         pitchspeed: f32::NAN,
         yawspeed: f32::NAN,
@@ -286,6 +308,7 @@ mod tests {
             t_s: t,
             position_m: Point3::new(x, 0.0, -1.0),
             attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians()),
+            velocity_m_s: None,
         }
     }
 
@@ -308,6 +331,19 @@ mod tests {
         assert!((m.pose_covariance[0] - 2.5e-5).abs() < 1e-9);
         assert_eq!(m.pose_covariance[1], 0.0);
         assert!(m.vx.is_nan() && m.velocity_covariance[0].is_nan());
+        // a velocity north, seen from a body facing east: to its left
+        let moving = NedPose {
+            velocity_m_s: Some(nalgebra::Vector3::new(0.4, 0.0, 0.1)),
+            ..pose(1.0, 0.5, 90.0)
+        };
+        let m = odometry(&moving, 1, 0, &cfg, Flavour::Px4);
+        assert!(
+            (m.vx.abs() + (m.vy + 0.4).abs() + (m.vz - 0.1).abs()) < 1e-6,
+            "{m:?}"
+        );
+        assert!((m.velocity_covariance[0] - 0.0025).abs() < 1e-9);
+        assert!((m.velocity_covariance[11] - 0.0025).abs() < 1e-9);
+        assert_eq!(m.velocity_covariance[1], 0.0);
     }
 
     #[test]

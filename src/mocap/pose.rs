@@ -1,6 +1,7 @@
 //! External poses as a mocap or VIO system sends them: UDP JSON lines
-//! `{"t": s, "p": [x, y, z], "q": [w, x, y, z]}` in a named frame, turned into the autopilot's
-//! local NED with a body-FRD attitude.
+//! `{"t": s, "p": [x, y, z], "q": [w, x, y, z]}`, optionally with the velocity `"v": [x, y, z]`
+//! (m/s, in the position's frame), in a named frame, turned into the autopilot's local NED with
+//! a body-FRD attitude.
 
 use nalgebra::{Matrix3, Point3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
@@ -26,6 +27,9 @@ pub struct RawPose {
     pub p: [f64; 3],
     /// Attitude quaternion w, x, y, z.
     pub q: [f64; 4],
+    /// Velocity (m/s), if the source measures it.
+    #[serde(default)]
+    pub v: Option<[f64; 3]>,
 }
 
 /// A pose in the autopilot's local NED.
@@ -37,6 +41,8 @@ pub struct NedPose {
     pub position_m: Point3<f64>,
     /// Body FRD → NED.
     pub attitude: UnitQuaternion<f64>,
+    /// Velocity in local NED (m/s), if the source sent one.
+    pub velocity_m_s: Option<Vector3<f64>>,
 }
 
 /// Parses one JSON line; the error says what is wrong.
@@ -44,7 +50,8 @@ pub fn parse_line(line: &str) -> Result<RawPose, String> {
     let raw: RawPose = serde_json::from_str(line.trim()).map_err(|e| format!("not a pose: {e}"))?;
     let finite = raw.t.is_finite()
         && raw.p.iter().all(|v| v.is_finite())
-        && raw.q.iter().all(|v| v.is_finite());
+        && raw.q.iter().all(|v| v.is_finite())
+        && raw.v.iter().flatten().all(|v| v.is_finite());
     if !finite {
         return Err("non-finite value".into());
     }
@@ -66,19 +73,25 @@ impl PoseFrame {
         let [w, x, y, z] = raw.q;
         let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
         let p = Vector3::from(raw.p);
-        let (position, attitude) = match self {
-            PoseFrame::Ned => (p, q),
+        let v = raw.v.map(Vector3::from);
+        let (position, attitude, velocity) = match self {
+            PoseFrame::Ned => (p, q, v),
             PoseFrame::Enu => {
                 let t = Rotation3::from_matrix_unchecked(enu_ned());
                 // FRD -> FLU -> ENU -> NED
                 let r = t * q.to_rotation_matrix() * flu_to_frd();
-                (t * p, UnitQuaternion::from_rotation_matrix(&r))
+                (
+                    t * p,
+                    UnitQuaternion::from_rotation_matrix(&r),
+                    v.map(|v| t * v),
+                )
             }
         };
         NedPose {
             t_s: raw.t,
             position_m: Point3::from(position),
             attitude,
+            velocity_m_s: velocity,
         }
     }
 }
@@ -96,9 +109,11 @@ mod tests {
             t: 0.0,
             p: [1.0, 2.0, 0.5],
             q: [q.w, q.i, q.j, q.k],
+            v: Some([0.1, 0.2, 0.3]),
         };
         let ned = PoseFrame::Enu.to_ned(&raw);
         assert!((ned.position_m - Point3::new(2.0, 1.0, -0.5)).norm() < 1e-12);
+        assert!((ned.velocity_m_s.unwrap() - Vector3::new(0.2, 0.1, -0.3)).norm() < 1e-12);
         // in NED the nose points north with yaw 0, body z down
         let r = ned.attitude.to_rotation_matrix();
         assert!((r * Vector3::x() - Vector3::x()).norm() < 1e-12);
@@ -112,6 +127,13 @@ mod tests {
     #[test]
     fn bad_lines_say_why() {
         assert!(parse_line("{\"t\":0,\"p\":[0,0,0],\"q\":[1,0,0,0]}").is_ok());
+        let with_v = parse_line("{\"t\":0,\"p\":[0,0,0],\"q\":[1,0,0,0],\"v\":[1,2,3]}");
+        assert_eq!(with_v.unwrap().v, Some([1.0, 2.0, 3.0]));
+        assert!(
+            parse_line("{\"t\":0,\"p\":[0,0,0],\"q\":[1,0,0,0],\"v\":[1,2]}")
+                .unwrap_err()
+                .contains("not a pose")
+        );
         assert!(parse_line("{\"t\":0,\"p\":[0,0],\"q\":[1,0,0,0]}")
             .unwrap_err()
             .contains("not a pose"));

@@ -268,9 +268,11 @@ class Recorder(threading.Thread):
                 lon = getattr(msg, "lon_int", 0) * 1e-7 or msg.lon * 1e-7
                 alt = msg.alt
                 q = [msg.q1, msg.q2, msg.q3, msg.q4]
+                v = (msg.vn, msg.ve, msg.vd)
             else:
                 lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
                 q = list(msg.attitude_quaternion)
+                v = (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
             if lat == 0 and lon == 0:
                 return
             self.last_truth_t = t
@@ -281,23 +283,28 @@ class Recorder(threading.Thread):
             if seg is not None:
                 seg.truth.append((t, lat, lon, alt))
             if self.feeder is not None:
-                self.feeder.send(t, (n, e, d), q)
+                self.feeder.send(t, (n, e, d), q, v)
 
 
 class Feeder:
-    """Ground truth to the vision bridge: UDP JSON lines {"t", "p": [n, e, d], "q": [w, x, y, z]}."""
+    """Ground truth to the vision bridge: UDP JSON lines {"t", "p": [n, e, d], "q": [w, x, y, z]}
+    and, with `velocity`, "v": [vn, ve, vd] (a mocap that measures velocities)."""
 
-    def __init__(self, addr=MOCAP_ADDR) -> None:
+    def __init__(self, addr=MOCAP_ADDR, velocity: bool = False) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.addr = addr
+        self.velocity = velocity
         self.enabled = False
         self.sent = 0
         self.last_t = 0.0
 
-    def send(self, t: float, p, q) -> None:
+    def send(self, t: float, p, q, v=None) -> None:
         if not self.enabled:
             return
-        line = json.dumps({"t": round(t, 4), "p": [round(v, 4) for v in p], "q": [round(v, 6) for v in q]})
+        pose = {"t": round(t, 4), "p": [round(x, 4) for x in p], "q": [round(x, 6) for x in q]}
+        if self.velocity and v is not None:
+            pose["v"] = [round(x, 3) for x in v]
+        line = json.dumps(pose)
         try:
             self.sock.sendto(line.encode(), self.addr)
             self.sent += 1
@@ -481,7 +488,7 @@ class Harness:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.sitl = Sitl(self.fw, args, self.run_dir)
         self.rec = Recorder(self.fw)
-        self.feeder = Feeder()
+        self.feeder = Feeder(velocity=args.feed_velocity)
         self.rec.feeder = self.feeder
         self.rec.start()
         self.results: list[dict] = []
@@ -1136,6 +1143,9 @@ def main() -> int:
                     help="a further parameter file (swarmsign params format) applied and checked after the "
                          "repository's, in every session; repeatable (for tuning experiments)")
     ap.add_argument("--flight-timeout", type=float, default=240.0, help="seconds one flight may take [%(default)s]")
+    ap.add_argument("--feed-velocity", action="store_true",
+                    help="the ground-truth feeder sends the true velocity with each pose (\"v\"), as a mocap "
+                         "that measures velocities does; PX4 fuses it with EKF2_EV_CTRL bit 2")
     args = ap.parse_args()
 
     if args.from_json:
