@@ -7,7 +7,7 @@
 //! frame, the frame's exposure time); [`track`] follows the transmitters in view through a
 //! sequence, a neighbour per tag id ([`sequence`]: a folder of frames and their times).
 //! [`render`] draws such frames from known poses, and [`film`] a whole pose stream, for tests,
-//! for measuring the estimator, and for the demo.
+//! for measuring the estimator, and for the demo; [`v4l2`] takes live frames from a Linux camera.
 
 pub mod estimate;
 pub mod film;
@@ -18,6 +18,7 @@ pub mod render;
 pub mod sequence;
 pub mod tag;
 pub mod track;
+pub mod v4l2;
 
 pub use estimate::{TagDetection, TagEstimator};
 pub use image::GrayImage;

@@ -27,7 +27,8 @@ use super::decode::BackendArgs;
 
 /// `swarmsign listen`.
 #[derive(Args, Debug)]
-#[command(group(clap::ArgGroup::new("source").required(true).args(["mavlink", "udp", "replay", "frames"])))]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["mavlink", "udp", "replay", "frames", "camera"])))]
+#[command(group(clap::ArgGroup::new("pixels").multiple(false).args(["frames", "camera"])))]
 pub struct ListenArgs {
     /// Take ODOMETRY (MAV_FRAME_BODY_FRD of this drone) from the pose estimator on this MAVLink
     /// link, e.g. udpin:0.0.0.0:14560.
@@ -49,10 +50,17 @@ pub struct ListenArgs {
     /// with its own window and messages (a report's "neighbour").
     #[arg(long, value_name = "DIR")]
     pub frames: Option<PathBuf>,
-    /// With --frames: a transmitter's tag id, repeatable (default: every tag seen).
-    #[arg(long, requires = "frames", value_name = "ID")]
+    /// Read a live camera instead (V4L2: a USB camera, a Raspberry Pi or Jetson CSI camera
+    /// through its V4L2 driver), e.g. /dev/video0, as --frames reads a folder: grey or YUYV
+    /// frames at the calibration's image size (--camera-info; without one 640x480), each
+    /// stamped by the driver on the monotonic clock. A camera that gives another size or only
+    /// MJPEG is refused with what it offers.
+    #[arg(long, value_name = "DEVICE")]
+    pub camera: Option<PathBuf>,
+    /// With --frames or --camera: a transmitter's tag id, repeatable (default: every tag seen).
+    #[arg(long, requires = "pixels", value_name = "ID")]
     pub tag_id: Vec<u32>,
-    /// With --frames: the camera and the tag.
+    /// With --frames or --camera: the camera and the tag.
     #[command(flatten)]
     pub camera_setup: CameraSetup,
     /// With --replay or --frames: deliver the poses at the file's own pace.
@@ -92,12 +100,12 @@ pub struct ListenArgs {
     pub quiet: bool,
     /// Record what the receiver saw and decoded as an MCAP file, for Foxglove or another
     /// robotics viewer: every pose given to the decoder (/neighbours/<id>/pose), every message
-    /// (/messages), and with --frames every frame (/camera/image, mono8) with the tags found
+    /// (/messages), and with --frames or --camera every frame (/camera/image, mono8) with the tags found
     /// in it outlined (/camera/tags). Frames make it large: about 12 MB a second of 30 frames/s
     /// video (see --mcap-every).
     #[arg(long, value_name = "FILE")]
     pub mcap: Option<PathBuf>,
-    /// With --mcap and --frames: record one frame in N (its poses are all recorded).
+    /// With --mcap and --frames or --camera: record one frame in N (its poses are all recorded).
     #[arg(long, value_name = "N", default_value_t = 1, requires = "mcap",
           value_parser = clap::value_parser!(u32).range(1..))]
     pub mcap_every: u32,
@@ -192,22 +200,35 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
             estimator,
             realtime: args.realtime,
         },
-        _ => match &args.frames {
-            Some(dir) => Source::Frames {
-                dir: dir.clone(),
-                camera: args.camera_setup.camera()?,
-                mount: args.camera_setup.mount()?,
-                tag_ids: args.tag_id.clone(),
-                decimation: args.camera_setup.tag_decimate,
-                realtime: args.realtime,
-                keep_frames: if args.mcap.is_some() {
-                    args.mcap_every
-                } else {
-                    0
+        _ => {
+            let keep_frames = if args.mcap.is_some() {
+                args.mcap_every
+            } else {
+                0
+            };
+            let (camera, mount) = (args.camera_setup.camera()?, args.camera_setup.mount()?);
+            let (tag_ids, decimation) = (args.tag_id.clone(), args.camera_setup.tag_decimate);
+            match (&args.frames, &args.camera) {
+                (Some(dir), _) => Source::Frames {
+                    dir: dir.clone(),
+                    camera,
+                    mount,
+                    tag_ids,
+                    decimation,
+                    realtime: args.realtime,
+                    keep_frames,
                 },
-            },
-            None => unreachable!("clap requires one source"),
-        },
+                (None, Some(device)) => Source::Camera {
+                    device: device.clone(),
+                    camera,
+                    mount,
+                    tag_ids,
+                    decimation,
+                    keep_frames,
+                },
+                (None, None) => unreachable!("clap requires one source"),
+            }
+        }
     };
     if args.realtime && args.replay.is_none() && args.frames.is_none() {
         bail!(

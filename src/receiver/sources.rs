@@ -16,6 +16,8 @@
 //!   transmitters' tags are found in each and their poses solved ([`crate::camera::TagTracker`])
 //!   on a blocking thread, a neighbour per tag id. A frame without a tag, or one that cannot be
 //!   read, is bad input.
+//! - **Camera**: the same, from a live V4L2 camera ([`crate::camera::v4l2`]); after
+//!   [`MAX_CAMERA_FAILURES`] failed frames in a row (an unplugged camera) the source ends.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -32,6 +34,7 @@ use super::live::NeighbourId;
 use super::recording::TagOutline;
 use crate::camera::sequence::read_index;
 use crate::camera::tag::TAG36H11_IDS;
+use crate::camera::v4l2;
 use crate::camera::{CameraModel, FrameReading, GrayImage, TagEstimator, TagMount, TagTracker};
 use crate::decoder::window::{parse_csv_line, parse_json_line, PoseFormat};
 use crate::decoder::PoseSample;
@@ -103,6 +106,22 @@ pub enum Source {
         estimator: EstimatorId,
         /// Deliver at the file's own pace instead of at once.
         realtime: bool,
+    },
+    /// Live frames from a V4L2 camera ([`crate::camera::v4l2`]), at its own pace, at the
+    /// calibration's image size.
+    Camera {
+        /// The device (e.g. /dev/video0).
+        device: PathBuf,
+        /// The receiver's calibrated camera.
+        camera: CameraModel,
+        /// The transmitter's tag and where it sits.
+        mount: TagMount,
+        /// Which tags are neighbours (empty: every tag seen).
+        tag_ids: Vec<u32>,
+        /// The detector's image decimation.
+        decimation: f32,
+        /// Also send every `keep_frames`-th frame and its tags; 0: none.
+        keep_frames: u32,
     },
     /// Camera frames of the transmitter.
     Frames {
@@ -319,87 +338,19 @@ pub async fn start(
             keep_frames,
         } => {
             let frames = read_index(dir).map_err(SourceError::Frames)?;
-            let (mount, realtime, decimation) = (*mount, *realtime, *decimation);
-            let keep_frames = *keep_frames;
-            // the detector holds C pointers (not Send): it is made again on the frames' thread
-            let make = move |camera: CameraModel| {
-                let mut e = TagEstimator::new(camera, mount.size_m, 1)?;
-                e.set_decimation(decimation)?;
-                Ok::<_, String>(e)
-            };
-            // a bad calibration, tag size or decimation is refused here, before any frame is read
-            if let Some(id) = tag_ids.iter().find(|id| **id >= TAG36H11_IDS) {
-                return Err(SourceError::Frames(format!(
-                    "tag36h11 has ids 0 to {}, got {id}",
-                    TAG36H11_IDS - 1
-                )));
-            }
-            make(camera.clone()).map_err(SourceError::Frames)?;
-            let camera = camera.clone();
-            let wanted = match tag_ids.as_slice() {
-                [] => "36h11".to_string(),
-                ids => format!("36h11 id {ids:?}"),
-            };
-            let tag_ids = tag_ids.clone();
+            let realtime = *realtime;
+            let mut reader = FrameReader::new(camera, *mount, tag_ids, *decimation, *keep_frames)?;
             let task = tokio::task::spawn_blocking(move || {
-                let estimator = make(camera).expect("checked above");
-                let mut tracker = TagTracker::new(estimator, mount, &tag_ids);
+                let mut tracker = reader.tracker();
                 let start = std::time::Instant::now();
-                for (k, f) in frames.iter().enumerate() {
+                for f in &frames {
                     if realtime {
                         let due = Duration::from_secs_f64((f.t_s - frames[0].t_s).max(0.0));
                         std::thread::sleep(due.saturating_sub(start.elapsed()));
                     }
-                    let name = f.path.display();
+                    let name = f.path.display().to_string();
                     let image = GrayImage::read_pgm(&f.path).map_err(|e| format!("{name}: {e}"));
-                    let keep = keep_frames > 0 && k % keep_frames as usize == 0;
-                    let kept = match (&image, keep) {
-                        (Ok(frame), true) => Some(Arc::new(frame.clone())),
-                        _ => None,
-                    };
-                    let events = match tracker.read(f.t_s, image) {
-                        FrameReading::Poses(found) => {
-                            let tags = found
-                                .iter()
-                                .map(|s| TagOutline {
-                                    id: s.id,
-                                    corners: s.corners,
-                                })
-                                .collect();
-                            let frame = kept.clone().map(|image| SourceEvent::Frame {
-                                t_s: f.t_s,
-                                image,
-                                tags,
-                            });
-                            frame
-                                .into_iter()
-                                .chain(found.into_iter().map(|s| SourceEvent::Pose {
-                                    neighbour: s.id,
-                                    sample: s.sample,
-                                    received_s: None,
-                                }))
-                                .collect()
-                        }
-                        FrameReading::NoTag => {
-                            let frame = kept.map(|image| SourceEvent::Frame {
-                                t_s: f.t_s,
-                                image,
-                                tags: Vec::new(),
-                            });
-                            let bad = SourceEvent::Bad(
-                                BadInput::NoTag,
-                                format!("{name}: no tag {wanted}"),
-                            );
-                            frame.into_iter().chain([bad]).collect()
-                        }
-                        FrameReading::Bad(why) => {
-                            vec![SourceEvent::Bad(
-                                BadInput::BadFrame,
-                                format!("{name}: {why}"),
-                            )]
-                        }
-                    };
-                    for ev in events {
+                    for ev in reader.events(&mut tracker, f.t_s, &name, image, None) {
                         if tx.blocking_send(ev).is_err() {
                             return;
                         }
@@ -411,6 +362,171 @@ pub async fn start(
                 task,
                 local_addr: None,
             })
+        }
+        Source::Camera {
+            device,
+            camera,
+            mount,
+            tag_ids,
+            decimation,
+            keep_frames,
+        } => {
+            let mut reader = FrameReader::new(camera, *mount, tag_ids, *decimation, *keep_frames)?;
+            let size = (camera.width, camera.height);
+            // opened here, so that a missing or unsuitable camera is refused before listening
+            let capture =
+                v4l2::Capture::open(device, size.0, size.1).map_err(SourceError::Frames)?;
+            let name = device.display().to_string();
+            let task = tokio::task::spawn_blocking(move || {
+                let mut capture = capture;
+                let mut tracker = reader.tracker();
+                let mut failed_in_a_row = 0;
+                loop {
+                    let (t_s, image) = match capture.next_frame() {
+                        Ok((t, image)) => (t, Ok(image)),
+                        Err(why) => (f64::NAN, Err(why)),
+                    };
+                    // a camera that only fails (unplugged) ends the source instead of spinning
+                    failed_in_a_row = if image.is_ok() {
+                        0
+                    } else {
+                        failed_in_a_row + 1
+                    };
+                    if failed_in_a_row > MAX_CAMERA_FAILURES {
+                        let why = image.err().unwrap_or_default();
+                        let _ = tx.blocking_send(SourceEvent::Bad(
+                            BadInput::BadFrame,
+                            format!("{name}: {MAX_CAMERA_FAILURES} frames failed in a row, the last: {why}; stopping"),
+                        ));
+                        break;
+                    }
+                    let received_s = Some(since(epoch));
+                    for ev in reader.events(&mut tracker, t_s, &name, image, received_s) {
+                        if tx.blocking_send(ev).is_err() {
+                            return;
+                        }
+                    }
+                }
+                let _ = tx.blocking_send(SourceEvent::End);
+            });
+            Ok(RunningSource {
+                task,
+                local_addr: None,
+            })
+        }
+    }
+}
+
+/// Frames one after another from a live camera that may fail before the source gives up.
+const MAX_CAMERA_FAILURES: u32 = 30;
+
+/// Turns frames into events for a frame source: the tags found in each (their poses, a
+/// neighbour per id), bad frames and frames without a tag as bad input, and every
+/// `keep_frames`-th frame itself for a recording.
+struct FrameReader {
+    camera: CameraModel,
+    mount: TagMount,
+    tag_ids: Vec<u32>,
+    decimation: f32,
+    keep_frames: u32,
+    wanted: String,
+    read: usize,
+}
+
+impl FrameReader {
+    /// Checks the calibration, tag size, decimation and ids before any frame is read.
+    fn new(
+        camera: &CameraModel,
+        mount: TagMount,
+        tag_ids: &[u32],
+        decimation: f32,
+        keep_frames: u32,
+    ) -> Result<Self, SourceError> {
+        if let Some(id) = tag_ids.iter().find(|id| **id >= TAG36H11_IDS) {
+            return Err(SourceError::Frames(format!(
+                "tag36h11 has ids 0 to {}, got {id}",
+                TAG36H11_IDS - 1
+            )));
+        }
+        let reader = Self {
+            camera: camera.clone(),
+            mount,
+            tag_ids: tag_ids.to_vec(),
+            decimation,
+            keep_frames,
+            wanted: match tag_ids {
+                [] => "36h11".to_string(),
+                ids => format!("36h11 id {ids:?}"),
+            },
+            read: 0,
+        };
+        reader.estimator().map_err(SourceError::Frames)?;
+        Ok(reader)
+    }
+
+    fn estimator(&self) -> Result<TagEstimator, String> {
+        let mut e = TagEstimator::new(self.camera.clone(), self.mount.size_m, 1)?;
+        e.set_decimation(self.decimation)?;
+        Ok(e)
+    }
+
+    /// The tracker, made on the thread that reads the frames: the detector holds C pointers
+    /// (not Send).
+    fn tracker(&self) -> TagTracker {
+        let estimator = self.estimator().expect("checked in new");
+        TagTracker::new(estimator, self.mount, &self.tag_ids)
+    }
+
+    /// The events of one frame (`name` says which in a message).
+    fn events(
+        &mut self,
+        tracker: &mut TagTracker,
+        t_s: f64,
+        name: &str,
+        image: Result<GrayImage, String>,
+        received_s: Option<f64>,
+    ) -> Vec<SourceEvent> {
+        let keep = self.keep_frames > 0 && self.read % self.keep_frames as usize == 0;
+        self.read += 1;
+        let kept = match (&image, keep) {
+            (Ok(frame), true) => Some(Arc::new(frame.clone())),
+            _ => None,
+        };
+        match tracker.read(t_s, image) {
+            FrameReading::Poses(found) => {
+                let tags = found
+                    .iter()
+                    .map(|s| TagOutline {
+                        id: s.id,
+                        corners: s.corners,
+                    })
+                    .collect();
+                let frame = kept.map(|image| SourceEvent::Frame { t_s, image, tags });
+                frame
+                    .into_iter()
+                    .chain(found.into_iter().map(|s| SourceEvent::Pose {
+                        neighbour: s.id,
+                        sample: s.sample,
+                        received_s,
+                    }))
+                    .collect()
+            }
+            FrameReading::NoTag => {
+                let frame = kept.map(|image| SourceEvent::Frame {
+                    t_s,
+                    image,
+                    tags: Vec::new(),
+                });
+                let bad =
+                    SourceEvent::Bad(BadInput::NoTag, format!("{name}: no tag {}", self.wanted));
+                frame.into_iter().chain([bad]).collect()
+            }
+            FrameReading::Bad(why) => {
+                vec![SourceEvent::Bad(
+                    BadInput::BadFrame,
+                    format!("{name}: {why}"),
+                )]
+            }
         }
     }
 }
