@@ -439,8 +439,7 @@ mod tests {
     use super::*;
 
     /// The structures' sizes and the ioctl numbers they make, against linux/videodev2.h on a
-    /// 64-bit target (the values `v4l2-ctl --log-status` builds with; a wrong layout would make
-    /// every ioctl fail with ENOTTY on a real camera).
+    /// 64-bit target: a wrong layout would make every ioctl fail with ENOTTY on a real camera.
     #[cfg(all(target_os = "linux", target_pointer_width = "64"))]
     #[test]
     fn layouts_and_ioctl_numbers_are_the_kernels() {
