@@ -45,7 +45,7 @@ use crate::decoder::{BackendChoice, Decoder};
 use crate::fence;
 use crate::flight::route::SegmentKind;
 use crate::flight::script::FlightScript;
-use crate::flight::sizing::{response_of, sized_for};
+use crate::flight::sizing::{response_error_m, response_of, sized_for};
 use crate::flight::{fly, FlyOptions, SegmentFlown};
 use crate::frames::ned_to_camera;
 use crate::kineme::codebook::{Codebook, CodebookMessage, DirectionFrame};
@@ -203,7 +203,9 @@ fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
 
 /// The duration a message is flown in by a `flavour` autopilot: the codebook's, stretched (plus
 /// 2 %, rounded up to 0.1 s) where the vehicle's limits need it for the kineme sized for that
-/// autopilot ([`crate::flight::sizing`]); `None` if it needs more than [`MAX_KINEME_S`].
+/// autopilot ([`crate::flight::sizing`]), and by [`RESPONSE_STEP_S`] steps more until the
+/// autopilot's modelled response stays within [`RESPONSE_BUDGET_M`] of it; `None` if it needs
+/// more than [`MAX_KINEME_S`].
 pub fn flyable_duration(
     book: &Codebook,
     m: &CodebookMessage,
@@ -219,17 +221,40 @@ pub fn flyable_duration(
         Point3::new(0.0, 0.0, -ALTITUDE_M),
     )
     .ok()?;
-    let spec = sized_for(&spec, &response_of(flavour)).spec;
-    let traj = plan_kineme(&spec).ok()?;
+    let model = response_of(flavour);
+    let traj = plan_kineme(&sized_for(&spec, &model).spec).ok()?;
     let stretch =
         stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
-    let d = if stretch.factor > 1.0 {
+    let mut d = if stretch.factor > 1.0 {
         (book.duration_s * stretch.factor * 1.02 * 10.0).ceil() / 10.0
     } else {
         book.duration_s
     };
-    (d <= MAX_KINEME_S).then_some(d)
+    // and slow enough for the autopilot to follow within the budget
+    loop {
+        let at_d = KinemeSpec {
+            duration_s: d,
+            ..spec.clone()
+        };
+        let traj = plan_kineme(&sized_for(&at_d, &model).spec).ok()?;
+        if response_error_m(&traj, &model) <= RESPONSE_BUDGET_M {
+            return Some(d);
+        }
+        d += RESPONSE_STEP_S;
+        if d > MAX_KINEME_S {
+            return None;
+        }
+    }
 }
+
+/// The most a demo kineme may come off its setpoints in its autopilot's modelled response (m):
+/// the transmitter's tracking threshold (0.5 m) less room for the estimate and the stray, so
+/// that its preflight forecast passes and no fast kineme aborts the flight (the simulated
+/// ArduPilot aborted seed 31's 28th message, a 0.9 m spiral in 8 s, 0.51 m off; ArduCopter
+/// 4.5.7 SITL flew it 0.49 m off).
+const RESPONSE_BUDGET_M: f64 = 0.35;
+/// Steps in which a kineme is slowed to fit that budget (s).
+const RESPONSE_STEP_S: f64 = 0.5;
 
 /// The transmitter's flight script: take off, then one message step per message (transit to
 /// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a short hover; see

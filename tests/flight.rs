@@ -549,8 +549,8 @@ async fn a_denied_arm_refuses_the_flight_with_the_autopilots_reason() {
 
 /// An estimate that passes the 1-sigma check can still make the flight abort on its own
 /// threshold: PX4 on GNSS reported 0.204 m ("needs <= 0.250 m: ok") and aborted mid-kineme on
-/// 0.51 m. The forecast (2.5 sigma plus the firmware's lag at the route's top speed) refuses it
-/// before arming; the same script on a mocap-grade estimate flies.
+/// 0.51 m. The forecast (2.5 sigma plus the largest error of the autopilot's modelled response)
+/// refuses it before arming; the same script on a mocap-grade estimate flies.
 #[tokio::test(start_paused = true)]
 async fn an_estimate_that_would_abort_its_own_threshold_is_refused_before_arming() {
     limited_long(async {
@@ -573,6 +573,67 @@ async fn an_estimate_that_would_abort_its_own_threshold_is_refused_before_arming
             .await
             .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+    })
+    .await;
+}
+
+/// The 0.9 m spiral flown in `duration_s`, for a receiver 4 m south; `params` the script's
+/// parameter policy.
+fn fast_spiral(duration_s: f64, params: &str) -> String {
+    format!(
+        "[flight]\nname = \"fast spiral\"\nframe = \"start\"\nstart = \"takeoff\"\nend = \"land\"\n\
+         abort = \"land\"\nparams = \"{params}\"\n[[step]]\ntype = \"takeoff\"\nalt_m = 1.4\n\
+         [[step]]\ntype = \"message\"\nword = \"search\"\nlevel = 3\ndirection = \"toward\"\n\
+         receiver_bearing_deg = 180\nreceiver_range_m = 4\ncentre_m = [0, 0, -1.4]\nduration_s = {duration_s}\n"
+    )
+}
+
+/// A simulated ArduPilot set up with the shipped firmware_params/ file.
+async fn shipped_ardupilot() -> Run {
+    let mut cfg = SimConfig::new(Flavour::ArduPilot);
+    cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::ArduPilot);
+    start_sim(cfg).await
+}
+
+/// The duration a forecast refusal says would do (s).
+fn duration_that_would_do(msg: &str) -> f64 {
+    msg.split("`send --duration`: ")
+        .nth(1)
+        .and_then(|r| r.split(" s would do").next())
+        .and_then(|d| d.parse().ok())
+        .unwrap_or_else(|| panic!("no duration in: {msg}"))
+}
+
+/// ArduCopter 4.5.7 SITL flew the codebook's 0.9 m spiral in 8 s 0.494 m off its setpoints, a
+/// hair under the 0.5 m threshold, and the simulated ArduPilot 0.51 m off: it aborted. The
+/// forecast from the route's top speed and a lag said 0.15 m and armed. Now the autopilot's
+/// modelled response forecasts it: refused before arming, naming the kineme and a duration that
+/// would do; flown at that duration it completes; and a vehicle whose parameters are its
+/// defaults (read by the parameter check: its vertical acceleration a third of the shipped
+/// file's) is forecast as it is tuned, and refused at that duration too.
+#[tokio::test(start_paused = true)]
+async fn a_kineme_the_autopilot_cannot_follow_is_refused_with_a_duration_that_would_do() {
+    limited_long(async {
+        let run = shipped_ardupilot().await;
+        let err = fly_script(&run, &fast_spiral(8.0, "skip")).await.unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
+        assert!(msg.contains("kineme spiral") && msg.contains("would abort"), "{msg}");
+        let slower = duration_that_would_do(&msg).ceil();
+        assert!((9.0..=11.0).contains(&slower), "{msg}");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!run.sim.truth().borrow().armed, "never armed");
+        let run = shipped_ardupilot().await;
+        let summary = fly_script(&run, &fast_spiral(slower, "skip"))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+        let defaults = start(Flavour::ArduPilot, Faults::default()).await;
+        let err = fly_script(&defaults, &fast_spiral(slower, "warn"))
+            .await
+            .unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("kineme spiral") && msg.contains("would abort"), "{msg}");
     })
     .await;
 }

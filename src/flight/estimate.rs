@@ -116,16 +116,19 @@ impl fmt::Display for EstimateVerdict {
 }
 
 /// The tracking error a planned flight should reach at its worst on this estimate: the
-/// estimate's peak excursion plus the firmware's lag at the route's top speed.
+/// estimate's peak excursion plus the largest error of the autopilot's modelled response to
+/// the route's setpoints ([`super::sizing::response_error_m`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Forecast {
     /// The estimate's reported 1-sigma, m.
     pub sigma_m: f64,
-    /// The route's top speed, m/s.
-    pub speed_m_s: f64,
-    /// The firmware's follow lag, s.
-    pub lag_s: f64,
-    /// [`PEAK_SIGMAS`] sigma plus speed times lag, m.
+    /// The response's largest distance from the setpoints, m.
+    pub response_m: f64,
+    /// Where that is (a segment, as `check` names it).
+    pub worst: String,
+    /// A duration that segment's response would fit the threshold in, when it does not (s).
+    pub slower: Option<f64>,
+    /// [`PEAK_SIGMAS`] sigma plus the response's error, m.
     pub peak_m: f64,
     /// The script's tracking threshold, m.
     pub threshold_m: f64,
@@ -134,7 +137,7 @@ pub struct Forecast {
 impl Forecast {
     /// The forecast for a verdict that fits (`None` for the others: refused already, or no
     /// figure to forecast from).
-    pub fn new(verdict: &EstimateVerdict, speed_m_s: f64, lag_s: f64) -> Option<Self> {
+    pub fn new(verdict: &EstimateVerdict, response_m: f64, worst: String) -> Option<Self> {
         let EstimateVerdict::Fits {
             accuracy,
             threshold_m,
@@ -146,9 +149,10 @@ impl Forecast {
         let sigma_m = accuracy.worst_m();
         Some(Self {
             sigma_m,
-            speed_m_s,
-            lag_s,
-            peak_m: PEAK_SIGMAS * sigma_m + speed_m_s * lag_s,
+            response_m,
+            worst,
+            slower: None,
+            peak_m: PEAK_SIGMAS * sigma_m + response_m,
             threshold_m: *threshold_m,
         })
     }
@@ -163,16 +167,24 @@ impl fmt::Display for Forecast {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + top speed {:.2} m/s \
-             x follow lag {:.2} s) against tracking_error_max_m {:.2} m",
-            self.peak_m, self.sigma_m, self.speed_m_s, self.lag_s, self.threshold_m
+            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + {:.2} m off the \
+             setpoints in the autopilot's modelled response, at its worst in {}) against \
+             tracking_error_max_m {:.2} m",
+            self.peak_m, self.sigma_m, self.response_m, self.worst, self.threshold_m
         )?;
         if self.aborts() {
             write!(
                 f,
-                ": {:.2} m over, the flight would abort on its own threshold; fly slower \
-                 (longer duration_s), on a finer estimate, or raise the threshold knowingly",
+                ": {:.2} m over, the flight would abort on its own threshold; fly it slower \
+                 (a longer duration_s, `send --duration`",
                 self.peak_m - self.threshold_m
+            )?;
+            if let Some(d) = self.slower {
+                write!(f, ": {d:.1} s would do")?;
+            }
+            write!(
+                f,
+                "), smaller, on a finer estimate, or raise the threshold knowingly"
             )
         } else {
             write!(f, ": ok")

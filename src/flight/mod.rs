@@ -465,13 +465,15 @@ async fn wait_position(vehicle: &Vehicle, within: Duration) -> Result<Point3<f64
         .ok_or(FlightError::NoPosition(within))
 }
 
+/// Checks the vehicle's parameters against the firmware files as the script's policy says;
+/// returns those that differ, with the vehicle's values (none when skipped).
 async fn check_params(
     vehicle: &Vehicle,
     policy: ParamPolicy,
     mocap: bool,
-) -> Result<(), FlightError> {
+) -> Result<Vec<(String, f64)>, FlightError> {
     if policy == ParamPolicy::Skip {
-        return Ok(());
+        return Ok(Vec::new());
     }
     let flavour = vehicle.autopilot().flavour();
     let mut entries = firmware_params(flavour);
@@ -486,7 +488,7 @@ async fn check_params(
             autopilot_said: Vec::new(),
         })?;
     if mismatches.is_empty() {
-        return Ok(());
+        return Ok(Vec::new());
     }
     let list: Vec<String> = mismatches
         .iter()
@@ -502,7 +504,10 @@ async fn check_params(
         "parameters differ from the firmware file: {}",
         list.join(", ")
     );
-    Ok(())
+    Ok(mismatches
+        .iter()
+        .filter_map(|m| Some((m.name.clone(), m.actual?)))
+        .collect())
 }
 
 /// Reports the estimate's accuracy against the tracking threshold; refuses a kineme flight that
@@ -526,18 +531,40 @@ async fn check_estimate(
 }
 
 /// Refuses a flight that would abort on its own tracking threshold on this estimate and this
-/// firmware's lag ([`estimate::Forecast`]): PX4 on GNSS passed the 1-sigma check with 0.204 m,
-/// then aborted mid-kineme on 0.51 m.
+/// firmware's response ([`estimate::Forecast`]): PX4 on GNSS passed the 1-sigma check with
+/// 0.204 m, then aborted mid-kineme on 0.51 m; ArduPilot's GUIDED shaping carried a 0.9 m
+/// spiral 0.49 m off its setpoints, where a forecast from the top speed and a lag said 0.15 m.
+/// The response is the simulated autopilot's with the shipped parameters, but for those the
+/// parameter check found `differing` on the vehicle (with `params = "skip"` none are read).
 fn check_forecast(
     vehicle: &Vehicle,
     estimate: &estimate::EstimateVerdict,
     route: &Route,
+    differing: &[(String, f64)],
     opts: &FlyOptions,
 ) -> Result<(), FlightError> {
-    let lag_s = vehicle.autopilot().follow_lag_s();
-    let Some(forecast) = estimate::Forecast::new(estimate, route.top_speed_m_s(), lag_s) else {
+    if !matches!(estimate, estimate::EstimateVerdict::Fits { .. }) {
+        return Ok(());
+    }
+    let model = sizing::response_with(vehicle.autopilot().flavour(), differing);
+    let worst = route
+        .segments
+        .iter()
+        .filter(|s| s.kind != SegmentKind::Takeoff)
+        .map(|s| (sizing::response_error_m(&s.trajectory, &model), s))
+        .max_by(|a, b| a.0.total_cmp(&b.0));
+    let Some((response_m, segment)) = worst else {
         return Ok(());
     };
+    let name = format!("step {}'s {}", segment.step, segment.kind);
+    let Some(mut forecast) = estimate::Forecast::new(estimate, response_m, name) else {
+        return Ok(());
+    };
+    if forecast.aborts() {
+        let budget = forecast.threshold_m - (forecast.peak_m - response_m);
+        forecast.slower = sizing::stretch_to_follow(&segment.trajectory, &model, budget)
+            .map(|k| k * segment.trajectory.duration());
+    }
     tracing::info!("{forecast}");
     if let Some(tx) = &opts.preflight {
         let _ = tx.send(forecast.to_string());
@@ -743,8 +770,8 @@ pub async fn fly(
         .size_for_autopilot
         .then(|| sizing::response_of(vehicle.autopilot().flavour()));
     let route = plan_checked(script, ground, limits, fence, response.as_ref())?;
-    check_forecast(&vehicle, &estimate, &route, &opts)?;
-    check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
+    let differing = check_params(&vehicle, script.flight.params, opts.mocap.is_some()).await?;
+    check_forecast(&vehicle, &estimate, &route, &differing, &opts)?;
     let (hover_point, params_restored) =
         match start_flight(&vehicle, script, &route, opts.takeoff_timeout).await {
             Ok(started) => started,

@@ -27,7 +27,8 @@ use crate::decoder::size::{path_width, sample};
 use crate::flight::stream::PERIOD;
 use crate::kineme::KinemeSpec;
 use crate::mav::Flavour;
-use crate::sim::autopilot::shipped_vehicle_model;
+use crate::sim::autopilot::{shipped_params, shipped_vehicle_model, vehicle_model};
+use crate::sim::params::ParamTable;
 use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::traj::{plan_kineme, PiecewisePoly};
 
@@ -56,6 +57,19 @@ pub fn response_of(flavour: Flavour) -> VehicleModel {
     VehicleModel {
         stray: Default::default(),
         ..shipped_vehicle_model(flavour)
+    }
+}
+
+/// [`response_of`] a vehicle whose parameters differ from the shipped files in `differing`
+/// (name, the vehicle's value): the tuning it will really fly with.
+pub fn response_with(flavour: Flavour, differing: &[(String, f64)]) -> VehicleModel {
+    let mut params = ParamTable::defaults(flavour);
+    for (name, value) in shipped_params(flavour).iter().chain(differing) {
+        params.set(name, *value);
+    }
+    VehicleModel {
+        stray: Default::default(),
+        ..vehicle_model(flavour, &params)
     }
 }
 
@@ -201,6 +215,33 @@ fn after_rest(path: Vec<Vector3<f64>>) -> Vec<Vector3<f64>> {
 /// [`path_width`] of `model`'s flight of `traj`, after [`PAD`] samples of rest.
 fn flown_width(traj: &PiecewisePoly, samples: usize, model: &VehicleModel) -> Option<f64> {
     path_width(&after_rest(fly(traj, samples, model)), RATE_HZ)
+}
+
+/// How long a trajectory's end is still followed (s): the hover after a kineme, through which
+/// the vehicle's overshoot settles.
+const SETTLE_S: f64 = 1.5;
+
+/// The largest distance (m) between `model`'s flight of `traj` from rest and the setpoint of
+/// the moment, over the trajectory and [`SETTLE_S`] after it: the tracking error the flight's
+/// monitor would see on an exact estimate, the stray left out. On ArduCopter 4.5.7 SITL
+/// docs/sitl/scripts/level3.toml's 0.9 m spiral came 0.494 m off its setpoints and its
+/// Lissajous figure 0.486 m, where the simulated ArduPilot's response is 0.51 and 0.45 m
+/// (docs/sitl/README.md, session 20).
+pub fn response_error_m(traj: &PiecewisePoly, model: &VehicleModel) -> f64 {
+    let samples = ((traj.duration() + SETTLE_S) * RATE_HZ).ceil() as usize;
+    fly(traj, samples, model)
+        .iter()
+        .enumerate()
+        .map(|(k, p)| (p - traj.eval(k as f64 / RATE_HZ, 0)).norm())
+        .fold(0.0, f64::max)
+}
+
+/// The least stretch of `traj` in time (1.1, 1.2, ... up to 2) whose response stays within
+/// `budget_m` of its setpoints ([`response_error_m`]), `None` if none does.
+pub fn stretch_to_follow(traj: &PiecewisePoly, model: &VehicleModel, budget_m: f64) -> Option<f64> {
+    (1..=10)
+        .map(|k| 1.0 + 0.1 * k as f64)
+        .find(|&k| response_error_m(&traj.time_stretched(k), model) <= budget_m)
 }
 
 /// Positions (NED) of `model` flying `traj` from rest at its start, `samples` of them at

@@ -33,12 +33,6 @@ fn number(mode: FlightMode) -> Option<u32> {
     })
 }
 
-/// How late ArduCopter 4.5.7 SITL followed swarmsign's setpoints, truth (SIM_STATE) against the
-/// setpoints sent: with ardupilot_guided.parm before its PSC_*/WPNAV_ACCEL tuning 0.04 s on
-/// one_square, 0.12 s on messages, 0.03 s on send (docs/sitl/ardupilot-4.5.7.md); with it
-/// 0.01-0.09 s (run 5). The largest, since the parameters are not read here.
-const ARDUPILOT_FOLLOW_LAG_S: f64 = 0.12;
-
 impl Autopilot for ArduPilot {
     fn flavour(&self) -> Flavour {
         Flavour::ArduPilot
@@ -87,11 +81,6 @@ impl Autopilot for ArduPilot {
 
     fn param_encoding(&self) -> ParamEncoding {
         ParamEncoding::CCast
-    }
-
-    /// 4.5.7 SITL on GPS with firmware_params/ardupilot_guided.parm.
-    fn follow_lag_s(&self) -> f64 {
-        ARDUPILOT_FOLLOW_LAG_S
     }
 
     /// Copter arms in GUIDED for a companion flight (and needs it for NAV_TAKEOFF); its own

@@ -267,10 +267,6 @@ pub trait Autopilot: Send + Sync + std::fmt::Debug {
     fn setpoint_type_mask(&self) -> u16;
     /// How integer parameters travel.
     fn param_encoding(&self) -> ParamEncoding;
-    /// How late the firmware follows a moving setpoint (position + velocity + acceleration at
-    /// 20 Hz), s, as measured in its SITL: the tracking error a kineme costs is about its speed
-    /// times this.
-    fn follow_lag_s(&self) -> f64;
     /// The mode to enter before arming for a companion flight, when the vehicle is in `current`;
     /// `None` when it can arm where it is. A landing leaves both firmwares in a mode that
     /// refuses arming (ArduPilot: "Arm: LAND mode not armable").

@@ -95,13 +95,6 @@ impl Autopilot for Px4 {
         ParamEncoding::Bytewise
     }
 
-    /// v1.16 SIH on the vision bridge: 0.18-0.28 s with its default gains, 0.11-0.20 s with
-    /// firmware_params/px4_offboard.params (docs/sitl/, runs 5 and 6): the largest, as the gains
-    /// are not read here.
-    fn follow_lag_s(&self) -> f64 {
-        0.28
-    }
-
     /// A companion flight arms in Hold (or Position, where a pilot with a manual control input
     /// left it); OFFBOARD follows once setpoints stream. Every other mode is left for Hold first:
     /// Land and Return refuse arming, Mission needs a mission, Takeoff would climb at once, and

@@ -419,7 +419,9 @@ class FlightSpec:
         return f"{self.name}@{self.estimate}"
 
 
-def flight_specs(firmware: str) -> list[FlightSpec]:
+def flight_specs(firmware: str, script: str | None = None) -> list[FlightSpec]:
+    """The acceptance flights of `firmware`, and with `script` that flight script too (flight
+    `script`, on every estimate the firmware's table flies), for experiments."""
     sq = ["fly", "configs/scripts/one_square.toml"]
     msgs = ["fly", "configs/scripts/messages.toml"]
     nine = ["fly", "configs/scripts/readback.toml"]
@@ -460,6 +462,10 @@ def flight_specs(firmware: str) -> list[FlightSpec]:
         specs.append(FlightSpec("one_square", "gnss", sq,
                                 "informational: exit 0, or exit 2 refused by the estimate gate / aborted and landed",
                                 kind="informational"))
+    if script:
+        estimates = ["gnss", "vision"] if firmware == "ardupilot" else ["vision"]
+        specs += [FlightSpec("script", est, ["fly", script], "exit 0, landed, disarmed", takeoff_alt=1.4)
+                  for est in estimates]
     return specs
 
 
@@ -1143,6 +1149,8 @@ def main() -> int:
                     help="a further parameter file (swarmsign params format) applied and checked after the "
                          "repository's, in every session; repeatable (for tuning experiments)")
     ap.add_argument("--flight-timeout", type=float, default=240.0, help="seconds one flight may take [%(default)s]")
+    ap.add_argument("--script", metavar="TOML",
+                    help="also fly this flight script (flight 'script', e.g. --only script@gnss); it takes off to 1.4 m")
     ap.add_argument("--feed-velocity", action="store_true",
                     help="the ground-truth feeder sends the true velocity with each pose (\"v\"), as a mocap "
                          "that measures velocities does; PX4 fuses it with EKF2_EV_CTRL bit 2")
@@ -1156,7 +1164,7 @@ def main() -> int:
         return 0
     if not args.firmware:
         ap.error("say which firmware: ardupilot or px4")
-    specs = flight_specs(args.firmware)
+    specs = flight_specs(args.firmware, args.script)
     if args.list:
         for s in specs:
             print(f"{s.key:28s} {' '.join(s.argv)}{' (+ --mocap-udp)' if s.estimate == 'vision' else ''}\n{'':28s} expected: {s.expected}")
