@@ -8,9 +8,9 @@
 //!   MAV_FRAME_LOCAL_NED (with LOCAL_FRD, v1.16's EKF2 fuses the vision yaw without aligning it
 //!   to north, so there is no global position and Hold refuses arming), ArduPilot
 //!   MAV_FRAME_LOCAL_FRD (its receiver takes no other); `child_frame_id` MAV_FRAME_BODY_FRD,
-//!   position and attitude, the velocity where the source sent one (turned into the body frame,
-//!   as both firmwares read it with that child frame; NaN otherwise), the covariances from
-//!   [`MocapConfig`],
+//!   position and attitude, the velocity (the source's, or the slope of its last positions,
+//!   [`velocity`]; turned into the body frame, as both firmwares read it with that child frame),
+//!   the covariances from [`MocapConfig`],
 //!   `estimator_type` VISION (PX4 routes MOCAP to `vehicle_mocap_odometry`, which EKF2 never
 //!   reads; ArduPilot ignores the field), and `reset_counter`
 //!   raised on every jump (a mocap re-acquiring the body, a VIO relocalising) so the EKF resets
@@ -31,6 +31,7 @@
 
 pub mod pose;
 pub mod timesync;
+pub mod velocity;
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -228,6 +229,7 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
     let mut ticker = tokio::time::interval(Duration::from_secs(1));
     let mut buf = vec![0u8; 4096];
     let mut prev: Option<NedPose> = None;
+    let mut slope = velocity::Differentiator::default();
     let mut firmware: Option<Flavour> = None;
     loop {
         tokio::select! {
@@ -280,7 +282,13 @@ async fn run(link: Link, sock: UdpSocket, cfg: MocapConfig, status: watch::Sende
                     let mut resets = status.borrow().reset_counter;
                     if prev.is_some_and(|p| jumped(&p, &pose, &cfg)) {
                         resets = resets.wrapping_add(1);
+                        slope.reset();
                     }
+                    let derived = slope.push(pose.t_s, pose.position_m);
+                    let pose = NedPose {
+                        velocity_m_s: pose.velocity_m_s.or(derived),
+                        ..pose
+                    };
                     let msg = odometry(&pose, (time_ns.max(0) / 1000) as u64, resets, &cfg, firmware);
                     if link.send(MavMessage::ODOMETRY(msg)).await.is_err() {
                         return;

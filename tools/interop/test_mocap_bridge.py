@@ -6,7 +6,7 @@ ODOMETRY frames, while the test sends ROS-convention
 (ENU, body FLU) poses to the bridge's UDP port at 50 Hz. Checked: the frames each firmware fuses
 (PX4 LOCAL_NED, ArduPilot LOCAL_FRD; estimator VISION) and the ids, the position and attitude
 turned into NED / FRD,
-the covariance, a velocity where the source sends one, the timestamps on the computer's monotonic clock, one ODOMETRY per pose at the source's
+the covariance, the velocity (the source's, or the slope of its positions), the timestamps on the computer's monotonic clock, one ODOMETRY per pose at the source's
 rate, and the reset counter on a jump.
 
 Run:  bash tools/setup.sh && cargo build && .venv/bin/python -m pytest tools/interop -q
@@ -124,14 +124,19 @@ def test_bridge_odometry_content_rate_and_clock(autopilot, frame):
     assert abs(first.pose_covariance[15] - math.radians(0.5) ** 2) < 1e-9
     assert first.pose_covariance[1] == 0.0
     assert math.isnan(first.velocity_covariance[0]) and math.isnan(first.vx)
-    # a velocity, where the source sends one, in the body frame both firmwares read with
-    # child_frame_id BODY_FRD: ENU (0.1, 0.2, 0.3) is NED (0.2, 0.1, -0.3), and facing north
-    # the body's axes are NED's
-    moving = [m for m, _ in odometry if not math.isnan(m.vx)]
-    assert len(moving) >= 0.9 * 100, len(moving)
-    v = moving[0]
-    assert abs(v.vx - 0.2) < 1e-3 and abs(v.vy - 0.1) < 1e-3 and abs(v.vz + 0.3) < 1e-3, (v.vx, v.vy, v.vz)
-    assert abs(v.velocity_covariance[0] - 0.05**2) < 1e-9 and v.velocity_covariance[1] == 0.0
+    # a velocity in the body frame both firmwares read with child_frame_id BODY_FRD (facing north
+    # the body's axes are NED's): the slope of the last positions where the source sends none
+    # (east 1 mm a pose at 50 Hz: 0.05 m/s), the source's own where it sends one (ENU
+    # (0.1, 0.2, 0.3) is NED (0.2, 0.1, -0.3)); none before there are three poses to fit
+    by_pose = {round((m.y - 1.0) / 0.001): m for m, _ in odometry if m.y < 1.99}
+    derived = [by_pose[k] for k in range(10, 45) if k in by_pose]
+    measured = [by_pose[k] for k in range(60, 95) if k in by_pose]
+    assert len(derived) > 30 and len(measured) > 30, (len(derived), len(measured))
+    for v in derived:
+        assert abs(v.vx) < 1e-3 and abs(v.vy - 0.05) < 2e-3 and abs(v.vz) < 1e-3, (v.vx, v.vy, v.vz)
+    for v in measured:
+        assert abs(v.vx - 0.2) < 1e-3 and abs(v.vy - 0.1) < 1e-3 and abs(v.vz + 0.3) < 1e-3, (v.vx, v.vy, v.vz)
+    assert abs(measured[0].velocity_covariance[0] - 0.05**2) < 1e-9 and measured[0].velocity_covariance[1] == 0.0
     # stamped on the bridge's own clock, the computer's monotonic one (which it answers
     # ArduPilot's TIMESYNC with), within the loopback's few milliseconds
     lags_ms = [(arrived - m.time_usec * 1000) / 1e6 for m, arrived in odometry]
