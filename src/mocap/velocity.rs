@@ -1,9 +1,9 @@
 //! A velocity for poses whose source sends none: the least-squares slope of the positions over
 //! the last [`WINDOW_S`] of the source's own clock (its stamps, not the arrival times, which
 //! carry the network's jitter). An EKF told the velocity follows a moving vehicle with less lag
-//! than from positions alone: ArduCopter 4.5.7 SITL fusing the velocity with the poses
-//! (EK3_SRC1_VELXY / VELZ 6) tracked messages.toml to 0.038 m RMS of the truth, against 0.052 m
-//! on positions only (docs/sitl/README.md, session 20).
+//! than from positions alone: ArduCopter 4.5.7 SITL fusing this velocity with the poses
+//! (EK3_SRC1_VELXY / VELZ 6) tracked messages.toml to 0.040 m RMS of the truth (0.038 m fed the
+//! true velocity), against 0.052 m on positions only (docs/sitl/README.md, session 20).
 
 use std::collections::VecDeque;
 
