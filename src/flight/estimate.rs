@@ -116,8 +116,11 @@ impl fmt::Display for EstimateVerdict {
 }
 
 /// The tracking error a planned flight should reach at its worst on this estimate: the
-/// estimate's peak excursion plus the largest error of the autopilot's modelled response to
-/// the route's setpoints ([`super::sizing::response_error_m`]).
+/// estimate's peak excursion and the largest error of the autopilot's modelled response to the
+/// route's setpoints ([`super::sizing::response_error_m`]), added in quadrature: the two are
+/// independent and seldom peak together. ArduCopter 4.5.7 SITL flew readback.toml on GNSS
+/// (1-sigma 0.10 m, modelled response 0.28 m) 0.22 m off at worst: their root sum square says
+/// 0.38 m, their sum 0.53 m.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Forecast {
     /// The estimate's reported 1-sigma, m.
@@ -128,7 +131,7 @@ pub struct Forecast {
     pub worst: String,
     /// A duration that segment's response would fit the threshold in, when it does not (s).
     pub slower: Option<f64>,
-    /// [`PEAK_SIGMAS`] sigma plus the response's error, m.
+    /// [`PEAK_SIGMAS`] sigma and the response's error in quadrature, m.
     pub peak_m: f64,
     /// The script's tracking threshold, m.
     pub threshold_m: f64,
@@ -152,7 +155,7 @@ impl Forecast {
             response_m,
             worst,
             slower: None,
-            peak_m: PEAK_SIGMAS * sigma_m + response_m,
+            peak_m: (PEAK_SIGMAS * sigma_m).hypot(response_m),
             threshold_m: *threshold_m,
         })
     }
@@ -167,9 +170,9 @@ impl fmt::Display for Forecast {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m + {:.2} m off the \
-             setpoints in the autopilot's modelled response, at its worst in {}) against \
-             tracking_error_max_m {:.2} m",
+            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m and {:.2} m off \
+             the setpoints in the autopilot's modelled response, at its worst in {}, in \
+             quadrature) against tracking_error_max_m {:.2} m",
             self.peak_m, self.sigma_m, self.response_m, self.worst, self.threshold_m
         )?;
         if self.aborts() {
