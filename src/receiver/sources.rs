@@ -350,10 +350,8 @@ pub async fn start(
                     }
                     let name = f.path.display().to_string();
                     let image = GrayImage::read_pgm(&f.path).map_err(|e| format!("{name}: {e}"));
-                    for ev in reader.events(&mut tracker, f.t_s, &name, image, None) {
-                        if tx.blocking_send(ev).is_err() {
-                            return;
-                        }
+                    if !send_blocking(&tx, reader.events(&mut tracker, f.t_s, &name, image, None)) {
+                        return;
                     }
                 }
                 let _ = tx.blocking_send(SourceEvent::End);
@@ -401,10 +399,11 @@ pub async fn start(
                         break;
                     }
                     let received_s = Some(since(epoch));
-                    for ev in reader.events(&mut tracker, t_s, &name, image, received_s) {
-                        if tx.blocking_send(ev).is_err() {
-                            return;
-                        }
+                    if !send_blocking(
+                        &tx,
+                        reader.events(&mut tracker, t_s, &name, image, received_s),
+                    ) {
+                        return;
                     }
                 }
                 let _ = tx.blocking_send(SourceEvent::End);
@@ -415,6 +414,11 @@ pub async fn start(
             })
         }
     }
+}
+
+/// Sends a frame's events from a blocking thread; false once the listener has gone.
+fn send_blocking(tx: &mpsc::Sender<SourceEvent>, events: Vec<SourceEvent>) -> bool {
+    events.into_iter().all(|ev| tx.blocking_send(ev).is_ok())
 }
 
 /// Frames one after another from a live camera that may fail before the source gives up.
