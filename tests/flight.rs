@@ -615,10 +615,15 @@ fn duration_that_would_do(msg: &str) -> f64 {
 async fn a_kineme_the_autopilot_cannot_follow_is_refused_with_a_duration_that_would_do() {
     limited_long(async {
         let run = shipped_ardupilot().await;
-        let err = fly_script(&run, &fast_spiral(8.0, "skip")).await.unwrap_err();
+        let err = fly_script(&run, &fast_spiral(8.0, "skip"))
+            .await
+            .unwrap_err();
         let msg = err.to_string();
         assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
-        assert!(msg.contains("kineme spiral") && msg.contains("would abort"), "{msg}");
+        assert!(
+            msg.contains("kineme spiral") && msg.contains("would abort"),
+            "{msg}"
+        );
         let slower = duration_that_would_do(&msg).ceil();
         assert!((9.0..=11.0).contains(&slower), "{msg}");
         tokio::time::sleep(Duration::from_millis(300)).await;
@@ -633,7 +638,10 @@ async fn a_kineme_the_autopilot_cannot_follow_is_refused_with_a_duration_that_wo
             .await
             .unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("kineme spiral") && msg.contains("would abort"), "{msg}");
+        assert!(
+            msg.contains("kineme spiral") && msg.contains("would abort"),
+            "{msg}"
+        );
     })
     .await;
 }

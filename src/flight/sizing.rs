@@ -28,8 +28,8 @@ use crate::flight::stream::PERIOD;
 use crate::kineme::KinemeSpec;
 use crate::mav::Flavour;
 use crate::sim::autopilot::{shipped_params, shipped_vehicle_model, vehicle_model};
-use crate::sim::params::ParamTable;
 use crate::sim::dynamics::{Quad, Target, VehicleModel};
+use crate::sim::params::ParamTable;
 use crate::traj::{plan_kineme, PiecewisePoly};
 
 /// Pose rate the widths are measured at (Hz): the receivers' 30 Hz.

@@ -34,7 +34,12 @@ impl Differentiator {
             return None;
         }
         let mean_t = self.recent.iter().map(|(t, _)| t).sum::<f64>() / n as f64;
-        let mean_p = self.recent.iter().map(|(_, p)| p.coords).sum::<Vector3<f64>>() / n as f64;
+        let mean_p = self
+            .recent
+            .iter()
+            .map(|(_, p)| p.coords)
+            .sum::<Vector3<f64>>()
+            / n as f64;
         let (mut stt, mut stp) = (0.0, Vector3::zeros());
         for (t, p) in &self.recent {
             stt += (t - mean_t).powi(2);
