@@ -164,6 +164,14 @@ impl Forecast {
     pub fn aborts(&self) -> bool {
         self.peak_m > self.threshold_m
     }
+
+    /// The largest response error this estimate leaves room for under the threshold, m.
+    pub fn response_budget_m(&self) -> f64 {
+        let estimate_m = PEAK_SIGMAS * self.sigma_m;
+        (self.threshold_m.powi(2) - estimate_m.powi(2))
+            .max(0.0)
+            .sqrt()
+    }
 }
 
 impl fmt::Display for Forecast {

@@ -561,12 +561,7 @@ fn check_forecast(
         return Ok(());
     };
     if forecast.aborts() {
-        let estimate_m = (forecast.peak_m.powi(2) - response_m.powi(2))
-            .max(0.0)
-            .sqrt();
-        let budget = (forecast.threshold_m.powi(2) - estimate_m.powi(2))
-            .max(0.0)
-            .sqrt();
+        let budget = forecast.response_budget_m();
         forecast.slower = sizing::stretch_to_follow(&segment.trajectory, &model, budget)
             .map(|k| k * segment.trajectory.duration());
     }

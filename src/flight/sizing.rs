@@ -27,7 +27,7 @@ use crate::decoder::size::{path_width, sample};
 use crate::flight::stream::PERIOD;
 use crate::kineme::KinemeSpec;
 use crate::mav::Flavour;
-use crate::sim::autopilot::{shipped_params, shipped_vehicle_model, vehicle_model};
+use crate::sim::autopilot::{shipped_params, vehicle_model};
 use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::sim::params::ParamTable;
 use crate::traj::{plan_kineme, PiecewisePoly};
@@ -54,10 +54,7 @@ pub const MAX_CORRECTION: f64 = 0.3;
 /// edge-on, and moved the seed-11 demo
 /// by one reading (58 to 59 of 150 exact; the ideal-vehicle one lost 3).
 pub fn response_of(flavour: Flavour) -> VehicleModel {
-    VehicleModel {
-        stray: Default::default(),
-        ..shipped_vehicle_model(flavour)
-    }
+    response_with(flavour, &[])
 }
 
 /// [`response_of`] a vehicle whose parameters differ from the shipped files in `differing`
