@@ -54,6 +54,7 @@ use crate::mav::link::LinkConfig;
 use crate::mav::vehicle::{Vehicle, VehicleConfig};
 use crate::mav::Flavour;
 use crate::receiver::attitude::{CameraAttitude, CameraMount};
+use crate::receiver::ego::EgoMotion;
 use crate::receiver::sources::{self, Source};
 use crate::receiver::{listen, ListenConfig, Report, Sinks};
 use crate::sim::camera_observer::{CameraObserver, CameraSettings};
@@ -105,6 +106,9 @@ pub struct DemoConfig {
     /// transmitter and tracks its tag ([`crate::sim::camera_observer`]) instead of the noise
     /// model; with `record`, the frames are kept too (`DIR/rx{i}_frames/`).
     pub camera: Option<CameraSettings>,
+    /// What of each receiver's own motion its listener takes out, from its drone's telemetry
+    /// ([`crate::receiver::ego`]).
+    pub ego_motion: EgoMotion,
 }
 
 impl DemoConfig {
@@ -123,6 +127,7 @@ impl DemoConfig {
             record: None,
             ideal_vehicle: false,
             camera: None,
+            ego_motion: EgoMotion::default(),
         }
     }
 
@@ -748,13 +753,15 @@ impl ReceiverRig {
                 let _ = fwd.send((i, r));
             }
         }));
+        // The receiver's own attitude names world directions and, with its position, takes
+        // its own motion out of what its camera sees.
         let mut lcfg = ListenConfig::new(cfg.codebook.clone());
-        if cfg.codebook.direction_frame == DirectionFrame::World {
-            lcfg.camera = Some(CameraAttitude::Vehicle {
-                state: d.vehicle.state(),
-                mount: CameraMount::default(),
-            });
-        }
+        lcfg.camera = Some(CameraAttitude::Vehicle {
+            state: d.vehicle.state(),
+            mount: CameraMount::default(),
+        });
+        lcfg.ego_motion = cfg.ego_motion;
+        lcfg.pose_latency_s = cfg.observer.latency_s;
         let stop = self.stop_tx.subscribe();
         let listener = tokio::spawn(async move {
             let sinks = Sinks {

@@ -20,6 +20,7 @@ use swarmsign::flight::script::FlightScript;
 use swarmsign::flight::{fly, FlyOptions, Outcome};
 use swarmsign::kineme::codebook::{Codebook, Direction, DirectionFrame};
 use swarmsign::mav::Flavour;
+use swarmsign::receiver::ego::EgoMotion;
 use swarmsign::sim::camera_observer::CameraSettings;
 use swarmsign::sim::observer::{self, Observer, ObserverConfig, WorldVehicle};
 use swarmsign::sim::SimConfig;
@@ -242,6 +243,27 @@ fn the_demo_decodes_from_rendered_camera_frames() {
     // both kinemes found where they were flown, at least one read exactly
     assert_eq!(rx.decoded(), 2, "{:?}", rx.outcomes);
     assert!(rx.correct() >= 1, "{:?}", rx.outcomes);
+}
+
+/// A receiver on a straying vehicle (PX4's, as v1.16 SIH strayed) tilts and wanders while it
+/// watches, and its camera with it. Its listener takes that motion out with its own drone's
+/// attitude and position ([`swarmsign::receiver::ego`]); with the camera's raw view the same
+/// four messages (seed 11) read none exactly, and not all are found.
+#[test]
+fn a_straying_receiver_reads_with_its_own_motion_taken_out() {
+    let mut cfg = DemoConfig::new(common::root().join("models/trajdecoder.onnx"));
+    cfg.messages = 4;
+    cfg.seed = 11;
+    cfg.backend = BackendChoice::Tract;
+    let (steady, _) = lockstep(&cfg);
+    cfg.ego_motion = EgoMotion::Off;
+    let (raw, _) = lockstep(&cfg);
+    let (steady, raw) = (&steady.receivers[0], &raw.receivers[0]);
+    print!("stabilised {:?}\nraw {:?}\n", steady.outcomes, raw.outcomes);
+    assert_eq!(steady.input.skipped_total(), 0, "{}", steady.input);
+    assert_eq!(steady.decoded(), 4, "{:?}", steady.outcomes);
+    assert!(steady.correct() >= 2, "{:?}", steady.outcomes);
+    assert!(raw.correct() < steady.correct(), "raw {:?}", raw.outcomes);
 }
 
 /// One demo on its own lockstep runtime (a current-thread runtime with a paused clock, as

@@ -29,8 +29,8 @@ fn config() -> ListenConfig {
     ListenConfig {
         decode: DecodeConfig::default(),
         max_delay_s: 1.0,
-        codebook: Codebook::embedded(),
         camera: None,
+        ..ListenConfig::new(Codebook::embedded())
     }
 }
 

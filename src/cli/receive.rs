@@ -17,6 +17,7 @@ use swarmsign::mav::link::{Link, LinkAddress, LinkConfig};
 use swarmsign::mav::vehicle::{Vehicle, VehicleConfig};
 use swarmsign::mav::Flavour;
 use swarmsign::receiver::attitude::{CameraAttitude, CameraMount};
+use swarmsign::receiver::ego::EgoMotion;
 use swarmsign::receiver::recording::Recorder;
 use swarmsign::receiver::sources::{self, EstimatorId, Source};
 use swarmsign::receiver::{listen, ListenConfig, Sinks};
@@ -76,6 +77,24 @@ pub struct ListenArgs {
     /// normals into world directions, for a codebook with direction_frame = "world".
     #[arg(long, conflicts_with = "attitude")]
     pub vehicle: Option<LinkAddress>,
+    /// With --vehicle: what of this drone's own motion is taken out of the poses before they
+    /// are decoded. A hovering drone tilts a degree or two and strays centimetres, and its
+    /// camera with it (at 4 m a degree moves the transmitter 7 cm); "full" turns each pose into
+    /// NED with the drone's attitude at its capture, takes the drone's displacement off, and
+    /// gives it in a level camera frame at a held heading (it follows a turn of 10 deg or a
+    /// move of 1 m); "attitude" leaves the displacement in (a position estimate that wanders
+    /// more than the drone); "off" decodes the camera's view as it is.
+    #[arg(
+        long,
+        default_value = "full",
+        value_name = "full|attitude|off",
+        requires = "vehicle"
+    )]
+    pub ego_motion: EgoMotion,
+    /// With --vehicle: how long after its capture a pose reaches the listener (s), to look up
+    /// the drone's attitude at the capture.
+    #[arg(long, default_value_t = 0.05, requires = "vehicle")]
+    pub pose_latency: f64,
     /// This drone's fixed attitude instead, roll,pitch,yaw (deg, FRD to NED; yaw from north).
     #[arg(long, allow_hyphen_values = true, value_name = "R,P,Y")]
     pub attitude: Option<String>,
@@ -264,6 +283,11 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
     cfg.decode.window.stride_s = args.stride;
     cfg.max_delay_s = args.max_delay;
     cfg.camera = camera;
+    cfg.ego_motion = args.ego_motion;
+    if !(0.0..=1.0).contains(&args.pose_latency) {
+        bail!("--pose-latency must be 0 to 1 s, got {}", args.pose_latency);
+    }
+    cfg.pose_latency_s = args.pose_latency;
     let summary = listen(decoder, rx, &sinks, &cfg, ctrl_c()).await?;
     running.task.abort();
     let ids: Vec<String> = summary.neighbours.iter().map(u32::to_string).collect();
@@ -342,6 +366,10 @@ pub struct DemoArgs {
     /// did; this shows what the decoder makes of ideal kinemes instead.
     #[arg(long)]
     pub ideal_vehicle: bool,
+    /// What of each receiver's own motion its listener takes out, from its drone's telemetry
+    /// (as `listen --vehicle --ego-motion`): full, attitude or off.
+    #[arg(long, default_value = "full", value_name = "full|attitude|off")]
+    pub ego_motion: EgoMotion,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -371,6 +399,7 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.hover_s = args.hover;
     cfg.flavour = args.flavour;
     cfg.ideal_vehicle = args.ideal_vehicle;
+    cfg.ego_motion = args.ego_motion;
     cfg.backend = args.backend.choice();
     cfg.codebook = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
     if args.world {

@@ -26,11 +26,14 @@ pub enum BadInput {
     NoTag,
     /// A camera frame that cannot be read (corrupt, missing, another size than calibrated).
     BadFrame,
+    /// A pose whose capture no report of the receiver's own attitude or position is near, so
+    /// that its motion cannot be taken out ([`super::ego`]).
+    NoOwnPose,
 }
 
 impl BadInput {
     /// All kinds, in report order.
-    pub const ALL: [BadInput; 7] = [
+    pub const ALL: [BadInput; 8] = [
         BadInput::Malformed,
         BadInput::NonFinite,
         BadInput::WrongFrame,
@@ -38,6 +41,7 @@ impl BadInput {
         BadInput::Stale,
         BadInput::NoTag,
         BadInput::BadFrame,
+        BadInput::NoOwnPose,
     ];
 
     fn index(self) -> usize {
@@ -54,6 +58,7 @@ impl BadInput {
             BadInput::Stale => "stale",
             BadInput::NoTag => "no tag in view",
             BadInput::BadFrame => "unreadable frame",
+            BadInput::NoOwnPose => "receiver's own pose unknown",
         }
     }
 }

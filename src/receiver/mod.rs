@@ -15,6 +15,7 @@
 //! raised.
 
 pub mod attitude;
+pub mod ego;
 pub mod input;
 pub mod live;
 pub mod recording;
@@ -42,8 +43,15 @@ pub struct ListenConfig {
     pub max_delay_s: f64,
     /// Names the decoded kinemes.
     pub codebook: Codebook,
-    /// The camera's attitude: world-frame codebooks need it to name directions.
+    /// The camera's attitude: world-frame codebooks need it to name directions, and from a
+    /// receiving drone's telemetry it takes the drone's own motion out of the poses.
     pub camera: Option<attitude::CameraAttitude>,
+    /// What of the receiving drone's own motion is taken out of live poses, with a
+    /// [`attitude::CameraAttitude::Vehicle`] camera (default: attitude and position).
+    pub ego_motion: ego::EgoMotion,
+    /// How long after its capture a live pose reaches the listener (s): the receiver's attitude
+    /// is looked up at the capture. Default 0.05 (a camera pipeline's 30-80 ms).
+    pub pose_latency_s: f64,
 }
 
 /// Seconds between two live windows: a kineme is reported within a stride or so of the moment
@@ -70,6 +78,8 @@ impl ListenConfig {
             max_delay_s: 1.0,
             codebook,
             camera: None,
+            ego_motion: ego::EgoMotion::default(),
+            pose_latency_s: 0.05,
         }
     }
 }
@@ -89,19 +99,25 @@ pub struct ListenSummary {
     pub reports: Vec<Report>,
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn report(
     neighbour: NeighbourId,
     message: crate::decoder::Message,
     decoded_at_s: f64,
     cfg: &ListenConfig,
+    stabiliser: Option<&ego::Stabiliser>,
     sinks: &Sinks,
     summary: &mut ListenSummary,
 ) {
-    // The attitude when the kineme is reported: receivers hover while they watch.
-    let camera = cfg
-        .camera
-        .as_ref()
-        .and_then(attitude::CameraAttitude::camera_to_ned);
+    // Stabilised poses are in the stabiliser's reference frame; otherwise the camera's
+    // attitude when the kineme is reported (receivers hover while they watch).
+    let camera = match stabiliser {
+        Some(s) => s.camera_to_ned(),
+        None => cfg
+            .camera
+            .as_ref()
+            .and_then(attitude::CameraAttitude::camera_to_ned),
+    };
     let meaning = match cfg.codebook.decode_message(&message, camera.as_ref()) {
         Ok(m) => Some(m),
         Err(e @ crate::kineme::codebook::CodebookError::NeedsAttitude) => {
@@ -145,6 +161,12 @@ async fn decode_events(
     // each neighbour's stream is ordered and fresh on its own
     let mut gates: BTreeMap<NeighbourId, Gate> = BTreeMap::new();
     let mut summary = ListenSummary::default();
+    let mut stabiliser = match &cfg.camera {
+        Some(attitude::CameraAttitude::Vehicle { state, mount }) => {
+            ego::Stabiliser::new(state.clone(), *mount, cfg.ego_motion, cfg.pose_latency_s)
+        }
+        _ => None,
+    };
     let mut last_t = f64::NAN;
     loop {
         let ev = tokio::select! {
@@ -152,6 +174,9 @@ async fn decode_events(
             ev = events.recv() => ev,
             _ = stop.wait_for(|s| *s) => None,
         };
+        if let Some(s) = stabiliser.as_mut() {
+            s.observe_telemetry();
+        }
         let (neighbour, sample, received_s) = match ev {
             None | Some(SourceEvent::End) => break,
             Some(SourceEvent::Bad(kind, why)) => {
@@ -175,15 +200,44 @@ async fn decode_events(
             summary.input.skip(kind, &why);
             continue;
         }
+        // A live pose is taken into the stabiliser's frame; a replay is decoded as recorded.
+        let sample = match (stabiliser.as_mut(), received_s) {
+            (Some(s), Some(_)) => match s.stabilise(&sample, tokio::time::Instant::now()) {
+                Ok(steady) => steady,
+                Err(why) => {
+                    summary.input.skip(input::BadInput::NoOwnPose, &why);
+                    continue;
+                }
+            },
+            _ => sample,
+        };
         summary.input.accepted += 1;
         sinks.record(|rec| rec.pose(neighbour, &sample));
         for (n, message) in live.push(neighbour, sample)? {
-            report(n, message, sample.t_s, cfg, sinks, &mut summary).await;
+            report(
+                n,
+                message,
+                sample.t_s,
+                cfg,
+                stabiliser.as_ref(),
+                sinks,
+                &mut summary,
+            )
+            .await;
         }
         last_t = sample.t_s;
     }
     for (n, message) in live.finish()? {
-        report(n, message, last_t, cfg, sinks, &mut summary).await;
+        report(
+            n,
+            message,
+            last_t,
+            cfg,
+            stabiliser.as_ref(),
+            sinks,
+            &mut summary,
+        )
+        .await;
     }
 
     summary.windows = live.windows();
