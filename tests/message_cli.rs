@@ -99,13 +99,16 @@ fn send_check_gives_the_receiver_either_way_and_refuses_with_the_reason() {
     assert!(err.contains("--receiver"), "{err}");
 }
 
-/// ArduPilot's GUIDED shaping flies a horizontal Lissajous figure ever wider the larger it is
-/// planned: the 0.45 m one is sized to read right, the 0.75 m one cannot be within the sizing's
-/// ±30 %, and the plan says so instead of claiming the size meant.
+/// ArduPilot's GUIDED shaping flies a horizontal Lissajous figure wider than planned: the
+/// 0.45 m one is sized to read right, and the plan says so. The 0.75 m one, sized for how the
+/// receiver's fit reads ArduPilot's flight of it, asks more body rate than the limits allow in
+/// 8 s: refused (exit 2) with the limit, by how much, and the duration that would do. (Read as a
+/// width it was beyond the sizing's ±30 % and flown with a warning that receivers may misread
+/// its level.)
 #[test]
-fn send_check_warns_where_no_size_flies_the_kineme_as_meant() {
+fn send_check_sizes_the_lissajous_figure_for_ardupilot_or_refuses_it() {
     let check = |level: &str| {
-        let (code, out, err) = swarmsign(&[
+        swarmsign(&[
             "send",
             "regroup",
             level,
@@ -116,23 +119,21 @@ fn send_check_warns_where_no_size_flies_the_kineme_as_meant() {
             "--dry-run",
             "--flavour",
             "ardupilot",
-        ]);
-        assert_eq!(code, 0, "{out}{err}");
-        out
+        ])
     };
-    let small = check("0");
+    let (code, small, err) = check("0");
+    assert_eq!(code, 0, "{small}{err}");
     assert!(
         small.contains("so that the autopilot's response flies it at 0.45 m"),
         "{small}"
     );
     assert!(!small.contains("warning"), "{small}");
-    let large = check("2");
-    assert!(large.contains("not the 0.75 m meant"), "{large}");
+    let (code, large, err) = check("2");
+    assert_eq!(code, 2, "{large}{err}");
     assert!(
-        large.contains("receivers may read another level"),
-        "{large}"
+        large.contains("peak body rate") && large.contains("feasible with a duration of"),
+        "{large}{err}"
     );
-    assert!(!large.contains("flies it at 0.75 m"), "{large}");
 }
 
 #[test]

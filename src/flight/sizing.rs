@@ -9,7 +9,7 @@
 //!
 //! So the transmitter plans each kineme at the size whose flight by its autopilot's response
 //! ([`response_of`]: the simulated autopilot's vehicle model, fed 20 Hz setpoints as the
-//! streamer sends them, from rest as after the entry hover) has the width of the plan at the
+//! streamer sends them, from rest as after the entry hover) reads as the plan at the
 //! size it means, both measured as the receiver measures them ([`sized_for`]).
 //!
 //! The model is only as good as its fit to the firmware. On ArduPilot 4.5.7 SITL, readback.toml's
@@ -23,7 +23,7 @@
 
 use nalgebra::{Point3, Vector3};
 
-use crate::decoder::size::{path_width, sample};
+use crate::decoder::size::{sample, segment_size};
 use crate::flight::stream::PERIOD;
 use crate::kineme::KinemeSpec;
 use crate::mav::Flavour;
@@ -32,7 +32,7 @@ use crate::sim::dynamics::{Quad, Target, VehicleModel};
 use crate::sim::params::ParamTable;
 use crate::traj::{plan_kineme, PiecewisePoly};
 
-/// Pose rate the widths are measured at (Hz): the receivers' 30 Hz.
+/// Pose rate the sizes are read at (Hz): the receivers' 30 Hz.
 const RATE_HZ: f64 = 30.0;
 /// The hover the receiver measures on either side of a kineme's segment (samples: the
 /// decoder's default `edge_margin_s`, 0.3 s).
@@ -48,11 +48,11 @@ const TOLERANCE: f64 = 0.003;
 pub const MAX_CORRECTION: f64 = 0.3;
 
 /// The response kinemes are sized for on `flavour`: its vehicle model with the shipped
-/// parameters, without the stray. The stray (a slow random walk off the setpoints; PX4's was
-/// 0.06 m over 1 s when this was tried) widens a path on average, but sizing for that mean,
-/// tried, shrank the demo's 0.6 m star to 0.48 m, too small for the shipped model to read
-/// edge-on, and moved the seed-11 demo
-/// by one reading (58 to 59 of 150 exact; the ideal-vehicle one lost 3).
+/// parameters, without the stray. The stray (a slow random walk off the setpoints, PX4's
+/// 0.085 m over 1 s) moves the size the receiver's fit reads by +0.01 to +0.06 m on average
+/// (crate::decoder::size), a random error more than a bias; read as a width it widened every
+/// path, but sizing for that mean, tried then, shrank the demo's 0.6 m star to 0.48 m, too
+/// small for the shipped model to read edge-on.
 pub fn response_of(flavour: Flavour) -> VehicleModel {
     response_with(flavour, &[])
 }
@@ -82,7 +82,7 @@ pub struct Sized {
     pub flown_m: Option<f64>,
 }
 
-/// `spec`, its size scaled so that `model` flies it at the width of `spec`'s plan, within
+/// `spec`, its size scaled so that `model` flies it at the size `spec`'s plan reads, within
 /// [`MAX_CORRECTION`]. A spec that cannot be planned or measured is returned as it is.
 ///
 /// The size flown grows with the size planned, but not in proportion where the firmware's
@@ -160,33 +160,38 @@ pub fn flown_size(meant: &KinemeSpec, planned: &KinemeSpec, model: &VehicleModel
     Reference::of(meant)?.flown_size(planned, model)
 }
 
-/// What a flight's width is read against: the plan of the kineme meant. Both widths take the
-/// kineme and the receiver's pad of hover either side: the vehicle's lag carries the kineme's
-/// end into the hover after it, where the receiver sees it too.
+/// What a flight's size is read against: the plan of the kineme meant, read as the receiver
+/// reads a segment ([`segment_size`]). Both reads take the kineme and the receiver's pad of
+/// hover either side: the vehicle's lag carries the kineme's end into the hover after it, where
+/// the receiver sees it too.
 struct Reference {
     /// The size meant (m).
     size_m: f64,
     /// Samples measured, at [`RATE_HZ`].
     samples: usize,
-    /// The width of the meant kineme's plan.
-    width: f64,
+    /// The size read off the meant kineme's plan (the meant size, to the fit's precision).
+    read_m: f64,
+    /// The shape's class id.
+    class: u8,
 }
 
 impl Reference {
     fn of(meant: &KinemeSpec) -> Option<Self> {
         let samples = (meant.duration_s * RATE_HZ).round() as usize + PAD;
         let plan = sample(&plan_kineme(meant).ok()?, samples, RATE_HZ);
+        let class = meant.shape.class_id();
         Some(Self {
             size_m: meant.size_m,
             samples,
-            width: path_width(&after_rest(plan), RATE_HZ)?,
+            read_m: read(&after_rest(plan), class)?,
+            class,
         })
     }
 
-    /// The meant size scaled by the width `model` flies `planned` at over the reference width.
+    /// The meant size scaled by the size `model` flies `planned` at over the plan's.
     fn flown_size(&self, planned: &KinemeSpec, model: &VehicleModel) -> Option<f64> {
-        let flown = flown_width(&plan_kineme(planned).ok()?, self.samples, model)?;
-        Some(self.size_m * flown / self.width)
+        let flown = fly(&plan_kineme(planned).ok()?, self.samples, model);
+        Some(self.size_m * read(&after_rest(flown), self.class)? / self.read_m)
     }
 }
 
@@ -209,9 +214,9 @@ fn after_rest(path: Vec<Vector3<f64>>) -> Vec<Vector3<f64>> {
     std::iter::repeat_n(first, PAD).chain(path).collect()
 }
 
-/// [`path_width`] of `model`'s flight of `traj`, after [`PAD`] samples of rest.
-fn flown_width(traj: &PiecewisePoly, samples: usize, model: &VehicleModel) -> Option<f64> {
-    path_width(&after_rest(fly(traj, samples, model)), RATE_HZ)
+/// The size a receiver reads off `path`: [`PAD`] samples of rest, the kineme, [`PAD`] more.
+fn read(path: &[Vector3<f64>], class: u8) -> Option<f64> {
+    segment_size(path, PAD, class, RATE_HZ)
 }
 
 /// How long a trajectory's end is still followed (s): the hover after a kineme, through which
@@ -273,7 +278,6 @@ pub fn fly(traj: &PiecewisePoly, samples: usize, model: &VehicleModel) -> Vec<Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::decoder::size::segment_size;
     use crate::kineme::Shape;
 
     fn spec(shape: Shape, size: f64, normal: Vector3<f64>) -> KinemeSpec {
@@ -284,15 +288,17 @@ mod tests {
     fn read(spec: &KinemeSpec, model: &VehicleModel) -> f64 {
         let traj = plan_kineme(spec).unwrap();
         let samples = (spec.duration_s * RATE_HZ) as usize + PAD;
-        let path = after_rest(fly(&traj, samples, model));
-        segment_size(&path, PAD, spec.shape.class_id(), RATE_HZ).unwrap()
+        super::read(
+            &after_rest(fly(&traj, samples, model)),
+            spec.shape.class_id(),
+        )
+        .unwrap()
     }
 
     /// Every shape, sized, reads within 1.5 % of the size meant, and `flown_m` says what it
-    /// reads; except where the response needs more than the clamp: on ArduPilot, whose GUIDED
-    /// shaping flies the Lissajous figure ever wider the larger it is planned (its plan asks
-    /// 29 m/s^3 of jerk at 0.45 m against 15.3 allowed), the horizontal one reads large at
-    /// 0.6 m and `flown_m` says so.
+    /// reads. (Read as a width, ArduPilot's horizontal Lissajous figure was beyond the clamp:
+    /// its GUIDED shaping flies it ever wider the larger it is planned, its plan asking 29 m/s^3
+    /// of jerk at 0.45 m against 15.3 allowed; the fit of the plan reads it within reach.)
     #[test]
     fn each_firmware_flies_a_kineme_sized_for_it_at_the_meant_size() {
         let mut beyond = Vec::new();
@@ -321,11 +327,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(
-            beyond,
-            [(Flavour::ArduPilot, Shape::Lissajous, Vector3::z())],
-            "kinemes the sizing cannot reach"
-        );
+        assert_eq!(beyond, [], "kinemes the sizing cannot reach");
     }
 
     #[test]
