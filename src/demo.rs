@@ -96,8 +96,9 @@ pub struct DemoConfig {
     /// Hover at each kineme's entry point before it is flown (s): the transmitter's preamble
     /// (see [`transmitter_script`]).
     pub hover_s: f64,
-    /// Write what each receiver's estimator reported to `DIR/rx{i}.jsonl` (replayable by
-    /// `swarmsign listen --replay`; times share the summary's epoch).
+    /// Write the poses each receiver decoded (what its estimator reported, its own motion taken
+    /// out) to `DIR/rx{i}.jsonl` (replayable by `swarmsign listen --replay`; times share the
+    /// summary's epoch).
     pub record: Option<PathBuf>,
     /// Vehicles that fly exactly what their controller commands, without the firmware's measured
     /// stray ([`crate::sim::SimConfig::ideal_vehicle`]): what the decoder makes of ideal kinemes.
@@ -502,18 +503,10 @@ async fn drone(demo: &DemoConfig, seed: u64) -> Result<Drone, DemoError> {
     })
 }
 
-/// Sends observer samples to a UDP listener as JSON lines, and appends them to `record`.
-fn udp_delivery(
-    to: SocketAddr,
-    record: Option<&std::path::Path>,
-) -> std::io::Result<impl FnMut(crate::decoder::PoseSample) -> bool> {
-    use std::io::Write as _;
+/// Sends observer samples to a UDP listener as JSON lines.
+fn udp_delivery(to: SocketAddr) -> std::io::Result<impl FnMut(crate::decoder::PoseSample) -> bool> {
     let sock = std::net::UdpSocket::bind("127.0.0.1:0")?;
     sock.set_nonblocking(true)?;
-    let mut file = match record {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p)?)),
-        None => None,
-    };
     Ok(move |s: crate::decoder::PoseSample| {
         let line = format!(
             "{}\n",
@@ -521,13 +514,6 @@ fn udp_delivery(
         );
         // A full socket buffer loses the frame, as a congested link would.
         let _ = sock.send_to(line.as_bytes(), to);
-        // A failed write stops the recording, not the demo.
-        if file
-            .as_mut()
-            .is_some_and(|f| f.write_all(line.as_bytes()).is_err())
-        {
-            file = None;
-        }
         true
     })
 }
@@ -731,8 +717,14 @@ impl ReceiverRig {
         };
         let mut ocfg = cfg.observer.clone();
         ocfg.seed = cfg.seed.wrapping_mul(1000) + i as u64;
-        let record = cfg.record.as_ref().map(|d| d.join(format!("rx{i}.jsonl")));
-        let deliver = udp_delivery(to, record.as_deref()).map_err(setup("observer output"))?;
+        let deliver = udp_delivery(to).map_err(setup("observer output"))?;
+        let kept_poses = match &cfg.record {
+            Some(d) => Some(std::io::BufWriter::new(
+                std::fs::File::create(d.join(format!("rx{i}.jsonl")))
+                    .map_err(setup("pose recording"))?,
+            )),
+            None => None,
+        };
         self.tasks.push(match &cfg.camera {
             None => observer::spawn(transmitter, world, Observer::new(ocfg), epoch, deliver),
             Some(camera) => {
@@ -766,6 +758,7 @@ impl ReceiverRig {
         let listener = tokio::spawn(async move {
             let sinks = Sinks {
                 channel: Some(chan_tx),
+                poses: std::sync::Mutex::new(kept_poses),
                 ..Sinks::default()
             };
             listen(decoder, ev_rx, &sinks, &lcfg, stop).await

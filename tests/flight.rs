@@ -588,13 +588,6 @@ fn fast_spiral(duration_s: f64, params: &str) -> String {
     )
 }
 
-/// A simulated ArduPilot set up with the shipped firmware_params/ file.
-async fn shipped_ardupilot() -> Run {
-    let mut cfg = SimConfig::new(Flavour::ArduPilot);
-    cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::ArduPilot);
-    start_sim(cfg).await
-}
-
 /// The duration a forecast refusal says would do (s).
 fn duration_that_would_do(msg: &str) -> f64 {
     msg.split("`send --duration`: ")

@@ -70,6 +70,10 @@ pub struct MessageConfig {
     /// Longest hold after the held segment's end, however long the kineme seems to go on (s).
     /// Default 4.0.
     pub max_hold_s: f64,
+    /// A sighting smaller than this (m) is no kineme: a vehicle's wander in a hover, seen as a
+    /// small shape. Default 0 (any size); the listener takes it from its codebook
+    /// ([`crate::kineme::codebook::Codebook::smallest_kineme_m`]).
+    pub min_size_m: f64,
 }
 
 /// Where a message's size comes from.
@@ -103,6 +107,7 @@ impl Default for MessageConfig {
             hold_s: 0.0,
             extend_s: 0.3,
             max_hold_s: 4.0,
+            min_size_m: 0.0,
         }
     }
 }
@@ -387,6 +392,9 @@ impl MessageTracker {
             _ => None,
         }
         .unwrap_or(model_size_m);
+        if f64::from(size_m) < self.cfg.min_size_m {
+            return None;
+        }
         Some(Sighting::Complete(Message {
             class_id: c as u8,
             class_name: CLASS_NAMES[c].to_string(),
@@ -434,6 +442,48 @@ mod tests {
         let p = softmax(&[1000.0, 0.0, 1000.0]);
         assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert_eq!(argmax(&p), 0);
+    }
+
+    /// A segment the size of a hovering vehicle's wander (a 0.2 m circle) is no kineme when the
+    /// codebook's smallest is larger; a 0.6 m one is reported.
+    #[test]
+    fn a_sighting_smaller_than_the_smallest_kineme_is_not_reported() {
+        let circle = |radius: f32| {
+            let mut seg = vec![0f32; 360 * NUM_CLASSES];
+            let mut poses = vec![0f32; 360 * POSE_DIM];
+            for k in 0..360 {
+                let on = (100..300).contains(&k);
+                seg[k * NUM_CLASSES + if on { 2 } else { 0 }] = 5.0;
+                let th = (k as f32 - 100.0) / 200.0 * std::f32::consts::TAU;
+                let p = if on {
+                    [1.0, radius * th.cos(), 3.0 + radius * th.sin()]
+                } else {
+                    [1.0, radius, 3.0]
+                };
+                poses[k * POSE_DIM..k * POSE_DIM + 3].copy_from_slice(&p);
+            }
+            let mut class_logits = vec![0f32; NUM_CLASSES];
+            class_logits[2] = 10.0;
+            let out = Outputs {
+                batch: 1,
+                window: 360,
+                class_logits,
+                seg_logits: seg,
+                size: vec![0.45],
+                normal: vec![0.0, -1.0, 0.0],
+            };
+            (out, poses)
+        };
+        let cfg = MessageConfig {
+            min_size_m: 0.3,
+            ..MessageConfig::default()
+        };
+        let (small, poses) = circle(0.1);
+        let seen = MessageTracker::new(cfg.clone(), 30.0).push(0.0, &small, 0, Some(&poses));
+        assert!(seen.is_none(), "{seen:?}");
+        let (large, poses) = circle(0.3);
+        let seen = MessageTracker::new(cfg, 30.0).push(0.0, &large, 0, Some(&poses));
+        assert!(seen.is_some_and(|m| (m.size_m - 0.6).abs() < 0.03));
     }
 
     #[test]

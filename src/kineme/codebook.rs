@@ -351,6 +351,24 @@ impl Codebook {
         )?)
     }
 
+    /// The smallest size (m) a kineme of this codebook is read at: one level spacing (the
+    /// smallest) below its smallest level, or half the smallest level if it has one. A smaller
+    /// motion is a vehicle's wander: in the 50-message demo on PX4's straying vehicles (seed 11)
+    /// four of a receiver's six spurious readings, in the entry hovers, measured 0.16-0.27 m.
+    pub fn smallest_kineme_m(&self) -> f64 {
+        let first = self.levels_m[0];
+        let spacing = self
+            .levels_m
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(f64::INFINITY, f64::min);
+        if spacing.is_finite() {
+            (first - spacing).max(0.0)
+        } else {
+            first / 2.0
+        }
+    }
+
     /// The message of a decoded kineme: class id, size (m) and normal (observer frame). A
     /// world-frame codebook needs the camera's attitude, `camera_to_ned`.
     pub fn decode(
@@ -413,6 +431,14 @@ mod tests {
 
     fn book() -> Codebook {
         Codebook::embedded()
+    }
+
+    #[test]
+    fn the_smallest_kineme_is_a_level_below_the_smallest_level() {
+        assert!((book().smallest_kineme_m() - 0.30).abs() < 1e-9);
+        let mut one = book();
+        one.levels_m = vec![0.6];
+        assert!((one.smallest_kineme_m() - 0.3).abs() < 1e-9);
     }
 
     #[test]

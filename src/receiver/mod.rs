@@ -68,11 +68,13 @@ pub const MIN_SEGMENT_SHARE: f64 = 0.8;
 
 impl ListenConfig {
     /// The live settings for `codebook`: windows every [`LIVE_STRIDE_S`], segments of at least
-    /// [`MIN_SEGMENT_SHARE`] of the codebook's kineme duration, stale after 1 s.
+    /// [`MIN_SEGMENT_SHARE`] of the codebook's kineme duration and of its smallest kineme's size
+    /// ([`Codebook::smallest_kineme_m`]), stale after 1 s.
     pub fn new(codebook: Codebook) -> Self {
         let mut decode = DecodeConfig::default();
         decode.window.stride_s = LIVE_STRIDE_S;
         decode.messages.min_segment_s = MIN_SEGMENT_SHARE * codebook.duration_s;
+        decode.messages.min_size_m = codebook.smallest_kineme_m();
         Self {
             decode,
             max_delay_s: 1.0,
@@ -213,6 +215,7 @@ async fn decode_events(
         };
         summary.input.accepted += 1;
         sinks.record(|rec| rec.pose(neighbour, &sample));
+        sinks.keep_pose(neighbour, &sample);
         for (n, message) in live.push(neighbour, sample)? {
             report(
                 n,

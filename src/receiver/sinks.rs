@@ -89,6 +89,9 @@ pub struct Sinks {
     /// What was seen and decoded, recorded as MCAP ([`super::recording`]); a failed write is
     /// logged and ends the recording, never the listener.
     pub recording: Mutex<Option<Recorder>>,
+    /// Every pose given to the decoder (after the receiver's own motion is taken out), as the
+    /// JSON lines `listen --replay` reads; a failed write is logged and ends it.
+    pub poses: Mutex<Option<std::io::BufWriter<std::fs::File>>>,
 }
 
 impl Sinks {
@@ -157,8 +160,34 @@ impl Sinks {
         }
     }
 
-    /// Closes the recording (its index and summary), if there is one.
+    /// Appends a decoded pose to [`Sinks::poses`], if it is kept.
+    pub fn keep_pose(&self, neighbour: NeighbourId, s: &crate::decoder::PoseSample) {
+        use std::io::Write as _;
+        let mut slot = self.poses.lock().expect("poses lock");
+        if let Some(file) = slot.as_mut() {
+            let mut line = serde_json::json!({"t": s.t_s, "p": s.position_m, "q": s.quat_wxyz});
+            if neighbour != 0 {
+                line["id"] = neighbour.into();
+            }
+            if let Err(e) = writeln!(file, "{line}") {
+                tracing::warn!("writing the decoded poses: {e}; no more are kept");
+                *slot = None;
+            }
+        }
+    }
+
+    /// Closes the recording (its index and summary) and the kept poses, if there are any.
     pub fn finish_recording(&self) {
+        use std::io::Write as _;
+        if let Some(Err(e)) = self
+            .poses
+            .lock()
+            .expect("poses lock")
+            .take()
+            .map(|mut f| f.flush())
+        {
+            tracing::warn!("writing the decoded poses: {e}");
+        }
         let taken = self.recording.lock().expect("recording lock").take();
         if let Some(Err(e)) = taken.map(Recorder::finish) {
             tracing::warn!("{e}");
