@@ -444,52 +444,10 @@ mod tests {
         assert_eq!(argmax(&p), 0);
     }
 
-    /// A segment the size of a hovering vehicle's wander (a 0.2 m circle) is no kineme when the
-    /// codebook's smallest is larger; a 0.6 m one is reported.
-    #[test]
-    fn a_sighting_smaller_than_the_smallest_kineme_is_not_reported() {
-        let circle = |radius: f32| {
-            let mut seg = vec![0f32; 360 * NUM_CLASSES];
-            let mut poses = vec![0f32; 360 * POSE_DIM];
-            for k in 0..360 {
-                let on = (100..300).contains(&k);
-                seg[k * NUM_CLASSES + if on { 2 } else { 0 }] = 5.0;
-                let th = (k as f32 - 100.0) / 200.0 * std::f32::consts::TAU;
-                let p = if on {
-                    [1.0, radius * th.cos(), 3.0 + radius * th.sin()]
-                } else {
-                    [1.0, radius, 3.0]
-                };
-                poses[k * POSE_DIM..k * POSE_DIM + 3].copy_from_slice(&p);
-            }
-            let mut class_logits = vec![0f32; NUM_CLASSES];
-            class_logits[2] = 10.0;
-            let out = Outputs {
-                batch: 1,
-                window: 360,
-                class_logits,
-                seg_logits: seg,
-                size: vec![0.45],
-                normal: vec![0.0, -1.0, 0.0],
-            };
-            (out, poses)
-        };
-        let cfg = MessageConfig {
-            min_size_m: 0.3,
-            ..MessageConfig::default()
-        };
-        let (small, poses) = circle(0.1);
-        let seen = MessageTracker::new(cfg.clone(), 30.0).push(0.0, &small, 0, Some(&poses));
-        assert!(seen.is_none(), "{seen:?}");
-        let (large, poses) = circle(0.3);
-        let seen = MessageTracker::new(cfg, 30.0).push(0.0, &large, 0, Some(&poses));
-        assert!(seen.is_some_and(|m| (m.size_m - 0.6).abs() < 0.03));
-    }
-
-    #[test]
-    fn normal_and_size_come_from_the_segmented_poses() {
-        // a circle (class 2) from pose 100 to 299 in the plane x = 1, traversed counter-clockwise
-        // about +x; the model's head says -y
+    /// A window whose poses 100 to 299 trace a circle of `radius` in the plane x = 1,
+    /// counter-clockwise about +x, segmented and classified as a circle (class 2); the model's
+    /// heads say 0.45 m and -y.
+    fn circle_window(radius: f32) -> (Outputs, Vec<f32>) {
         let mut seg = vec![0f32; 360 * NUM_CLASSES];
         let mut poses = vec![0f32; 360 * POSE_DIM];
         for k in 0..360 {
@@ -497,22 +455,45 @@ mod tests {
             seg[k * NUM_CLASSES + if on { 2 } else { 0 }] = 5.0;
             let th = (k as f32 - 100.0) / 200.0 * std::f32::consts::TAU;
             let p = if on {
-                [1.0, 0.3 * th.cos(), 3.0 + 0.3 * th.sin()]
+                [1.0, radius * th.cos(), 3.0 + radius * th.sin()]
             } else {
-                [1.0, 0.3, 3.0]
+                [1.0, radius, 3.0]
             };
             poses[k * POSE_DIM..k * POSE_DIM + 3].copy_from_slice(&p);
         }
-        let mut cl = vec![0f32; NUM_CLASSES];
-        cl[2] = 10.0;
+        let mut class_logits = vec![0f32; NUM_CLASSES];
+        class_logits[2] = 10.0;
         let out = Outputs {
             batch: 1,
             window: 360,
-            class_logits: cl,
+            class_logits,
             seg_logits: seg,
             size: vec![0.45],
             normal: vec![0.0, -1.0, 0.0],
         };
+        (out, poses)
+    }
+
+    /// A segment the size of a hovering vehicle's wander (a 0.2 m circle) is no kineme when the
+    /// codebook's smallest is larger; a 0.6 m one is reported.
+    #[test]
+    fn a_sighting_smaller_than_the_smallest_kineme_is_not_reported() {
+        let cfg = MessageConfig {
+            min_size_m: 0.3,
+            ..MessageConfig::default()
+        };
+        let (small, poses) = circle_window(0.1);
+        let seen = MessageTracker::new(cfg.clone(), 30.0).push(0.0, &small, 0, Some(&poses));
+        assert!(seen.is_none(), "{seen:?}");
+        let (large, poses) = circle_window(0.3);
+        let seen = MessageTracker::new(cfg, 30.0).push(0.0, &large, 0, Some(&poses));
+        assert!(seen.is_some_and(|m| (m.size_m - 0.6).abs() < 0.03));
+    }
+
+    #[test]
+    fn normal_and_size_come_from_the_segmented_poses() {
+        // a 0.3 m-radius circle in the plane x = 1, counter-clockwise about +x; the head says -y
+        let (out, poses) = circle_window(0.3);
         let m = MessageTracker::new(MessageConfig::default(), 30.0)
             .push(0.0, &out, 0, Some(&poses))
             .unwrap();
