@@ -61,7 +61,7 @@ use crate::sim::camera_observer::{CameraObserver, CameraSettings};
 use crate::sim::observer::{self, Observer, ObserverConfig, WorldVehicle};
 use crate::sim::{self, SimConfig, SimHandle};
 use crate::traj::feasibility::VehicleLimits;
-use crate::traj::feasibility::{gravity_ned, stretch_to_feasible};
+use crate::traj::feasibility::{gravity_ned, is_feasible, stretch_to_feasible};
 use crate::traj::plan_kineme;
 
 /// Height of the kinemes and of the receivers above their take-off spots (m).
@@ -210,8 +210,8 @@ fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
 /// The duration a message is flown in by a `flavour` autopilot: the codebook's, stretched (plus
 /// 2 %, rounded up to 0.1 s) where the vehicle's limits need it for the kineme sized for that
 /// autopilot ([`crate::flight::sizing`]), and by [`RESPONSE_STEP_S`] steps more until the
-/// autopilot's modelled response stays within [`RESPONSE_BUDGET_M`] of it; `None` if it needs
-/// more than [`MAX_KINEME_S`].
+/// kineme sized for the duration is feasible and the autopilot's modelled response stays within
+/// [`RESPONSE_BUDGET_M`] of it; `None` if it needs more than [`MAX_KINEME_S`].
 pub fn flyable_duration(
     book: &Codebook,
     m: &CodebookMessage,
@@ -236,14 +236,17 @@ pub fn flyable_duration(
     } else {
         book.duration_s
     };
-    // and slow enough for the autopilot to follow within the budget
+    // and slow enough for the autopilot to follow within the budget, sized for that duration
+    // (a kineme sized at another duration is planned at another size: it may need more)
     loop {
         let at_d = KinemeSpec {
             duration_s: d,
             ..spec.clone()
         };
         let traj = plan_kineme(&sized_for(&at_d, &model).spec).ok()?;
-        if response_error_m(&traj, &model) <= RESPONSE_BUDGET_M {
+        if is_feasible(&traj, limits, gravity_ned())
+            && response_error_m(&traj, &model) <= RESPONSE_BUDGET_M
+        {
             return Some(d);
         }
         d += RESPONSE_STEP_S;
@@ -1131,6 +1134,32 @@ mod tests {
         r.sent.truncate(1);
         assert_eq!(r.message_period_s(), None);
         assert!(!format_summary(&r).contains("message rate"));
+    }
+
+    /// A codebook of 6 s kinemes on ArduPilot: every 0.9 m message gets a duration at which the
+    /// kineme, sized for that duration, is feasible. (Sized at 6 s and stretched, then sized
+    /// again at the longer duration, the 0.9 m rose came out larger and asked 247 deg/s of body
+    /// rate against 220: the demo's transmitter was refused before it started.)
+    #[test]
+    fn a_flyable_duration_is_feasible_at_the_size_planned_for_it() {
+        let mut book = Codebook::embedded();
+        book.duration_s = 6.0;
+        let limits = VehicleLimits::default_quad();
+        let model = response_of(Flavour::ArduPilot);
+        for m in book.all_messages().into_iter().filter(|m| m.level == 3) {
+            let d = flyable_duration(&book, &m, &limits, Flavour::ArduPilot).expect("flyable");
+            let spec = KinemeSpec::new(
+                book.shape_of(&m.word).unwrap(),
+                book.levels_m[m.level],
+                normal_ned(&book, &m).unwrap(),
+                0.0,
+                d,
+                Point3::new(0.0, 0.0, -ALTITUDE_M),
+            )
+            .unwrap();
+            let traj = plan_kineme(&sized_for(&spec, &model).spec).unwrap();
+            assert!(is_feasible(&traj, &limits, gravity_ned()), "{m:?} at {d} s");
+        }
     }
 
     #[test]
