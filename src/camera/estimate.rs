@@ -26,6 +26,16 @@ use super::tag::TagPose;
 /// tools/bench/camera_speed.sh). The corners are refined at full resolution either way.
 pub const DEFAULT_DECIMATION: f32 = 1.5;
 
+/// Which detector finds the tags' corners; the pose is solved from them the same way for both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Detector {
+    /// The AprilTag 3 C library (bundled by the `apriltag` crate): the one receivers use.
+    #[default]
+    Apriltag,
+    /// The pure-Rust `kornia-apriltag`, for comparison (a build with `--features kornia`).
+    Kornia,
+}
+
 /// One tag found in a frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TagDetection {
@@ -71,6 +81,9 @@ pub struct TagEstimator {
     remap: Option<Vec<(f32, f32)>>,
     buffer: Image,
     decimation: f32,
+    /// kornia-apriltag instead of the C library, once [`TagEstimator::use_detector`] chose it.
+    #[cfg(feature = "kornia")]
+    kornia: Option<super::kornia::KorniaFinder>,
 }
 
 impl std::fmt::Debug for TagEstimator {
@@ -117,7 +130,39 @@ impl TagEstimator {
             remap,
             buffer,
             decimation: DEFAULT_DECIMATION,
+            #[cfg(feature = "kornia")]
+            kornia: None,
         })
+    }
+
+    /// Finds corners with `detector` from now on, at the decimation set (kornia-apriltag shrinks
+    /// by whole factors only: 1.5 is taken as 2). An error where this build lacks it.
+    pub fn use_detector(&mut self, detector: Detector) -> Result<(), String> {
+        match detector {
+            Detector::Apriltag => {
+                #[cfg(feature = "kornia")]
+                {
+                    self.kornia = None;
+                }
+                Ok(())
+            }
+            #[cfg(feature = "kornia")]
+            Detector::Kornia => {
+                let factor = self.decimation.ceil() as usize;
+                let finder = super::kornia::KorniaFinder::new(
+                    self.camera.width,
+                    self.camera.height,
+                    factor,
+                )?;
+                self.kornia = Some(finder);
+                Ok(())
+            }
+            #[cfg(not(feature = "kornia"))]
+            Detector::Kornia => Err(
+                "this swarmsign was built without kornia-apriltag: build it with --features kornia"
+                    .into(),
+            ),
+        }
     }
 
     /// Decimates the image for the quad search by `factor` (1: full resolution, the farthest
@@ -143,6 +188,28 @@ impl TagEstimator {
     pub fn detect(&mut self, frame: &GrayImage) -> Result<Vec<TagDetection>, FrameError> {
         self.check_size(frame)?;
         self.fill_buffer(frame);
+        #[cfg(feature = "kornia")]
+        if let Some(finder) = self.kornia.as_mut() {
+            let (w, stride) = (frame.width as usize, self.buffer.stride());
+            let pixels = self
+                .buffer
+                .as_slice()
+                .chunks(stride)
+                .take(frame.height as usize)
+                .flat_map(|row| &row[..w])
+                .copied()
+                .collect();
+            let pin = self.camera.undistorted();
+            let object = tag_corners(self.tag_size_m);
+            return Ok(finder
+                .find(pixels)
+                .into_iter()
+                .filter_map(|(id, margin, corners)| {
+                    let start = super::kornia::homography_start(&object, &corners, &pin)?;
+                    finish(id, margin, corners, start, &object, &pin)
+                })
+                .collect());
+        }
         self.detector.set_decimation(self.decimation);
         Ok(solve(
             &mut self.detector,
@@ -155,11 +222,16 @@ impl TagEstimator {
 
     /// The tags inside the pixel box `[u0, v0, u1, v1]` only, searched at full resolution: a
     /// tracker's window around where the tag was a frame ago, a fraction of the frame's cost.
+    /// (kornia-apriltag's decoder is made for one frame size: it searches the whole frame.)
     pub fn detect_in(
         &mut self,
         frame: &GrayImage,
         roi: [u32; 4],
     ) -> Result<Vec<TagDetection>, FrameError> {
+        #[cfg(feature = "kornia")]
+        if self.kornia.is_some() {
+            return self.detect(frame);
+        }
         self.check_size(frame)?;
         let [u0, v0] = [roi[0].min(frame.width - 1), roi[1].min(frame.height - 1)];
         let [u1, v1] = [
@@ -246,28 +318,40 @@ fn solve(
         let id = det.id() as u32;
         let margin = det.decision_margin();
         let start = homography_pose(det, &crop_pin, size);
-        let first = refine(start, &object, &corners, &pin);
-        let second = refine(mirrored(&start), &object, &corners, &pin);
-        let ((pose, err), other) = if second.1 < first.1 {
-            (second, first)
-        } else {
-            (first, second)
-        };
-        if !err.is_finite() || pose.translation.z <= 0.0 {
-            continue;
-        }
-        let distinct = (other.0.rotation.inverse() * pose.rotation).angle() > 1e-3;
-        out.push(TagDetection {
-            id,
-            pose,
-            margin,
-            reprojection_px: err,
-            corners,
-            mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0)
-                .then_some(other),
-        });
+        out.extend(finish(id, margin, corners, start, &object, &pin));
     }
     out
+}
+
+/// A detection's pose: refined from `start` and from its mirror, the lower error kept; `None`
+/// where neither puts the tag in front of the camera.
+fn finish(
+    id: u32,
+    margin: f32,
+    corners: [[f64; 2]; 4],
+    start: TagPose,
+    object: &[Vector3<f64>; 4],
+    pin: &CameraModel,
+) -> Option<TagDetection> {
+    let first = refine(start, object, &corners, pin);
+    let second = refine(mirrored(&start), object, &corners, pin);
+    let ((pose, err), other) = if second.1 < first.1 {
+        (second, first)
+    } else {
+        (first, second)
+    };
+    if !err.is_finite() || pose.translation.z <= 0.0 {
+        return None;
+    }
+    let distinct = (other.0.rotation.inverse() * pose.rotation).angle() > 1e-3;
+    Some(TagDetection {
+        id,
+        pose,
+        margin,
+        reprojection_px: err,
+        corners,
+        mirror: (distinct && other.1.is_finite() && other.0.translation.z > 0.0).then_some(other),
+    })
 }
 
 /// The tag's corners in its own frame, in the detector's corner order (bottom-left,
@@ -431,10 +515,15 @@ mod tests {
     }
 
     fn check(camera: CameraModel, truth: TagPose) {
+        check_with(Detector::Apriltag, camera, truth);
+    }
+
+    fn check_with(detector: Detector, camera: CameraModel, truth: TagPose) {
         let r = Renderer::new(camera.clone(), 0.2);
         let tag = TagBitmap::tag36h11(42).unwrap();
         let frame = r.render(&tag, &[truth], &RenderSettings::default(), 7);
         let mut est = TagEstimator::new(camera, 0.2, 1).unwrap();
+        est.use_detector(detector).unwrap();
         let found = est.detect(&frame).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
         assert_eq!(found[0].id, 42);
@@ -447,7 +536,10 @@ mod tests {
             truth.translation
         );
         let angle = (d.rotation.inverse() * truth.rotation).angle().to_degrees();
-        assert!(angle < 5.0, "rotation off by {angle} deg");
+        // kornia's corners sit a few tenths of a pixel from the C library's: a frontal tag at
+        // 3 m, the worst-conditioned rotation, came out 6.0 deg off against 3.0
+        let bound = if detector == Detector::Kornia { 8.0 } else { 5.0 };
+        assert!(angle < bound, "rotation off by {angle} deg");
         assert!(
             found[0].reprojection_px < 0.5,
             "{}",
@@ -462,6 +554,23 @@ mod tests {
             CameraModel::default_receiver(),
             pose(35.0, [-0.5, 0.3, 4.5]),
         );
+    }
+
+    /// kornia-apriltag's corners give the same poses, through the same solver.
+    #[cfg(feature = "kornia")]
+    #[test]
+    fn kornia_finds_the_rendered_tag_where_it_is() {
+        let cam = CameraModel::default_receiver;
+        check_with(Detector::Kornia, cam(), pose(0.0, [0.2, -0.1, 3.0]));
+        check_with(Detector::Kornia, cam(), pose(35.0, [-0.5, 0.3, 4.5]));
+    }
+
+    #[cfg(not(feature = "kornia"))]
+    #[test]
+    fn without_the_feature_kornia_is_refused_with_how_to_get_it() {
+        let mut est = TagEstimator::new(CameraModel::default_receiver(), 0.2, 1).unwrap();
+        let e = est.use_detector(Detector::Kornia).unwrap_err();
+        assert!(e.contains("--features kornia"), "{e}");
     }
 
     #[test]

@@ -37,6 +37,8 @@ pub struct MeasureConfig {
     pub film: FilmSettings,
     /// The detector's image decimation.
     pub decimation: f32,
+    /// The detector that finds the corners.
+    pub detector: super::estimate::Detector,
     /// Seconds of the tracked sequence filmed at each range (0: none).
     pub track_s: f64,
     /// Seed of the poses and the sensor noise.
@@ -54,6 +56,7 @@ impl Default for MeasureConfig {
             tag_size_m: 0.2,
             film: FilmSettings::default(),
             decimation: super::estimate::DEFAULT_DECIMATION,
+            detector: super::estimate::Detector::default(),
             track_s: 5.0,
             seed: 1,
         }
@@ -177,6 +180,7 @@ pub fn measure(
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
     estimator.set_decimation(cfg.decimation)?;
+    estimator.use_detector(cfg.detector)?;
     let renderer = Renderer::new(camera.clone(), cfg.tag_size_m);
     let mut detect_s = 0.0;
     let mut frames = 0usize;
@@ -289,6 +293,7 @@ fn track(
     let tag = TagBitmap::tag36h11(1)?;
     let mut estimator = TagEstimator::new(camera.clone(), cfg.tag_size_m, 1)?;
     estimator.set_decimation(cfg.decimation)?;
+    estimator.use_detector(cfg.detector)?;
     let mut tracker = TagTracker::new(estimator, mount, &[1]);
     let (mut frames, mut tracked, mut spent) = (0, 0, 0.0);
     film(

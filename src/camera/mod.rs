@@ -13,6 +13,8 @@ pub mod estimate;
 pub mod film;
 pub mod image;
 pub mod intrinsics;
+#[cfg(feature = "kornia")]
+pub mod kornia;
 pub mod measure;
 pub mod render;
 pub mod sequence;
@@ -20,7 +22,7 @@ pub mod tag;
 pub mod track;
 pub mod v4l2;
 
-pub use estimate::{TagDetection, TagEstimator};
+pub use estimate::{Detector, TagDetection, TagEstimator};
 pub use image::GrayImage;
 pub use intrinsics::{CameraModel, Distortion};
 pub use render::{RenderSettings, Renderer, Subject};

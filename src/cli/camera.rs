@@ -136,6 +136,11 @@ pub struct MeasureArgs {
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// The detector that finds the tags' corners (the pose is solved from them the same way for
+    /// both): the AprilTag C library receivers use, or kornia-apriltag for comparison (only in a
+    /// build with `--features kornia`).
+    #[arg(long, value_enum, default_value = "apriltag")]
+    pub detector: swarmsign::camera::Detector,
     /// The camera and tag.
     #[command(flatten)]
     pub setup: CameraSetup,
@@ -261,6 +266,7 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         max_yaw_deg: a.max_yaw,
         tag_size_m: a.setup.mount()?.size_m,
         decimation: a.setup.tag_decimate,
+        detector: a.detector,
         seed: a.seed,
         ..MeasureConfig::default()
     };
@@ -270,8 +276,8 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
     let m = measure(&camera, &cfg, || progress.inc(1)).map_err(anyhow::Error::msg)?;
     progress.finish_and_clear();
     println!(
-        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure, decimation {}:\n",
-        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.decimation
+        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure, {:?} detector, decimation {}:\n",
+        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.detector, cfg.decimation
     );
     print!("{}", m.table());
     println!(
