@@ -135,8 +135,8 @@ impl TagEstimator {
         })
     }
 
-    /// Finds corners with `detector` from now on, at the decimation set (kornia-apriltag shrinks
-    /// by whole factors only: 1.5 is taken as 2). An error where this build lacks it.
+    /// Finds corners with `detector` from now on, at the decimation set. An error where this
+    /// build lacks it, or where the decimation is not a whole factor (kornia-apriltag's only).
     pub fn use_detector(&mut self, detector: Detector) -> Result<(), String> {
         match detector {
             Detector::Apriltag => {
@@ -148,7 +148,14 @@ impl TagEstimator {
             }
             #[cfg(feature = "kornia")]
             Detector::Kornia => {
-                let factor = self.decimation.ceil() as usize;
+                if self.decimation.fract() != 0.0 {
+                    return Err(format!(
+                        "kornia-apriltag shrinks frames by whole factors only: decimation {} \
+                         (--tag-decimate) must be 1, 2, ...",
+                        self.decimation
+                    ));
+                }
+                let factor = self.decimation as usize;
                 let finder = super::kornia::KorniaFinder::new(
                     self.camera.width,
                     self.camera.height,
@@ -523,6 +530,9 @@ mod tests {
         let tag = TagBitmap::tag36h11(42).unwrap();
         let frame = r.render(&tag, &[truth], &RenderSettings::default(), 7);
         let mut est = TagEstimator::new(camera, 0.2, 1).unwrap();
+        if detector == Detector::Kornia {
+            est.set_decimation(1.0).unwrap(); // whole factors only
+        }
         est.use_detector(detector).unwrap();
         let found = est.detect(&frame).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
@@ -538,7 +548,11 @@ mod tests {
         let angle = (d.rotation.inverse() * truth.rotation).angle().to_degrees();
         // kornia's corners sit a few tenths of a pixel from the C library's: a frontal tag at
         // 3 m, the worst-conditioned rotation, came out 6.0 deg off against 3.0
-        let bound = if detector == Detector::Kornia { 8.0 } else { 5.0 };
+        let bound = if detector == Detector::Kornia {
+            8.0
+        } else {
+            5.0
+        };
         assert!(angle < bound, "rotation off by {angle} deg");
         assert!(
             found[0].reprojection_px < 0.5,

@@ -352,9 +352,13 @@ impl Codebook {
     }
 
     /// The smallest size (m) a kineme of this codebook is read at: one level spacing (the
-    /// smallest) below its smallest level, or half the smallest level if it has one. A smaller
-    /// motion is a vehicle's wander: in the 50-message demo on PX4's straying vehicles (seed 11)
-    /// four of a receiver's six spurious readings, in the entry hovers, measured 0.16-0.27 m.
+    /// smallest) below its smallest level, but no more than a third of that level below it. A
+    /// smaller motion is a vehicle's wander: in the 50-message demo on PX4's straying vehicles
+    /// (seed 11) four of a receiver's six spurious readings, in the entry hovers, measured
+    /// 0.16-0.27 m. The third bounds a codebook with levels far apart: a size is read to about
+    /// 0.07 m (1-sigma) off PX4's stray whatever the level, and with levels 0.6 and 1.0 m a cut
+    /// at 0.2 m let 92 spurious readings through in five seeds where 0.4 m let 26 (session 22,
+    /// tools/train/campaign/codebook_levels_session22.md).
     pub fn smallest_kineme_m(&self) -> f64 {
         let first = self.levels_m[0];
         let spacing = self
@@ -362,11 +366,7 @@ impl Codebook {
             .windows(2)
             .map(|w| w[1] - w[0])
             .fold(f64::INFINITY, f64::min);
-        if spacing.is_finite() {
-            (first - spacing).max(0.0)
-        } else {
-            first / 2.0
-        }
+        (first - spacing.min(first / 3.0)).max(0.0)
     }
 
     /// The message of a decoded kineme: class id, size (m) and normal (observer frame). A
@@ -436,9 +436,12 @@ mod tests {
     #[test]
     fn the_smallest_kineme_is_a_level_below_the_smallest_level() {
         assert!((book().smallest_kineme_m() - 0.30).abs() < 1e-9);
-        let mut one = book();
-        one.levels_m = vec![0.6];
-        assert!((one.smallest_kineme_m() - 0.3).abs() < 1e-9);
+        // at most a third of the smallest level below it: levels far apart, or only one
+        let mut far = book();
+        far.levels_m = vec![0.6, 1.0];
+        assert!((far.smallest_kineme_m() - 0.4).abs() < 1e-9);
+        far.levels_m = vec![0.6];
+        assert!((far.smallest_kineme_m() - 0.4).abs() < 1e-9);
     }
 
     #[test]
