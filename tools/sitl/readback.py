@@ -157,7 +157,7 @@ def truth_csv(folder: Path, scratch: Path, distortion: str = "as-flown") -> Path
 
 
 def read_back(swarmsign: str, truth: Path, path: np.ndarray, msg: dict, kinemes: dict, seed: int,
-              scratch: Path, model: Path | None = None) -> dict:
+              scratch: Path, model: Path | None = None, codebook: Path | None = None) -> dict:
     """One step's receiver observes and decodes the flight (`truth`, the file, holding `path`);
     its reading of the step's kineme."""
     poses = scratch / f"poses-{msg['step']}.csv"
@@ -169,7 +169,8 @@ def read_back(swarmsign: str, truth: Path, path: np.ndarray, msg: dict, kinemes:
     subprocess.run([swarmsign, "observe", "--truth", str(truth), f"--receiver={n},{e},{d}",
                     f"--facing={fn:.3f},{fe:.3f},{fd:.3f}", "--seed", str(seed), "--out", str(poses)],
                    cwd=REPO, check=True, capture_output=True, text=True)
-    listen = [swarmsign, "listen", "--replay", str(poses)] + (["--model", str(model)] if model else [])
+    listen = [swarmsign, "listen", "--replay", str(poses)] + (["--model", str(model)] if model else []) \
+        + (["--codebook", str(codebook)] if codebook else [])
     out = subprocess.run(listen, cwd=REPO, check=True, capture_output=True, text=True).stdout
     reports = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
 
@@ -196,6 +197,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1, help="first noise seed (one per step after it)")
     ap.add_argument("--json", type=Path, help="also write every reading here")
     ap.add_argument("--model", type=Path, help="the decoder (ONNX) to read with; default the shipped one")
+    ap.add_argument("--codebook", type=Path,
+                    help="the codebook the flight's script flew (its flight.codebook); default the shipped one")
     ap.add_argument("--distortion", choices=DISTORTIONS, default="as-flown",
                     help="read a part of what was flown instead (see above); default the path as flown")
     args = ap.parse_args()
@@ -212,7 +215,8 @@ def main() -> int:
                     print(f"{folder}: step {msg['step']} was not flown to its end", file=sys.stderr)
                     continue
                 r = read_back(args.swarmsign, truth, path, msg, kinemes, args.seed + k, scratch,
-                              args.model.resolve() if args.model else None)
+                              args.model.resolve() if args.model else None,
+                              args.codebook.resolve() if args.codebook else None)
                 r["flight"] = str(folder)
                 results.append(r)
     print("| flight | step | sent | read | size (m) | exact | spurious |")
