@@ -444,6 +444,29 @@ mod tests {
         assert!((far.smallest_kineme_m() - 0.4).abs() < 1e-9);
     }
 
+    /// The coarse codebook is the shipped one but for its two levels: the same words, kineme
+    /// duration and range, so that only the levels differ between the two.
+    #[test]
+    fn the_coarse_codebook_differs_only_in_its_levels() {
+        let coarse = Codebook::from_toml_str(
+            include_str!("../../configs/codebook_coarse.toml"),
+            "codebook_coarse.toml",
+        )
+        .unwrap();
+        assert_eq!(coarse.levels_m, vec![0.6, 1.0]);
+        assert!((coarse.smallest_kineme_m() - 0.4).abs() < 1e-9);
+        let shipped = book();
+        assert_eq!(
+            coarse.all_messages().len() * 2,
+            shipped.all_messages().len()
+        );
+        assert_eq!(coarse.duration_s, shipped.duration_s);
+        assert_eq!(coarse.range_m, shipped.range_m);
+        for m in coarse.all_messages() {
+            assert!(shipped.shape_of(&m.word).is_ok(), "{}", m.word);
+        }
+    }
+
     #[test]
     fn every_message_round_trips() {
         let b = book();
