@@ -30,6 +30,26 @@ def test_a_dry_run_reads_back(tmp_path):
     assert "2 messages (as-flown): exact" in done.stdout, done.stdout
 
 
+def test_a_flight_on_another_codebook_reads_back_on_it(tmp_path):
+    """readback_coarse.toml (the coarse codebook, levels 0.6 and 1.0 m) flown dry and read with
+    --codebook: the readings name that codebook's levels, and the orbit at 1.0 m reads as level 1,
+    which the shipped codebook (top level 0.9 m, level 3) would call something else."""
+    log = tmp_path / "log"
+    subprocess.run([binary(), "fly", "--dry-run", "docs/sitl/scripts/readback_coarse.toml", "--log-dir", str(log)],
+                   cwd=REPO, check=True, capture_output=True, timeout=600)
+    out = tmp_path / "readings.json"
+    subprocess.run([sys.executable, str(HERE / "readback.py"), str(log), "--swarmsign", binary(),
+                    "--codebook", "configs/codebook_coarse.toml", "--json", str(out)],
+                   cwd=REPO, check=True, capture_output=True, text=True, timeout=900)
+    readings = json.loads(out.read_text())
+    assert len(readings) == 9, readings
+    read = [r["read"] for r in readings if r["read"]]
+    assert len(read) >= 6, readings
+    assert all(r["level"] in (0, 1) for r in read), read
+    orbit = next(r for r in readings if r["word"] == "orbit")
+    assert orbit["level"] == 1 and orbit["read"] == {"word": "orbit", "level": 1, "direction": "right"}, orbit
+
+
 def test_distortions_take_apart_what_was_flown():
     """readback.py --distortion: a circle in the north-down plane flown 0.2 s late, 0.8 times as
     wide north, with a sideways wander (east, out of the plane) and a wobble in the plane."""
