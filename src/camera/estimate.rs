@@ -173,13 +173,22 @@ impl TagEstimator {
     }
 
     /// Decimates the image for the quad search by `factor` (1: full resolution, the farthest
-    /// range; larger: faster, nearer).
+    /// range; larger: faster, nearer), for whichever detector is in use.
     pub fn set_decimation(&mut self, factor: f32) -> Result<(), String> {
         // the library decimates by 1.5 or by whole factors (it truncates any other)
         if !(factor == 1.5 || (factor.fract() == 0.0 && (1.0..=8.0).contains(&factor))) {
             return Err(format!(
                 "decimation must be 1.5 or a whole number from 1 to 8, got {factor}"
             ));
+        }
+        #[cfg(feature = "kornia")]
+        if self.kornia.is_some() {
+            // kornia's decoder is built for its factor: build it again for this one
+            let previous = std::mem::replace(&mut self.decimation, factor);
+            if let Err(e) = self.use_detector(Detector::Kornia) {
+                self.decimation = previous;
+                return Err(e);
+            }
         }
         self.decimation = factor;
         self.detector.set_decimation(factor);
