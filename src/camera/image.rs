@@ -1,7 +1,8 @@
 //! 8-bit grey frames, and the binary PGM files (`P5`) a frame sequence is kept in.
 //!
 //! PGM because every image tool reads and writes it (ImageMagick, OpenCV, GIMP, `ffmpeg -i
-//! video.mp4 f%05d.pgm`) and it needs no codec: a header and the bytes.
+//! video.mp4 f%05d.pgm`) and it needs no codec: a header and the bytes. A sequence may hold JPEG
+//! frames too (`ffmpeg -i video.mp4 -q:v 2 f%05d.jpg` is ten times smaller), read as their luma.
 
 use std::path::Path;
 
@@ -134,6 +135,20 @@ impl GrayImage {
         let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
         Self::from_pgm(&bytes)
     }
+
+    /// Reads a frame file: JPEG (`.jpg`, `.jpeg`, any case) as its luma, anything else as PGM.
+    pub fn read_frame(path: &Path) -> Result<Self, String> {
+        let is_jpeg = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"));
+        if is_jpeg {
+            let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+            super::jpeg::decode_grey(&bytes)
+        } else {
+            Self::read_pgm(path)
+        }
+    }
 }
 
 #[cfg(test)]
@@ -164,6 +179,25 @@ mod tests {
             .unwrap_err()
             .contains("height"));
         assert!(GrayImage::from_pgm(b"").is_err());
+    }
+
+    #[test]
+    fn frame_files_are_read_by_their_extension() {
+        let dir = tempfile::tempdir().unwrap();
+        let frame = crate::camera::jpeg::tests::test_frame(32, 16);
+        frame.write_pgm(&dir.path().join("a.pgm")).unwrap();
+        let jpeg = crate::camera::jpeg::encode_grey(&frame, 95).unwrap();
+        std::fs::write(dir.path().join("b.JPG"), &jpeg).unwrap();
+        std::fs::write(dir.path().join("c.pgm"), &jpeg).unwrap();
+        assert_eq!(
+            GrayImage::read_frame(&dir.path().join("a.pgm")).unwrap(),
+            frame
+        );
+        let b = GrayImage::read_frame(&dir.path().join("b.JPG")).unwrap();
+        assert_eq!((b.width, b.height), (32, 16));
+        // a JPEG named .pgm is read as PGM, and refused as one
+        let c = GrayImage::read_frame(&dir.path().join("c.pgm")).unwrap_err();
+        assert!(c.contains("PGM"), "{c}");
     }
 
     #[test]

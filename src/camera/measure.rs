@@ -41,6 +41,9 @@ pub struct MeasureConfig {
     pub detector: super::estimate::Detector,
     /// Seconds of the tracked sequence filmed at each range (0: none).
     pub track_s: f64,
+    /// Frames pass through JPEG at this quality before detection, as an MJPEG camera sends
+    /// them (their decoding counted in the frames per second); `None`: uncompressed.
+    pub jpeg_quality: Option<u8>,
     /// Seed of the poses and the sensor noise.
     pub seed: u64,
 }
@@ -58,6 +61,7 @@ impl Default for MeasureConfig {
             decimation: super::estimate::DEFAULT_DECIMATION,
             detector: super::estimate::Detector::default(),
             track_s: 5.0,
+            jpeg_quality: None,
             seed: 1,
         }
     }
@@ -205,7 +209,9 @@ pub fn measure(
             let [lo, hi] = cfg.film.gain_range;
             settings.gain = rng.random_range(lo..=hi);
             let frame = renderer.render(&tag, &poses, &settings, rng.random());
+            let sent = as_sent(frame, cfg.jpeg_quality)?;
             let t0 = Instant::now();
+            let frame = sent.received()?;
             let found = estimator.detect(&frame).map_err(|e| e.to_string())?;
             detect_s += t0.elapsed().as_secs_f64();
             frames += 1;
@@ -306,8 +312,9 @@ fn track(
         &cfg.film,
         cfg.seed ^ range.to_bits(),
         |t, frame| {
+            let sent = as_sent(frame, cfg.jpeg_quality).map_err(std::io::Error::other)?;
             let t0 = Instant::now();
-            let reading = tracker.read(t, Ok(frame));
+            let reading = tracker.read(t, sent.received());
             spent += t0.elapsed().as_secs_f64();
             frames += 1;
             tracked += usize::from(matches!(reading, FrameReading::Poses(_)));
@@ -322,6 +329,29 @@ fn track(
         tracked,
         frames_per_s: frames as f64 / spent.max(1e-9),
     })
+}
+
+/// A frame as the camera sends it: raw, or compressed to JPEG.
+enum Sent {
+    Raw(super::GrayImage),
+    Jpeg(Vec<u8>),
+}
+
+fn as_sent(frame: super::GrayImage, jpeg_quality: Option<u8>) -> Result<Sent, String> {
+    Ok(match jpeg_quality {
+        None => Sent::Raw(frame),
+        Some(q) => Sent::Jpeg(super::jpeg::encode_grey(&frame, q)?),
+    })
+}
+
+impl Sent {
+    /// The frame the receiver reads (decoded where the camera compressed it).
+    fn received(self) -> Result<super::GrayImage, String> {
+        match self {
+            Sent::Raw(frame) => Ok(frame),
+            Sent::Jpeg(bytes) => super::jpeg::decode_grey(&bytes),
+        }
+    }
 }
 
 /// Least-squares `a + b·x` through the points, with `a` and `b` kept non-negative.
@@ -462,6 +492,34 @@ mod tests {
         let parsed: toml::Table = toml::from_str(&toml_text).unwrap();
         assert!(parsed["noise"]["depth_sigma_per_m"].as_float().unwrap() > 0.0);
         assert!(m.table().lines().count() == 4);
+    }
+
+    /// The same frames through JPEG: a camera's quality costs little, a ruinous one costs the
+    /// tag at range (so the compression is really in the path).
+    #[test]
+    fn jpeg_frames_cost_what_their_quality_says() {
+        let at = |jpeg_quality| {
+            let cfg = MeasureConfig {
+                ranges_m: vec![5.0],
+                frames_per_range: 8,
+                track_s: 0.5,
+                jpeg_quality,
+                ..Default::default()
+            };
+            measure(&CameraModel::default_receiver(), &cfg, || {}).unwrap()
+        };
+        let (raw, good, ruined) = (at(None), at(Some(90)), at(Some(2)));
+        assert!(
+            good.rows[0].detected + 1 >= raw.rows[0].detected,
+            "{good:?}"
+        );
+        assert!(good.rows[0].position_err_m[0] < 0.1, "{good:?}");
+        assert!(good.tracking[0].tracked >= 14, "{good:?}");
+        assert!(
+            ruined.rows[0].detected < good.rows[0].detected
+                || ruined.rows[0].position_err_m[0] > 2.0 * good.rows[0].position_err_m[0],
+            "quality 2 should cost the tag at 5 m: {ruined:?}"
+        );
     }
 
     #[test]

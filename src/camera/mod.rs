@@ -1,7 +1,7 @@
 //! The receiver's eyes (issue 28): camera frames of a transmitter → its pose stream.
 //!
 //! The transmitter carries an AprilTag 36h11 on its rear face ([`tag`]); the receiver's
-//! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]), and [`estimate`] finds the
+//! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]; [`jpeg`] for MJPEG cameras and JPEG files), and [`estimate`] finds the
 //! tag in each and solves its 6-DoF pose, which the mount turns into the transmitter's body pose:
 //! the [`PoseSample`](crate::decoder::PoseSample) stream every later stage already takes (camera
 //! frame, the frame's exposure time); [`track`] follows the transmitters in view through a
@@ -13,6 +13,7 @@ pub mod estimate;
 pub mod film;
 pub mod image;
 pub mod intrinsics;
+pub mod jpeg;
 #[cfg(feature = "kornia")]
 pub mod kornia;
 pub mod measure;

@@ -1,4 +1,5 @@
-//! A frame sequence on disk: a folder of binary PGM frames and `frames.csv`, their index.
+//! A frame sequence on disk: a folder of frames (binary PGM, or JPEG) and `frames.csv`, their
+//! index.
 //!
 //! `frames.csv` has a header `file,t_s` and a row per frame: the file name (relative to the
 //! folder) and the time of its exposure's middle in seconds, any origin, increasing. That is what

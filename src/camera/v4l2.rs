@@ -1,8 +1,9 @@
 //! Live frames from a Linux camera (V4L2: USB UVC cameras, the Raspberry Pi and Jetson CSI
 //! cameras through their V4L2 drivers), spoken to directly through its ioctls, so that no
 //! bindings generator (and no libclang) is needed to build. The capture is the common one:
-//! memory-mapped buffers, streaming, blocking dequeue; the frame comes as 8-bit grey (`GREY`)
-//! or as `YUYV`, whose luma is the grey image. Each frame's time is the driver's timestamp on
+//! memory-mapped buffers, streaming, blocking dequeue; the frame comes as 8-bit grey (`GREY`),
+//! as `YUYV`, whose luma is the grey image, or as `MJPG` (JPEG frames, decoded to their luma:
+//! the only format many USB cameras send at 30 frames/s above 640x480). Each frame's time is the driver's timestamp on
 //! CLOCK_MONOTONIC (the same clock as the mocap bridge's, `crate::mocap::timesync`).
 //!
 //! The layouts below are those of `linux/videodev2.h` (kernel 5.x and later, every 64-bit and
@@ -34,6 +35,10 @@ const fn fourcc(code: &[u8; 4]) -> u32 {
 pub const PIX_GREY: u32 = fourcc(b"GREY");
 /// 4:2:2 luma and chroma interleaved, Y0 U Y1 V (what most USB cameras send uncompressed).
 pub const PIX_YUYV: u32 = fourcc(b"YUYV");
+/// Motion JPEG: a JPEG a frame, often without its Huffman tables.
+pub const PIX_MJPEG: u32 = fourcc(b"MJPG");
+/// The formats asked for, in order: uncompressed first (no decoding, no compression error).
+const FORMATS: [u32; 3] = [PIX_GREY, PIX_YUYV, PIX_MJPEG];
 
 #[repr(C)]
 #[derive(Default)]
@@ -194,7 +199,7 @@ pub struct Capture {
 
 impl Capture {
     /// Opens `device` (e.g. /dev/video0) and starts it streaming `width` x `height` frames,
-    /// grey where it can, else YUYV. Refused, with the reason: a device that cannot be opened,
+    /// grey where it can, else YUYV, else MJPEG. Refused, with the reason: a device that cannot be opened,
     /// is not a V4L2 capture device, cannot stream, or gives another size or format (a
     /// calibration holds for one image size: record it at the size you fly).
     pub fn open(device: &Path, width: u32, height: u32) -> Result<Self, String> {
@@ -248,6 +253,7 @@ impl Capture {
             ));
         }
         (self.pixelformat, self.bytes_per_line) = (fmt, pix.bytesperline);
+        tracing::info!("{name} ({card}): {width}x{height} {}", fourcc_name(fmt));
         self.map_buffers()?;
         let mut kind = V4L2_BUF_TYPE_VIDEO_CAPTURE as i32;
         // SAFETY: STREAMON takes the buffer type as an int.
@@ -255,10 +261,10 @@ impl Capture {
             .map_err(|e| format!("{name}: {e}"))
     }
 
-    /// Asks for grey, then YUYV, at the size; the driver answers with what it will send.
+    /// Asks for each of [`FORMATS`] at the size; the driver answers with what it will send.
     fn negotiate(&self, width: u32, height: u32) -> Result<(u32, PixFormat), String> {
         let mut last = String::new();
-        for want in [PIX_GREY, PIX_YUYV] {
+        for want in FORMATS {
             let mut f = Format {
                 kind: V4L2_BUF_TYPE_VIDEO_CAPTURE,
                 fmt: FormatUnion { raw: [0; 200] },
@@ -286,7 +292,7 @@ impl Capture {
             }
         }
         Err(format!(
-            "{}: neither GREY nor YUYV frames ({last}); MJPEG-only cameras are not read yet",
+            "{}: none of GREY, YUYV or MJPG frames ({last})",
             self.device
         ))
     }
@@ -397,8 +403,8 @@ fn buffer_time_s(b: &Buffer) -> f64 {
     b.timestamp.tv_sec as f64 + b.timestamp.tv_usec as f64 * 1e-6
 }
 
-/// The grey image in a frame's bytes: GREY rows as they are, YUYV's luma (every other byte).
-/// Rows may be padded to `bytes_per_line`.
+/// The grey image in a frame's bytes: GREY rows as they are, YUYV's luma (every other byte),
+/// MJPEG's decoded luma. Rows may be padded to `bytes_per_line`.
 pub fn grey_from(
     pixelformat: u32,
     data: &[u8],
@@ -408,6 +414,16 @@ pub fn grey_from(
     let per_pixel = match pixelformat {
         PIX_GREY => 1,
         PIX_YUYV => 2,
+        PIX_MJPEG => {
+            let image = super::jpeg::decode_grey(data)?;
+            if (image.width, image.height) != (width, height) {
+                return Err(format!(
+                    "an MJPEG frame of {}x{} from a {width}x{height} stream",
+                    image.width, image.height
+                ));
+            }
+            return Ok(image);
+        }
         other => return Err(format!("pixel format {} is not read", fourcc_name(other))),
     };
     let (w, h) = (width as usize, height as usize);
@@ -484,8 +500,25 @@ mod tests {
         assert_eq!(grey.pixels, vec![1, 2, 3, 4]);
         let short = grey_from(PIX_GREY, &[1, 2, 3], (2, 2), 2).unwrap_err();
         assert!(short.contains("short frame"), "{short}");
-        assert!(grey_from(fourcc(b"MJPG"), &data, (2, 2), 4)
+        assert!(grey_from(fourcc(b"NV12"), &data, (2, 2), 4)
             .unwrap_err()
-            .contains("MJPG"));
+            .contains("NV12"));
+    }
+
+    #[test]
+    fn mjpeg_frames_give_their_luma_and_a_wrong_or_broken_one_is_refused() {
+        let frame = crate::camera::jpeg::tests::test_frame(64, 32);
+        let mjpeg = crate::camera::jpeg::tests::uvc_mjpeg(&frame, 90);
+        let g = grey_from(PIX_MJPEG, &mjpeg, (64, 32), 0).unwrap();
+        assert_eq!((g.width, g.height), (64, 32));
+        let diff = g
+            .pixels
+            .iter()
+            .zip(&frame.pixels)
+            .map(|(a, b)| a.abs_diff(*b) as u32);
+        assert!(diff.max().unwrap() < 40, "the luma is the frame's");
+        let size = grey_from(PIX_MJPEG, &mjpeg, (640, 480), 0).unwrap_err();
+        assert!(size.contains("64x32 from a 640x480"), "{size}");
+        assert!(grey_from(PIX_MJPEG, &[0xFF, 0xD8, 0xFF], (64, 32), 0).is_err());
     }
 }

@@ -141,6 +141,10 @@ pub struct MeasureArgs {
     /// build with `--features kornia`).
     #[arg(long, value_enum, default_value = "apriltag")]
     pub detector: swarmsign::camera::Detector,
+    /// Compress every frame to JPEG at this quality (1-100) before detection, as an MJPEG
+    /// camera does, to measure what it costs (decoding counted in the frames per second).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub jpeg_quality: Option<u8>,
     /// The camera and tag.
     #[command(flatten)]
     pub setup: CameraSetup,
@@ -267,6 +271,7 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
         tag_size_m: a.setup.mount()?.size_m,
         decimation: a.setup.tag_decimate,
         detector: a.detector,
+        jpeg_quality: a.jpeg_quality,
         seed: a.seed,
         ..MeasureConfig::default()
     };
@@ -276,8 +281,9 @@ fn run_measure(a: &MeasureArgs) -> Result<ExitCode> {
     let m = measure(&camera, &cfg, || progress.inc(1)).map_err(anyhow::Error::msg)?;
     progress.finish_and_clear();
     println!(
-        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure, {:?} detector, decimation {}:\n",
-        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.detector, cfg.decimation
+        "tag36h11, {} m, {}x{} camera (fx {:.1}), up to {} deg off facing, {} ms exposure, {:?} detector, decimation {}, {}:\n",
+        cfg.tag_size_m, camera.width, camera.height, camera.fx, cfg.max_yaw_deg, cfg.film.exposure_s * 1e3, cfg.detector, cfg.decimation,
+        cfg.jpeg_quality.map_or("uncompressed frames".to_string(), |q| format!("JPEG quality {q}"))
     );
     print!("{}", m.table());
     println!(

@@ -349,7 +349,7 @@ pub async fn start(
                         std::thread::sleep(due.saturating_sub(start.elapsed()));
                     }
                     let name = f.path.display().to_string();
-                    let image = GrayImage::read_pgm(&f.path).map_err(|e| format!("{name}: {e}"));
+                    let image = GrayImage::read_frame(&f.path).map_err(|e| format!("{name}: {e}"));
                     if !send_blocking(&tx, reader.events(&mut tracker, f.t_s, &name, image, None)) {
                         return;
                     }
