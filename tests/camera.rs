@@ -96,9 +96,22 @@ async fn frames_become_each_transmitters_poses_and_bad_frames_are_counted() {
         w.write(12.2, &GrayImage::filled(320, 240, 100)).unwrap();
         w.finish().unwrap();
         std::fs::write(frames.join("corrupt.pgm"), b"P5\n640 480\n255\n\x00\x01").unwrap();
-        let mut index = std::fs::read_to_string(frames.join(INDEX)).unwrap();
-        index += "corrupt.pgm,12.3\nmissing.pgm,12.4\n";
-        std::fs::write(frames.join(INDEX), index).unwrap();
+        std::fs::write(frames.join("corrupt.jpg"), b"\xFF\xD8\xFF\xDB\x00").unwrap();
+        let index = std::fs::read_to_string(frames.join(INDEX)).unwrap();
+        // every fifth frame a JPEG (quality 85), as a folder made by `ffmpeg ... f%05d.jpg` holds
+        let mut lines: Vec<String> = index.lines().map(str::to_string).collect();
+        for line in lines.iter_mut().skip(1).step_by(5).take(12) {
+            let (file, t) = line.split_once(',').unwrap();
+            let jpg = file.replace(".pgm", ".jpg");
+            let frame = GrayImage::read_pgm(&frames.join(file)).unwrap();
+            let bytes = swarmsign::camera::jpeg::encode_grey(&frame, 85).unwrap();
+            std::fs::write(frames.join(&jpg), bytes).unwrap();
+            std::fs::remove_file(frames.join(file)).unwrap();
+            *line = format!("{jpg},{t}");
+        }
+        lines
+            .extend(["corrupt.pgm,12.3", "missing.pgm,12.4", "corrupt.jpg,12.5"].map(String::from));
+        std::fs::write(frames.join(INDEX), lines.join("\n") + "\n").unwrap();
 
         let evs = events(Source::Frames {
             dir: frames,
@@ -173,8 +186,8 @@ async fn frames_become_each_transmitters_poses_and_bad_frames_are_counted() {
         assert_eq!(bad(BadInput::NoTag), 1, "the empty sky");
         assert_eq!(
             bad(BadInput::BadFrame),
-            3,
-            "another size, corrupt, missing: {evs:?}"
+            4,
+            "another size, corrupt, missing, a corrupt JPEG: {evs:?}"
         );
         assert_eq!(evs.last(), Some(&SourceEvent::End));
     })
