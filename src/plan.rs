@@ -107,6 +107,20 @@ impl PlanReport {
         Ok(())
     }
 
+    /// Writes the kineme's waypoints and the times the trajectory passes them (`t_s,x_m,y_m,z_m`,
+    /// LOCAL_NED), so that another planner can be given the same problem.
+    pub fn write_waypoints_csv(&self, mut w: impl Write) -> std::io::Result<()> {
+        writeln!(w, "t_s,x_m,y_m,z_m")?;
+        let mut t = 0.0;
+        let durations =
+            std::iter::once(0.0).chain(self.trajectory.pieces().iter().map(|p| p.duration));
+        for (p, d) in self.spec.waypoints().iter().zip(durations) {
+            t += d;
+            writeln!(w, "{t:.6},{:.6},{:.6},{:.6}", p.x, p.y, p.z)?;
+        }
+        Ok(())
+    }
+
     /// An SVG with the 3-D path (NED) and time plots of speed, thrust and body rate against their
     /// limits.
     pub fn svg(&self, limits: &VehicleLimits) -> String {
@@ -369,6 +383,52 @@ impl fmt::Display for PlanReport {
                 writeln!(f, "  - {r}")?;
             }
             Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kineme::{KinemeSpec, Shape};
+    use nalgebra::{Point3, Vector3};
+
+    /// The waypoints written for another planner are the ones the trajectory passes, at the
+    /// times it passes them.
+    #[test]
+    fn written_waypoints_are_passed_at_their_times() {
+        let spec = KinemeSpec::new(
+            Shape::Star,
+            0.6,
+            Vector3::new(0.0, 1.0, 0.0),
+            0.0,
+            8.0,
+            Point3::new(0.0, 0.0, -1.25),
+        )
+        .unwrap();
+        let report = plan(&PlanRequest {
+            spec,
+            limits: VehicleLimits::default_quad(),
+            fence: crate::fence::lab(),
+            allocation: crate::traj::allocation::Allocation::Proportional,
+        })
+        .unwrap();
+        let mut out = Vec::new();
+        report.write_waypoints_csv(&mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let rows: Vec<Vec<f64>> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(text.lines().next(), Some("t_s,x_m,y_m,z_m"));
+        assert_eq!(rows.len(), report.spec.waypoints().len());
+        assert_eq!(rows[0][0], 0.0);
+        assert!((rows.last().unwrap()[0] - 8.0).abs() < 1e-5, "{rows:?}");
+        for r in &rows {
+            let p = report.trajectory.eval(r[0], 0);
+            let d = (p - Vector3::new(r[1], r[2], r[3])).norm();
+            assert!(d < 1e-5, "at t = {}: {d} m from the trajectory", r[0]);
         }
     }
 }

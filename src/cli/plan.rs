@@ -58,6 +58,10 @@ pub struct PlanArgs {
     /// Write an SVG (3-D view and time plots) to this file.
     #[arg(long)]
     pub svg: Option<PathBuf>,
+    /// Write the waypoints and the times the trajectory passes them (t_s, x, y, z) to this CSV:
+    /// the same problem for another planner (tools/train/heldout.py flies them through one).
+    #[arg(long)]
+    pub waypoints: Option<PathBuf>,
 }
 
 /// `swarmsign bench-minsnap`.
@@ -150,6 +154,12 @@ pub fn run_plan(args: &PlanArgs) -> Result<ExitCode> {
         let file =
             File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         report.write_csv(BufWriter::new(file), 100.0)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.waypoints {
+        let file =
+            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        report.write_waypoints_csv(BufWriter::new(file))?;
         println!("wrote {}", path.display());
     }
     if let Some(path) = &args.svg {
