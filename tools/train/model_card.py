@@ -50,6 +50,10 @@ def curve_evidence(curve: list[dict], key: str) -> str:
 SWEEP_ACCURACY_TARGETS = ((5.0, 90.0), (float("inf"), 97.0))  # class accuracy %: T_exec up to 5 s, from 6 s
 DEMO_EXACT_PCT_MIN, DEMO_MESSAGES_PER_SPURIOUS = 99.0, 50  # per receiver: src/demo.rs meets_targets
 LATENCY_MS_MAX = 2.0  # one window, ONNX Runtime
+# issue 27, the held-out recipe through the receiver's path: word (class) accuracy % at 4 s and from
+# 6 s (none set between); size level and direction % at the codebook's duration
+HELDOUT_WORD_AT_4S_PCT, HELDOUT_WORD_FROM_6S_PCT = 95.0, 99.0
+HELDOUT_PART_TARGET_PCT, CODEBOOK_DURATION_S = 99.0, 8.0
 
 
 def sweep_target(t_exec_s: float) -> float:
@@ -63,7 +67,24 @@ def target_row(where: str, what: str, value: float, target: float, higher_is_bet
     return (where, what, f"{value:.{digits}f}", f"{bound} {target:.{digits}f}", met, short > 0)
 
 
-def target_rows(report: dict, sweep: dict | None = None, demo: dict | None = None) -> list[tuple]:
+def heldout_target_rows(heldout: list[dict]) -> list[tuple]:
+    """The held-out recipe's targets (issue 27), for the rows of heldout.py's JSON that have one."""
+    rows = []
+    for r in (x for x in heldout if x["recipe"] == "paper"):
+        t = r["duration_s"]
+        target = HELDOUT_WORD_FROM_6S_PCT if t >= 6.0 else HELDOUT_WORD_AT_4S_PCT if t == 4.0 else None
+        if target is not None:
+            rows.append(target_row("held-out recipe", f"word (class) accuracy (%) ↑ at T_exec {t:g} s",
+                                   r["word %"], target, True, 1))
+        if t == CODEBOOK_DURATION_S:
+            for k in ("level", "direction"):
+                rows.append(target_row("held-out recipe", f"{k} (%) ↑ at T_exec {t:g} s", r[f"{k} %"],
+                                       HELDOUT_PART_TARGET_PCT, True, 1))
+    return rows
+
+
+def target_rows(report: dict, sweep: dict | None = None, demo: dict | None = None,
+                heldout: list[dict] | None = None) -> list[tuple]:
     """Every target of issue 13 the card has a measurement for: (set, measure, ours, target, met, missed)."""
     rows = []
     for k, g in report["gaps"].items():
@@ -87,16 +108,18 @@ def target_rows(report: dict, sweep: dict | None = None, demo: dict | None = Non
             rows.append(target_row(f"demo, {n} messages", f"exact (%) ↑ at {p:g} m", exact, DEMO_EXACT_PCT_MIN, True, 1))
             rows.append(target_row(f"demo, {n} messages", f"spurious readings ↓ at {p:g} m", rx["spurious"],
                                    n // DEMO_MESSAGES_PER_SPURIOUS, False, 0))
+    rows += heldout_target_rows(heldout or [])
     if report.get("latency_ms") is not None:
         rows.append(target_row("inference", "latency per window (ms) ↓, ONNX Runtime, batch 1, one thread",
                                report["latency_ms"], LATENCY_MS_MAX, False, 2))
     return rows
 
 
-def gap_section(report: dict, curve: list[dict], sweep: dict | None = None, demo: dict | None = None) -> list[str]:
+def gap_section(report: dict, curve: list[dict], sweep: dict | None = None, demo: dict | None = None,
+                heldout: list[dict] | None = None) -> list[str]:
     """Every target beside its measurement, then, for the test set's missed ones, the evidence on what
     would close them (the validation curve's last epochs, the slices by completeness and size)."""
-    rows = target_rows(report, sweep, demo)
+    rows = target_rows(report, sweep, demo, heldout)
     missed = [r for r in rows if r[5]]
     lines = [f"{len(missed)} of the {len(rows)} measured targets are missed." if missed else
              f"All {len(rows)} measured targets are met.", "",
@@ -321,10 +344,35 @@ def duration_section(eval_report: dict) -> list[str]:
     return lines + [""]
 
 
+def heldout_section(rows: list[dict]) -> list[str]:
+    """tools/train/heldout.py's JSON: the held-out recipe beside our own plans, through the receiver."""
+    lines = ["## Held-out recipe: the paper's degree-8 kinemes (tools/train/heldout.py)", "",
+             "Every codebook message (each word, level and direction; the sign-free shapes on their three axes) "
+             "centred 4 m ahead of a receiver, between the protocol's 2 s transit and 4 s hover and its 1.5 s hover, "
+             "flown exactly. `paper`: our waypoints and the paper's time allocation, the path solved by the PyPI "
+             "package minsnap-trajectories (degree 8, its defaults), which no training set has seen; `ours`: our own "
+             "plans. Observed with the training noise (`swarmsign observe`) and read by `swarmsign listen --replay` "
+             "on a copy of the codebook at each duration; exact = word, level and direction.", "",
+             "| recipe | T_exec (s) | kinemes | exact % | word % | level % | direction % | found % | spurious |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for r in rows:
+        lines.append(f"| {r['recipe']} | {r['duration_s']:g} | {r['kinemes']} | {r['exact %']:.1f} | {r['word %']:.1f} | "
+                     f"{r['level %']:.1f} | {r['direction %']:.1f} | {r['found %']:.1f} | {r['spurious']} |")
+    for r in rows:
+        if r["recipe"] == "paper" and r["duration_s"] == CODEBOOK_DURATION_S and r["misses"]:
+            by_shape: dict[str, int] = {}
+            for m in r["misses"]:
+                by_shape[m["shape"]] = by_shape.get(m["shape"], 0) + 1
+            worst = ", ".join(f"{k} {v}" for k, v in sorted(by_shape.items(), key=lambda kv: -kv[1]))
+            lines += ["", f"Misses of the paper's kinemes at {r['duration_s']:g} s, by shape: {worst}."]
+    return lines + [""]
+
+
 def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: Path, command: str,
          stages: list[tuple[str, Path]] = (), run_label: str = "", extra_evals: list[tuple[str, dict]] = (),
          experiments: list[tuple[str, Path]] = (), demo: tuple[dict, str] | None = None,
-         sweep: dict | None = None, campaign: Path | None = None, card_dir: Path = Path(".")) -> str:
+         sweep: dict | None = None, campaign: Path | None = None, card_dir: Path = Path("."),
+         heldout: list[dict] | None = None) -> str:
     """`stages` are the training stages before `run` (the last one), in order, with their labels;
     `campaign` is campaign.py's folder when `run` is its run."""
     all_stages = [*stages, (run_label, run)]
@@ -373,7 +421,9 @@ def card(report: dict, run: Path, onnx: Path, train_config: Path, test_config: P
         *[line for title, r in extra_evals for line in extra_eval_section(title, r)],
         *(demo_section(*demo) if demo else []),
         *(duration_section(sweep) if sweep else []),
-        "## Targets: met and missed", "", *gap_section(report, read_curve(first), sweep, demo[0] if demo else None), "",
+        *(heldout_section(heldout) if heldout else []),
+        "## Targets: met and missed", "",
+        *gap_section(report, read_curve(first), sweep, demo[0] if demo else None, heldout), "",
         *experiments_section(list(experiments)),
         *curves,
     ]
@@ -400,6 +450,7 @@ def main(argv=None) -> None:
     ap.add_argument("--demo-command", default="", help="the command that made --demo-summary")
     ap.add_argument("--sweep", help="`swarmsign eval` report.json of this model: its duration sweep")
     ap.add_argument("--campaign", help="campaign.py's folder, when --run is its run: sessions, curve, recipe study")
+    ap.add_argument("--heldout", help="tools/train/heldout.py's JSON of this model: the held-out recipe")
     a = ap.parse_args(argv)
 
     def pairs(items):
@@ -412,7 +463,8 @@ def main(argv=None) -> None:
                 experiments=[(k, Path(v)) for k, v in pairs(a.experiment)],
                 demo=(json.loads(Path(a.demo_summary).read_text()), a.demo_command) if a.demo_summary else None,
                 sweep=json.loads(Path(a.sweep).read_text()) if a.sweep else None,
-                campaign=Path(a.campaign) if a.campaign else None, card_dir=Path(a.out).resolve().parent)
+                campaign=Path(a.campaign) if a.campaign else None, card_dir=Path(a.out).resolve().parent,
+                heldout=json.loads(Path(a.heldout).read_text()) if a.heldout else None)
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")
 

@@ -2,7 +2,8 @@
 # Ships the decoder campaign's best checkpoint (issue 13) and writes its card:
 #   export the best best.pt over the campaign's phases (campaign.py --best-ckpt) -> models/trajdecoder.onnx (+ .json) -> evaluate it on the
 #   three test sets (configs/dataset/{test,domain_test,live_test}.toml, generated where missing) ->
-#   the duration sweep (`swarmsign eval`) -> the 50-message demo on 3 receivers (2, 4, 6 m) ->
+#   the duration sweep (`swarmsign eval`) -> the held-out recipe (tools/train/heldout.py) -> the
+#   50-message demo on 3 receivers (2, 4, 6 m) ->
 #   models/trajdecoder.md. Every figure of the card is read from the files this writes under
 #   tools/train/campaign/shipped/ (committed with the model), nothing is typed in.
 #
@@ -61,6 +62,10 @@ if [[ "${CARD_ONLY:-0}" != 1 ]]; then
     done
     "$BIN" eval --model "$MODEL" --data data/test --out "$SHIPPED/swarmsign_eval" --onnxruntime "$ORT"
 
+    echo "== held-out recipe (the paper's degree-8 kinemes, and our own plans)"
+    "$PY" tools/train/heldout.py --swarmsign "$BIN" --model "$MODEL" --durations 4,5,6,8 \
+        --recipe paper --recipe ours --json "$SHIPPED/heldout.json"
+
     echo "== demo (seed $DEMO_SEED)"
     # exit 2 = the demo missed its pass mark (DemoResult::meets_targets): a measurement, not a failure here
     $BIN demo --messages 50 --receivers 3 --seed "$DEMO_SEED" --model "$MODEL" \
@@ -77,7 +82,7 @@ cd tools/train
     --extra-eval "Camera test set (configs/dataset/live_camera_test.toml: the first 1,000 of the live test set with the noise of the tag pose estimator, measured by swarmsign camera measure, docs/camera/)=$ROOT/$SHIPPED/eval_live_camera_test.json" \
     --extra-eval "Flown test set (configs/dataset/live_flown_test.toml: the first 1,000 of the live test set flown by the PX4 and ArduPilot vehicle models, src/dataset/flown.rs)=$ROOT/$SHIPPED/eval_live_flown_test.json" \
     --demo-summary "$ROOT/$SHIPPED/demo_seed$DEMO_SEED.json" --demo-command "$DEMO_COMMAND" \
-    --sweep "$ROOT/$SHIPPED/swarmsign_eval/report.json" \
+    --sweep "$ROOT/$SHIPPED/swarmsign_eval/report.json" --heldout "$ROOT/$SHIPPED/heldout.json" \
     --command "cd tools/train && ../../.venv/bin/python campaign.py --minutes 90   # each session, until the schedule's last epoch; then: bash tools/train/ship_campaign.sh" \
     --out "$ROOT/${MODEL%.onnx}.md"
 echo "== done: $MODEL, ${MODEL%.onnx}.md, $SHIPPED/"

@@ -106,3 +106,25 @@ def test_a_model_that_meets_every_target_says_so():
     lines = model_card.gap_section(_report(), [], {"durations": [{"t_exec_s": 7.2, "class_accuracy_pct": 99.0}]})
     assert lines[0] == "All 11 measured targets are met."
     assert not any("**no**" in line for line in lines)
+
+
+def test_the_heldout_recipe_has_its_section_and_its_targets():
+    def row(recipe, t, word, level=100.0, direction=100.0, misses=()):
+        return {"recipe": recipe, "duration_s": t, "kinemes": 192, "exact %": min(word, level, direction),
+                "word %": word, "level %": level, "direction %": direction, "found %": 100.0, "spurious": 0,
+                "misses": list(misses)}
+    heldout = [row("paper", 4.0, 53.6), row("paper", 5.0, 75.0), row("paper", 6.0, 99.5),
+               row("paper", 8.0, 99.0, level=92.2, direction=99.5,
+                   misses=[{"shape": "star"}, {"shape": "star"}, {"shape": "square"}]),
+               row("ours", 8.0, 100.0)]
+    rows = model_card.heldout_target_rows(heldout)
+    assert [r[1] for r in rows] == ["word (class) accuracy (%) ↑ at T_exec 4 s", "word (class) accuracy (%) ↑ at T_exec 6 s",
+                                    "word (class) accuracy (%) ↑ at T_exec 8 s", "level (%) ↑ at T_exec 8 s",
+                                    "direction (%) ↑ at T_exec 8 s"], "no target at 5 s, none for our own plans"
+    assert rows[0][4] == "**no**, short by 41.4" and rows[1][4] == "yes" and rows[3][4] == "**no**, short by 6.8"
+    lines = model_card.heldout_section(heldout)
+    assert lines[0].startswith("## Held-out recipe")
+    assert "| paper | 4 | 192 | 53.6 | 53.6 | 100.0 | 100.0 | 100.0 | 0 |" in lines
+    assert "Misses of the paper's kinemes at 8 s, by shape: star 2, square 1." in lines
+    gap = model_card.gap_section(_report(), [], None, None, heldout)
+    assert "| held-out recipe | level (%) ↑ at T_exec 8 s | 92.2 | ≥ 99.0 | **no**, short by 6.8 |" in gap
