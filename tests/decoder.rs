@@ -564,3 +564,80 @@ fn decode_stream_runs_the_sliding_window() {
     }
     assert!(out.messages.windows(2).all(|w| w[0].end_s <= w[1].end_s));
 }
+
+/// `decode` reads a recorded stream as `listen --replay` does: the same settings from the
+/// codebook (a segment of at least 80 % of its duration, its smallest kineme) and each kineme
+/// named. Before, it decoded with the library defaults, and on this stream read the star from a
+/// 3.8 s segment as 0.41 m and down, where the listener read "alert 1 up".
+#[test]
+fn decode_reads_a_stream_as_the_listener_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).display().to_string();
+    let run = |args: &[&str]| {
+        let (code, stdout, stderr) = common::swarmsign(args);
+        assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
+        stdout
+    };
+    run(&[
+        "fly",
+        "configs/scripts/messages.toml",
+        "--dry-run",
+        "--ideal-vehicle",
+        "--log-dir",
+        &p("flight"),
+    ]);
+    run(&[
+        "observe",
+        "--truth",
+        &p("flight/sim_truth.csv"),
+        "--receiver=-4,0,-1.3",
+        "--noiseless",
+        "--out",
+        &p("poses.csv"),
+    ]);
+    let read = |stdout: String| -> Vec<(String, i64, String, f64)> {
+        stdout
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .map(|v| {
+                let m = &v["meaning"];
+                (
+                    m["word"].as_str().unwrap_or("").to_string(),
+                    m["level"].as_i64().unwrap_or(-1),
+                    m["direction"].as_str().unwrap_or("").to_string(),
+                    v["start_s"].as_f64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let decoded = read(run(&[
+        "decode",
+        "--input",
+        &p("poses.csv"),
+        "--json",
+        "--tract",
+    ]));
+    let listened = read(run(&["listen", "--replay", &p("poses.csv"), "--tract"]));
+    let words: Vec<_> = decoded
+        .iter()
+        .map(|(w, l, d, _)| (w.as_str(), *l, d.as_str()))
+        .collect();
+    assert_eq!(
+        words,
+        [("orbit", 2, "right"), ("alert", 1, "up")],
+        "{decoded:?}"
+    );
+    assert_eq!(decoded.len(), listened.len(), "{listened:?}");
+    for (d, l) in decoded.iter().zip(&listened) {
+        assert_eq!(d.0, l.0);
+        assert!(
+            (d.3 - l.3).abs() < 0.3,
+            "segments start together: {d:?} {l:?}"
+        );
+    }
+    let table = run(&["decode", "--input", &p("poses.csv"), "--tract"]);
+    assert!(
+        table.contains("orbit 2 right") && table.contains("alert 1 up"),
+        "{table}"
+    );
+}

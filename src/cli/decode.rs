@@ -8,9 +8,10 @@ use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use swarmsign::decoder::messages::format_table;
-use swarmsign::decoder::{self, BackendChoice, DecodeConfig, Decoder};
+use swarmsign::decoder::{self, BackendChoice, Decoder};
 use swarmsign::eval;
+use swarmsign::kineme::codebook::{Codebook, CodebookMessage};
+use swarmsign::receiver::ListenConfig;
 
 /// Which inference backend to use.
 #[derive(Args, Debug, Clone)]
@@ -47,6 +48,10 @@ pub struct DecodeArgs {
     /// Print JSON lines instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// The codebook naming the messages and setting what counts as a kineme (its duration, its
+    /// smallest size), as `listen` reads it (default: the shipped configs/codebook.toml).
+    #[arg(long)]
+    pub codebook: Option<PathBuf>,
     /// Backend.
     #[command(flatten)]
     pub backend: BackendArgs,
@@ -73,18 +78,29 @@ pub struct EvalArgs {
     pub backend: BackendArgs,
 }
 
-/// Runs `swarmsign decode`.
+/// Runs `swarmsign decode`: the whole stream decoded with the listener's settings for the
+/// codebook (its windows, its shortest segment and smallest kineme), each kineme named as the
+/// codebook reads it (the observer's camera taken as level, as `listen --replay` does).
 pub fn run_decode(args: &DecodeArgs) -> Result<ExitCode> {
     let mut model = Decoder::load(&args.model, args.backend.choice())
         .with_context(|| format!("loading {}", args.model.display()))?;
     let poses = decoder::read_pose_file(&args.input)?;
-    let decoded = decoder::decode_stream(&mut model, &poses, &DecodeConfig::default())?;
+    let book = Codebook::from_file_or_embedded(args.codebook.as_deref())?;
+    let decoded =
+        decoder::decode_stream(&mut model, &poses, &ListenConfig::new(book.clone()).decode)?;
+    let meanings: Vec<Option<CodebookMessage>> = decoded
+        .messages
+        .iter()
+        .map(|m| book.decode_message(m, None).ok())
+        .collect();
     if args.json {
-        for m in &decoded.messages {
-            println!("{}", m.to_json_line());
+        for (m, meaning) in decoded.messages.iter().zip(&meanings) {
+            let mut line = serde_json::to_value(m)?;
+            line["meaning"] = serde_json::to_value(meaning)?;
+            println!("{line}");
         }
     } else {
-        print!("{}", format_table(&decoded.messages));
+        print!("{}", message_table(&decoded.messages, &meanings));
         println!(
             "{} message(s) from {} windows of {} ({:?} backend)",
             decoded.messages.len(),
@@ -94,6 +110,22 @@ pub fn run_decode(args: &DecodeArgs) -> Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The decoded kinemes for people, one a line, with what they mean.
+fn message_table(messages: &[decoder::Message], meanings: &[Option<CodebookMessage>]) -> String {
+    let table = decoder::messages::format_table(messages);
+    let mut lines = table.lines();
+    let mut out = format!("{}  message\n", lines.next().unwrap_or_default());
+    for (line, meaning) in lines.zip(meanings) {
+        let said = meaning
+            .as_ref()
+            .map_or("(no codebook message)".to_string(), |m| {
+                format!("{} {} {}", m.word, m.level, m.direction.name())
+            });
+        out.push_str(&format!("{line}  {said}\n"));
+    }
+    out
 }
 
 /// Runs `swarmsign eval`.
