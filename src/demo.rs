@@ -211,7 +211,7 @@ fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
 /// 2 %, rounded up to 0.1 s) where the vehicle's limits need it for the kineme sized for that
 /// autopilot ([`crate::flight::sizing`]), and by [`RESPONSE_STEP_S`] steps more until the
 /// kineme sized for the duration is feasible and the autopilot's modelled response stays within
-/// [`RESPONSE_BUDGET_M`] of it; `None` if it needs more than [`MAX_KINEME_S`].
+/// [`response_budget_m`] of it; `None` if it needs more than [`MAX_KINEME_S`].
 pub fn flyable_duration(
     book: &Codebook,
     m: &CodebookMessage,
@@ -228,6 +228,7 @@ pub fn flyable_duration(
     )
     .ok()?;
     let model = response_of(flavour);
+    let budget_m = response_budget_m(flavour);
     let traj = plan_kineme(&sized_for(&spec, &model).spec).ok()?;
     let stretch =
         stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
@@ -244,8 +245,7 @@ pub fn flyable_duration(
             ..spec.clone()
         };
         let traj = plan_kineme(&sized_for(&at_d, &model).spec).ok()?;
-        if is_feasible(&traj, limits, gravity_ned())
-            && response_error_m(&traj, &model) <= RESPONSE_BUDGET_M
+        if is_feasible(&traj, limits, gravity_ned()) && response_error_m(&traj, &model) <= budget_m
         {
             return Some(d);
         }
@@ -256,12 +256,26 @@ pub fn flyable_duration(
     }
 }
 
-/// The most a demo kineme may come off its setpoints in its autopilot's modelled response (m):
-/// the transmitter's tracking threshold (0.5 m) less room for the estimate and the stray, so
-/// that its preflight forecast passes and no fast kineme aborts the flight (the simulated
-/// ArduPilot aborted seed 31's 28th message, a 0.9 m spiral in 8 s, 0.51 m off; ArduCopter
-/// 4.5.7 SITL flew it 0.49 m off).
-const RESPONSE_BUDGET_M: f64 = 0.35;
+/// The most a demo kineme may come off its setpoints in its autopilot's modelled response (m),
+/// whatever the forecast would allow: the simulated ArduPilot aborted seed 31's 28th message, a
+/// 0.9 m spiral in 8 s, 0.51 m off (ArduCopter 4.5.7 SITL flew it 0.49 m off).
+const RESPONSE_BUDGET_MAX_M: f64 = 0.35;
+/// The estimate's 1-sigma the demo's kinemes leave room for (m): a vision-grade estimate.
+const ESTIMATE_ROOM_SIGMA_M: f64 = 0.05;
+
+/// The most a demo kineme may come off its setpoints in its `flavour` autopilot's modelled
+/// response (m): what the transmitter's preflight forecast leaves under the default tracking
+/// threshold for the vehicle's stray and [`ESTIMATE_ROOM_SIGMA_M`], at most
+/// [`RESPONSE_BUDGET_MAX_M`] (PX4: 0.31 m, its stray taking 0.17 m; ArduPilot 0.35 m).
+pub fn response_budget_m(flavour: Flavour) -> f64 {
+    use crate::flight::estimate::{response_budget_m, STRAY_SIGMAS};
+    response_budget_m(
+        crate::flight::script::DEFAULT_TRACKING_ERROR_MAX_M,
+        ESTIMATE_ROOM_SIGMA_M,
+        STRAY_SIGMAS * crate::flight::sizing::stray_sigma_m(flavour),
+    )
+    .min(RESPONSE_BUDGET_MAX_M)
+}
 /// Steps in which a kineme is slowed to fit that budget (s).
 const RESPONSE_STEP_S: f64 = 0.5;
 

@@ -597,15 +597,50 @@ fn duration_that_would_do(msg: &str) -> f64 {
         .unwrap_or_else(|| panic!("no duration in: {msg}"))
 }
 
+/// The forecast leaves room for the vehicle's own stray. With the shipped parameter file the
+/// codebook's 0.9 m spiral in 8 s (sized to 0.85 m for the receiver's fit) has a modelled response
+/// 0.49 m off its setpoints, under the 0.5 m threshold; the simulated ArduPilot, straying as the
+/// firmware did in SITL, flew it 0.503 m off and aborted mid-kineme (session 21). Now it is
+/// refused before arming, saying the stray's share and a duration that would do; flown at that
+/// duration it completes.
+#[tokio::test(start_paused = true)]
+async fn a_kineme_the_vehicles_stray_would_push_past_the_threshold_is_refused() {
+    limited_long(async {
+        let shipped = || {
+            let mut cfg = SimConfig::new(Flavour::ArduPilot);
+            cfg.params = swarmsign::sim::autopilot::shipped_params(Flavour::ArduPilot);
+            cfg
+        };
+        let run = start_sim(shipped()).await;
+        let err = fly_script(&run, &fast_spiral(8.0, "warn"))
+            .await
+            .unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, FlightError::EstimateTooCoarse(_)), "{msg}");
+        assert!(
+            msg.contains("kineme spiral") && msg.contains("stray") && msg.contains("would abort"),
+            "{msg}"
+        );
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(!run.sim.truth().borrow().armed, "never armed");
+        let slower = duration_that_would_do(&msg).ceil();
+        assert!((8.5..=12.0).contains(&slower), "{msg}");
+        let run = start_sim(shipped()).await;
+        let summary = fly_script(&run, &fast_spiral(slower, "warn"))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(summary.outcome, Outcome::Completed, "{summary}");
+    })
+    .await;
+}
+
 /// ArduCopter 4.5.7 SITL flew the codebook's 0.9 m spiral in 8 s 0.494 m off its setpoints, a
 /// hair under the 0.5 m threshold, and the simulated ArduPilot 0.51 m off: it aborted. The
 /// forecast from the route's top speed and a lag said 0.15 m and armed. Now the autopilot's
 /// modelled response forecasts it. With its defaults (read by the parameter check: its
 /// vertical acceleration a third of the shipped file's) the vehicle cannot follow it: refused
 /// before arming, naming the kineme and a duration that would do, and flown at that duration
-/// it completes. (With the shipped file the spiral is now sized to 0.85 m for the receiver's
-/// fit, which the forecast passes; the simulated ArduPilot then flies it 0.503 m off and
-/// aborts: the forecast leaves no room for the vehicle's stray.)
+/// it completes. (With the shipped file: the test above.)
 #[tokio::test(start_paused = true)]
 async fn a_kineme_the_autopilot_cannot_follow_is_refused_with_a_duration_that_would_do() {
     limited_long(async {

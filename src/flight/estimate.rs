@@ -19,6 +19,12 @@ pub const SIGMAS_INSIDE: f64 = 2.0;
 /// At its worst in a flight the estimate's error reaches about this many times its reported
 /// 1-sigma: PX4 v1.16 SITL on GNSS reported 0.204 m and aborted a kineme on 0.51 m (2.5 sigma).
 pub const PEAK_SIGMAS: f64 = 2.5;
+/// Where a flight's tracking error peaks, the vehicle's stray adds about this many times its
+/// 1-sigma along the worst axis to the modelled response: the simulated ArduPilot flew a spiral
+/// modelled 0.49 m off its setpoints 0.503 m off (its stray 0.02 m: 0.6 sigma), the simulated
+/// PX4 0.513 m off a 1.0 m kineme whose modelled response the demo had held within 0.35 m (its
+/// stray 0.085 m: 1.9 sigma or more), each the worst of its flight.
+pub const STRAY_SIGMAS: f64 = 2.0;
 /// GPS_RAW_INT's message id.
 const GPS_RAW_INT_ID: u32 = 24;
 /// How long to wait for the first accuracy report (PX4 sends ESTIMATOR_STATUS at 1 Hz).
@@ -117,8 +123,10 @@ impl fmt::Display for EstimateVerdict {
 
 /// The tracking error a planned flight should reach at its worst on this estimate: the
 /// estimate's peak excursion and the largest error of the autopilot's modelled response to the
-/// route's setpoints ([`super::sizing::response_error_m`]), added in quadrature: the two are
-/// independent and seldom peak together. ArduCopter 4.5.7 SITL flew readback.toml on GNSS
+/// route's setpoints ([`super::sizing::response_error_m`]) plus the vehicle's stray there
+/// ([`STRAY_SIGMAS`] of [`super::sizing::stray_sigma_m`]: it moves the vehicle where the
+/// response peaks, so it adds to it), the estimate's and the vehicle's in quadrature: the two
+/// are independent and seldom peak together. ArduCopter 4.5.7 SITL flew readback.toml on GNSS
 /// (1-sigma 0.10 m, modelled response 0.28 m) 0.22 m off at worst: their root sum square says
 /// 0.38 m, their sum 0.53 m.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,11 +135,13 @@ pub struct Forecast {
     pub sigma_m: f64,
     /// The response's largest distance from the setpoints, m.
     pub response_m: f64,
+    /// The vehicle's stray where the response peaks ([`STRAY_SIGMAS`] sigma), m.
+    pub stray_m: f64,
     /// Where that is (a segment, as `check` names it).
     pub worst: String,
     /// A duration that segment's response would fit the threshold in, when it does not (s).
     pub slower: Option<f64>,
-    /// [`PEAK_SIGMAS`] sigma and the response's error in quadrature, m.
+    /// [`PEAK_SIGMAS`] sigma and the response's error with the stray in quadrature, m.
     pub peak_m: f64,
     /// The script's tracking threshold, m.
     pub threshold_m: f64,
@@ -139,8 +149,13 @@ pub struct Forecast {
 
 impl Forecast {
     /// The forecast for a verdict that fits (`None` for the others: refused already, or no
-    /// figure to forecast from).
-    pub fn new(verdict: &EstimateVerdict, response_m: f64, worst: String) -> Option<Self> {
+    /// figure to forecast from); `stray_sigma_m` is the vehicle's stray along its worst axis.
+    pub fn new(
+        verdict: &EstimateVerdict,
+        response_m: f64,
+        stray_sigma_m: f64,
+        worst: String,
+    ) -> Option<Self> {
         let EstimateVerdict::Fits {
             accuracy,
             threshold_m,
@@ -150,12 +165,14 @@ impl Forecast {
             return None;
         };
         let sigma_m = accuracy.worst_m();
+        let stray_m = STRAY_SIGMAS * stray_sigma_m;
         Some(Self {
             sigma_m,
             response_m,
+            stray_m,
             worst,
             slower: None,
-            peak_m: (PEAK_SIGMAS * sigma_m).hypot(response_m),
+            peak_m: (PEAK_SIGMAS * sigma_m).hypot(response_m + stray_m),
             threshold_m: *threshold_m,
         })
     }
@@ -165,23 +182,29 @@ impl Forecast {
         self.peak_m > self.threshold_m
     }
 
-    /// The largest response error this estimate leaves room for under the threshold, m.
+    /// The largest response error this estimate and the stray leave room for under the
+    /// threshold, m.
     pub fn response_budget_m(&self) -> f64 {
-        let estimate_m = PEAK_SIGMAS * self.sigma_m;
-        (self.threshold_m.powi(2) - estimate_m.powi(2))
-            .max(0.0)
-            .sqrt()
+        response_budget_m(self.threshold_m, self.sigma_m, self.stray_m)
     }
+}
+
+/// The largest modelled response error a forecast passes under `threshold_m`, on an estimate of
+/// 1-sigma `sigma_m`, with `stray_m` of the vehicle's stray added to the response (m): the
+/// forecast's peak solved for the response.
+pub fn response_budget_m(threshold_m: f64, sigma_m: f64, stray_m: f64) -> f64 {
+    let estimate_m = PEAK_SIGMAS * sigma_m;
+    ((threshold_m.powi(2) - estimate_m.powi(2)).max(0.0).sqrt() - stray_m).max(0.0)
 }
 
 impl fmt::Display for Forecast {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m and {:.2} m off \
-             the setpoints in the autopilot's modelled response, at its worst in {}, in \
-             quadrature) against tracking_error_max_m {:.2} m",
-            self.peak_m, self.sigma_m, self.response_m, self.worst, self.threshold_m
+            "tracking error forecast {:.2} m ({PEAK_SIGMAS} x 1-sigma {:.3} m of the estimate, in \
+             quadrature with {:.2} m off the setpoints in the autopilot's modelled response at its \
+             worst in {}, plus {:.2} m for the vehicle's stray) against tracking_error_max_m {:.2} m",
+            self.peak_m, self.sigma_m, self.response_m, self.worst, self.stray_m, self.threshold_m
         )?;
         if self.aborts() {
             write!(
@@ -279,6 +302,29 @@ mod tests {
             judge(Some(unknown_vertical), 0.5, true),
             EstimateVerdict::Fits { .. }
         ));
+    }
+
+    /// The stray adds to the response (it moves the vehicle where the response peaks), the
+    /// estimate in quadrature; the budget is that forecast solved for the response.
+    #[test]
+    fn the_forecast_adds_the_stray_to_the_response_and_its_budget_leaves_room_for_it() {
+        let fits = judge(Some(acc(0.04)), 0.5, true);
+        let no_stray = Forecast::new(&fits, 0.45, 0.0, "step 2's kineme".into()).unwrap();
+        assert!(!no_stray.aborts(), "{no_stray}");
+        let px4 = Forecast::new(&fits, 0.45, 0.085, "step 2's kineme".into()).unwrap();
+        assert!((px4.stray_m - 0.17).abs() < 1e-12);
+        assert!((px4.peak_m - 0.1f64.hypot(0.62)).abs() < 1e-12, "{px4}");
+        assert!(px4.aborts());
+        let text = px4.to_string();
+        assert!(
+            text.contains("plus 0.17 m for the vehicle's stray") && text.contains("0.13 m over"),
+            "{text}"
+        );
+        let budget = px4.response_budget_m();
+        let at_budget = Forecast::new(&fits, budget, 0.085, String::new()).unwrap();
+        assert!((at_budget.peak_m - 0.5).abs() < 1e-9, "{at_budget}");
+        assert_eq!(response_budget_m(0.5, 0.3, 0.2), 0.0, "no room at all");
+        assert!(Forecast::new(&judge(None, 0.5, true), 0.1, 0.085, String::new()).is_none());
     }
 
     #[test]

@@ -557,7 +557,8 @@ fn check_forecast(
         return Ok(());
     };
     let name = format!("step {}'s {}", segment.step, segment.kind);
-    let Some(mut forecast) = estimate::Forecast::new(estimate, response_m, name) else {
+    let stray = sizing::stray_sigma_m(vehicle.autopilot().flavour());
+    let Some(mut forecast) = estimate::Forecast::new(estimate, response_m, stray, name) else {
         return Ok(());
     };
     if forecast.aborts() {

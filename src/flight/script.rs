@@ -145,8 +145,11 @@ pub struct FlightSettings {
     pub params: ParamPolicy,
 }
 
+/// The tracking threshold of a script that sets none (m).
+pub const DEFAULT_TRACKING_ERROR_MAX_M: f64 = 0.5;
+
 fn default_tracking_error() -> f64 {
-    0.5
+    DEFAULT_TRACKING_ERROR_MAX_M
 }
 fn default_battery_min() -> f64 {
     25.0

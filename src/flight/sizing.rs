@@ -70,6 +70,14 @@ pub fn response_with(flavour: Flavour, differing: &[(String, f64)]) -> VehicleMo
     }
 }
 
+/// The 1-sigma of `flavour`'s vehicle's stray along its worst axis (m): the offset a flown kineme
+/// carries on top of the modelled response (the simulated autopilot's figures, measured in each
+/// firmware's SITL: PX4 0.085 m horizontally, ArduPilot 0.02 m vertically).
+pub fn stray_sigma_m(flavour: Flavour) -> f64 {
+    let stray = vehicle_model(flavour, &ParamTable::defaults(flavour)).stray;
+    stray.horizontal_m.max(stray.vertical_m)
+}
+
 /// A kineme planned at another size than it means.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sized {
