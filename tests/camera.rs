@@ -340,72 +340,163 @@ fn a_flown_script_is_read_back_from_rendered_frames_of_two_transmitters() {
         .count()
         - 1;
     let bytes = std::fs::read(p("seen.mcap")).unwrap();
-    let mut topics: std::collections::BTreeMap<String, (String, Vec<serde_json::Value>)> =
+    let mut topics: std::collections::BTreeMap<String, (String, String, Vec<Vec<u8>>)> =
         Default::default();
     for m in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
         let m = m.expect("a readable message");
-        let schema = m.channel.schema.as_ref().expect("a schema").name.clone();
-        assert_eq!(m.channel.message_encoding, "json");
-        let entry = topics
-            .entry(m.channel.topic.clone())
-            .or_insert((schema, Vec::new()));
-        entry.1.push(serde_json::from_slice(&m.data).expect("JSON"));
+        let schema = m.channel.schema.as_ref().expect("a schema");
+        if m.channel.message_encoding == "protobuf" {
+            assert_eq!(schema.encoding, "protobuf", "{}", m.channel.topic);
+            assert!(!schema.data.is_empty(), "a descriptor set");
+        }
+        let entry = topics.entry(m.channel.topic.clone()).or_insert((
+            schema.name.clone(),
+            m.channel.message_encoding.clone(),
+            Vec::new(),
+        ));
+        entry.2.push(m.data.to_vec());
     }
-    let topic = |name: &str| {
-        topics
+    let topic = |name: &str, schema: &str, encoding: &str| {
+        let (s, e, data) = topics
             .get(name)
-            .unwrap_or_else(|| panic!("{name}: {:?}", topics.keys()))
+            .unwrap_or_else(|| panic!("{name}: {:?}", topics.keys()));
+        assert_eq!((s.as_str(), e.as_str()), (schema, encoding), "{name}");
+        data
     };
-    let (schema, images) = topic("/camera/image");
-    assert_eq!(schema, "foxglove.RawImage");
+    let images = topic("/camera/image", "foxglove.CompressedImage", "protobuf");
     assert_eq!(
         images.len(),
         frames.div_ceil(300),
         "one frame in 300 of {frames}"
     );
     for im in images {
-        assert_eq!(
-            (im["width"].as_u64(), im["height"].as_u64()),
-            (Some(640), Some(480))
-        );
-        assert_eq!(im["encoding"], "mono8");
-        assert_eq!(
-            im["data"].as_str().unwrap().len(),
-            (640 * 480usize).div_ceil(3) * 4
-        );
+        let f = protobuf::fields(im);
+        assert_eq!(protobuf::text(&f, 3), "jpeg");
+        assert_eq!(protobuf::text(&f, 4), "camera");
+        let frame = swarmsign::camera::jpeg::decode_grey(protobuf::bytes(&f, 2)).unwrap();
+        assert_eq!((frame.width, frame.height), (640, 480));
+        assert!(protobuf::bytes(&f, 2).len() < 640 * 480 / 3, "compressed");
     }
-    let (schema, outlines) = topic("/camera/tags");
-    assert_eq!(schema, "foxglove.ImageAnnotations");
+    let outlines = topic("/camera/tags", "foxglove.ImageAnnotations", "protobuf");
     assert_eq!(outlines.len(), images.len());
     for o in outlines {
-        let texts: Vec<&str> = o["texts"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|t| t["text"].as_str().unwrap())
+        let f = protobuf::fields(o);
+        let texts: Vec<String> = protobuf::all(&f, 3)
+            .map(|t| protobuf::text(&protobuf::fields(t), 3))
             .collect();
         assert_eq!(texts, ["tag 11", "tag 12"]);
-        assert_eq!(o["points"][0]["points"].as_array().unwrap().len(), 4);
+        let first = protobuf::fields(protobuf::all(&f, 2).next().expect("an outline"));
+        assert_eq!(protobuf::all(&first, 3).count(), 4, "four corners");
+        assert_eq!(protobuf::int(&first, 2), 2, "a LINE_LOOP");
     }
     for tag in [11, 12] {
-        let (schema, poses) = topic(&format!("/neighbours/{tag}/pose"));
-        assert_eq!(schema, "foxglove.PoseInFrame");
+        let poses = topic(
+            &format!("/neighbours/{tag}/pose"),
+            "foxglove.PoseInFrame",
+            "protobuf",
+        );
         assert_eq!(poses.len(), frames, "a pose of tag {tag} in every frame");
         // 4 m ahead, each on its side of the camera
-        let x = poses[0]["pose"]["position"]["x"].as_f64().unwrap();
-        let z = poses[0]["pose"]["position"]["z"].as_f64().unwrap();
+        let f = protobuf::fields(&poses[0]);
+        assert_eq!(protobuf::text(&f, 2), "camera");
+        let pose = protobuf::fields(protobuf::bytes(&f, 3));
+        let position = protobuf::fields(protobuf::bytes(&pose, 1));
+        let (x, z) = (
+            protobuf::double(&position, 1),
+            protobuf::double(&position, 3),
+        );
         assert!(
             (3.0..5.0).contains(&z) && (x > 0.0) == (tag == 11),
-            "tag {tag}: {}",
-            poses[0]
+            "tag {tag}: x {x}, z {z}"
         );
     }
-    let (schema, messages) = topic("/messages");
-    assert_eq!(schema, "swarmsign.Report");
+    let messages: Vec<serde_json::Value> = topic("/messages", "swarmsign.Report", "json")
+        .iter()
+        .map(|m| serde_json::from_slice(m).expect("JSON"))
+        .collect();
     assert_eq!(messages.len(), 4);
     assert_eq!(
         messages.iter().filter(|m| m["neighbour"] == 11).count(),
         2,
         "{messages:?}"
     );
+}
+
+/// Enough of a protobuf reader to check the recording: each field's values by number.
+mod protobuf {
+    use std::collections::BTreeMap;
+
+    pub enum Value<'a> {
+        Varint(u64),
+        Fixed64(u64),
+        Bytes(&'a [u8]),
+    }
+
+    fn varint(data: &[u8], i: &mut usize) -> u64 {
+        let (mut v, mut shift) = (0u64, 0);
+        loop {
+            let b = data[*i];
+            *i += 1;
+            v |= u64::from(b & 0x7f) << shift;
+            if b < 0x80 {
+                return v;
+            }
+            shift += 7;
+        }
+    }
+
+    pub fn fields(data: &[u8]) -> BTreeMap<u32, Vec<Value<'_>>> {
+        let mut out: BTreeMap<u32, Vec<Value>> = BTreeMap::new();
+        let mut i = 0;
+        while i < data.len() {
+            let key = varint(data, &mut i);
+            let value = match key & 7 {
+                0 => Value::Varint(varint(data, &mut i)),
+                1 => {
+                    i += 8;
+                    Value::Fixed64(u64::from_le_bytes(data[i - 8..i].try_into().unwrap()))
+                }
+                2 => {
+                    let n = varint(data, &mut i) as usize;
+                    i += n;
+                    Value::Bytes(&data[i - n..i])
+                }
+                w => panic!("wire type {w} is not written"),
+            };
+            out.entry((key >> 3) as u32).or_default().push(value);
+        }
+        out
+    }
+
+    pub fn all<'a>(
+        f: &'a BTreeMap<u32, Vec<Value<'a>>>,
+        n: u32,
+    ) -> impl Iterator<Item = &'a [u8]> + 'a {
+        f.get(&n).into_iter().flatten().map(move |v| match v {
+            Value::Bytes(b) => *b,
+            _ => panic!("field {n} is not length-delimited"),
+        })
+    }
+
+    pub fn bytes<'a>(f: &'a BTreeMap<u32, Vec<Value<'a>>>, n: u32) -> &'a [u8] {
+        all(f, n).next().unwrap_or_else(|| panic!("no field {n}"))
+    }
+
+    pub fn text(f: &BTreeMap<u32, Vec<Value<'_>>>, n: u32) -> String {
+        String::from_utf8(bytes(f, n).to_vec()).unwrap()
+    }
+
+    pub fn int(f: &BTreeMap<u32, Vec<Value<'_>>>, n: u32) -> u64 {
+        match f.get(&n).and_then(|v| v.first()) {
+            Some(Value::Varint(v)) => *v,
+            _ => panic!("no varint {n}"),
+        }
+    }
+
+    pub fn double(f: &BTreeMap<u32, Vec<Value<'_>>>, n: u32) -> f64 {
+        match f.get(&n).and_then(|v| v.first()) {
+            Some(Value::Fixed64(bits)) => f64::from_bits(*bits),
+            Some(Value::Varint(_)) | Some(Value::Bytes(_)) | None => panic!("no double {n}"),
+        }
+    }
 }

@@ -18,6 +18,7 @@ pub mod attitude;
 pub mod ego;
 pub mod input;
 pub mod live;
+mod protobuf;
 pub mod recording;
 pub mod sinks;
 pub mod sources;

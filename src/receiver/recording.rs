@@ -1,15 +1,21 @@
 //! What a receiver saw and decoded, as an MCAP file (`listen --mcap FILE`): Foxglove and other
 //! robotics viewers open it as it is.
 //!
-//! Every message is JSON with a JSON Schema, named after Foxglove's own schemas where one fits,
-//! so that its panels know what to draw:
+//! Frames, tags and poses are Foxglove's own schemas in protobuf (their descriptors in
+//! `foxglove/`, written by tools/interop/foxglove_descriptors.py), the encoding both Foxglove
+//! and Rerun (whose MCAP importer reads Foxglove's schemas in protobuf only) turn into images and
+//! poses; the decoded messages are JSON with a JSON Schema:
 //!
 //! | topic | schema | what |
 //! | --- | --- | --- |
-//! | `/camera/image` | `foxglove.RawImage` (mono8) | each camera frame (frame sources) |
+//! | `/camera/image` | `foxglove.CompressedImage` (JPEG) | each camera frame (frame sources), grey |
 //! | `/camera/tags` | `foxglove.ImageAnnotations` | each tag found: its outline and id |
 //! | `/neighbours/<id>/pose` | `foxglove.PoseInFrame` | each pose given to the decoder (frame `camera`) |
-//! | `/messages` | `swarmsign.Report` | each decoded message: neighbour, word, level, direction, its segment's times |
+//! | `/messages` | `swarmsign.Report` (JSON) | each decoded message: neighbour, word, level, direction, its segment's times |
+//!
+//! Frames are JPEG at quality [`JPEG_QUALITY`], about a tenth of their raw size (JSON's base64
+//! of the raw grey frame was 410 kB a frame, 12 MB/s at 30 frames/s); `--record DIR` keeps the
+//! exact frames where they matter.
 //!
 //! Times: the stream's own (a frame's exposure, a pose's sample time, a report's decode time) in
 //! nanoseconds; times before 0 s are written as 0.
@@ -19,12 +25,14 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use serde_json::json;
-
 use super::live::NeighbourId;
+use super::protobuf::{timestamp, Message};
 use super::sinks::Report;
 use crate::camera::GrayImage;
 use crate::decoder::PoseSample;
+
+/// The recorded frames' JPEG quality.
+pub const JPEG_QUALITY: u8 = 90;
 
 /// Why a recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -54,30 +62,38 @@ pub struct Recorder {
     sequence: u32,
 }
 
-const IMAGE_SCHEMA: &str = r#"{"title":"foxglove.RawImage","type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},
-"encoding":{"type":"string"},"step":{"type":"integer"},
-"data":{"type":"string","contentEncoding":"base64"}}}"#;
+/// A channel's schema: its name, encoding and data, and its messages' encoding.
+struct Schema {
+    name: &'static str,
+    encoding: &'static str,
+    data: &'static [u8],
+    message_encoding: &'static str,
+}
 
-const TAGS_SCHEMA: &str = r#"{"title":"foxglove.ImageAnnotations","type":"object","properties":{
-"points":{"type":"array","items":{"type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"type":{"type":"integer"},"points":{"type":"array","items":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}}},
-"outline_color":{"type":"object","properties":{"r":{"type":"number"},"g":{"type":"number"},"b":{"type":"number"},"a":{"type":"number"}}},
-"thickness":{"type":"number"}}}},
-"texts":{"type":"array","items":{"type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}},
-"text":{"type":"string"},"font_size":{"type":"number"},
-"text_color":{"type":"object","properties":{"r":{"type":"number"},"g":{"type":"number"},"b":{"type":"number"},"a":{"type":"number"}}}}}}}}"#;
-
-const POSE_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{
-"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},
-"frame_id":{"type":"string"},
-"pose":{"type":"object","properties":{
-"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},
-"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
+const IMAGE: Schema = Schema {
+    name: "foxglove.CompressedImage",
+    encoding: "protobuf",
+    data: include_bytes!("foxglove/CompressedImage.fds"),
+    message_encoding: "protobuf",
+};
+const TAGS: Schema = Schema {
+    name: "foxglove.ImageAnnotations",
+    encoding: "protobuf",
+    data: include_bytes!("foxglove/ImageAnnotations.fds"),
+    message_encoding: "protobuf",
+};
+const POSE: Schema = Schema {
+    name: "foxglove.PoseInFrame",
+    encoding: "protobuf",
+    data: include_bytes!("foxglove/PoseInFrame.fds"),
+    message_encoding: "protobuf",
+};
+const REPORT: Schema = Schema {
+    name: "swarmsign.Report",
+    encoding: "jsonschema",
+    data: REPORT_SCHEMA.as_bytes(),
+    message_encoding: "json",
+};
 
 const REPORT_SCHEMA: &str = r#"{"title":"swarmsign.Report","type":"object","properties":{
 "neighbour":{"type":"integer"},"class_name":{"type":"string"},"probability":{"type":"number"},
@@ -85,37 +101,12 @@ const REPORT_SCHEMA: &str = r#"{"title":"swarmsign.Report","type":"object","prop
 "start_s":{"type":"number"},"end_s":{"type":"number"},"decoded_at_s":{"type":"number"},
 "meaning":{"type":["object","null"]}}}"#;
 
+/// `foxglove.PointsAnnotation.Type.LINE_LOOP`.
+const LINE_LOOP: u64 = 2;
+
 /// Nanoseconds of a stream time (s), clamped at 0.
 fn nanos(t_s: f64) -> u64 {
     (t_s.max(0.0) * 1e9).round() as u64
-}
-
-/// A Foxglove `time` of a stream time (s).
-fn stamp(t_s: f64) -> serde_json::Value {
-    let ns = nanos(t_s);
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
-}
-
-/// Standard base64 (RFC 4648, with padding): how JSON carries a RawImage's bytes.
-fn base64(bytes: &[u8]) -> String {
-    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
-    for chunk in bytes.chunks(3) {
-        let b = [
-            chunk[0],
-            *chunk.get(1).unwrap_or(&0),
-            *chunk.get(2).unwrap_or(&0),
-        ];
-        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
-        for k in 0..4 {
-            if k <= chunk.len() {
-                out.push(ALPHABET[(n >> (18 - 6 * k) & 63) as usize] as char);
-            } else {
-                out.push('=');
-            }
-        }
-    }
-    out
 }
 
 impl std::fmt::Debug for Recorder {
@@ -155,20 +146,20 @@ impl Recorder {
     fn write(
         &mut self,
         topic: &str,
-        schema: (&str, &str),
+        schema: &Schema,
         t_s: f64,
-        msg: &serde_json::Value,
+        data: &[u8],
     ) -> Result<(), RecordingError> {
         let channel = match self.channels.get(topic) {
             Some(id) => *id,
             None => {
                 let schema_id = self
                     .writer
-                    .add_schema(schema.0, "jsonschema", schema.1.as_bytes())
+                    .add_schema(schema.name, schema.encoding, schema.data)
                     .map_err(|e| self.err(e))?;
                 let id = self
                     .writer
-                    .add_channel(schema_id, topic, "json", &BTreeMap::new())
+                    .add_channel(schema_id, topic, schema.message_encoding, &BTreeMap::new())
                     .map_err(|e| self.err(e))?;
                 self.channels.insert(topic.to_string(), id);
                 id
@@ -181,9 +172,8 @@ impl Recorder {
             log_time: nanos(t_s),
             publish_time: nanos(t_s),
         };
-        let data = serde_json::to_vec(msg).expect("serialisable");
         self.writer
-            .write_to_known_channel(&header, &data)
+            .write_to_known_channel(&header, data)
             .map_err(|e| self.err(e))
     }
 
@@ -194,82 +184,69 @@ impl Recorder {
         image: &GrayImage,
         tags: &[TagOutline],
     ) -> Result<(), RecordingError> {
-        let raw = json!({
-            "timestamp": stamp(t_s),
-            "frame_id": "camera",
-            "width": image.width,
-            "height": image.height,
-            "encoding": "mono8",
-            "step": image.width,
-            "data": base64(&image.pixels),
-        });
-        self.write(
-            "/camera/image",
-            ("foxglove.RawImage", IMAGE_SCHEMA),
-            t_s,
-            &raw,
-        )?;
-        let green = json!({"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0});
-        let outlines: Vec<serde_json::Value> = tags
-            .iter()
-            .map(|t| {
-                json!({
-                    "timestamp": stamp(t_s),
-                    "type": 2, // LINE_LOOP
-                    "points": t.corners.iter().map(|c| json!({"x": c[0], "y": c[1]})).collect::<Vec<_>>(),
-                    "outline_color": green,
-                    "thickness": 2.0,
-                })
-            })
-            .collect();
-        let labels: Vec<serde_json::Value> = tags
-            .iter()
-            .map(|t| {
-                let top = t.corners.iter().map(|c| c[1]).fold(f64::MAX, f64::min);
-                let left = t.corners.iter().map(|c| c[0]).fold(f64::MAX, f64::min);
-                json!({
-                    "timestamp": stamp(t_s),
-                    "position": {"x": left, "y": top - 4.0},
-                    "text": format!("tag {}", t.id),
-                    "font_size": 12.0,
-                    "text_color": green,
-                })
-            })
-            .collect();
-        let annotations = json!({"points": outlines, "texts": labels});
-        self.write(
-            "/camera/tags",
-            ("foxglove.ImageAnnotations", TAGS_SCHEMA),
-            t_s,
-            &annotations,
-        )
+        let jpeg =
+            crate::camera::jpeg::encode_grey(image, JPEG_QUALITY).map_err(|e| self.err(e))?;
+        let stamp = timestamp(nanos(t_s));
+        let compressed = Message::new()
+            .message(1, &stamp)
+            .string(4, "camera")
+            .bytes(2, &jpeg)
+            .string(3, "jpeg");
+        self.write("/camera/image", &IMAGE, t_s, &compressed.into_bytes())?;
+        let green = Message::new()
+            .double(1, 0.1)
+            .double(2, 0.9)
+            .double(3, 0.2)
+            .double(4, 1.0);
+        let mut annotations = Message::new().message(5, &stamp);
+        for t in tags {
+            let mut outline = Message::new().message(1, &stamp).varint(2, LINE_LOOP);
+            for c in &t.corners {
+                outline = outline.message(3, &Message::new().double(1, c[0]).double(2, c[1]));
+            }
+            annotations = annotations.message(2, &outline.message(4, &green).double(7, 2.0));
+        }
+        for t in tags {
+            let top = t.corners.iter().map(|c| c[1]).fold(f64::MAX, f64::min);
+            let left = t.corners.iter().map(|c| c[0]).fold(f64::MAX, f64::min);
+            let label = Message::new()
+                .message(1, &stamp)
+                .message(2, &Message::new().double(1, left).double(2, top - 4.0))
+                .string(3, &format!("tag {}", t.id))
+                .double(4, 12.0)
+                .message(5, &green);
+            annotations = annotations.message(3, &label);
+        }
+        self.write("/camera/tags", &TAGS, t_s, &annotations.into_bytes())
     }
 
     /// A pose of `neighbour` given to the decoder (camera frame).
     pub fn pose(&mut self, neighbour: NeighbourId, s: &PoseSample) -> Result<(), RecordingError> {
         let [x, y, z] = s.position_m;
         let [qw, qx, qy, qz] = s.quat_wxyz;
-        let msg = json!({
-            "timestamp": stamp(s.t_s),
-            "frame_id": "camera",
-            "pose": {
-                "position": {"x": x, "y": y, "z": z},
-                "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
-            },
-        });
+        let position = Message::new().double(1, x).double(2, y).double(3, z);
+        let orientation = Message::new()
+            .double(1, qx)
+            .double(2, qy)
+            .double(3, qz)
+            .double(4, qw);
+        let pose = Message::new()
+            .message(1, &timestamp(nanos(s.t_s)))
+            .string(2, "camera")
+            .message(
+                3,
+                &Message::new()
+                    .message(1, &position)
+                    .message(2, &orientation),
+            );
         let topic = format!("/neighbours/{neighbour}/pose");
-        self.write(&topic, ("foxglove.PoseInFrame", POSE_SCHEMA), s.t_s, &msg)
+        self.write(&topic, &POSE, s.t_s, &pose.into_bytes())
     }
 
     /// A decoded message.
     pub fn report(&mut self, r: &Report) -> Result<(), RecordingError> {
-        let msg = serde_json::to_value(r).expect("serialisable");
-        self.write(
-            "/messages",
-            ("swarmsign.Report", REPORT_SCHEMA),
-            r.decoded_at_s,
-            &msg,
-        )
+        let data = serde_json::to_vec(r).expect("serialisable");
+        self.write("/messages", &REPORT, r.decoded_at_s, &data)
     }
 
     /// Writes the summary and index and closes the file.
@@ -283,25 +260,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn base64_matches_the_rfc_vectors() {
-        for (plain, coded) in [
-            ("", ""),
-            ("f", "Zg=="),
-            ("fo", "Zm8="),
-            ("foo", "Zm9v"),
-            ("foob", "Zm9vYg=="),
-            ("fooba", "Zm9vYmE="),
-            ("foobar", "Zm9vYmFy"),
-        ] {
-            assert_eq!(base64(plain.as_bytes()), coded, "{plain:?}");
-        }
-        assert_eq!(base64(&[0xff, 0xfe, 0x00]), "//4A");
-    }
-
-    #[test]
     fn stream_times_become_nanoseconds() {
         assert_eq!(nanos(1.5), 1_500_000_000);
         assert_eq!(nanos(-2.0), 0);
-        assert_eq!(stamp(3.25), json!({"sec": 3, "nsec": 250_000_000}));
     }
 }
