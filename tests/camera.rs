@@ -233,21 +233,10 @@ async fn a_bad_calibration_or_folder_is_refused_before_any_frame() {
 fn a_flown_script_is_read_back_from_rendered_frames_of_two_transmitters() {
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).display().to_string();
-    let run = |args: &[&str]| {
-        let (code, stdout, stderr) = common::swarmsign(args);
-        assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
-        stdout
-    };
-    run(&[
-        "fly",
-        "configs/scripts/messages.toml",
-        "--dry-run",
-        // the pixels are under test, not the vehicle: its stray (PX4's, 0.085 m over 1 s) can
-        // carry the 0.6 m star over its level's edge (read 0.68-0.69 m against 0.675 m)
-        "--ideal-vehicle",
-        "--log-dir",
-        &p("flight"),
-    ]);
+    let run = common::swarmsign_ok;
+    // the pixels are under test, not the vehicle: its stray (PX4's, 0.085 m over 1 s) can carry
+    // the 0.6 m star over its level's edge (read 0.68-0.69 m against 0.675 m)
+    common::fly_two_messages_ideally(&p("flight"));
     for (east, name) in [("-0.9", "right.csv"), ("0.9", "left.csv")] {
         run(&[
             "observe",

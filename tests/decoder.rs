@@ -573,19 +573,8 @@ fn decode_stream_runs_the_sliding_window() {
 fn decode_reads_a_stream_as_the_listener_does() {
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).display().to_string();
-    let run = |args: &[&str]| {
-        let (code, stdout, stderr) = common::swarmsign(args);
-        assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
-        stdout
-    };
-    run(&[
-        "fly",
-        "configs/scripts/messages.toml",
-        "--dry-run",
-        "--ideal-vehicle",
-        "--log-dir",
-        &p("flight"),
-    ]);
+    let run = common::swarmsign_ok;
+    common::fly_two_messages_ideally(&p("flight"));
     run(&[
         "observe",
         "--truth",

@@ -70,24 +70,28 @@ struct Schema {
     message_encoding: &'static str,
 }
 
-const IMAGE: Schema = Schema {
-    name: "foxglove.CompressedImage",
-    encoding: "protobuf",
-    data: include_bytes!("foxglove/CompressedImage.fds"),
-    message_encoding: "protobuf",
-};
-const TAGS: Schema = Schema {
-    name: "foxglove.ImageAnnotations",
-    encoding: "protobuf",
-    data: include_bytes!("foxglove/ImageAnnotations.fds"),
-    message_encoding: "protobuf",
-};
-const POSE: Schema = Schema {
-    name: "foxglove.PoseInFrame",
-    encoding: "protobuf",
-    data: include_bytes!("foxglove/PoseInFrame.fds"),
-    message_encoding: "protobuf",
-};
+/// One of Foxglove's schemas, in protobuf.
+const fn foxglove(name: &'static str, descriptors: &'static [u8]) -> Schema {
+    Schema {
+        name,
+        encoding: "protobuf",
+        data: descriptors,
+        message_encoding: "protobuf",
+    }
+}
+
+const IMAGE: Schema = foxglove(
+    "foxglove.CompressedImage",
+    include_bytes!("foxglove/CompressedImage.fds"),
+);
+const TAGS: Schema = foxglove(
+    "foxglove.ImageAnnotations",
+    include_bytes!("foxglove/ImageAnnotations.fds"),
+);
+const POSE: Schema = foxglove(
+    "foxglove.PoseInFrame",
+    include_bytes!("foxglove/PoseInFrame.fds"),
+);
 const REPORT: Schema = Schema {
     name: "swarmsign.Report",
     encoding: "jsonschema",

@@ -96,6 +96,26 @@ pub fn swarmsign(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// Runs the binary and returns its stdout, failing the test with its output unless it exits 0.
+pub fn swarmsign_ok(args: &[&str]) -> String {
+    let (code, stdout, stderr) = swarmsign(args);
+    assert_eq!(code, 0, "{args:?}\n{stdout}\n{stderr}");
+    stdout
+}
+
+/// A dry run of the shipped two-message script (orbit 2 right, alert 1 up) on a vehicle that
+/// flies its setpoints exactly, logged to `log_dir` (its `sim_truth.csv` is the true path).
+pub fn fly_two_messages_ideally(log_dir: &str) {
+    swarmsign_ok(&[
+        "fly",
+        "configs/scripts/messages.toml",
+        "--dry-run",
+        "--ideal-vehicle",
+        "--log-dir",
+        log_dir,
+    ]);
+}
+
 /// Run a test body under a limit of its own (the long end-to-end runs).
 pub async fn limited_for<F: std::future::Future<Output = ()>>(limit: Duration, f: F) {
     tokio::time::timeout(limit, f)
