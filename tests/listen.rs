@@ -420,6 +420,17 @@ fn replay_through_the_cli() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("420 accepted, 1 malformed"), "{err}");
+    // a hold out of its range is refused, saying the range
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+        .args(["listen", "--tract", "--hold", "12", "--replay"])
+        .arg(&csv)
+        .arg("--model")
+        .arg(common::tiny_model())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("--hold must be 0 to 10 s, got 12"), "{err}");
     // no source: a usage error naming the choices
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
         .args(["listen"])

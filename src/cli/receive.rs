@@ -131,6 +131,10 @@ pub struct ListenArgs {
     /// Seconds between two decoded windows.
     #[arg(long, default_value_t = swarmsign::receiver::LIVE_STRIDE_S)]
     pub stride: f64,
+    /// Hold each kineme's first complete sighting for this many seconds of stream, for a surer
+    /// one (a later window that saw more of it, or a likelier class); 0 reports it at once.
+    #[arg(long, default_value_t = 0.0, value_name = "S")]
+    pub hold: f64,
     /// Live poses that arrive later than this many seconds are skipped as stale.
     #[arg(long, default_value_t = 1.0)]
     pub max_delay: f64,
@@ -281,6 +285,10 @@ pub async fn run_listen(args: ListenArgs) -> Result<ExitCode> {
     let (camera, _own_vehicle) = camera_attitude(&args, &codebook).await?;
     let mut cfg = ListenConfig::new(codebook);
     cfg.decode.window.stride_s = args.stride;
+    if !(0.0..=10.0).contains(&args.hold) {
+        bail!("--hold must be 0 to 10 s, got {}", args.hold);
+    }
+    cfg.decode.messages.hold_s = args.hold;
     cfg.max_delay_s = args.max_delay;
     cfg.camera = camera;
     cfg.ego_motion = args.ego_motion;

@@ -156,7 +156,7 @@ def score(sent: list[dict], reports: list[dict]) -> dict:
 
 
 def evaluate(binary: Path, model: Path, book_path: Path, duration: float, recipe: str, seed: int,
-             limit: int | None = None) -> dict:
+             limit: int | None = None, hold_s: float = 0.0) -> dict:
     book = tomllib.loads(book_path.read_text())
     msgs = messages(book)[:limit] if limit else messages(book)
     with tempfile.TemporaryDirectory() as d:
@@ -171,7 +171,7 @@ def evaluate(binary: Path, model: Path, book_path: Path, duration: float, recipe
         text = re.sub(r"(?m)^duration_s = .*$", f"duration_s = {duration}", book_path.read_text())
         (tmp / "codebook.toml").write_text(text)
         run = subprocess.run([str(binary), "listen", "--replay", str(tmp / "poses.csv"), "--model", str(model),
-                              "--codebook", str(tmp / "codebook.toml"), "--log", "error"],
+                              "--codebook", str(tmp / "codebook.toml"), "--hold", str(hold_s), "--log", "error"],
                              capture_output=True, text=True, check=True)
     reports = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
     return {"duration_s": duration, "recipe": recipe, **score(sent, reports)}
@@ -196,6 +196,7 @@ def main(argv=None) -> int:
                     help="paper: the package's degree-8 paths (the held-out recipe); ours: our own plans (repeatable; default paper)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the receiver's estimator noise")
     ap.add_argument("--limit", type=int, help="only the first N messages (a quick check)")
+    ap.add_argument("--hold", type=float, default=0.0, help="the listener's --hold (s): wait for a surer sighting")
     ap.add_argument("--json", type=Path, help="also write every figure and every miss here")
     a = ap.parse_args(argv)
     try:
@@ -207,7 +208,7 @@ def main(argv=None) -> int:
     rows = []
     for recipe in a.recipe or ["paper"]:
         for d in durations:
-            r = evaluate(a.swarmsign, a.model, a.codebook, d, recipe, a.seed, a.limit)
+            r = evaluate(a.swarmsign, a.model, a.codebook, d, recipe, a.seed, a.limit, a.hold)
             print(f"{recipe} T_exec {d:g} s: exact {r['exact %']:.1f} %, word {r['word %']:.1f} %, level "
                   f"{r['level %']:.1f} %, direction {r['direction %']:.1f} %, {r['spurious']} spurious", file=sys.stderr)
             rows.append(r)
