@@ -270,15 +270,22 @@ pub fn hover(p: Point3<f64>, duration: f64) -> PiecewisePoly {
     PiecewisePoly::new(vec![Piece { duration, coeffs }])
 }
 
-/// A straight rest-to-rest minimum-snap transit at a quarter of the speed limit on average and at
-/// least 2 s long: gentle near people, and far inside every limit (stretched further if the
-/// vehicle's limits still bind).
+/// The fastest average speed of a transit (m/s): PX4's offboard response (a third of a second
+/// behind, and its stray) carried paper_pattern.toml's 1.5 m goto in 2 s (0.75 m/s) 0.38 m off
+/// its setpoints in the modelled response and 0.491 m off in the simulated PX4, a hair under the
+/// 0.5 m threshold; the forecast wants 2.5 s.
+const TRANSIT_SPEED_MAX_M_S: f64 = 0.5;
+
+/// A straight rest-to-rest minimum-snap transit at a quarter of the speed limit on average (at
+/// most [`TRANSIT_SPEED_MAX_M_S`]) and at least 2 s long: gentle near people, and far inside every
+/// limit (stretched further if the vehicle's limits still bind).
 pub fn transit(from: Point3<f64>, to: Point3<f64>, limits: &VehicleLimits) -> PiecewisePoly {
     let distance = (to - from).norm();
     if distance < 1e-3 {
         return hover(to, 0.5);
     }
-    let nominal = (distance / (0.25 * limits.speed_max_m_s)).max(2.0);
+    let average = (0.25 * limits.speed_max_m_s).min(TRANSIT_SPEED_MAX_M_S);
+    let nominal = (distance / average).max(2.0);
     let traj = minsnap::solve(&[from, to], &[nominal]).expect("two distinct finite points solve");
     feasibility::stretch_to_feasible(&traj, limits, feasibility::gravity_ned(), 16.0)
         .map(|s| s.trajectory)
