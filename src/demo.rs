@@ -96,6 +96,8 @@ pub struct DemoConfig {
     /// Hover at each kineme's entry point before it is flown (s): the transmitter's preamble
     /// (see [`transmitter_script`]).
     pub hover_s: f64,
+    /// Hover after each kineme (s), before the transit to the next.
+    pub after_hover_s: f64,
     /// Write the poses each receiver decoded (what its estimator reported, its own motion taken
     /// out) to `DIR/rx{i}.jsonl` (replayable by `swarmsign listen --replay`; times share the
     /// summary's epoch).
@@ -125,6 +127,7 @@ impl DemoConfig {
             observer: ObserverConfig::default(),
             flavour: Flavour::Px4,
             hover_s: 4.0,
+            after_hover_s: crate::flight::message::AFTER_HOVER_S,
             record: None,
             ideal_vehicle: false,
             camera: None,
@@ -280,14 +283,19 @@ pub fn response_budget_m(flavour: Flavour) -> f64 {
 const RESPONSE_STEP_S: f64 = 0.5;
 
 /// The transmitter's flight script: take off, then one message step per message (transit to
-/// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a short hover; see
+/// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a hover of `after_hover_s`; see
 /// [`crate::flight::message`]); land. With a receiver-frame codebook the receivers all look
 /// north, so every message is addressed to a receiver due south of the kinemes' centre, at
 /// their height; with a world-frame codebook the messages are broadcast.
 ///
 /// Without the preamble a transit straight into a kineme reads as part of it: in a recorded
 /// demo, triangles with their lead-in chord were read as squares.
-pub fn transmitter_script(messages: &[Planned], hover_s: f64, frame: DirectionFrame) -> String {
+pub fn transmitter_script(
+    messages: &[Planned],
+    hover_s: f64,
+    after_hover_s: f64,
+    frame: DirectionFrame,
+) -> String {
     let mut s = String::from(
         "[flight]\nname = \"demo transmitter\"\nframe = \"start\"\nstart = \"takeoff\"\n\
          end = \"land\"\nabort = \"land\"\nparams = \"skip\"\n\n",
@@ -305,7 +313,8 @@ pub fn transmitter_script(messages: &[Planned], hover_s: f64, frame: DirectionFr
         let _ = writeln!(
             s,
             "[[step]]\ntype = \"message\"\nword = \"{}\"\nlevel = {}\ndirection = \"{}\"\n\
-             {receiver}centre_m = [0, 0, {}]\nhover_s = {hover_s}\nduration_s = {}\n",
+             {receiver}centre_m = [0, 0, {}]\nhover_s = {hover_s}\nafter_hover_s = {after_hover_s}\n\
+             duration_s = {}\n",
             m.word,
             m.level,
             m.direction.name(),
@@ -606,7 +615,12 @@ fn plan_transmission(
         ));
     }
     let script = FlightScript::with_codebook(
-        &transmitter_script(&messages, cfg.hover_s, cfg.codebook.direction_frame),
+        &transmitter_script(
+            &messages,
+            cfg.hover_s,
+            cfg.after_hover_s,
+            cfg.codebook.direction_frame,
+        ),
         "demo transmitter",
         PathBuf::from("."),
         cfg.codebook.clone(),
@@ -1187,7 +1201,7 @@ mod tests {
             .iter()
             .all(|p| p.duration_s >= book.duration_s && p.duration_s <= MAX_KINEME_S));
         let script = FlightScript::from_toml_str(
-            &transmitter_script(&msgs, 4.0, DirectionFrame::Receiver),
+            &transmitter_script(&msgs, 4.0, 0.7, DirectionFrame::Receiver),
             "t",
             ".".into(),
         )
@@ -1206,6 +1220,13 @@ mod tests {
             .filter(|s| matches!(s.kind, SegmentKind::Kineme(_)))
             .count();
         assert_eq!(kinemes, 60);
+        // each kineme is followed by the hover asked for
+        for pair in route.segments.windows(2) {
+            if matches!(pair[0].kind, SegmentKind::Kineme(_)) {
+                assert_eq!(pair[1].kind, SegmentKind::Hover);
+                assert!((pair[1].trajectory.duration() - 0.7).abs() < 1e-9);
+            }
+        }
     }
 
     #[test]

@@ -49,7 +49,7 @@ async fn the_camera_sees_the_kineme_the_codebook_asked_for() {
             duration_s,
         }];
         let script = FlightScript::from_toml_str(
-            &demo::transmitter_script(&plan, 1.0, DirectionFrame::Receiver),
+            &demo::transmitter_script(&plan, 1.0, 1.5, DirectionFrame::Receiver),
             "t",
             ".".into(),
         )

@@ -328,9 +328,12 @@ pub struct DemoArgs {
     /// Seed of the messages and of the observation noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Seconds of hover between two kinemes.
+    /// Seconds of hover at each kineme's entry point, before it is flown.
     #[arg(long, default_value_t = 4.0)]
     pub hover: f64,
+    /// Seconds of hover after each kineme, before the transit to the next.
+    #[arg(long, default_value_t = swarmsign::flight::message::AFTER_HOVER_S)]
+    pub after_hover: f64,
     /// The ONNX model.
     #[arg(long, default_value = "models/trajdecoder.onnx")]
     pub model: PathBuf,
@@ -404,7 +407,13 @@ pub async fn run_demo(args: DemoArgs) -> Result<ExitCode> {
     cfg.messages = args.messages;
     cfg.ranges_m = ranges;
     cfg.seed = args.seed;
+    for (name, s) in [("--hover", args.hover), ("--after-hover", args.after_hover)] {
+        if !(0.0..=30.0).contains(&s) {
+            bail!("{name} must be 0 to 30 s, got {s}");
+        }
+    }
     cfg.hover_s = args.hover;
+    cfg.after_hover_s = args.after_hover;
     cfg.flavour = args.flavour;
     cfg.ideal_vehicle = args.ideal_vehicle;
     cfg.ego_motion = args.ego_motion;
