@@ -11,7 +11,7 @@ geometry shows it here. `--recipe ours` flies the same messages on our own traje
 (`swarmsign plan --csv`), through the same pipeline, for the comparison.
 
 Every message of the codebook (every word, level and direction; the sign-free shapes on their
-three axes) is flown in turn, each kineme centred 4 m ahead of a receiver and preceded by the
+three axes) is flown in turn, each kineme centred 4 m (`--range`) ahead of a receiver and preceded by the
 protocol's 2 s transit and 4 s hover and followed by its 1.5 s hover, on a perfect controller (the
 path itself), at each duration asked for. The receiver's view is `swarmsign observe` (the
 estimator noise the decoder was trained on, seeded) and its decoding `swarmsign listen --replay`
@@ -38,8 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 RATE_HZ = 50.0                       # the truth's rate (a dry run's sim_truth.csv is 50 Hz)
 TRANSIT_S, HOVER_S, HOVER_AFTER_S = 2.0, 4.0, 1.5
-CENTRE = np.array([0.0, 0.0, -1.3])  # NED (m)
-RECEIVER = np.array([-4.0, 0.0, -1.3])
+CENTRE = np.array([0.0, 0.0, -1.3])  # NED (m); the receiver is due south of it, at its height
 # The receiver looks north: its camera's right is east, down is down, forward is north.
 DIRECTIONS_NED = {"right": (0, 1, 0), "left": (0, -1, 0), "up": (0, 0, -1), "down": (0, 0, 1),
                   "toward": (-1, 0, 0), "away": (1, 0, 0)}
@@ -156,7 +155,7 @@ def score(sent: list[dict], reports: list[dict]) -> dict:
 
 
 def evaluate(binary: Path, model: Path, book_path: Path, duration: float, recipe: str, seed: int,
-             limit: int | None = None, hold_s: float = 0.0) -> dict:
+             limit: int | None = None, hold_s: float = 0.0, range_m: float = 4.0) -> dict:
     book = tomllib.loads(book_path.read_text())
     msgs = messages(book)[:limit] if limit else messages(book)
     with tempfile.TemporaryDirectory() as d:
@@ -164,7 +163,7 @@ def evaluate(binary: Path, model: Path, book_path: Path, duration: float, recipe
         truth, sent = build_truth(binary, msgs, duration, recipe, tmp)
         write_truth(tmp / "truth.csv", truth)
         facing = ",".join(str(v) for v in CENTRE)
-        receiver = ",".join(str(v) for v in RECEIVER)
+        receiver = ",".join(str(v) for v in CENTRE - np.array([range_m, 0.0, 0.0]))
         subprocess.run([str(binary), "observe", "--truth", str(tmp / "truth.csv"), f"--receiver={receiver}",
                         f"--facing={facing}", "--seed", str(seed), "--out", str(tmp / "poses.csv")],
                        check=True, capture_output=True)
@@ -174,7 +173,7 @@ def evaluate(binary: Path, model: Path, book_path: Path, duration: float, recipe
                               "--codebook", str(tmp / "codebook.toml"), "--hold", str(hold_s), "--log", "error"],
                              capture_output=True, text=True, check=True)
     reports = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
-    return {"duration_s": duration, "recipe": recipe, **score(sent, reports)}
+    return {"duration_s": duration, "recipe": recipe, "range_m": range_m, **score(sent, reports)}
 
 
 def table(rows: list[dict]) -> str:
@@ -196,6 +195,7 @@ def main(argv=None) -> int:
                     help="paper: the package's degree-8 paths (the held-out recipe); ours: our own plans (repeatable; default paper)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the receiver's estimator noise")
     ap.add_argument("--limit", type=int, help="only the first N messages (a quick check)")
+    ap.add_argument("--range", type=float, default=4.0, help="the receiver's distance from the kinemes' centre (m)")
     ap.add_argument("--hold", type=float, default=0.0, help="the listener's --hold (s): wait for a surer sighting")
     ap.add_argument("--json", type=Path, help="also write every figure and every miss here")
     a = ap.parse_args(argv)
@@ -205,10 +205,12 @@ def main(argv=None) -> int:
         ap.error(f"--durations: not numbers: {a.durations!r}")
     if any(not 2.0 <= d <= 12.0 for d in durations):
         ap.error("--durations must lie in [2, 12] s (the decoder's window is 12 s)")
+    if not 1.0 <= a.range <= 30.0:
+        ap.error("--range must lie in [1, 30] m")
     rows = []
     for recipe in a.recipe or ["paper"]:
         for d in durations:
-            r = evaluate(a.swarmsign, a.model, a.codebook, d, recipe, a.seed, a.limit, a.hold)
+            r = evaluate(a.swarmsign, a.model, a.codebook, d, recipe, a.seed, a.limit, a.hold, a.range)
             print(f"{recipe} T_exec {d:g} s: exact {r['exact %']:.1f} %, word {r['word %']:.1f} %, level "
                   f"{r['level %']:.1f} %, direction {r['direction %']:.1f} %, {r['spurious']} spurious", file=sys.stderr)
             rows.append(r)
