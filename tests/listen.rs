@@ -410,24 +410,23 @@ fn replay_through_the_cli() {
         .map(|k| format!("{},0.1,0.0,3.0,1,0,0,0\n", k as f64 / 30.0))
         .collect();
     std::fs::write(&csv, text + "oops\n").unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .args(["listen", "--tract", "--replay"])
-        .arg(&csv)
-        .arg("--model")
-        .arg(common::tiny_model())
-        .output()
-        .unwrap();
+    let replay = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
+            .args(["listen", "--tract"])
+            .args(extra)
+            .arg("--replay")
+            .arg(&csv)
+            .arg("--model")
+            .arg(common::tiny_model())
+            .output()
+            .unwrap()
+    };
+    let out = replay(&[]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("420 accepted, 1 malformed"), "{err}");
     // a hold out of its range is refused, saying the range
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmsign"))
-        .args(["listen", "--tract", "--hold", "12", "--replay"])
-        .arg(&csv)
-        .arg("--model")
-        .arg(common::tiny_model())
-        .output()
-        .unwrap();
+    let out = replay(&["--hold", "12"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("--hold must be 0 to 10 s, got 12"), "{err}");
