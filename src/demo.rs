@@ -214,7 +214,7 @@ fn normal_ned(book: &Codebook, m: &CodebookMessage) -> Option<Vector3<f64>> {
 /// 2 %, rounded up to 0.1 s) where the vehicle's limits need it for the kineme sized for that
 /// autopilot ([`crate::flight::sizing`]), and by [`RESPONSE_STEP_S`] steps more until the
 /// kineme sized for the duration is feasible and the autopilot's modelled response stays within
-/// [`response_budget_m`] of it; `None` if it needs more than [`MAX_KINEME_S`].
+/// [`kineme_response_budget_m`] of it; `None` if it needs more than [`MAX_KINEME_S`].
 pub fn flyable_duration(
     book: &Codebook,
     m: &CodebookMessage,
@@ -231,7 +231,7 @@ pub fn flyable_duration(
     )
     .ok()?;
     let model = response_of(flavour);
-    let budget_m = response_budget_m(flavour);
+    let budget_m = kineme_response_budget_m(flavour);
     let traj = plan_kineme(&sized_for(&spec, &model).spec).ok()?;
     let stretch =
         stretch_to_feasible(&traj, limits, gravity_ned(), MAX_KINEME_S / book.duration_s)?;
@@ -270,7 +270,7 @@ const ESTIMATE_ROOM_SIGMA_M: f64 = 0.05;
 /// response (m): what the transmitter's preflight forecast leaves under the default tracking
 /// threshold for the vehicle's stray and [`ESTIMATE_ROOM_SIGMA_M`], at most
 /// [`RESPONSE_BUDGET_MAX_M`] (PX4: 0.31 m, its stray taking 0.17 m; ArduPilot 0.35 m).
-pub fn response_budget_m(flavour: Flavour) -> f64 {
+fn kineme_response_budget_m(flavour: Flavour) -> f64 {
     use crate::flight::estimate::{response_budget_m, STRAY_SIGMAS};
     response_budget_m(
         crate::flight::script::DEFAULT_TRACKING_ERROR_MAX_M,
@@ -283,8 +283,8 @@ pub fn response_budget_m(flavour: Flavour) -> f64 {
 const RESPONSE_STEP_S: f64 = 0.5;
 
 /// The transmitter's flight script: take off, then one message step per message (transit to
-/// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a hover of `after_hover_s`; see
-/// [`crate::flight::message`]); land. With a receiver-frame codebook the receivers all look
+/// the kineme's entry point, a preamble hover of `hover_s`, the kineme, a hover of
+/// `after_hover_s`; see [`crate::flight::message`]); land. With a receiver-frame codebook the receivers all look
 /// north, so every message is addressed to a receiver due south of the kinemes' centre, at
 /// their height; with a world-frame codebook the messages are broadcast.
 ///

@@ -1,11 +1,12 @@
 //! The receiver's eyes (issue 28): camera frames of a transmitter → its pose stream.
 //!
 //! The transmitter carries an AprilTag 36h11 on its rear face ([`tag`]); the receiver's
-//! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]; [`jpeg`] for MJPEG cameras and JPEG files), and [`estimate`] finds the
-//! tag in each and solves its 6-DoF pose, which the mount turns into the transmitter's body pose:
-//! the [`PoseSample`](crate::decoder::PoseSample) stream every later stage already takes (camera
-//! frame, the frame's exposure time); [`track`] follows the transmitters in view through a
-//! sequence, a neighbour per tag id ([`sequence`]: a folder of frames and their times).
+//! calibrated camera ([`intrinsics`]) takes grey frames ([`image`]; [`jpeg`] for MJPEG cameras
+//! and JPEG files), and [`estimate`] finds the tag in each and solves its 6-DoF pose, which the
+//! mount turns into the transmitter's body pose: the [`PoseSample`](crate::decoder::PoseSample)
+//! stream every later stage already takes (camera frame, the frame's exposure time); [`track`]
+//! follows the transmitters in view through a sequence, a neighbour per tag id ([`sequence`]: a
+//! folder of frames and their times).
 //! [`render`] draws such frames from known poses, and [`film`] a whole pose stream, for tests,
 //! for measuring the estimator, and for the demo; [`v4l2`] takes live frames from a Linux camera.
 

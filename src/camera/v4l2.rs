@@ -3,8 +3,9 @@
 //! bindings generator (and no libclang) is needed to build. The capture is the common one:
 //! memory-mapped buffers, streaming, blocking dequeue; the frame comes as 8-bit grey (`GREY`),
 //! as `YUYV`, whose luma is the grey image, or as `MJPG` (JPEG frames, decoded to their luma:
-//! the only format many USB cameras send at 30 frames/s above 640x480). Each frame's time is the driver's timestamp on
-//! CLOCK_MONOTONIC (the same clock as the mocap bridge's, `crate::mocap::timesync`).
+//! the only format many USB cameras send at 30 frames/s above 640x480). Each frame's time is the
+//! driver's timestamp on CLOCK_MONOTONIC (the same clock as the mocap bridge's,
+//! `crate::mocap::timesync`).
 //!
 //! The layouts below are those of `linux/videodev2.h` (kernel 5.x and later, every 64-bit and
 //! 32-bit target: their sizes and the ioctl numbers they make are checked in the tests against
